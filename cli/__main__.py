@@ -1,0 +1,3 @@
+from tvflow._cli import main
+
+raise SystemExit(main())

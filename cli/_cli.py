@@ -1,0 +1,58 @@
+"""The `tvflow` command line: one subcommand per job, each implemented where it belongs.
+
+Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> int``. They are
+imported only when their subcommand runs, so ``tvflow --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("tvflow.engine._cmd_simulate", "run a scenario on the simulated sample"),
+    "run": ("tvflow.engine._cmd_run", "closed loop against a microscope (sim, labview, nidaq)"),
+    "serve": ("tvflow.hardware._cmd_serve", "serve decisions to LabVIEW over TCP"),
+    "demo": ("tvflow.demos._cmd_demo", "run a demo scenario with the live rerun view"),
+    "bench": ("tvflow.kernels._cmd_bench", "measure kernel performance on this machine"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tvflow", description="Move microparticles with thermoviscous flows."
+    )
+    from tvflow import __version__
+
+    parser.add_argument("--version", action="version", version=f"tvflow {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module)
+        # Parsers are completed lazily (below) so that --help of one subcommand
+        # imports only that subcommand's module.
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
+    if not argv or argv[0] not in SUBCOMMANDS:
+        args = parser.parse_args(argv)
+        parser.print_help()
+        return 0 if not argv else 2
+    name = argv[0]
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    sub = argparse.ArgumentParser(prog=f"tvflow {name}", description=SUBCOMMANDS[name][1])
+    module.add_arguments(sub)
+    args = sub.parse_args(argv[1:])
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"tvflow {name}: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,285 @@
+"""`FlowModel`: the per-scan flow field and full trajectories, evaluated by Taichi kernels."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _quadrature as quad
+from ._params import FlowParams
+from ._runtime import init
+from ._validate import as_paths, as_points, as_positive_int
+
+
+class Precision(str, enum.Enum):
+    """Floating-point type of the field arithmetic (positions always accumulate in f64)."""
+
+    F64 = "f64"
+    F32 = "f32"
+
+
+class Mode(str, enum.Enum):
+    """How the per-scan displacement is evaluated inside the trajectory kernels."""
+
+    EXACT = "exact"
+    """Gauss–Legendre quadrature of the paper's eq. (1)–(2) at every scan."""
+    TABLE = "table"
+    """Cubic B-spline on a per-scan field precomputed by the exact kernel; multipole far field."""
+    MAP = "map"
+    """The whole step Φ tabulated once per scan count (see `tvflow.kernels.StepMap`)."""
+
+
+@dataclass(frozen=True)
+class _FieldTable:
+    coefficients: object  # ti.ndarray (ny, nx, 2), B-spline coefficients of ∫A²F
+    multipole: object  # ti.ndarray (J,), far-field coefficients b_j
+    x_half: float
+    y_half: float
+    x_origin: float
+    y_origin: float
+    spacing: float
+    nbytes: int
+
+
+_PAD = 26  # nodes of padding beyond the box, for the prefilter's boundary
+
+
+def _enum(enum_type, value, name):
+    try:
+        return enum_type(value)
+    except ValueError:
+        choices = ", ".join(repr(e.value) for e in enum_type)
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}") from None
+
+
+class FlowModel:
+    """The thermoviscous flow of one scanned heat spot, and trajectories under it.
+
+    Args:
+        params: the physical parameters.
+        arch: "cpu" (default) or "cuda". Initialises Taichi on first use; "cuda" raises
+            where there is no CUDA device instead of falling back.
+        precision: "f64" or "f32", the type of the field arithmetic. Positions are
+            accumulated in f64 either way.
+        mode: "exact", "table" or "map" (see `Mode`).
+        table_spacing: node spacing [µm] of the per-scan table ("table" and "map" modes).
+        map_options: `StepMapOptions` for "map" mode (node spacing, box, cache folder).
+
+    Frames: paths are rows ``[centre_x, centre_y, angle]`` [µm, µm, rad]; the scan runs
+    along (cos θ, sin θ) in the lab. A point p has path-frame coordinates
+    q = R(−θ)(p − c).
+    """
+
+    def __init__(
+        self,
+        params: FlowParams,
+        *,
+        arch: str = "cpu",
+        precision: str = "f64",
+        mode: str = "exact",
+        table_spacing: float = 0.1,
+        map_options=None,
+    ) -> None:
+        if not isinstance(params, FlowParams):
+            raise ValueError(f"params must be a FlowParams, got {type(params).__name__}")
+        self.params = params
+        self.precision = _enum(Precision, precision, "precision").value
+        self.mode = _enum(Mode, mode, "mode").value
+        if not (isinstance(table_spacing, (int, float)) and 0 < table_spacing <= 1.0):
+            raise ValueError(f"table_spacing must be in (0, 1] µm, got {table_spacing!r}")
+        self.table_spacing = float(table_spacing)
+        self.runtime = init(arch)
+        self.arch = self.runtime.arch
+        import taichi as ti
+
+        from . import _ti_flow
+
+        self._ti = ti
+        self._k = _ti_flow.make(self.precision)
+        self._k64 = _ti_flow.make("f64")
+        self._real = np.float64 if self.precision == "f64" else np.float32
+        p = params
+        self._inv_a2 = 1.0 / p.heat_spot_radius**2
+        self._a2 = p.heat_spot_radius**2
+        self._scale = -0.25 * p.displacement_prefactor * p.velocity_factor
+        coef_h, coef_q = quad.special_function_coefficients()
+        tau, w = quad.path_nodes(p)
+        self._coef = {
+            r: (self._nd(coef_h, r), self._nd(coef_q, r), self._nd(tau, r), self._nd(w, r))
+            for r in {np.float64, self._real}
+        }
+        self._table: _FieldTable | None = None
+        self._maps = None
+        if self.mode == Mode.MAP.value:
+            from ._stepmap import StepMapCache, StepMapOptions
+
+            self._maps = StepMapCache(self, map_options or StepMapOptions())
+        elif map_options is not None:
+            raise ValueError("map_options applies only to mode='map'")
+
+    # -- helpers ---------------------------------------------------------------------
+    def _nd(self, array: np.ndarray, real) -> object:
+        a = np.ascontiguousarray(array, dtype=real)
+        nd = self._ti.ndarray(dtype=self._ti.f64 if real is np.float64 else self._ti.f32,
+                              shape=a.shape)
+        nd.from_numpy(a)
+        return nd
+
+    def _field(self, points: np.ndarray, scale: float, *, exact: bool | None = None) -> np.ndarray:
+        """scale · ∫A²F at path-frame points (M, 2), by quadrature or the table."""
+        out = np.zeros_like(points)
+        if len(points) == 0:
+            return out
+        use_exact = self.mode == Mode.EXACT.value if exact is None else exact
+        if use_exact:
+            ch, cq, tau, w = self._coef[self._real]
+            self._k.field_at_nodes(points, tau, w, self._inv_a2, ch, cq, scale, out)
+        else:
+            t = self.field_table()
+            self._k.field_from_table(
+                points, t.coefficients, t.multipole, t.x_half, t.y_half, t.x_origin,
+                t.y_origin, 1.0 / t.spacing, self._a2, scale, out,
+            )
+        return out
+
+    def field_table(self) -> _FieldTable:
+        """The per-scan field on its grid, built on first use by the exact f64 kernel."""
+        if self._table is None:
+            self._table = _build_table(self)
+        return self._table
+
+    # -- public API ------------------------------------------------------------------
+    def velocity(self, points, t: float) -> np.ndarray:
+        """Instantaneous u11 of paper eq. (2) at time t of one scan [µm/s], shape (M, 2).
+
+        Args:
+            points: path-frame positions [µm], shape (M, 2).
+            t: time within the scan [s], −t0 ≤ t ≤ t0; the spot is at x = U t.
+
+        This is u11 as written in eq. (2): multiply by (3/2) α β ΔT0² (and the velocity
+        factor) for the fluid velocity.
+        """
+        pts = as_points(points, "points")
+        t0 = self.params.half_period
+        if not (isinstance(t, (int, float)) and math.isfinite(t)) or abs(t) > t0 * (1 + 1e-12):
+            raise ValueError(f"t must be a finite time in [-t0, t0] = ±{t0:g} s, got {t!r}")
+        U = self.params.scan_speed
+        tau = np.array([U * t])
+        a2 = quad.amplitude_squared(self.params, tau)
+        ch, cq, _, _ = self._coef[np.float64]
+        out = np.zeros_like(pts)
+        if len(pts):
+            self._k64.field_at_nodes(
+                pts, self._nd(tau, np.float64), self._nd(a2, np.float64), self._inv_a2,
+                ch, cq, -0.25 * U, out,
+            )
+        return out
+
+    def scan_displacement(self, points) -> np.ndarray:
+        """Net displacement of ONE scan times the velocity factor [µm], shape (M, 2).
+
+        Args:
+            points: path-frame positions [µm], shape (M, 2).
+        """
+        pts = as_points(points, "points")
+        if self.mode == Mode.MAP.value:
+            return self._field(pts, self._scale, exact=False)
+        return self._field(pts, self._scale)
+
+    def trajectories(self, particles, paths, *, scan_count: int, record_every: int | None = None):
+        """Lab positions after `scan_count` scans of each candidate path, scan by scan.
+
+        Args:
+            particles: lab positions [µm], shape (N, 2).
+            paths: candidate scan paths, rows [centre_x µm, centre_y µm, angle rad],
+                shape (C, 3).
+            scan_count: scans applied (>= 1), n = round(f · Δt).
+            record_every: if given (k >= 1), also return the positions every k scans.
+
+        Returns:
+            Final positions [µm], shape (C, N, 2); with `record_every`, the tuple
+            (final, history) where history has shape (C, N, scan_count // k + 1, 2) and
+            history[:, :, 0] are the starting positions.
+        """
+        pts = as_points(particles, "particles")
+        pth = as_paths(paths, "paths")
+        n = as_positive_int(scan_count, "scan_count")
+        k = 0 if record_every is None else as_positive_int(record_every, "record_every")
+        if self.mode == Mode.MAP.value and k == 0:
+            return self._maps.trajectories(pts, pth, n)
+        return self.trajectories_scan_by_scan(pts, pth, n, k)
+
+    def trajectories_scan_by_scan(self, pts, pth, n: int, k: int = 0, *, exact: bool | None = None):
+        """Scan-by-scan trajectories (validated inputs); see `trajectories`."""
+        C, N = len(pth), len(pts)
+        out = np.zeros((C, N, 2))
+        rec = np.zeros((C, N, n // k + 1, 2) if k else (1, 1, 1, 2))
+        if C and N:
+            use_exact = self.mode == Mode.EXACT.value if exact is None else exact
+            if use_exact:
+                ch, cq, tau, w = self._coef[self._real]
+                self._k.trajectories_exact(
+                    pts, pth, n, k, tau, w, self._inv_a2, ch, cq, self._scale, out, rec
+                )
+            else:
+                t = self.field_table()
+                self._k.trajectories_table(
+                    pts, pth, n, k, t.coefficients, t.multipole, t.x_half, t.y_half,
+                    t.x_origin, t.y_origin, 1.0 / t.spacing, self._a2, self._scale, out, rec,
+                )
+        if k:
+            if C and N == 0 or C == 0:
+                rec = np.zeros((C, N, n // k + 1, 2))
+            return out, rec
+        return out
+
+    def to_path_frame(self, points, path) -> np.ndarray:
+        """q = R(−θ)(p − c) for one path [cx, cy, θ]; points (M, 2) -> (M, 2) [µm]."""
+        p = as_points(points, "points")
+        cx, cy, th = as_paths(np.reshape(path, (1, 3)), "path")[0]
+        c, s = math.cos(th), math.sin(th)
+        d = p - (cx, cy)
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+    def __repr__(self) -> str:
+        return (
+            f"FlowModel(mode={self.mode!r}, precision={self.precision!r}, arch={self.arch!r}, "
+            f"params={self.params})"
+        )
+
+
+_TABLES: dict[tuple, _FieldTable] = {}
+
+
+def _build_table(model: FlowModel) -> _FieldTable:
+    """Cubic B-spline coefficients of ∫A²F on the near-field box (y >= 0 by symmetry)."""
+    p = model.params
+    key = (p.field_key(), model.table_spacing, model.precision, model.arch)
+    if key in _TABLES:
+        return _TABLES[key]
+    h = model.table_spacing
+    x_half, y_half = quad.table_box(p)
+    nx_half = math.ceil(x_half / h) + _PAD
+    ny = math.ceil(y_half / h) + 2 * _PAD
+    xs = (np.arange(2 * nx_half + 1) - nx_half) * h
+    ys = (np.arange(ny) - _PAD) * h
+    grid = np.stack(np.meshgrid(xs, ys, indexing="xy"), axis=-1).reshape(-1, 2)
+    values = model._field(np.ascontiguousarray(grid), 1.0, exact=True)
+    values = values.reshape(len(ys), len(xs), 2)
+    coef = quad.bspline_prefilter(quad.bspline_prefilter(values, 0), 1)
+    mp = quad.multipole_coefficients(p)
+    table = _FieldTable(
+        coefficients=model._nd(coef, model._real),
+        multipole=model._nd(mp, model._real),
+        x_half=x_half,
+        y_half=y_half,
+        x_origin=float(xs[0]),
+        y_origin=float(ys[0]),
+        spacing=h,
+        nbytes=coef.size * np.dtype(model._real).itemsize,
+    )
+    _TABLES[key] = table
+    return table

@@ -1,0 +1,79 @@
+"""Taichi initialisation: once per process, by an explicit call, on a named arch."""
+
+from __future__ import annotations
+
+import enum
+import os
+from dataclasses import dataclass
+
+
+class Arch(str, enum.Enum):
+    """Where the kernels run."""
+
+    CPU = "cpu"
+    CUDA = "cuda"
+
+
+@dataclass(frozen=True)
+class RuntimeInfo:
+    """What `init` actually started."""
+
+    arch: str
+    cpu_threads: int
+
+
+_state: RuntimeInfo | None = None
+
+
+def init(arch: str = "cpu", *, cpu_threads: int | None = None) -> RuntimeInfo:
+    """Initialise Taichi on `arch` ("cpu" or "cuda"), or confirm it already is.
+
+    Taichi holds one runtime per process, so the first call fixes the arch. A later call
+    for another arch raises instead of silently reusing the first. CUDA never falls back
+    to the CPU: where there is no CUDA device this raises RuntimeError.
+    """
+    global _state
+    try:
+        want = Arch(arch)
+    except ValueError:
+        raise ValueError(f"arch must be 'cpu' or 'cuda', got {arch!r}") from None
+    if _state is not None:
+        if _state.arch != want.value:
+            raise RuntimeError(
+                f"Taichi is already running on {_state.arch!r} in this process; "
+                f"cannot also start {want.value!r}. Choose the arch once per process."
+            )
+        return _state
+    import taichi as ti
+
+    threads = cpu_threads or os.cpu_count() or 1
+    kwargs = dict(
+        arch=ti.cpu if want is Arch.CPU else ti.cuda,
+        enable_fallback=False,
+        offline_cache=True,
+        log_level=ti.WARN,
+        cpu_max_num_threads=threads,
+        # Kernels take explicit dtypes; this only affects untyped Python literals.
+        default_fp=ti.f64,
+        default_ip=ti.i32,
+    )
+    try:
+        ti.init(**kwargs)
+    except RuntimeError as exc:
+        raise RuntimeError(f"cannot start Taichi on {want.value!r}: {exc}") from exc
+    _state = RuntimeInfo(arch=want.value, cpu_threads=threads if want is Arch.CPU else 0)
+    return _state
+
+
+def current() -> RuntimeInfo | None:
+    """The running Taichi runtime, or None before `init`."""
+    return _state
+
+
+def cuda_available() -> bool:
+    """Whether a CUDA device can be used, without initialising Taichi on it."""
+    if _state is not None:
+        return _state.arch == Arch.CUDA.value
+    import ctypes.util
+
+    return ctypes.util.find_library("cuda") is not None
