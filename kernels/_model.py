@@ -111,6 +111,10 @@ class FlowModel:
             r: (self._nd(coef_h, r), self._nd(coef_q, r), self._nd(tau, r), self._nd(w, r))
             for r in {np.float64, self._real}
         }
+        x_half, y_half = quad.table_box(p)
+        self._box = (x_half, y_half)
+        mp = quad.multipole_coefficients(p)
+        self._mp = {r: self._nd(mp, r) for r in {np.float64, self._real}}
         self._table: _FieldTable | None = None
         self._maps = None
         if self.mode == Mode.MAP.value:
@@ -136,13 +140,23 @@ class FlowModel:
         use_exact = self.mode == Mode.EXACT.value if exact is None else exact
         if use_exact:
             ch, cq, tau, w = self._coef[self._real]
-            self._k.field_at_nodes(points, tau, w, self._inv_a2, ch, cq, scale, out)
+            self._k.field_exact_points(
+                points, tau, w, self._inv_a2, ch, cq, self._mp[self._real], *self._box,
+                scale, out,
+            )
         else:
             t = self.field_table()
             self._k.field_from_table(
                 points, t.coefficients, t.multipole, t.x_half, t.y_half, t.x_origin,
                 t.y_origin, 1.0 / t.spacing, self._a2, scale, out,
             )
+        return out
+
+    def _field_f64_quadrature(self, points: np.ndarray) -> np.ndarray:
+        """∫A²F at path-frame points by f64 quadrature everywhere (table nodes)."""
+        out = np.zeros_like(points)
+        ch, cq, tau, w = self._coef[np.float64]
+        self._k64.field_at_nodes(points, tau, w, self._inv_a2, ch, cq, 1.0, out)
         return out
 
     def field_table(self) -> _FieldTable:
@@ -222,7 +236,8 @@ class FlowModel:
             if use_exact:
                 ch, cq, tau, w = self._coef[self._real]
                 self._k.trajectories_exact(
-                    pts, pth, n, k, tau, w, self._inv_a2, ch, cq, self._scale, out, rec
+                    pts, pth, n, k, tau, w, self._inv_a2, ch, cq, self._mp[self._real],
+                    *self._box, self._scale, out, rec,
                 )
             else:
                 t = self.field_table()
@@ -267,13 +282,12 @@ def _build_table(model: FlowModel) -> _FieldTable:
     xs = (np.arange(2 * nx_half + 1) - nx_half) * h
     ys = (np.arange(ny) - _PAD) * h
     grid = np.stack(np.meshgrid(xs, ys, indexing="xy"), axis=-1).reshape(-1, 2)
-    values = model._field(np.ascontiguousarray(grid), 1.0, exact=True)
+    values = model._field_f64_quadrature(np.ascontiguousarray(grid))
     values = values.reshape(len(ys), len(xs), 2)
     coef = quad.bspline_prefilter(quad.bspline_prefilter(values, 0), 1)
-    mp = quad.multipole_coefficients(p)
     table = _FieldTable(
         coefficients=model._nd(coef, model._real),
-        multipole=model._nd(mp, model._real),
+        multipole=model._mp[model._real],
         x_half=x_half,
         y_half=y_half,
         x_origin=float(xs[0]),

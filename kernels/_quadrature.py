@@ -101,17 +101,25 @@ def table_box(params: FlowParams) -> tuple[float, float]:
 
 
 def multipole_coefficients(params: FlowParams, tolerance: float = 1e-15) -> np.ndarray:
-    """b_j = (2j + 1) m_{2j} of the far field ∫ A²/(w − τ)² dτ = Σ_j b_j w^{−2j−2}.
+    """Far-field series ∫ A²/(w − τ)² dτ = Σ_j b_j w^{−2j−2}, b_j = (2j + 1) m_{2j}.
 
-    Enough terms that the series is below `tolerance` relative on the boundary of the
-    table box, where |w| is smallest.
+    Returns [n(Y), n(2Y), n(4Y), l², b'_0, b'_1, ...] with b'_j = b_j / l^{2j} (so that
+    float32 holds them): the term counts that reach `tolerance` relative for |w| >= Y,
+    2Y and 4Y (Y is the table box's half-height, where |w| is smallest outside the box),
+    then the scaled coefficients.
     """
     l = params.half_length
     _, y_half = table_box(params)
-    ratio = l / y_half
-    count = max(2, math.ceil(math.log(tolerance) / (2.0 * math.log(ratio))) + 1)
-    m = amplitude_moments(params, count)
-    return (2.0 * np.arange(count) + 1.0) * m
+
+    def terms(radius: float) -> int:
+        ratio = l / radius
+        return max(2, math.ceil(math.log(tolerance) / (2.0 * math.log(ratio))) + 1)
+
+    counts = [terms(y_half), terms(2 * y_half), terms(4 * y_half)]
+    m = amplitude_moments(params, counts[0])
+    j = np.arange(counts[0])
+    b = (2.0 * j + 1.0) * m / l ** (2.0 * j)
+    return np.concatenate([np.array([*counts, l * l], dtype=float), b])
 
 
 def bspline_prefilter(values: np.ndarray, axis: int) -> np.ndarray:

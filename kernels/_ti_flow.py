@@ -74,19 +74,27 @@ def make(real_name: str):
         return sr, si
 
     @ti.func
-    def field_far(x, y, mp: ti.template(), a2):
-        # ∫ A²/(w − τ)² dτ = Σ_j b_j w^{−2j−2}, w = x − i y; z = w^{−2}.
+    def field_far(x, y, mp: ti.template(), a2, y_half):
+        # ∫ A²/(w − τ)² dτ = (1/l²) Σ_j b'_j z^{j+1}, w = x − i y, z = l²/w² (|z| < 1/6).
+        # mp = [n(Y), n(2Y), n(4Y), l², b'_0, b'_1, ...]: the term counts that reach
+        # 1e-15 for |w| >= Y, 2Y and 4Y (Y: the table box's half-height), then b'_j.
         r2 = x * x + y * y
-        inv = real(1.0) / (r2 * r2)
+        n = ti.cast(mp[0], ti.i32)
+        if r2 > real(16.0) * y_half * y_half:
+            n = ti.cast(mp[2], ti.i32)
+        elif r2 > real(4.0) * y_half * y_half:
+            n = ti.cast(mp[1], ti.i32)
+        l2 = mp[3]
+        inv = l2 / (r2 * r2)
         zr = (x * x - y * y) * inv
         zi = real(2.0) * x * y * inv
-        n = mp.shape[0]
-        ar = mp[n - 1]
+        ar = mp[3 + n]
         ai = real(0.0)
         for jj in range(n - 1):
             j = n - 2 - jj
-            ar, ai = ar * zr - ai * zi + mp[j], ar * zi + ai * zr
-        return a2 * (ar * zr - ai * zi), a2 * (ar * zi + ai * zr)
+            ar, ai = ar * zr - ai * zi + mp[4 + j], ar * zi + ai * zr
+        k = a2 / l2
+        return k * (ar * zr - ai * zi), k * (ar * zi + ai * zr)
 
     @ti.func
     def field_table(
@@ -126,7 +134,22 @@ def make(real_name: str):
             if y < 0:
                 fi = -fi
         else:
-            fr, fi = field_far(x, y, mp, a2)
+            fr, fi = field_far(x, y, mp, a2, y_half)
+        return fr, fi
+
+    @ti.func
+    def field_quadrature(
+        x, y, tau: ti.template(), w: ti.template(), inv_a2, coef_h: ti.template(),
+        coef_q: ti.template(), mp: ti.template(), x_half, y_half,
+    ):
+        # Quadrature in the near-field box; outside it the integrand has no exponential
+        # part left (s > 64 on the whole path) and its integral is the multipole series.
+        fr = real(0.0)
+        fi = real(0.0)
+        if ti.abs(x) < x_half and ti.abs(y) < y_half:
+            fr, fi = field_exact(x, y, tau, w, inv_a2, coef_h, coef_q)
+        else:
+            fr, fi = field_far(x, y, mp, real(1.0) / inv_a2, y_half)
         return fr, fi
 
     @ti.kernel
@@ -173,17 +196,18 @@ def make(real_name: str):
     @ti.kernel
     def trajectories_exact(
         particles: pos2, paths: pos2, scan_count: ti.i32, record_every: ti.i32,
-        tau: nd1, w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, scale: f64,
-        out: pos3, rec: pos4,
+        tau: nd1, w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, mp: nd1, x_half: real,
+        y_half: real, scale: f64, out: pos3, rec: pos4,
     ):
         """Every scan evaluated by quadrature at the position where it starts."""
         for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
             qx, qy = to_path_frame(paths, c, particles[i, 0], particles[i, 1])
             if record_every > 0:
-                rec[c, i, 0, 0], rec[c, i, 0, 1] = to_lab(paths, c, qx, qy)
+                rec[c, i, 0, 0], rec[c, i, 0, 1] = particles[i, 0], particles[i, 1]
             for k in range(scan_count):
-                sr, si = field_exact(
-                    ti.cast(qx, real), ti.cast(qy, real), tau, w, inv_a2, coef_h, coef_q
+                sr, si = field_quadrature(
+                    ti.cast(qx, real), ti.cast(qy, real), tau, w, inv_a2, coef_h, coef_q,
+                    mp, x_half, y_half,
                 )
                 qx += scale * ti.cast(sr, f64)
                 qy += scale * ti.cast(si, f64)
@@ -237,7 +261,21 @@ def make(real_name: str):
                             particles[i, 0], particles[i, 1]
                         )
 
+    @ti.kernel
+    def field_exact_points(
+        points: pos2, tau: nd1, w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, mp: nd1,
+        x_half: real, y_half: real, scale: f64, out: pos2,
+    ):
+        for m in range(points.shape[0]):
+            sr, si = field_quadrature(
+                ti.cast(points[m, 0], real), ti.cast(points[m, 1], real), tau, w, inv_a2,
+                coef_h, coef_q, mp, x_half, y_half,
+            )
+            out[m, 0] = scale * ti.cast(sr, f64)
+            out[m, 1] = scale * ti.cast(si, f64)
+
     return _Kernels(
+        field_exact_points=field_exact_points,
         field_at_nodes=field_at_nodes,
         field_from_table=field_from_table,
         trajectories_exact=trajectories_exact,
