@@ -7,6 +7,7 @@ the caller names.
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
 from ._runtime import Arch, RuntimeInfo, cuda_available, init
+from ._stepmap import StepMap, StepMapOptions, clear_step_map_cache, default_cache_dir
 
 __all__ = [
     "Amplitude",
@@ -16,6 +17,10 @@ __all__ = [
     "Mode",
     "Precision",
     "RuntimeInfo",
+    "StepMap",
+    "StepMapOptions",
+    "clear_step_map_cache",
+    "default_cache_dir",
     "cuda_available",
     "init",
 ]

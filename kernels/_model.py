@@ -251,6 +251,33 @@ class FlowModel:
             return out, rec
         return out
 
+    def step_map(self, scan_count: int):
+        """The tabulated step Φ for `scan_count` (mode "map"), built or loaded on first use."""
+        self._require_map("step_map")
+        return self._maps.get(as_positive_int(scan_count, "scan_count"))
+
+    def step_jacobian(self, particles, paths, *, scan_count: int) -> np.ndarray:
+        """∂X_final/∂X_0 of one step, from the step map's spline, shape (C, N, 2, 2)."""
+        self._require_map("step_jacobian")
+        pts = as_points(particles, "particles")
+        pth = as_paths(paths, "paths")
+        return self._maps.jacobian(pts, pth, as_positive_int(scan_count, "scan_count"))
+
+    def compose(self, particles, paths, *, scan_count: int, repeats: int) -> np.ndarray:
+        """Positions after `repeats` × `scan_count` scans by applying Φ repeatedly, (C, N, 2).
+
+        For durations that are multiples of one step; each repeat is one look-up.
+        """
+        self._require_map("compose")
+        pts = as_points(particles, "particles")
+        pth = as_paths(paths, "paths")
+        n = as_positive_int(scan_count, "scan_count")
+        return self._maps.trajectories(pts, pth, n, as_positive_int(repeats, "repeats"))
+
+    def _require_map(self, what: str) -> None:
+        if self._maps is None:
+            raise ValueError(f"{what} needs mode='map', this model has mode={self.mode!r}")
+
     def to_path_frame(self, points, path) -> np.ndarray:
         """q = R(−θ)(p − c) for one path [cx, cy, θ]; points (M, 2) -> (M, 2) [µm]."""
         p = as_points(points, "points")

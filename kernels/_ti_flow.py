@@ -97,6 +97,69 @@ def make(real_name: str):
         return k * (ar * zr - ai * zi), k * (ar * zi + ai * zr)
 
     @ti.func
+    def cubic_weights(f):
+        return ti.Vector([
+            (1 - f) ** 3 / 6,
+            (3 * f**3 - 6 * f**2 + 4) / 6,
+            (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
+            f**3 / 6,
+        ])
+
+    @ti.func
+    def cubic_weight_derivatives(f):
+        return ti.Vector([
+            -((1 - f) ** 2) / 2,
+            (9 * f**2 - 12 * f) / 6,
+            (-9 * f**2 + 6 * f + 3) / 6,
+            f**2 / 2,
+        ])
+
+    @ti.func
+    def bspline_sample(tab: ti.template(), x, y, x_origin, y_origin, inv_h, dt: ti.template()):
+        """Cubic B-spline of the 2-component table `tab` (ny, nx, 2) at (x, y) [µm]."""
+        ux = (x - x_origin) * inv_h
+        uy = (y - y_origin) * inv_h
+        ix = ti.cast(ti.floor(ux), ti.i32)
+        iy = ti.cast(ti.floor(uy), ti.i32)
+        wx = cubic_weights(ux - ti.cast(ix, dt))
+        wy = cubic_weights(uy - ti.cast(iy, dt))
+        fr = dt(0.0)
+        fi = dt(0.0)
+        for b in ti.static(range(4)):
+            rr = dt(0.0)
+            ri = dt(0.0)
+            for c in ti.static(range(4)):
+                rr += wx[c] * tab[iy - 1 + b, ix - 1 + c, 0]
+                ri += wx[c] * tab[iy - 1 + b, ix - 1 + c, 1]
+            fr += wy[b] * rr
+            fi += wy[b] * ri
+        return fr, fi
+
+    @ti.func
+    def bspline_gradient(tab: ti.template(), x, y, x_origin, y_origin, inv_h, dt: ti.template()):
+        """∂/∂x and ∂/∂y of both components: returns (d0/dx, d0/dy, d1/dx, d1/dy)."""
+        ux = (x - x_origin) * inv_h
+        uy = (y - y_origin) * inv_h
+        ix = ti.cast(ti.floor(ux), ti.i32)
+        iy = ti.cast(ti.floor(uy), ti.i32)
+        fx = ux - ti.cast(ix, dt)
+        fy = uy - ti.cast(iy, dt)
+        wx = cubic_weights(fx)
+        wy = cubic_weights(fy)
+        dx = cubic_weight_derivatives(fx)
+        dy = cubic_weight_derivatives(fy)
+        g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
+        for b in ti.static(range(4)):
+            for c in ti.static(range(4)):
+                v0 = tab[iy - 1 + b, ix - 1 + c, 0]
+                v1 = tab[iy - 1 + b, ix - 1 + c, 1]
+                g[0] += dx[c] * wy[b] * v0
+                g[1] += wx[c] * dy[b] * v0
+                g[2] += dx[c] * wy[b] * v1
+                g[3] += wx[c] * dy[b] * v1
+        return g * inv_h
+
+    @ti.func
     def field_table(
         x, y, tab: ti.template(), mp: ti.template(),
         x_half, y_half, x_origin, y_origin, inv_h, a2,
@@ -105,32 +168,7 @@ def make(real_name: str):
         fi = real(0.0)
         ay = ti.abs(y)
         if ti.abs(x) < x_half and ay < y_half:
-            ux = (x - x_origin) * inv_h
-            uy = (ay - y_origin) * inv_h
-            ix = ti.cast(ti.floor(ux), ti.i32)
-            iy = ti.cast(ti.floor(uy), ti.i32)
-            fx = ux - ti.cast(ix, real)
-            fy = uy - ti.cast(iy, real)
-            wx = ti.Vector([
-                (real(1.0) - fx) ** 3 / real(6.0),
-                (real(3.0) * fx**3 - real(6.0) * fx**2 + real(4.0)) / real(6.0),
-                (real(-3.0) * fx**3 + real(3.0) * fx**2 + real(3.0) * fx + real(1.0)) / real(6.0),
-                fx**3 / real(6.0),
-            ], dt=real)
-            wy = ti.Vector([
-                (real(1.0) - fy) ** 3 / real(6.0),
-                (real(3.0) * fy**3 - real(6.0) * fy**2 + real(4.0)) / real(6.0),
-                (real(-3.0) * fy**3 + real(3.0) * fy**2 + real(3.0) * fy + real(1.0)) / real(6.0),
-                fy**3 / real(6.0),
-            ], dt=real)
-            for b in ti.static(range(4)):
-                rr = real(0.0)
-                ri = real(0.0)
-                for c in ti.static(range(4)):
-                    rr += wx[c] * tab[iy - 1 + b, ix - 1 + c, 0]
-                    ri += wx[c] * tab[iy - 1 + b, ix - 1 + c, 1]
-                fr += wy[b] * rr
-                fi += wy[b] * ri
+            fr, fi = bspline_sample(tab, x, ay, x_origin, y_origin, inv_h, real)
             if y < 0:
                 fi = -fi
         else:
@@ -274,7 +312,124 @@ def make(real_name: str):
             out[m, 0] = scale * ti.cast(sr, f64)
             out[m, 1] = scale * ti.cast(si, f64)
 
+    # -- the step map Φ (mode "map"): always f64, since Φ's displacement reaches tens of µm
+
+    @ti.func
+    def map_inside(qx, qy, geo: ti.template()):
+        return ti.abs(qx) < geo[0] and ti.abs(qy) < geo[1]
+
+    @ti.func
+    def map_in_patch(qx, ay, geo: ti.template()):
+        return geo[5] <= qx and qx <= geo[6] and ay <= geo[7]
+
+    @ti.func
+    def map_displacement(qx, qy, coarse: ti.template(), fine: ti.template(), geo: ti.template()):
+        ay = ti.abs(qy)
+        dx = 0.0
+        dy = 0.0
+        if map_in_patch(qx, ay, geo):
+            dx, dy = bspline_sample(fine, qx, ay, geo[8], geo[9], geo[10], f64)
+        else:
+            dx, dy = bspline_sample(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
+        if qy < 0:
+            dy = -dy
+        return dx, dy
+
+    @ti.func
+    def far_field(qx, qy, mp: ti.template(), a2, y_half, scale):
+        fr, fi = field_far(ti.cast(qx, real), ti.cast(qy, real), mp, a2, y_half)
+        return scale * ti.cast(fr, f64), scale * ti.cast(fi, f64)
+
+    @ti.func
+    def far_step(qx, qy, steps, mp: ti.template(), a2, y_half, scale):
+        # One RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over k = 0 … n.
+        k1x, k1y = far_field(qx, qy, mp, a2, y_half, scale)
+        k2x, k2y = far_field(qx + 0.5 * steps * k1x, qy + 0.5 * steps * k1y, mp, a2, y_half, scale)
+        k3x, k3y = far_field(qx + 0.5 * steps * k2x, qy + 0.5 * steps * k2y, mp, a2, y_half, scale)
+        k4x, k4y = far_field(qx + steps * k3x, qy + steps * k3y, mp, a2, y_half, scale)
+        return (qx + steps / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
+                qy + steps / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y))
+
+    @ti.func
+    def map_apply(qx, qy, coarse: ti.template(), fine: ti.template(), geo: ti.template(),
+                  mp: ti.template(), a2, y_half, scale):
+        rx = qx
+        ry = qy
+        if map_inside(qx, qy, geo):
+            dx, dy = map_displacement(qx, qy, coarse, fine, geo)
+            rx += dx
+            ry += dy
+        else:
+            rx, ry = far_step(qx, qy, geo[11], mp, a2, y_half, scale)
+        return rx, ry
+
+    @ti.kernel
+    def map_trajectories(
+        particles: pos2, paths: pos2, repeats: ti.i32, coarse: pos3, fine: pos3,
+        geo: ti.types.ndarray(dtype=f64, ndim=1), mp: nd1, a2: real, y_half: real,
+        scale: f64, out: pos3,
+    ):
+        """Φ applied `repeats` times in each path's frame: one look-up per step."""
+        for c in range(paths.shape[0]):
+            co = ti.cos(paths[c, 2])
+            sn = ti.sin(paths[c, 2])
+            cx = paths[c, 0]
+            cy = paths[c, 1]
+            for i in range(particles.shape[0]):
+                dx = particles[i, 0] - cx
+                dy = particles[i, 1] - cy
+                qx = co * dx + sn * dy
+                qy = -sn * dx + co * dy
+                for _ in range(repeats):
+                    qx, qy = map_apply(qx, qy, coarse, fine, geo, mp, a2, y_half, scale)
+                out[c, i, 0] = cx + co * qx - sn * qy
+                out[c, i, 1] = cy + sn * qx + co * qy
+
+    @ti.kernel
+    def map_jacobian(
+        particles: pos2, paths: pos2, coarse: pos3, fine: pos3,
+        geo: ti.types.ndarray(dtype=f64, ndim=1), mp: nd1, a2: real, y_half: real,
+        scale: f64, out: pos4,
+    ):
+        """∂Φ/∂p in the lab frame, shape (C, N, 2, 2): spline derivatives inside the box,
+        central differences of the RK4 step outside it."""
+        for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
+            qx, qy = to_path_frame(paths, c, particles[i, 0], particles[i, 1])
+            j = ti.Matrix([[1.0, 0.0], [0.0, 1.0]], dt=f64)
+            if map_inside(qx, qy, geo):
+                ay = ti.abs(qy)
+                g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
+                if map_in_patch(qx, ay, geo):
+                    g = bspline_gradient(fine, qx, ay, geo[8], geo[9], geo[10], f64)
+                else:
+                    g = bspline_gradient(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
+                sy = 1.0
+                if qy < 0:
+                    sy = -1.0
+                # D_x(x, y) = D'_x(x, |y|), D_y(x, y) = sign(y) D'_y(x, |y|)
+                j[0, 0] += g[0]
+                j[0, 1] += sy * g[1]
+                j[1, 0] += sy * g[2]
+                j[1, 1] += g[3]
+            else:
+                h = 1e-3
+                px, py = far_step(qx + h, qy, geo[11], mp, a2, y_half, scale)
+                mx, my = far_step(qx - h, qy, geo[11], mp, a2, y_half, scale)
+                ux, uy = far_step(qx, qy + h, geo[11], mp, a2, y_half, scale)
+                dx, dy = far_step(qx, qy - h, geo[11], mp, a2, y_half, scale)
+                j = ti.Matrix([[(px - mx) / (2 * h), (ux - dx) / (2 * h)],
+                               [(py - my) / (2 * h), (uy - dy) / (2 * h)]], dt=f64)
+            co = ti.cos(paths[c, 2])
+            sn = ti.sin(paths[c, 2])
+            rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)
+            lab = rot @ j @ rot.transpose()
+            for a in ti.static(range(2)):
+                for b in ti.static(range(2)):
+                    out[c, i, a, b] = lab[a, b]
+
     return _Kernels(
+        map_trajectories=map_trajectories,
+        map_jacobian=map_jacobian,
         field_exact_points=field_exact_points,
         field_at_nodes=field_at_nodes,
         field_from_table=field_from_table,

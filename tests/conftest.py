@@ -30,3 +30,18 @@ def cuda_or_skip() -> None:
 
     if not cuda_available():
         pytest.skip("no CUDA device on this machine (libcuda not found)")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _isolated_cache(tmp_path_factory):
+    """Step maps built by tests go to a fresh folder, never the user's cache."""
+    import os
+
+    folder = tmp_path_factory.mktemp("tvflow-cache")
+    old = os.environ.get("TVFLOW_CACHE_DIR")
+    os.environ["TVFLOW_CACHE_DIR"] = str(folder)
+    yield folder
+    if old is None:
+        os.environ.pop("TVFLOW_CACHE_DIR", None)
+    else:
+        os.environ["TVFLOW_CACHE_DIR"] = old

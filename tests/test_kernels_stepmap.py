@@ -1,0 +1,180 @@
+"""Mode "map": the tabulated step Φ against the exact scan-by-scan kernel."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import PAPER
+
+from tvflow.kernels import FlowModel, StepMapOptions
+
+N = 3340
+ORIGIN = np.zeros((1, 3))
+QUIET = StepMapOptions(progress=False)
+
+
+def _exact(v: float):
+    return FlowModel(dataclasses.replace(PAPER, velocity_factor=v), mode="exact")
+
+
+_MAPS: dict = {}
+
+
+def _map(v: float) -> FlowModel:
+    if v not in _MAPS:
+        _MAPS[v] = FlowModel(dataclasses.replace(PAPER, velocity_factor=v), mode="map",
+                             map_options=QUIET)
+    return _MAPS[v]
+
+
+def _region_points(rng) -> np.ndarray:
+    l = PAPER.half_length
+    return np.concatenate([
+        rng.uniform(-60, 60, (300, 2)),                                   # the whole box
+        rng.uniform(-12, 12, (300, 2)),                                   # around the path
+        np.column_stack([rng.uniform(l, l + 12, 200), rng.uniform(-1, 1, 200)]),  # strip
+        np.column_stack([rng.uniform(-l, l, 100), rng.uniform(-0.05, 0.05, 100)]),  # on it
+        rng.uniform(60, 150, (100, 2)) * rng.choice([-1, 1], (100, 2)),   # outside the box
+    ])
+
+
+@pytest.mark.parametrize("v", [1.0, 4.0, 9.0])
+def test_map_within_one_nanometre_of_scan_by_scan(v):
+    rng = np.random.default_rng(int(v))
+    q = _region_points(rng)
+    ref = _exact(v).trajectories(q, ORIGIN, scan_count=N)[0]
+    got = _map(v).trajectories(q, ORIGIN, scan_count=N)[0]
+    err_nm = np.linalg.norm(got - ref, axis=1) * 1e3
+    assert err_nm.max() < 1.0, f"worst {err_nm.max():.3g} nm at {q[err_nm.argmax()]}"
+    # and for rotated, shifted candidate paths in the lab frame
+    particles = rng.uniform(-40, 40, (9, 2))
+    paths = np.column_stack([rng.uniform(-50, 50, (64, 2)), rng.uniform(0, 2 * np.pi, 64)])
+    ref = _exact(v).trajectories(particles, paths, scan_count=N)
+    got = _map(v).trajectories(particles, paths, scan_count=N)
+    assert np.abs(got - ref).max() < 1e-3
+
+
+def test_y_mirror_is_exact_and_x_mirror_is_not():
+    model = _exact(9.0)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-20, 20, (200, 2))
+    up = model.trajectories(q, ORIGIN, scan_count=N)[0]
+    down = model.trajectories(q * [1, -1], ORIGIN, scan_count=N)[0]
+    np.testing.assert_allclose(down, up * [1, -1], atol=1e-11)
+    left = model.trajectories(q * [-1, 1], ORIGIN, scan_count=N)[0]
+    off = np.linalg.norm(left - up * [-1, 1], axis=1).max()
+    assert off > 10.0, off  # measured 20–30 µm: the map is not x-symmetric
+
+
+def test_map_depends_on_n_and_v_separately():
+    rng = np.random.default_rng(6)
+    q = rng.uniform(-15, 15, (300, 2))
+    a = _exact(8.0).trajectories(q, ORIGIN, scan_count=N // 2)[0]
+    b = _exact(4.0).trajectories(q, ORIGIN, scan_count=N)[0]
+    diff_nm = np.linalg.norm(a - b, axis=1).max() * 1e3
+    assert 1.0 < diff_nm < 100.0, diff_nm  # about 6 nm: a table serves only its own (n, v)
+
+
+def test_outside_the_box_rk4_beats_euler():
+    model = _exact(9.0)
+    rng = np.random.default_rng(7)
+    r = rng.uniform(61, 80, 200)
+    phi = rng.uniform(0, 2 * np.pi, 200)
+    q = np.column_stack([r * np.cos(phi), r * np.sin(phi)])
+    q = q[np.max(np.abs(q), axis=1) > 60.5]
+    ref = model.trajectories(q, ORIGIN, scan_count=N)[0]
+    moved = np.linalg.norm(ref - q, axis=1)
+    assert 0.1 < moved.max() < 1.0  # still up to ~0.4 µm per step out there
+    euler = q + N * model.scan_displacement(q)
+    assert np.linalg.norm(euler - ref, axis=1).max() * 1e3 > 1.0  # the shortcut: nm off
+    got = _map(9.0).trajectories(q, ORIGIN, scan_count=N)[0]
+    assert np.linalg.norm(got - ref, axis=1).max() * 1e3 < 0.01
+
+
+def test_jacobian_matches_finite_differences():
+    model = _map(9.0)
+    exact = _exact(9.0)
+    rng = np.random.default_rng(8)
+    q = np.concatenate([rng.uniform(-30, 30, (12, 2)), [[75.0, -20.0], [-5.0, 90.0]]])
+    jac = model.step_jacobian(q, ORIGIN, scan_count=N)[0]
+    h = 1e-4
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        fd = (exact.trajectories(q + e, ORIGIN, scan_count=N)[0]
+              - exact.trajectories(q - e, ORIGIN, scan_count=N)[0]) / (2 * h)
+        np.testing.assert_allclose(jac[:, :, k], fd, atol=2e-4)
+    # rotated frame: J_lab = R J R^T
+    path = np.array([[3.0, -4.0, 0.9]])
+    pts = rng.uniform(-20, 20, (5, 2))
+    j_lab = model.step_jacobian(pts, path, scan_count=N)[0]
+    fd = np.stack([
+        (exact.trajectories(pts + e, path, scan_count=N)[0]
+         - exact.trajectories(pts - e, path, scan_count=N)[0]) / (2 * h)
+        for e in (np.array([h, 0.0]), np.array([0.0, h]))
+    ], axis=-1)
+    np.testing.assert_allclose(j_lab, fd, atol=2e-4)
+
+
+def test_least_smooth_region_is_beyond_the_path_end():
+    model = _map(9.0)
+    xs, ys = np.meshgrid(np.linspace(-30, 30, 241), np.linspace(-10, 10, 81))
+    q = np.column_stack([xs.ravel(), ys.ravel()])
+    jac = model.step_jacobian(q, ORIGIN, scan_count=N)[0]
+    norm = np.linalg.norm(jac, ord=2, axis=(1, 2))
+    worst = q[norm.argmax()]
+    assert 4.0 < norm.max() < 20.0, norm.max()  # measured: about 9 at v = 9
+    assert worst[0] > PAPER.half_length * 0.8 and abs(worst[1]) < 3.0, worst
+
+
+def test_composition_matches_direct_scans():
+    model = FlowModel(dataclasses.replace(PAPER, velocity_factor=9.0), mode="map",
+                      map_options=QUIET)
+    rng = np.random.default_rng(9)
+    q = np.concatenate([rng.uniform(-40, 40, (300, 2)), rng.uniform(-10, 10, (200, 2))])
+    exact = _exact(9.0)
+    for repeats in (2, 4):
+        ref = exact.trajectories(q, ORIGIN, scan_count=repeats * (N // 4))[0]
+        got = model.compose(q, ORIGIN, scan_count=N // 4, repeats=repeats)[0]
+        assert np.linalg.norm(got - ref, axis=1).max() < 1e-3
+
+
+def test_disk_cache_round_trip(tmp_path):
+    opts = StepMapOptions(progress=False, cache_dir=str(tmp_path))
+    p = dataclasses.replace(PAPER, velocity_factor=3.0)
+    first = FlowModel(p, mode="map", map_options=opts)
+    built = first.step_map(400)
+    assert "build_s" in built.info and "loaded_s" not in built.info
+    assert len(list(tmp_path.glob("stepmap-*.npz"))) == 1
+    second = FlowModel(p, mode="map", map_options=opts)
+    loaded = second.step_map(400)
+    assert "loaded_s" in loaded.info
+    np.testing.assert_array_equal(loaded.coarse, built.coarse)
+    q = np.random.default_rng(0).uniform(-30, 30, (50, 2))
+    np.testing.assert_array_equal(second.trajectories(q, ORIGIN, scan_count=400),
+                                  first.trajectories(q, ORIGIN, scan_count=400))
+    # every parameter that changes Φ changes the key
+    other = FlowModel(dataclasses.replace(p, velocity_factor=3.5), mode="map",
+                      map_options=opts)
+    assert other._maps.key(400) != second._maps.key(400)
+    assert second._maps.key(401) != second._maps.key(400)
+    from tvflow.kernels import clear_step_map_cache
+
+    assert clear_step_map_cache(tmp_path) == 1
+
+
+def test_map_mode_contract():
+    model = _map(9.0)
+    assert model.trajectories(np.zeros((0, 2)), ORIGIN, scan_count=N).shape == (1, 0, 2)
+    with pytest.raises(ValueError, match="scan_count must be >= 1"):
+        model.trajectories([[0.0, 0.0]], ORIGIN, scan_count=0)
+    with pytest.raises(ValueError, match="needs mode='map'"):
+        _exact(1.0).step_jacobian([[0.0, 0.0]], ORIGIN, scan_count=N)
+    with pytest.raises(ValueError, match="fine_spacing"):
+        StepMapOptions(coarse_spacing=0.1, fine_spacing=0.5)
+    # record_every draws the chosen path's trajectories scan by scan
+    final, hist = model.trajectories([[5.0, 1.0]], ORIGIN, scan_count=N, record_every=334)
+    assert hist.shape == (1, 1, 11, 2)
+    assert np.abs(final - model.trajectories([[5.0, 1.0]], ORIGIN, scan_count=N)).max() < 1e-3
