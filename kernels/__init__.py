@@ -20,7 +20,7 @@ __all__ = [
     "StepMap",
     "StepMapOptions",
     "clear_step_map_cache",
-    "default_cache_dir",
     "cuda_available",
+    "default_cache_dir",
     "init",
 ]

@@ -127,8 +127,9 @@ class FlowModel:
     # -- helpers ---------------------------------------------------------------------
     def _nd(self, array: np.ndarray, real) -> object:
         a = np.ascontiguousarray(array, dtype=real)
-        nd = self._ti.ndarray(dtype=self._ti.f64 if real is np.float64 else self._ti.f32,
-                              shape=a.shape)
+        nd = self._ti.ndarray(
+            dtype=self._ti.f64 if real is np.float64 else self._ti.f32, shape=a.shape
+        )
         nd.from_numpy(a)
         return nd
 
@@ -141,14 +142,31 @@ class FlowModel:
         if use_exact:
             ch, cq, tau, w = self._coef[self._real]
             self._k.field_exact_points(
-                points, tau, w, self._inv_a2, ch, cq, self._mp[self._real], *self._box,
-                scale, out,
+                points,
+                tau,
+                w,
+                self._inv_a2,
+                ch,
+                cq,
+                self._mp[self._real],
+                *self._box,
+                scale,
+                out,
             )
         else:
             t = self.field_table()
             self._k.field_from_table(
-                points, t.coefficients, t.multipole, t.x_half, t.y_half, t.x_origin,
-                t.y_origin, 1.0 / t.spacing, self._a2, scale, out,
+                points,
+                t.coefficients,
+                t.multipole,
+                t.x_half,
+                t.y_half,
+                t.x_origin,
+                t.y_origin,
+                1.0 / t.spacing,
+                self._a2,
+                scale,
+                out,
             )
         return out
 
@@ -187,8 +205,14 @@ class FlowModel:
         out = np.zeros_like(pts)
         if len(pts):
             self._k64.field_at_nodes(
-                pts, self._nd(tau, np.float64), self._nd(a2, np.float64), self._inv_a2,
-                ch, cq, -0.25 * U, out,
+                pts,
+                self._nd(tau, np.float64),
+                self._nd(a2, np.float64),
+                self._inv_a2,
+                ch,
+                cq,
+                -0.25 * U,
+                out,
             )
         return out
 
@@ -236,17 +260,42 @@ class FlowModel:
             if use_exact:
                 ch, cq, tau, w = self._coef[self._real]
                 self._k.trajectories_exact(
-                    pts, pth, n, k, tau, w, self._inv_a2, ch, cq, self._mp[self._real],
-                    *self._box, self._scale, out, rec,
+                    pts,
+                    pth,
+                    n,
+                    k,
+                    tau,
+                    w,
+                    self._inv_a2,
+                    ch,
+                    cq,
+                    self._mp[self._real],
+                    *self._box,
+                    self._scale,
+                    out,
+                    rec,
                 )
             else:
                 t = self.field_table()
                 self._k.trajectories_table(
-                    pts, pth, n, k, t.coefficients, t.multipole, t.x_half, t.y_half,
-                    t.x_origin, t.y_origin, 1.0 / t.spacing, self._a2, self._scale, out, rec,
+                    pts,
+                    pth,
+                    n,
+                    k,
+                    t.coefficients,
+                    t.multipole,
+                    t.x_half,
+                    t.y_half,
+                    t.x_origin,
+                    t.y_origin,
+                    1.0 / t.spacing,
+                    self._a2,
+                    self._scale,
+                    out,
+                    rec,
                 )
         if k:
-            if C and N == 0 or C == 0:
+            if (C and N == 0) or C == 0:
                 rec = np.zeros((C, N, n // k + 1, 2))
             return out, rec
         return out

@@ -14,6 +14,7 @@ below e^{−32}, so h = 0 and q = 1/s to 1e-14 relative.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -71,7 +72,7 @@ def path_nodes(params: FlowParams) -> tuple[np.ndarray, np.ndarray]:
     panels = max(2, math.ceil(2.0 * l / (2.0 * a)))
     edges = np.linspace(-l, l, panels + 1)
     taus, weights = [], []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         t, w = _gauss(NODES_PER_PANEL, float(lo), float(hi))
         taus.append(t)
         weights.append(w)

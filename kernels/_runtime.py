@@ -47,16 +47,16 @@ def init(arch: str = "cpu", *, cpu_threads: int | None = None) -> RuntimeInfo:
     import taichi as ti
 
     threads = cpu_threads or os.cpu_count() or 1
-    kwargs = dict(
-        arch=ti.cpu if want is Arch.CPU else ti.cuda,
-        enable_fallback=False,
-        offline_cache=True,
-        log_level=ti.WARN,
-        cpu_max_num_threads=threads,
+    kwargs = {
+        "arch": ti.cpu if want is Arch.CPU else ti.cuda,
+        "enable_fallback": False,
+        "offline_cache": True,
+        "log_level": ti.WARN,
+        "cpu_max_num_threads": threads,
         # Kernels take explicit dtypes; this only affects untyped Python literals.
-        default_fp=ti.f64,
-        default_ip=ti.i32,
-    )
+        "default_fp": ti.f64,
+        "default_ip": ti.i32,
+    }
     try:
         ti.init(**kwargs)
     except RuntimeError as exc:

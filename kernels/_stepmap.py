@@ -12,8 +12,11 @@ How Φ is stored (path frame, µm):
   `fine_spacing` where the coarse spline misses `tolerance_nm` (the patch is the bounding
   box of the coarse cells that fail, found by testing every cell centre against the
   scan-by-scan map). Only y >= 0 is stored: Φ(x, −y) is Φ(x, y) mirrored, exactly.
-* Outside the box, one RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over n scans
-  (about 0.001 nm from the discrete map there; Euler would be nanometres off).
+* An outer ring up to `outer_half_width`, where Φ is smooth on the scale of the distance
+  to the path, on nodes of spacing `outer_spacing`.
+* Beyond it, one RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over n scans
+  (about 0.001 nm from the discrete map at 60 µm, less farther out; Euler would be
+  nanometres off).
 
 Nodes are computed with the f64 table-mode kernel, scan by scan, data-parallel over
 nodes. Maps are cached in memory and on disk (see `StepMapOptions.cache_dir`).
@@ -22,6 +25,7 @@ nodes. Maps are cached in memory and on disk (see `StepMapOptions.cache_dir`).
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -34,7 +38,7 @@ import numpy as np
 
 from . import _quadrature as quad
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _PAD = 12  # prefilter padding nodes: boundary influence 0.268^12 ≈ 1e-7 of a node value
 
 
@@ -65,6 +69,8 @@ class StepMapOptions:
         fine_spacing: node spacing of the nested patch [µm].
         box_half_width: X = Y, half-width of the tabulated box [µm] (at least the
             per-scan table's box plus 10 µm).
+        outer_spacing: node spacing of the outer ring [µm].
+        outer_half_width: half-width of the outer ring [µm]; beyond it, RK4.
         tolerance_nm: where the coarse spline misses the scan-by-scan map by more than
             this at a cell centre, the fine patch covers it [nm].
         cache_dir: folder of the disk cache; None = `default_cache_dir()`.
@@ -75,16 +81,27 @@ class StepMapOptions:
     coarse_spacing: float = 0.5
     fine_spacing: float = 0.1
     box_half_width: float = 60.0
+    outer_spacing: float = 2.0
+    outer_half_width: float = 160.0
     tolerance_nm: float = 0.1
     cache_dir: str | None = None
     disk_cache: bool = True
     progress: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("coarse_spacing", "fine_spacing", "box_half_width", "tolerance_nm"):
+        for name in (
+            "coarse_spacing",
+            "fine_spacing",
+            "box_half_width",
+            "outer_spacing",
+            "outer_half_width",
+            "tolerance_nm",
+        ):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                math.isfinite(v) and v > 0
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (math.isfinite(v) and v > 0)
             ):
                 raise ValueError(f"StepMapOptions.{name} must be finite and positive, got {v!r}")
         if self.fine_spacing > self.coarse_spacing:
@@ -101,12 +118,13 @@ class StepMap:
     scan_count: int
     coarse: np.ndarray  # (ny, nx, 2) B-spline coefficients of D
     fine: np.ndarray  # (ny, nx, 2), or (4, 4, 2) zeros when no patch is needed
-    geo: np.ndarray  # see _ti_flow.map_apply
+    outer: np.ndarray  # (ny, nx, 2), the outer ring's coefficients
+    geo: np.ndarray  # see the layout in _ti_flow (map_level)
     info: dict = field(default_factory=dict)
 
     @property
     def nbytes(self) -> int:
-        return self.coarse.nbytes + self.fine.nbytes
+        return self.coarse.nbytes + self.fine.nbytes + self.outer.nbytes
 
 
 class StepMapCache:
@@ -137,6 +155,8 @@ class StepMapCache:
             "coarse_spacing": o.coarse_spacing,
             "fine_spacing": o.fine_spacing,
             "box_half_width": o.box_half_width,
+            "outer_spacing": o.outer_spacing,
+            "outer_half_width": o.outer_half_width,
             "tolerance_nm": o.tolerance_nm,
             "table_spacing": self.model.table_spacing,
         }
@@ -153,7 +173,7 @@ class StepMapCache:
         try:
             with np.load(f, allow_pickle=False) as z:
                 info = json.loads(str(z["info"]))
-                return StepMap(scan_count, z["coarse"], z["fine"], z["geo"], info)
+                return StepMap(scan_count, z["coarse"], z["fine"], z["outer"], z["geo"], info)
         except (OSError, ValueError, KeyError):
             return None  # a damaged cache file is rebuilt
 
@@ -163,7 +183,9 @@ class StepMapCache:
         f = self.path(m.scan_count)
         f.parent.mkdir(parents=True, exist_ok=True)
         tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, coarse=m.coarse, fine=m.fine, geo=m.geo, info=json.dumps(m.info))
+        np.savez(
+            tmp, coarse=m.coarse, fine=m.fine, outer=m.outer, geo=m.geo, info=json.dumps(m.info)
+        )
         os.replace(tmp, f)
 
     # -- building ----------------------------------------------------------------------
@@ -185,8 +207,9 @@ class StepMapCache:
             from ._model import FlowModel
 
             m = self.model
-            self._builder = FlowModel(m.params, arch=m.arch, precision="f64", mode="table",
-                                      table_spacing=m.table_spacing)
+            self._builder = FlowModel(
+                m.params, arch=m.arch, precision="f64", mode="table", table_spacing=m.table_spacing
+            )
         return self._builder
 
     def _phi(self, nodes: np.ndarray, n: int, label: str, progress) -> np.ndarray:
@@ -196,10 +219,10 @@ class StepMapCache:
         out = np.empty_like(nodes)
         chunks = max(1, min(20, len(nodes) // 4096))
         edges = np.linspace(0, len(nodes), chunks + 1).astype(int)
-        for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-            out[lo:hi] = b.trajectories_scan_by_scan(
-                np.ascontiguousarray(nodes[lo:hi]), origin, n
-            )[0]
+        for k, (lo, hi) in enumerate(itertools.pairwise(edges)):
+            out[lo:hi] = b.trajectories_scan_by_scan(np.ascontiguousarray(nodes[lo:hi]), origin, n)[
+                0
+            ]
             progress(label, (k + 1) / chunks)
         return out
 
@@ -222,12 +245,36 @@ class StepMapCache:
         progress = _Progress(n, p.velocity_factor, enabled=o.progress)
         x_tab, y_tab = quad.table_box(p)
         half = max(o.box_half_width, x_tab + 10.0, y_tab + 10.0)
-        hc, hf = o.coarse_spacing, o.fine_spacing
+        hc, hf, ho = o.coarse_spacing, o.fine_spacing, o.outer_spacing
+        outer_half = max(o.outer_half_width, half + 4 * ho)
+        outer, ox0, oy0, n_outer = self._grid(
+            -outer_half, outer_half, outer_half, ho, n, "outer", progress
+        )
         coarse, cx0, cy0, n_coarse = self._grid(-half, half, half, hc, n, "coarse", progress)
         no_patch = np.zeros((4, 4, 2))
-        geo = np.array([half, half, cx0, cy0, 1.0 / hc, 1.0, -1.0, -1.0, 0.0, 0.0, 1.0, n],
-                       dtype=np.float64)
-        trial = StepMap(n, coarse, no_patch, geo)
+        geo = np.array(
+            [
+                half,
+                half,
+                cx0,
+                cy0,
+                1.0 / hc,
+                1.0,
+                -1.0,
+                -1.0,
+                0.0,
+                0.0,
+                1.0,
+                n,
+                outer_half,
+                outer_half,
+                ox0,
+                oy0,
+                1.0 / ho,
+            ],
+            dtype=np.float64,
+        )
+        trial = StepMap(n, coarse, no_patch, outer, geo)
         # Test every coarse cell centre against the scan-by-scan map.
         cxs = -half + (np.arange(math.ceil(2 * half / hc)) + 0.5) * hc
         cys = (np.arange(math.ceil(half / hc)) + 0.5) * hc
@@ -251,34 +298,51 @@ class StepMapCache:
             "scan_count": n,
             "velocity_factor": p.velocity_factor,
             "box_half_width": half,
+            "outer_half_width": outer_half,
+            "outer_nodes": n_outer,
             "coarse_nodes": n_coarse,
             "fine_nodes": n_fine,
             "patch": [float(v) for v in geo[5:8]] if len(bad) else None,
             "coarse_cells_over_tolerance": len(bad),
             "worst_coarse_error_nm": float(err.max() * 1e3),
             "build_s": elapsed,
-            "particle_scan_updates": int((n_coarse + len(centres) + n_fine) * n),
+            "particle_scan_updates": int((n_outer + n_coarse + len(centres) + n_fine) * n),
             "arch": self.model.arch,
         }
-        return StepMap(n, coarse, fine, geo, info)
+        return StepMap(n, coarse, fine, outer, geo, info)
 
     # -- evaluation --------------------------------------------------------------------
     def _device_arrays(self, m: StepMap):
         key = m.scan_count
         if key not in self._device or self._device[key][0] is not m:
             nd = self.model._nd
-            self._device[key] = (m, nd(m.coarse, np.float64), nd(m.fine, np.float64),
-                                 nd(m.geo, np.float64))
+            self._device[key] = (
+                m,
+                nd(m.coarse, np.float64),
+                nd(m.fine, np.float64),
+                nd(m.outer, np.float64),
+                nd(m.geo, np.float64),
+            )
         return self._device[key][1:]
 
     def _run(self, m: StepMap, particles, paths, repeats=1):
         model = self.model
-        coarse, fine, geo = self._device_arrays(m)
+        coarse, fine, outer, geo = self._device_arrays(m)
         out = np.empty((len(paths), len(particles), 2))
         if len(paths) and len(particles):
             model._k.map_trajectories(
-                particles, paths, repeats, coarse, fine, geo, model._mp[model._real],
-                model._a2, model._box[1], model._scale, out,
+                particles,
+                paths,
+                repeats,
+                coarse,
+                fine,
+                outer,
+                geo,
+                model._mp[model._real],
+                model._a2,
+                model._box[1],
+                model._scale,
+                out,
             )
         return out
 
@@ -291,19 +355,30 @@ class StepMapCache:
     def jacobian(self, particles, paths, n: int) -> np.ndarray:
         m = self.get(n)
         model = self.model
-        coarse, fine, geo = self._device_arrays(m)
+        coarse, fine, outer, geo = self._device_arrays(m)
         out = np.zeros((len(paths), len(particles), 2, 2))
         if len(paths) and len(particles):
             model._k.map_jacobian(
-                particles, paths, coarse, fine, geo, model._mp[model._real], model._a2,
-                model._box[1], model._scale, out,
+                particles,
+                paths,
+                coarse,
+                fine,
+                outer,
+                geo,
+                model._mp[model._real],
+                model._a2,
+                model._box[1],
+                model._scale,
+                out,
             )
         return out
 
     def describe(self) -> dict:
         """Build facts of every map held, by scan count."""
-        return {n: dict(m.info, nbytes=m.nbytes, options=asdict(self.options))
-                for n, m in self._maps.items()}
+        return {
+            n: dict(m.info, nbytes=m.nbytes, options=asdict(self.options))
+            for n, m in self._maps.items()
+        }
 
 
 class _Progress:
@@ -322,8 +397,13 @@ class _Progress:
         if not self.enabled or not self.tty:
             return
         bar = "#" * int(20 * frac)
-        print(f"\r{self.head}: {stage:6s} [{bar:<20s}] {100 * frac:5.1f}% "
-              f"{time.perf_counter() - self.t0:6.1f} s", end="", file=sys.stderr, flush=True)
+        print(
+            f"\r{self.head}: {stage:6s} [{bar:<20s}] {100 * frac:5.1f}% "
+            f"{time.perf_counter() - self.t0:6.1f} s",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def done(self, elapsed: float) -> None:
         if self.enabled:

@@ -11,7 +11,6 @@ s = (ξ² + y²)/a². The integrand of one scan is
 and ΔX_x + i ΔX_y = −(C/4) v Σ_j w_j A(τ_j)² F(x − τ_j, y).
 """
 
-
 import functools
 
 import taichi as ti
@@ -62,8 +61,13 @@ def make(real_name: str):
 
     @ti.func
     def field_exact(
-        x, y, tau: ti.template(), w: ti.template(), inv_a2,
-        coef_h: ti.template(), coef_q: ti.template(),
+        x,
+        y,
+        tau: ti.template(),
+        w: ti.template(),
+        inv_a2,
+        coef_h: ti.template(),
+        coef_q: ti.template(),
     ):
         sr = real(0.0)
         si = real(0.0)
@@ -97,22 +101,28 @@ def make(real_name: str):
         return k * (ar * zr - ai * zi), k * (ar * zi + ai * zr)
 
     @ti.func
-    def cubic_weights(f):
-        return ti.Vector([
-            (1 - f) ** 3 / 6,
-            (3 * f**3 - 6 * f**2 + 4) / 6,
-            (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
-            f**3 / 6,
-        ])
+    def cubic_weights(f, dt: ti.template()):
+        return ti.Vector(
+            [
+                (1 - f) ** 3 / 6,
+                (3 * f**3 - 6 * f**2 + 4) / 6,
+                (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
+                f**3 / 6,
+            ],
+            dt=dt,
+        )
 
     @ti.func
-    def cubic_weight_derivatives(f):
-        return ti.Vector([
-            -((1 - f) ** 2) / 2,
-            (9 * f**2 - 12 * f) / 6,
-            (-9 * f**2 + 6 * f + 3) / 6,
-            f**2 / 2,
-        ])
+    def cubic_weight_derivatives(f, dt: ti.template()):
+        return ti.Vector(
+            [
+                -((1 - f) ** 2) / 2,
+                (9 * f**2 - 12 * f) / 6,
+                (-9 * f**2 + 6 * f + 3) / 6,
+                f**2 / 2,
+            ],
+            dt=dt,
+        )
 
     @ti.func
     def bspline_sample(tab: ti.template(), x, y, x_origin, y_origin, inv_h, dt: ti.template()):
@@ -121,8 +131,8 @@ def make(real_name: str):
         uy = (y - y_origin) * inv_h
         ix = ti.cast(ti.floor(ux), ti.i32)
         iy = ti.cast(ti.floor(uy), ti.i32)
-        wx = cubic_weights(ux - ti.cast(ix, dt))
-        wy = cubic_weights(uy - ti.cast(iy, dt))
+        wx = cubic_weights(ux - ti.cast(ix, dt), dt)
+        wy = cubic_weights(uy - ti.cast(iy, dt), dt)
         fr = dt(0.0)
         fi = dt(0.0)
         for b in ti.static(range(4)):
@@ -144,10 +154,10 @@ def make(real_name: str):
         iy = ti.cast(ti.floor(uy), ti.i32)
         fx = ux - ti.cast(ix, dt)
         fy = uy - ti.cast(iy, dt)
-        wx = cubic_weights(fx)
-        wy = cubic_weights(fy)
-        dx = cubic_weight_derivatives(fx)
-        dy = cubic_weight_derivatives(fy)
+        wx = cubic_weights(fx, dt)
+        wy = cubic_weights(fy, dt)
+        dx = cubic_weight_derivatives(fx, dt)
+        dy = cubic_weight_derivatives(fy, dt)
         g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
         for b in ti.static(range(4)):
             for c in ti.static(range(4)):
@@ -161,8 +171,16 @@ def make(real_name: str):
 
     @ti.func
     def field_table(
-        x, y, tab: ti.template(), mp: ti.template(),
-        x_half, y_half, x_origin, y_origin, inv_h, a2,
+        x,
+        y,
+        tab: ti.template(),
+        mp: ti.template(),
+        x_half,
+        y_half,
+        x_origin,
+        y_origin,
+        inv_h,
+        a2,
     ):
         fr = real(0.0)
         fi = real(0.0)
@@ -177,8 +195,16 @@ def make(real_name: str):
 
     @ti.func
     def field_quadrature(
-        x, y, tau: ti.template(), w: ti.template(), inv_a2, coef_h: ti.template(),
-        coef_q: ti.template(), mp: ti.template(), x_half, y_half,
+        x,
+        y,
+        tau: ti.template(),
+        w: ti.template(),
+        inv_a2,
+        coef_h: ti.template(),
+        coef_q: ti.template(),
+        mp: ti.template(),
+        x_half,
+        y_half,
     ):
         # Quadrature in the near-field box; outside it the integrand has no exponential
         # part left (s > 64 on the whole path) and its integral is the multipole series.
@@ -192,27 +218,55 @@ def make(real_name: str):
 
     @ti.kernel
     def field_at_nodes(
-        points: pos2, tau: nd1, w: nd1, inv_a2: real,
-        coef_h: nd2, coef_q: nd2, scale: f64, out: pos2,
+        points: pos2,
+        tau: nd1,
+        w: nd1,
+        inv_a2: real,
+        coef_h: nd2,
+        coef_q: nd2,
+        scale: f64,
+        out: pos2,
     ):
         """out = scale · Σ_j w_j F(x − τ_j, y) for each point (path frame)."""
         for m in range(points.shape[0]):
             sr, si = field_exact(
-                ti.cast(points[m, 0], real), ti.cast(points[m, 1], real),
-                tau, w, inv_a2, coef_h, coef_q,
+                ti.cast(points[m, 0], real),
+                ti.cast(points[m, 1], real),
+                tau,
+                w,
+                inv_a2,
+                coef_h,
+                coef_q,
             )
             out[m, 0] = scale * ti.cast(sr, f64)
             out[m, 1] = scale * ti.cast(si, f64)
 
     @ti.kernel
     def field_from_table(
-        points: pos2, tab: nd3, mp: nd1, x_half: real, y_half: real, x_origin: real,
-        y_origin: real, inv_h: real, a2: real, scale: f64, out: pos2,
+        points: pos2,
+        tab: nd3,
+        mp: nd1,
+        x_half: real,
+        y_half: real,
+        x_origin: real,
+        y_origin: real,
+        inv_h: real,
+        a2: real,
+        scale: f64,
+        out: pos2,
     ):
         for m in range(points.shape[0]):
             fr, fi = field_table(
-                ti.cast(points[m, 0], real), ti.cast(points[m, 1], real),
-                tab, mp, x_half, y_half, x_origin, y_origin, inv_h, a2,
+                ti.cast(points[m, 0], real),
+                ti.cast(points[m, 1], real),
+                tab,
+                mp,
+                x_half,
+                y_half,
+                x_origin,
+                y_origin,
+                inv_h,
+                a2,
             )
             out[m, 0] = scale * ti.cast(fr, f64)
             out[m, 1] = scale * ti.cast(fi, f64)
@@ -233,9 +287,21 @@ def make(real_name: str):
 
     @ti.kernel
     def trajectories_exact(
-        particles: pos2, paths: pos2, scan_count: ti.i32, record_every: ti.i32,
-        tau: nd1, w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, mp: nd1, x_half: real,
-        y_half: real, scale: f64, out: pos3, rec: pos4,
+        particles: pos2,
+        paths: pos2,
+        scan_count: ti.i32,
+        record_every: ti.i32,
+        tau: nd1,
+        w: nd1,
+        inv_a2: real,
+        coef_h: nd2,
+        coef_q: nd2,
+        mp: nd1,
+        x_half: real,
+        y_half: real,
+        scale: f64,
+        out: pos3,
+        rec: pos4,
     ):
         """Every scan evaluated by quadrature at the position where it starts."""
         for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
@@ -244,8 +310,16 @@ def make(real_name: str):
                 rec[c, i, 0, 0], rec[c, i, 0, 1] = particles[i, 0], particles[i, 1]
             for k in range(scan_count):
                 sr, si = field_quadrature(
-                    ti.cast(qx, real), ti.cast(qy, real), tau, w, inv_a2, coef_h, coef_q,
-                    mp, x_half, y_half,
+                    ti.cast(qx, real),
+                    ti.cast(qy, real),
+                    tau,
+                    w,
+                    inv_a2,
+                    coef_h,
+                    coef_q,
+                    mp,
+                    x_half,
+                    y_half,
                 )
                 qx += scale * ti.cast(sr, f64)
                 qy += scale * ti.cast(si, f64)
@@ -256,9 +330,21 @@ def make(real_name: str):
 
     @ti.kernel
     def trajectories_table(
-        particles: pos2, paths: pos2, scan_count: ti.i32, record_every: ti.i32,
-        tab: nd3, mp: nd1, x_half: real, y_half: real, x_origin: real, y_origin: real,
-        inv_h: real, a2: real, scale: f64, out: pos3, rec: pos4,
+        particles: pos2,
+        paths: pos2,
+        scan_count: ti.i32,
+        record_every: ti.i32,
+        tab: nd3,
+        mp: nd1,
+        x_half: real,
+        y_half: real,
+        x_origin: real,
+        y_origin: real,
+        inv_h: real,
+        a2: real,
+        scale: f64,
+        out: pos3,
+        rec: pos4,
     ):
         """Scan by scan on the tabulated per-scan field, LANES chains per thread."""
         n_part = particles.shape[0]
@@ -275,8 +361,16 @@ def make(real_name: str):
             for k in range(scan_count):
                 for L in ti.static(range(LANES)):
                     fr, fi = field_table(
-                        ti.cast(qx[L], real), ti.cast(qy[L], real), tab, mp,
-                        x_half, y_half, x_origin, y_origin, inv_h, a2,
+                        ti.cast(qx[L], real),
+                        ti.cast(qy[L], real),
+                        tab,
+                        mp,
+                        x_half,
+                        y_half,
+                        x_origin,
+                        y_origin,
+                        inv_h,
+                        a2,
                     )
                     qx[L] += scale * ti.cast(fr, f64)
                     qy[L] += scale * ti.cast(fi, f64)
@@ -295,45 +389,88 @@ def make(real_name: str):
                     i = j - c * n_part
                     out[c, i, 0], out[c, i, 1] = to_lab(paths, c, qx[L], qy[L])
                     if record_every > 0:
-                        rec[c, i, 0, 0], rec[c, i, 0, 1] = (
-                            particles[i, 0], particles[i, 1]
-                        )
+                        rec[c, i, 0, 0], rec[c, i, 0, 1] = (particles[i, 0], particles[i, 1])
 
     @ti.kernel
     def field_exact_points(
-        points: pos2, tau: nd1, w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, mp: nd1,
-        x_half: real, y_half: real, scale: f64, out: pos2,
+        points: pos2,
+        tau: nd1,
+        w: nd1,
+        inv_a2: real,
+        coef_h: nd2,
+        coef_q: nd2,
+        mp: nd1,
+        x_half: real,
+        y_half: real,
+        scale: f64,
+        out: pos2,
     ):
         for m in range(points.shape[0]):
             sr, si = field_quadrature(
-                ti.cast(points[m, 0], real), ti.cast(points[m, 1], real), tau, w, inv_a2,
-                coef_h, coef_q, mp, x_half, y_half,
+                ti.cast(points[m, 0], real),
+                ti.cast(points[m, 1], real),
+                tau,
+                w,
+                inv_a2,
+                coef_h,
+                coef_q,
+                mp,
+                x_half,
+                y_half,
             )
             out[m, 0] = scale * ti.cast(sr, f64)
             out[m, 1] = scale * ti.cast(si, f64)
 
     # -- the step map Φ (mode "map"): always f64, since Φ's displacement reaches tens of µm
 
+    # geo = [X, Y, coarse x0, y0, 1/h, patch x_lo, x_hi, y_hi, patch x0, y0, 1/h, n,
+    #        outer X, Y, outer x0, y0, 1/h]
+
     @ti.func
     def map_inside(qx, qy, geo: ti.template()):
-        return ti.abs(qx) < geo[0] and ti.abs(qy) < geo[1]
+        return ti.abs(qx) < geo[12] and ti.abs(qy) < geo[13]
 
     @ti.func
-    def map_in_patch(qx, ay, geo: ti.template()):
-        return geo[5] <= qx and qx <= geo[6] and ay <= geo[7]
+    def map_level(qx, ay, geo: ti.template()):
+        level = 2  # outer ring
+        if geo[5] <= qx and qx <= geo[6] and ay <= geo[7]:
+            level = 0  # fine patch
+        elif ti.abs(qx) < geo[0] and ay < geo[1]:
+            level = 1  # coarse box
+        return level
 
     @ti.func
-    def map_displacement(qx, qy, coarse: ti.template(), fine: ti.template(), geo: ti.template()):
+    def map_displacement(
+        qx, qy, coarse: ti.template(), fine: ti.template(), outer: ti.template(), geo: ti.template()
+    ):
         ay = ti.abs(qy)
         dx = 0.0
         dy = 0.0
-        if map_in_patch(qx, ay, geo):
+        level = map_level(qx, ay, geo)
+        if level == 0:
             dx, dy = bspline_sample(fine, qx, ay, geo[8], geo[9], geo[10], f64)
-        else:
+        elif level == 1:
             dx, dy = bspline_sample(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
+        else:
+            dx, dy = bspline_sample(outer, qx, ay, geo[14], geo[15], geo[16], f64)
         if qy < 0:
             dy = -dy
         return dx, dy
+
+    @ti.func
+    def map_gradient(
+        qx, qy, coarse: ti.template(), fine: ti.template(), outer: ti.template(), geo: ti.template()
+    ):
+        ay = ti.abs(qy)
+        g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
+        level = map_level(qx, ay, geo)
+        if level == 0:
+            g = bspline_gradient(fine, qx, ay, geo[8], geo[9], geo[10], f64)
+        elif level == 1:
+            g = bspline_gradient(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
+        else:
+            g = bspline_gradient(outer, qx, ay, geo[14], geo[15], geo[16], f64)
+        return g
 
     @ti.func
     def far_field(qx, qy, mp: ti.template(), a2, y_half, scale):
@@ -347,16 +484,28 @@ def make(real_name: str):
         k2x, k2y = far_field(qx + 0.5 * steps * k1x, qy + 0.5 * steps * k1y, mp, a2, y_half, scale)
         k3x, k3y = far_field(qx + 0.5 * steps * k2x, qy + 0.5 * steps * k2y, mp, a2, y_half, scale)
         k4x, k4y = far_field(qx + steps * k3x, qy + steps * k3y, mp, a2, y_half, scale)
-        return (qx + steps / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
-                qy + steps / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y))
+        return (
+            qx + steps / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
+            qy + steps / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y),
+        )
 
     @ti.func
-    def map_apply(qx, qy, coarse: ti.template(), fine: ti.template(), geo: ti.template(),
-                  mp: ti.template(), a2, y_half, scale):
+    def map_apply(
+        qx,
+        qy,
+        coarse: ti.template(),
+        fine: ti.template(),
+        outer: ti.template(),
+        geo: ti.template(),
+        mp: ti.template(),
+        a2,
+        y_half,
+        scale,
+    ):
         rx = qx
         ry = qy
         if map_inside(qx, qy, geo):
-            dx, dy = map_displacement(qx, qy, coarse, fine, geo)
+            dx, dy = map_displacement(qx, qy, coarse, fine, outer, geo)
             rx += dx
             ry += dy
         else:
@@ -365,9 +514,18 @@ def make(real_name: str):
 
     @ti.kernel
     def map_trajectories(
-        particles: pos2, paths: pos2, repeats: ti.i32, coarse: pos3, fine: pos3,
-        geo: ti.types.ndarray(dtype=f64, ndim=1), mp: nd1, a2: real, y_half: real,
-        scale: f64, out: pos3,
+        particles: pos2,
+        paths: pos2,
+        repeats: ti.i32,
+        coarse: pos3,
+        fine: pos3,
+        outer: pos3,
+        geo: ti.types.ndarray(dtype=f64, ndim=1),
+        mp: nd1,
+        a2: real,
+        y_half: real,
+        scale: f64,
+        out: pos3,
     ):
         """Φ applied `repeats` times in each path's frame: one look-up per step."""
         for c in range(paths.shape[0]):
@@ -381,28 +539,31 @@ def make(real_name: str):
                 qx = co * dx + sn * dy
                 qy = -sn * dx + co * dy
                 for _ in range(repeats):
-                    qx, qy = map_apply(qx, qy, coarse, fine, geo, mp, a2, y_half, scale)
+                    qx, qy = map_apply(qx, qy, coarse, fine, outer, geo, mp, a2, y_half, scale)
                 out[c, i, 0] = cx + co * qx - sn * qy
                 out[c, i, 1] = cy + sn * qx + co * qy
 
     @ti.kernel
     def map_jacobian(
-        particles: pos2, paths: pos2, coarse: pos3, fine: pos3,
-        geo: ti.types.ndarray(dtype=f64, ndim=1), mp: nd1, a2: real, y_half: real,
-        scale: f64, out: pos4,
+        particles: pos2,
+        paths: pos2,
+        coarse: pos3,
+        fine: pos3,
+        outer: pos3,
+        geo: ti.types.ndarray(dtype=f64, ndim=1),
+        mp: nd1,
+        a2: real,
+        y_half: real,
+        scale: f64,
+        out: pos4,
     ):
-        """∂Φ/∂p in the lab frame, shape (C, N, 2, 2): spline derivatives inside the box,
-        central differences of the RK4 step outside it."""
+        """∂Φ/∂p in the lab frame, shape (C, N, 2, 2): spline derivatives inside the
+        tabulated boxes, central differences of the RK4 step outside them."""
         for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
             qx, qy = to_path_frame(paths, c, particles[i, 0], particles[i, 1])
             j = ti.Matrix([[1.0, 0.0], [0.0, 1.0]], dt=f64)
             if map_inside(qx, qy, geo):
-                ay = ti.abs(qy)
-                g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
-                if map_in_patch(qx, ay, geo):
-                    g = bspline_gradient(fine, qx, ay, geo[8], geo[9], geo[10], f64)
-                else:
-                    g = bspline_gradient(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
+                g = map_gradient(qx, qy, coarse, fine, outer, geo)
                 sy = 1.0
                 if qy < 0:
                     sy = -1.0
@@ -417,8 +578,13 @@ def make(real_name: str):
                 mx, my = far_step(qx - h, qy, geo[11], mp, a2, y_half, scale)
                 ux, uy = far_step(qx, qy + h, geo[11], mp, a2, y_half, scale)
                 dx, dy = far_step(qx, qy - h, geo[11], mp, a2, y_half, scale)
-                j = ti.Matrix([[(px - mx) / (2 * h), (ux - dx) / (2 * h)],
-                               [(py - my) / (2 * h), (uy - dy) / (2 * h)]], dt=f64)
+                j = ti.Matrix(
+                    [
+                        [(px - mx) / (2 * h), (ux - dx) / (2 * h)],
+                        [(py - my) / (2 * h), (uy - dy) / (2 * h)],
+                    ],
+                    dt=f64,
+                )
             co = ti.cos(paths[c, 2])
             sn = ti.sin(paths[c, 2])
             rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)

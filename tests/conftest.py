@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from tvflow.kernels import FlowParams
 
 PAPER = FlowParams()

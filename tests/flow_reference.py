@@ -36,10 +36,12 @@ def u11_literal(x: float, y: float, t: float, p) -> tuple[float, float]:
             e1 = mpmath.exp(-r2_ / (2 * a_**2))
             e2 = mpmath.exp(-r2_ / a_**2)
             ux = (
-                a_**2 / (4 * r2_) - a_**2 * xi_**2 / (2 * r2_**2)
+                a_**2 / (4 * r2_)
+                - a_**2 * xi_**2 / (2 * r2_**2)
                 + (-(a_**2) / (2 * r2_) + a_**2 * xi_**2 / r2_**2) * e1
                 + (a_**2 / (4 * r2_) - a_**2 * xi_**2 / (2 * r2_**2)) * e2
-                - mpmath.e1(r2_ / (2 * a_**2)) / 4 + mpmath.e1(r2_ / a_**2) / 4
+                - mpmath.e1(r2_ / (2 * a_**2)) / 4
+                + mpmath.e1(r2_ / a_**2) / 4
             )
             uy = (
                 -(a_**2) * xi_ * y_ / (2 * r2_**2)
@@ -50,10 +52,12 @@ def u11_literal(x: float, y: float, t: float, p) -> tuple[float, float]:
     e1 = math.exp(-r2 / (2 * a * a))
     e2 = math.exp(-r2 / (a * a))
     ux = (
-        a * a / (4 * r2) - a * a * xi * xi / (2 * r2 * r2)
+        a * a / (4 * r2)
+        - a * a * xi * xi / (2 * r2 * r2)
         + (-a * a / (2 * r2) + a * a * xi * xi / (r2 * r2)) * e1
         + (a * a / (4 * r2) - a * a * xi * xi / (2 * r2 * r2)) * e2
-        - exp1(r2 / (2 * a * a)) / 4 + exp1(r2 / (a * a)) / 4
+        - exp1(r2 / (2 * a * a)) / 4
+        + exp1(r2 / (a * a)) / 4
     )
     uy = (
         -a * a * xi * y / (2 * r2 * r2)
@@ -75,8 +79,12 @@ def scan_displacement_quad(x: float, y: float, p) -> np.ndarray:
         for lo, hi in ((-t0, t_star), (t_star, t0)):
             if hi > lo:
                 val, _ = quad(
-                    lambda t, c=comp: u11_literal(x, y, t, p)[c], lo, hi,
-                    epsabs=0.0, epsrel=1e-12, limit=200,
+                    lambda t, c=comp: u11_literal(x, y, t, p)[c],
+                    lo,
+                    hi,
+                    epsabs=0.0,
+                    epsrel=1e-12,
+                    limit=200,
                 )
                 total += val
         out.append(C * p.velocity_factor * total)
@@ -112,8 +120,11 @@ class VectorisedField:
             with np.errstate(divide="ignore", invalid="ignore"):
                 g = np.where(s > 0, (-np.expm1(-s / 2) / np.where(s > 0, s, 1)) ** 2, 0.25)
                 small = s < 1e-8
-                h = np.where(small, math.log(2.0), exp1(np.where(small, 1, s / 2))
-                             - exp1(np.where(small, 1, s)))
+                h = np.where(
+                    small,
+                    math.log(2.0),
+                    exp1(np.where(small, 1, s / 2)) - exp1(np.where(small, 1, s)),
+                )
             fr = g * (xi**2 - y**2) / a**2 + h
             fi = g * 2 * xi * y / a**2
             total[:, 0] += np.sum(wt * A2 * fr, axis=1)
@@ -127,7 +138,7 @@ def trajectories_reference(p, particles, paths, scan_count: int) -> np.ndarray:
     particles = np.asarray(particles, float)
     out = np.zeros((len(paths), len(particles), 2))
     qs, frames = [], []
-    for c, (cx, cy, th) in enumerate(paths):
+    for cx, cy, th in paths:
         R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
         qs.append((particles - (cx, cy)) @ R)  # R(-θ)(p - c) as row vectors
         frames.append((R, (cx, cy)))

@@ -9,26 +9,31 @@ import numpy as np
 import pytest
 from conftest import OTHER, PAPER
 from flow_reference import scan_displacement_quad, u11_literal
-
 from tvflow.kernels import FlowModel, FlowParams
 
 
 def _points(p: FlowParams) -> np.ndarray:
     l, a = p.half_length, p.heat_spot_radius
-    return np.array([
-        [0.0, 0.0],            # spot centre at mid-scan
-        [0.3 * l, 0.0],        # on the path
-        [l, 0.0], [-l, 0.0],   # path ends
-        [0.4 * l, 0.01],       # 0.01 µm off the path
-        [-0.2 * l, -0.01],
-        [1.3 * l, 0.5 * a],    # near field
-        [-0.5 * l, 1.5 * a],
-        [0.0, 2.5 * a],
-        [l + 2 * a, -a],
-        [30.0, 0.0], [0.0, 40.0],
-        [100.0, 50.0], [-180.0, 170.0],
-        [250.0, 0.0], [0.0, -250.0],
-    ])
+    return np.array(
+        [
+            [0.0, 0.0],  # spot centre at mid-scan
+            [0.3 * l, 0.0],  # on the path
+            [l, 0.0],
+            [-l, 0.0],  # path ends
+            [0.4 * l, 0.01],  # 0.01 µm off the path
+            [-0.2 * l, -0.01],
+            [1.3 * l, 0.5 * a],  # near field
+            [-0.5 * l, 1.5 * a],
+            [0.0, 2.5 * a],
+            [l + 2 * a, -a],
+            [30.0, 0.0],
+            [0.0, 40.0],
+            [100.0, 50.0],
+            [-180.0, 170.0],
+            [250.0, 0.0],
+            [0.0, -250.0],
+        ]
+    )
 
 
 _REF: dict = {}
@@ -63,8 +68,12 @@ def test_reference_values_of_physics_md():
     """Sanity of the whole chain against the values checked to 30 digits in physics.md."""
     model = FlowModel(PAPER, mode="exact")
     got = model.scan_displacement([[0, 0], [0, 10], [30, 0], [7.77, 0]])
-    want = [-1.7617778687114233e-3, 3.3738766498658405e-4, -5.0548226624877754e-5,
-            -7.4199928509122134e-4]
+    want = [
+        -1.7617778687114233e-3,
+        3.3738766498658405e-4,
+        -5.0548226624877754e-5,
+        -7.4199928509122134e-4,
+    ]
     np.testing.assert_allclose(got[:, 0], want, rtol=1e-10)
     np.testing.assert_allclose(got[:, 1], 0.0, atol=1e-18)
 
@@ -88,10 +97,11 @@ def test_velocity_integrates_to_scan_displacement():
     pts = np.array([[2.0, 1.0], [-9.0, 4.0], [15.0, -6.0]])
     x, w = np.polynomial.legendre.leggauss(200)
     t0 = p.half_period
-    acc = sum(wi * model.velocity(pts, float(t0 * xi)) for xi, wi in zip(x, w)) * t0
+    acc = sum(wi * model.velocity(pts, float(t0 * xi)) for xi, wi in zip(x, w, strict=False)) * t0
     np.testing.assert_allclose(
         p.displacement_prefactor * p.velocity_factor * acc,
-        model.scan_displacement(pts), rtol=1e-9,
+        model.scan_displacement(pts),
+        rtol=1e-9,
     )
 
 
@@ -106,8 +116,9 @@ def test_symmetry_and_sign(mode):
         (np.array([1, -1]), np.array([1, -1])),  # y -> -y: ΔX_x even, ΔX_y odd
     ]
     for flip, sign in mirror:
-        np.testing.assert_allclose(model.scan_displacement(pts * flip), d * sign,
-                                   rtol=1e-6, atol=1e-14)
+        np.testing.assert_allclose(
+            model.scan_displacement(pts * flip), d * sign, rtol=1e-6, atol=1e-14
+        )
     # On both axes ΔY = 0; along the whole x axis the motion is towards −x.
     axis_x = np.column_stack([np.linspace(-60, 60, 41), np.zeros(41)])
     dx = model.scan_displacement(axis_x)
@@ -147,16 +158,23 @@ def test_far_field_is_a_dipole(mode):
     p = PAPER
     pts = np.array([[3000.0, 0.0]])
     lim = 3 / 16 * p.displacement_prefactor * p.half_length * p.heat_spot_radius**2
-    np.testing.assert_allclose(3000.0**2 * np.linalg.norm(model.scan_displacement(pts)), lim,
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        3000.0**2 * np.linalg.norm(model.scan_displacement(pts)), lim, rtol=1e-5
+    )
 
 
 def test_displacement_scales_with_amplitude_parameters():
     """α, β, ΔT0² and v only scale the field (one table serves them all)."""
     pts = np.array([[1.0, 0.5], [12.0, -3.0]])
     base = FlowModel(PAPER, mode="table").scan_displacement(pts)
-    q = dataclasses.replace(PAPER, thermal_expansion=1e-3, thermal_viscosity=0.02,
-                            peak_temperature_rise=4.0, velocity_factor=7.0)
+    q = dataclasses.replace(
+        PAPER,
+        thermal_expansion=1e-3,
+        thermal_viscosity=0.02,
+        peak_temperature_rise=4.0,
+        velocity_factor=7.0,
+    )
     factor = (1e-3 * 0.02 * 16 * 7) / (5e-4 * 0.04 * 64 * 1)
-    np.testing.assert_allclose(FlowModel(q, mode="table").scan_displacement(pts), factor * base,
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        FlowModel(q, mode="table").scan_displacement(pts), factor * base, rtol=1e-12
+    )

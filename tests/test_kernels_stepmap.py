@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 import pytest
 from conftest import PAPER
-
 from tvflow.kernels import FlowModel, StepMapOptions
 
 N = 3340
@@ -24,20 +23,23 @@ _MAPS: dict = {}
 
 def _map(v: float) -> FlowModel:
     if v not in _MAPS:
-        _MAPS[v] = FlowModel(dataclasses.replace(PAPER, velocity_factor=v), mode="map",
-                             map_options=QUIET)
+        _MAPS[v] = FlowModel(
+            dataclasses.replace(PAPER, velocity_factor=v), mode="map", map_options=QUIET
+        )
     return _MAPS[v]
 
 
 def _region_points(rng) -> np.ndarray:
     l = PAPER.half_length
-    return np.concatenate([
-        rng.uniform(-60, 60, (300, 2)),                                   # the whole box
-        rng.uniform(-12, 12, (300, 2)),                                   # around the path
-        np.column_stack([rng.uniform(l, l + 12, 200), rng.uniform(-1, 1, 200)]),  # strip
-        np.column_stack([rng.uniform(-l, l, 100), rng.uniform(-0.05, 0.05, 100)]),  # on it
-        rng.uniform(60, 150, (100, 2)) * rng.choice([-1, 1], (100, 2)),   # outside the box
-    ])
+    return np.concatenate(
+        [
+            rng.uniform(-60, 60, (300, 2)),  # the whole box
+            rng.uniform(-12, 12, (300, 2)),  # around the path
+            np.column_stack([rng.uniform(l, l + 12, 200), rng.uniform(-1, 1, 200)]),  # strip
+            np.column_stack([rng.uniform(-l, l, 100), rng.uniform(-0.05, 0.05, 100)]),  # on it
+            rng.uniform(60, 150, (100, 2)) * rng.choice([-1, 1], (100, 2)),  # outside the box
+        ]
+    )
 
 
 @pytest.mark.parametrize("v", [1.0, 4.0, 9.0])
@@ -103,18 +105,26 @@ def test_jacobian_matches_finite_differences():
     for k in range(2):
         e = np.zeros(2)
         e[k] = h
-        fd = (exact.trajectories(q + e, ORIGIN, scan_count=N)[0]
-              - exact.trajectories(q - e, ORIGIN, scan_count=N)[0]) / (2 * h)
+        fd = (
+            exact.trajectories(q + e, ORIGIN, scan_count=N)[0]
+            - exact.trajectories(q - e, ORIGIN, scan_count=N)[0]
+        ) / (2 * h)
         np.testing.assert_allclose(jac[:, :, k], fd, atol=2e-4)
     # rotated frame: J_lab = R J R^T
     path = np.array([[3.0, -4.0, 0.9]])
     pts = rng.uniform(-20, 20, (5, 2))
     j_lab = model.step_jacobian(pts, path, scan_count=N)[0]
-    fd = np.stack([
-        (exact.trajectories(pts + e, path, scan_count=N)[0]
-         - exact.trajectories(pts - e, path, scan_count=N)[0]) / (2 * h)
-        for e in (np.array([h, 0.0]), np.array([0.0, h]))
-    ], axis=-1)
+    fd = np.stack(
+        [
+            (
+                exact.trajectories(pts + e, path, scan_count=N)[0]
+                - exact.trajectories(pts - e, path, scan_count=N)[0]
+            )
+            / (2 * h)
+            for e in (np.array([h, 0.0]), np.array([0.0, h]))
+        ],
+        axis=-1,
+    )
     np.testing.assert_allclose(j_lab, fd, atol=2e-4)
 
 
@@ -130,8 +140,9 @@ def test_least_smooth_region_is_beyond_the_path_end():
 
 
 def test_composition_matches_direct_scans():
-    model = FlowModel(dataclasses.replace(PAPER, velocity_factor=9.0), mode="map",
-                      map_options=QUIET)
+    model = FlowModel(
+        dataclasses.replace(PAPER, velocity_factor=9.0), mode="map", map_options=QUIET
+    )
     rng = np.random.default_rng(9)
     q = np.concatenate([rng.uniform(-40, 40, (300, 2)), rng.uniform(-10, 10, (200, 2))])
     exact = _exact(9.0)
@@ -153,11 +164,12 @@ def test_disk_cache_round_trip(tmp_path):
     assert "loaded_s" in loaded.info
     np.testing.assert_array_equal(loaded.coarse, built.coarse)
     q = np.random.default_rng(0).uniform(-30, 30, (50, 2))
-    np.testing.assert_array_equal(second.trajectories(q, ORIGIN, scan_count=400),
-                                  first.trajectories(q, ORIGIN, scan_count=400))
+    np.testing.assert_array_equal(
+        second.trajectories(q, ORIGIN, scan_count=400),
+        first.trajectories(q, ORIGIN, scan_count=400),
+    )
     # every parameter that changes Φ changes the key
-    other = FlowModel(dataclasses.replace(p, velocity_factor=3.5), mode="map",
-                      map_options=opts)
+    other = FlowModel(dataclasses.replace(p, velocity_factor=3.5), mode="map", map_options=opts)
     assert other._maps.key(400) != second._maps.key(400)
     assert second._maps.key(401) != second._maps.key(400)
     from tvflow.kernels import clear_step_map_cache

@@ -9,23 +9,26 @@ import numpy as np
 import pytest
 from conftest import OTHER, PAPER, cuda_or_skip
 from flow_reference import trajectories_reference
-
 from tvflow.kernels import FlowModel
 
-PATHS = np.array([
-    [0.0, 0.0, 0.0],
-    [5.0, -3.0, 0.7],
-    [-12.0, 20.0, 2.9],
-    [30.0, 10.0, -1.9],
-])
-PARTICLES = np.array([
-    [0.0, 0.0],     # starts on the first path, at the spot centre
-    [7.5, 0.2],     # near the first path's end
-    [-3.0, 4.0],
-    [12.0, -9.0],
-    [-25.0, 18.0],
-    [45.0, 40.0],
-])
+PATHS = np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [5.0, -3.0, 0.7],
+        [-12.0, 20.0, 2.9],
+        [30.0, 10.0, -1.9],
+    ]
+)
+PARTICLES = np.array(
+    [
+        [0.0, 0.0],  # starts on the first path, at the spot centre
+        [7.5, 0.2],  # near the first path's end
+        [-3.0, 4.0],
+        [12.0, -9.0],
+        [-25.0, 18.0],
+        [45.0, 40.0],
+    ]
+)
 SCANS = 3340
 
 _REF: dict = {}
@@ -104,19 +107,19 @@ def test_empty_inputs_return_empty_arrays():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        (dict(particles=[[0, np.nan]]), "particles must be finite"),
-        (dict(particles=[[0, 1, 2]]), r"particles must have shape \(M, 2\)"),
-        (dict(paths=[[0, 0]]), r"paths must have shape \(M, 3\)"),
-        (dict(paths=[[0, 0, np.inf]]), "paths must be finite"),
-        (dict(scan_count=0), "scan_count must be >= 1, got 0"),
-        (dict(scan_count=-3), "scan_count must be >= 1, got -3"),
-        (dict(scan_count=2.5), "scan_count must be a positive integer, got 2.5"),
-        (dict(record_every=0), "record_every must be >= 1, got 0"),
+        ({"particles": [[0, np.nan]]}, "particles must be finite"),
+        ({"particles": [[0, 1, 2]]}, r"particles must have shape \(M, 2\)"),
+        ({"paths": [[0, 0]]}, r"paths must have shape \(M, 3\)"),
+        ({"paths": [[0, 0, np.inf]]}, "paths must be finite"),
+        ({"scan_count": 0}, "scan_count must be >= 1, got 0"),
+        ({"scan_count": -3}, "scan_count must be >= 1, got -3"),
+        ({"scan_count": 2.5}, "scan_count must be a positive integer, got 2.5"),
+        ({"record_every": 0}, "record_every must be >= 1, got 0"),
     ],
 )
 def test_bad_input_names_the_argument(kwargs, match):
     model = FlowModel(PAPER, mode="table")
-    args = dict(particles=PARTICLES, paths=PATHS, scan_count=10) | kwargs
+    args = {"particles": PARTICLES, "paths": PATHS, "scan_count": 10} | kwargs
     with pytest.raises(ValueError, match=match):
         model.trajectories(args.pop("particles"), args.pop("paths"), **args)
 
@@ -156,8 +159,11 @@ def test_cuda_matches_cpu_reference(mode):
         f" scan_count={SCANS})\n"
         "print(json.dumps(r.tolist()))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.strip().splitlines()[-1]
+    out = (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        .stdout.strip()
+        .splitlines()[-1]
+    )
     import json
 
     got = np.array(json.loads(out))
