@@ -1,0 +1,94 @@
+"""Hardware: camera and scanner interfaces, drivers, the simulated microscope, detection,
+calibration, the waveform compiler, the LabVIEW TCP bridge and the closed-loop runner.
+
+Vendor SDKs (nidaqmx, pypylon, pymmcore-plus) and OpenCV are imported only when used.
+"""
+
+from ._bridge import BridgeServer, DecisionService, Proposer
+from ._calibrate import calibrate, calibrate_camera, calibrate_drive, calibrate_sim, grid
+from ._calibration import Affine2D, AffineFit, Calibration, fit_affine
+from ._camera import Camera, Frame
+from ._clock import ClockMode, RealClock, VirtualClock
+from ._detect import Detection, DetectionSettings, Detector, detect
+from ._errors import (
+    CalibrationError,
+    DeviceStateError,
+    DriverError,
+    FieldError,
+    HardwareError,
+    HardwareGlitch,
+    HardwareTimeout,
+    HardwareValueError,
+    ProtocolError,
+)
+from ._fake_nidaqmx import FakeNidaqmx
+from ._mmcore import MicroManagerCamera
+from ._nidaq import NidaqChannels, NidaqScanner
+from ._program import Amplitude, ScanProgram
+from ._protocol import (
+    MAX_MESSAGE_BYTES,
+    ClientMessageType,
+    ServerMessageType,
+    encode,
+    read_message,
+    send_message,
+)
+from ._pylon import PylonCamera, PylonEmulatorCamera
+from ._render import SimCameraSettings
+from ._scanner import Scanner
+from ._sim import SimCamera, SimMicroscope, SimSample, SimScanner
+from ._waveform import DEFAULT_FLYBACK_SAMPLES, DEFAULT_SAMPLE_RATE, Waveform, compile_waveform
+
+__all__ = [
+    "DEFAULT_FLYBACK_SAMPLES",
+    "DEFAULT_SAMPLE_RATE",
+    "MAX_MESSAGE_BYTES",
+    "Affine2D",
+    "AffineFit",
+    "Amplitude",
+    "BridgeServer",
+    "Calibration",
+    "CalibrationError",
+    "Camera",
+    "ClientMessageType",
+    "ClockMode",
+    "DecisionService",
+    "Detection",
+    "DetectionSettings",
+    "Detector",
+    "DeviceStateError",
+    "DriverError",
+    "FakeNidaqmx",
+    "FieldError",
+    "Frame",
+    "HardwareError",
+    "HardwareGlitch",
+    "HardwareTimeout",
+    "HardwareValueError",
+    "MicroManagerCamera",
+    "NidaqChannels",
+    "NidaqScanner",
+    "PylonCamera",
+    "PylonEmulatorCamera",
+    "ProtocolError",
+    "Proposer",
+    "RealClock",
+    "ScanProgram",
+    "Scanner",
+    "ServerMessageType",
+    "SimCamera",
+    "SimCameraSettings",
+    "SimMicroscope",
+    "SimSample",
+    "SimScanner",
+    "VirtualClock",
+    "Waveform",
+    "calibrate",
+    "calibrate_camera",
+    "calibrate_drive",
+    "calibrate_sim",
+    "compile_waveform",
+    "detect",
+    "fit_affine",
+    "grid",
+]

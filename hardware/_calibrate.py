@@ -1,0 +1,145 @@
+"""Calibration routines: fit the rig's maps from what its camera sees.
+
+1. camera: image a slide of beads at known sample positions (a grid), detect them in px,
+   pair each with its known position (nearest under a rough guess of the map), and fit
+   px -> µm;
+2. drive: park the beam, at low power, at a grid of drive points; detect the spot, map px
+   -> µm with step 1, and fit µm -> V. The safe field is the drive grid's rectangle (what
+   was seen), shrunk by `margin`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._calibration import Affine2D, AffineFit, Calibration, fit_affine
+from ._detect import DetectionSettings, detect
+from ._errors import CalibrationError
+from ._validate import count, points, positive
+
+SPOT_SETTINGS = DetectionSettings(bead_diameter=2.0, threshold=8.0, min_area_fraction=0.05,
+                                  split_merged=False)
+"""Detection of the parked laser spot (a Gaussian of σ ≈ 0.6 µm)."""
+
+
+def grid(count_per_side: int, spacing: float, centre=(0.0, 0.0)) -> np.ndarray:
+    """A square grid of points, shape (n², 2), row by row."""
+    n = count(count_per_side, "count_per_side", minimum=2)
+    d = positive(spacing, "spacing")
+    k = (np.arange(n) - (n - 1) / 2) * d
+    xx, yy = np.meshgrid(k + centre[0], k + centre[1])
+    return np.stack([xx.ravel(), yy.ravel()], axis=1)
+
+
+def calibrate_camera(camera, slide_um, *, guess: Affine2D,
+                     settings: DetectionSettings | None = None,
+                     match_distance: float = 2.0) -> AffineFit:
+    """Fit camera px -> sample µm from a slide of beads at known positions `slide_um`.
+
+    Args:
+        camera: a started `Camera` looking at the slide.
+        slide_um: known bead positions [µm], shape (M, 2), M >= 3.
+        guess: a rough px -> µm map (nominal pixel size, orientation), good to about
+            half the slide spacing, used only to pair detections with slide points.
+        match_distance: largest accepted pairing distance [µm] under the guess.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    known = points(slide_um, "slide_um")
+    det = detect(camera.snap(), calibration=None, settings=settings)
+    if det.count < 3:
+        raise CalibrationError(f"camera calibration: found {det.count} beads on the slide")
+    guessed = guess.apply(det.pixels)
+    d = np.linalg.norm(guessed[:, None, :] - known[None, :, :], axis=2)
+    r, c = linear_sum_assignment(d)
+    ok = d[r, c] <= match_distance
+    if ok.sum() < 3:
+        raise CalibrationError(
+            f"camera calibration: only {int(ok.sum())} of {det.count} beads lie within "
+            f"{match_distance:g} µm of a slide point under the guessed map"
+        )
+    return fit_affine(det.pixels[r[ok]], known[c[ok]])
+
+
+def calibrate_drive(camera, scanner, camera_to_sample: Affine2D, drive_points, *,
+                    power: float = 0.05,
+                    settings: DetectionSettings | None = None) -> tuple[AffineFit, np.ndarray]:
+    """Fit sample µm -> drive V by parking the beam at `drive_points` [V], shape (K, 2).
+
+    Returns the fit and the spot positions [µm] (K, 2) (NaN where none was seen; those
+    points are left out of the fit). The laser is blanked afterwards, whatever happens.
+    """
+    volts = points(drive_points, "drive_points")
+    seen = np.full_like(volts, np.nan)
+    try:
+        for k, v in enumerate(volts):
+            scanner.park(v, power=power)
+            det = detect(camera.snap(), calibration=camera_to_sample,
+                         settings=settings or SPOT_SETTINGS)
+            if det.count == 1:
+                seen[k] = det.positions[0]
+    finally:
+        scanner.blank()
+    good = np.isfinite(seen).all(axis=1)
+    if good.sum() < 3:
+        raise CalibrationError(
+            f"drive calibration: the spot was seen at {int(good.sum())} of {len(volts)} points"
+        )
+    return fit_affine(seen[good], volts[good]), seen
+
+
+def calibrate(camera, scanner, slide_um, *, guess: Affine2D, drive_span: float,
+              drive_count: int = 5, margin: float = 0.0, power: float = 0.05,
+              bead_settings: DetectionSettings | None = None) -> Calibration:
+    """Both steps; the safe field is ±drive_span V (less `margin`) around 0 V.
+
+    The caller puts the slide in for the first step and takes it out for the second.
+    """
+    cam_fit = calibrate_camera(camera, slide_um, guess=guess, settings=bead_settings)
+    return calibrate_drive_only(camera, scanner, cam_fit, drive_span=drive_span,
+                                drive_count=drive_count, margin=margin, power=power)
+
+
+def calibrate_drive_only(camera, scanner, cam_fit: AffineFit, *, drive_span: float,
+                         drive_count: int = 5, margin: float = 0.0,
+                         power: float = 0.05) -> Calibration:
+    """Step 2 given step 1's fit; returns the whole `Calibration`."""
+    span = positive(drive_span, "drive_span")
+    volts = grid(drive_count, 2 * span / (drive_count - 1))
+    drive_fit, seen = calibrate_drive(camera, scanner, cam_fit.transform, volts, power=power)
+    good = np.isfinite(seen).all(axis=1)
+    lo, hi = volts[good].min(axis=0) + margin, volts[good].max(axis=0) - margin
+    # Residual of the drive fit expressed in µm (the fit's own residual is in V).
+    back = drive_fit.transform.inverse().apply(volts[good])
+    res_um = float(np.sqrt(np.mean(np.sum((back - seen[good]) ** 2, axis=1))))
+    return Calibration(cam_fit.transform, drive_fit.transform, tuple(lo), tuple(hi),
+                       camera_residual_um=cam_fit.rms_residual, drive_residual_um=res_um)
+
+
+def calibrate_sim(microscope, *, slide_count: int = 7, slide_spacing: float = 20.0,
+                  drive_span: float = 7.0, drive_count: int = 5,
+                  guess: Affine2D | None = None) -> Calibration:
+    """Calibrate a `SimMicroscope` end to end, as one would the real rig.
+
+    A slide of `slide_count`² beads at `slide_spacing` µm replaces the sample for step 1;
+    an empty sample for step 2; the real sample comes back afterwards. The guess is the
+    nominal pixel size about the image centre (the true map is not used).
+    """
+    cam = microscope.camera
+    started = cam.running
+    cam.start()
+    try:
+        if guess is None:
+            s = microscope.camera_settings
+            h, w = s.shape
+            ps = s.pixel_size
+            guess = Affine2D(((ps, 0.0, -ps * w / 2), (0.0, ps, -ps * h / 2)))
+        slide = grid(slide_count, slide_spacing)
+        with microscope.swapped_sample(slide):
+            cam_fit = calibrate_camera(cam, slide, guess=guess)
+        with microscope.swapped_sample(np.empty((0, 2))):
+            return calibrate_drive_only(cam, microscope.scanner, cam_fit,
+                                        drive_span=drive_span, drive_count=drive_count)
+    finally:
+        if not started:
+            cam.stop()

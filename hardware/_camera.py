@@ -1,0 +1,174 @@
+"""`Camera`: the interface every camera driver implements, and the `Frame` it returns."""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._errors import DeviceStateError, DriverError, HardwareError, HardwareValueError
+from ._validate import count, finite, positive
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One camera image.
+
+    Attributes:
+        image: counts [ADU], uint16, shape (height, width); read-only.
+        timestamp: when it was taken [s], on the camera's clock (the rig clock for sims).
+        exposure: exposure time [s].
+        index: frame number since the camera was constructed (0, 1, ...).
+    """
+
+    image: np.ndarray
+    timestamp: float
+    exposure: float
+    index: int = 0
+
+    def __post_init__(self) -> None:
+        img = self.image
+        if not isinstance(img, np.ndarray) or img.dtype != np.uint16 or img.ndim != 2:
+            what = (
+                f"dtype {img.dtype}, shape {img.shape}" if isinstance(img, np.ndarray)
+                else type(img).__name__
+            )
+            raise HardwareValueError(f"Frame.image must be a 2-D uint16 array, got {what}")
+        if img.flags.writeable:
+            img = img.view()  # a read-only view; drivers hand over fresh arrays
+            img.setflags(write=False)
+            object.__setattr__(self, "image", img)
+        object.__setattr__(self, "timestamp", finite(self.timestamp, "Frame.timestamp"))
+        object.__setattr__(self, "exposure", positive(self.exposure, "Frame.exposure"))
+        object.__setattr__(self, "index", count(self.index, "Frame.index"))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width) [px]."""
+        return self.image.shape  # type: ignore[return-value]
+
+
+class Camera(abc.ABC):
+    """A camera. Public methods check state and input, then call the driver's `_do_*`.
+
+    Life cycle: construct (stopped) → `start()` → `snap()`… → `stop()` → `close()`.
+    Also a context manager: ``with cam:`` starts it and always stops and closes it.
+
+    Drivers implement `_do_start`, `_do_stop`, `_do_snap` (returns the uint16 image and
+    its timestamp [s]) and `_do_set_exposure`; optionally `_do_close`.
+    """
+
+    max_exposure: float = 10.0
+    """Longest exposure the driver accepts [s]."""
+
+    def __init__(self, *, exposure: float = 0.01) -> None:
+        self._running = False
+        self._closed = False
+        self._frame_count = 0
+        self._exposure = self._check_exposure(exposure)
+
+    # -- public API ------------------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        """True between `start()` and `stop()`."""
+        return self._running
+
+    @property
+    def closed(self) -> bool:
+        """True after `close()`."""
+        return self._closed
+
+    @property
+    def exposure(self) -> float:
+        """Exposure time [s]."""
+        return self._exposure
+
+    @exposure.setter
+    def exposure(self, seconds: float) -> None:
+        self._check_open()
+        value = self._check_exposure(seconds)
+        self._call(self._do_set_exposure, value)
+        self._exposure = value
+
+    def start(self) -> None:
+        """Start acquiring; idempotent."""
+        self._check_open()
+        if self._running:
+            return
+        self._call(self._do_start)
+        self._running = True
+
+    def stop(self) -> None:
+        """Stop acquiring; idempotent, and allowed after `close()`."""
+        if not self._running:
+            return
+        self._running = False
+        self._call(self._do_stop)
+
+    def snap(self) -> Frame:
+        """Take one frame (the camera must be started)."""
+        self._check_open()
+        if not self._running:
+            raise DeviceStateError(f"{type(self).__name__} is not started: call start() first")
+        image, timestamp = self._call(self._do_snap)
+        frame = Frame(image=image, timestamp=timestamp, exposure=self._exposure,
+                      index=self._frame_count)
+        self._frame_count += 1
+        return frame
+
+    def close(self) -> None:
+        """Stop and release the device; idempotent."""
+        if self._closed:
+            return
+        try:
+            self.stop()
+        finally:
+            self._closed = True
+            self._call(self._do_close)
+
+    def __enter__(self) -> Camera:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- driver hooks ----------------------------------------------------------------
+    @abc.abstractmethod
+    def _do_start(self) -> None: ...
+
+    @abc.abstractmethod
+    def _do_stop(self) -> None: ...
+
+    @abc.abstractmethod
+    def _do_snap(self) -> tuple[np.ndarray, float]:
+        """Return (image uint16 (H, W), timestamp [s])."""
+
+    @abc.abstractmethod
+    def _do_set_exposure(self, seconds: float) -> None: ...
+
+    def _do_close(self) -> None:
+        """Release SDK handles (default: nothing)."""
+
+    # -- helpers ---------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise DeviceStateError(f"{type(self).__name__} is closed")
+
+    def _check_exposure(self, seconds) -> float:
+        value = positive(seconds, "exposure")
+        if value > self.max_exposure:
+            raise HardwareValueError(
+                f"exposure must be <= {self.max_exposure:g} s, got {seconds!r}"
+            )
+        return value
+
+    def _call(self, fn, *args):
+        """Run a driver hook; SDK exceptions become `DriverError`."""
+        try:
+            return fn(*args)
+        except HardwareError:
+            raise
+        except Exception as exc:
+            raise DriverError(f"{type(self).__name__}.{fn.__name__} failed: {exc}") from exc

@@ -1,0 +1,262 @@
+"""Bead detection with OpenCV: background, threshold, components, weighted centroids.
+
+Steps, on a uint16 frame:
+    1. background: morphological opening (a disk wider than a bead) on a 4× downsampled
+       image, smoothed and upsampled; the residual's median is then removed;
+    2. noise σ from the residual's median absolute deviation; mask = residual > k σ;
+    3. connected components (8-connected) of the mask; components smaller than a fraction
+       of a bead's area are noise, much larger ones hold merged beads;
+    4. centroid of each component (dilated by `dilate` px) weighted by the residual
+       intensity, in px; then px -> µm by the camera calibration.
+
+Pixel coordinates are (column, row) with pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._calibration import Affine2D, Calibration
+from ._errors import HardwareValueError
+from ._validate import count, positive
+
+
+@dataclass(frozen=True)
+class DetectionSettings:
+    """Detector parameters.
+
+    Attributes:
+        bead_diameter: expected bead diameter [µm].
+        threshold: mask threshold, in noise standard deviations above the background.
+        min_area_fraction: components below this fraction of one bead's disk area are noise.
+        merge_area_factor: components above this multiple of one bead's area are merged beads.
+        split_merged: split a merged component into round(area / bead area) centroids
+            (k-means on its pixels) instead of reporting one.
+        dilate: pixels added around each component before centroiding [px].
+        background_factor: background disk diameter / bead diameter (> 1).
+    """
+
+    bead_diameter: float = 3.0
+    threshold: float = 6.0
+    min_area_fraction: float = 0.25
+    merge_area_factor: float = 1.6
+    split_merged: bool = True
+    dilate: int = 2
+    background_factor: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("bead_diameter", "threshold", "min_area_fraction", "merge_area_factor"):
+            object.__setattr__(self, name, positive(getattr(self, name), name))
+        object.__setattr__(self, "dilate", count(self.dilate, "dilate"))
+        f = positive(self.background_factor, "background_factor")
+        if f <= 1:
+            raise HardwareValueError(f"background_factor must be > 1, got {f!r}")
+        object.__setattr__(self, "background_factor", f)
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """What one frame shows.
+
+    Attributes:
+        positions: bead centres [µm], shape (M, 2), sample frame.
+        pixels: the same in camera px (column, row), shape (M, 2).
+        areas: mask area of the component each came from [px], shape (M,).
+        merged: True where the position comes from a component holding several beads.
+        clipped: True where the component touches the image edge (centroid biased).
+        warnings: human-readable problems: missing, merged, clipped beads.
+        expected_count: how many beads the caller expected, or None.
+        noise: background noise σ [ADU].
+        elapsed_ms: detection time [ms].
+    """
+
+    positions: np.ndarray
+    pixels: np.ndarray
+    areas: np.ndarray
+    merged: np.ndarray
+    clipped: np.ndarray
+    warnings: tuple[str, ...]
+    expected_count: int | None
+    noise: float
+    elapsed_ms: float
+
+    @property
+    def count(self) -> int:
+        """M, the number of positions reported."""
+        return len(self.positions)
+
+    @property
+    def missing(self) -> int:
+        """Expected beads not found (0 when no count was expected)."""
+        return 0 if self.expected_count is None else max(0, self.expected_count - self.count)
+
+    @property
+    def ok(self) -> bool:
+        """No warnings."""
+        return not self.warnings
+
+
+def _as_affine(calibration) -> Affine2D:
+    if calibration is None:
+        return Affine2D.identity()
+    if isinstance(calibration, Calibration):
+        return calibration.camera_to_sample
+    if isinstance(calibration, Affine2D):
+        return calibration
+    raise HardwareValueError(
+        f"calibration must be a Calibration, an Affine2D or None, got {type(calibration).__name__}"
+    )
+
+
+def background(image: np.ndarray, disk_px: float) -> np.ndarray:
+    """Smooth background under bright features narrower than `disk_px` [px], float32."""
+    import cv2
+
+    img = image.astype(np.float32)
+    h, w = img.shape
+    factor = 4 if min(h, w) >= 64 else 1
+    small = cv2.resize(img, (max(1, w // factor), max(1, h // factor)),
+                       interpolation=cv2.INTER_AREA) if factor > 1 else img
+    k = max(3, int(math.ceil(disk_px / factor)) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    opened = cv2.morphologyEx(small, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_REFLECT)
+    opened = cv2.GaussianBlur(opened, (0, 0), sigmaX=k / 2.0, borderType=cv2.BORDER_REFLECT)
+    if factor > 1:
+        opened = cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR)
+    return opened
+
+
+def detect(
+    image,
+    *,
+    calibration: Calibration | Affine2D | None = None,
+    settings: DetectionSettings | None = None,
+    expected_count: int | None = None,
+) -> Detection:
+    """Detect bright beads in a uint16 image (H, W) (see the module docstring).
+
+    Args:
+        image: a uint16 array (H, W), or a `Frame`.
+        calibration: camera px -> sample µm (`Calibration` or `Affine2D`); None: px.
+        settings: `DetectionSettings`.
+        expected_count: how many beads should be visible; fewer are reported as missing.
+    """
+    import cv2
+
+    t0 = time.perf_counter()
+    img = getattr(image, "image", image)
+    if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint16:
+        what = f"dtype {img.dtype}, shape {img.shape}" if isinstance(img, np.ndarray) else type(img).__name__
+        raise HardwareValueError(f"image must be a 2-D uint16 array, got {what}")
+    s = settings or DetectionSettings()
+    affine = _as_affine(calibration)
+    if expected_count is not None:
+        expected_count = count(expected_count, "expected_count")
+    px_per_unit = 1.0 / affine.scale
+    bead_px = s.bead_diameter * px_per_unit
+    bead_area = math.pi * bead_px**2 / 4.0
+
+    residual = img.astype(np.float32) - background(img, s.background_factor * bead_px)
+    sample = residual[:: max(1, residual.shape[0] // 256), :: max(1, residual.shape[1] // 256)]
+    med = float(np.median(sample))
+    residual -= med
+    noise = float(1.4826 * np.median(np.abs(sample - med))) or 1.0
+    mask = (residual > s.threshold * noise).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+
+    h, w = img.shape
+    grow = s.dilate
+    keep = [i for i in range(1, n) if stats[i, 4] >= s.min_area_fraction * bead_area]
+    # One bead's mask is wider than its disk (blur, threshold): take the median component
+    # as the single-bead area when there are enough, else the disk grown by 2 px.
+    single_area = (float(np.median(stats[keep, 4])) if len(keep) >= 3
+                   else math.pi * (0.5 * bead_px + 2.0) ** 2)
+    out_px, areas, merged, clipped = [], [], [], []
+    warnings: list[str] = []
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+    for i in keep:
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        x0, y0 = max(0, x - grow), max(0, y - grow)
+        x1, y1 = min(w, x + bw + grow), min(h, y + bh + grow)
+        comp = (labels[y0:y1, x0:x1] == i).astype(np.uint8)
+        if grow:
+            comp = cv2.dilate(comp, kernel)
+        weights = np.where(comp > 0, np.maximum(residual[y0:y1, x0:x1], 0.0), 0.0)
+        edge = x == 0 or y == 0 or x + bw >= w or y + bh >= h
+        beads = (max(2, round(area / single_area))
+                 if area > s.merge_area_factor * single_area else 1)
+        if beads > 1 and s.split_merged:
+            centres = _split(comp, weights, beads) + (x0, y0)
+        else:
+            total = float(weights.sum()) or 1.0
+            cols = np.arange(x0, x1)
+            rows = np.arange(y0, y1)
+            centres = np.array([[float(weights.sum(axis=0) @ cols) / total,
+                                 float(weights.sum(axis=1) @ rows) / total]])
+        for c in centres:
+            out_px.append(c)
+            areas.append(area / len(centres))
+            merged.append(beads > 1)
+            clipped.append(edge)
+        if beads > 1:
+            warnings.append(
+                f"merged beads: one component of {area} px (~{beads} beads) near px "
+                f"({x + bw / 2:.0f}, {y + bh / 2:.0f})"
+                + ("; split by k-means" if s.split_merged else "")
+            )
+        if edge:
+            warnings.append(
+                f"bead clipped by the image edge near px ({x + bw / 2:.0f}, {y + bh / 2:.0f})"
+            )
+    pix = np.array(out_px, dtype=np.float64).reshape(-1, 2)
+    pos = affine.apply(pix) if len(pix) else pix.copy()
+    if expected_count is not None and len(pix) != expected_count:
+        if len(pix) < expected_count:
+            warnings.append(f"missing beads: found {len(pix)} of {expected_count}")
+        else:
+            warnings.append(f"extra beads: found {len(pix)}, expected {expected_count}")
+    return Detection(
+        positions=pos, pixels=pix, areas=np.array(areas, dtype=np.float64),
+        merged=np.array(merged, dtype=bool), clipped=np.array(clipped, dtype=bool),
+        warnings=tuple(warnings), expected_count=expected_count, noise=noise,
+        elapsed_ms=(time.perf_counter() - t0) * 1e3,
+    )
+
+
+def _split(comp: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
+    """k centroids of a merged component (k-means on its pixel coordinates), (k, 2) px."""
+    import cv2
+
+    rows, cols = np.nonzero(comp)
+    pts = np.stack([cols, rows], axis=1).astype(np.float32)
+    k = min(k, len(pts))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01)
+    cv2.setRNGSeed(0)
+    _, lab, _ = cv2.kmeans(pts, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+    lab = lab.ravel()
+    wv = weights[rows, cols]
+    out = []
+    for j in range(k):
+        sel = lab == j
+        tw = float(wv[sel].sum()) or 1.0
+        out.append([float(wv[sel] @ cols[sel]) / tw, float(wv[sel] @ rows[sel]) / tw])
+    return np.array(out)
+
+
+class Detector:
+    """`detect` with fixed calibration and settings; `detect(frame)` per frame."""
+
+    def __init__(self, calibration: Calibration | Affine2D | None = None, *,
+                 settings: DetectionSettings | None = None,
+                 expected_count: int | None = None) -> None:
+        self.affine = _as_affine(calibration)
+        self.settings = settings or DetectionSettings()
+        self.expected_count = expected_count
+
+    def detect(self, frame) -> Detection:
+        return detect(frame, calibration=self.affine, settings=self.settings,
+                      expected_count=self.expected_count)

@@ -1,0 +1,350 @@
+"""The simulated microscope: one sample state shared by a simulated camera and scanner.
+
+The sample is advanced lazily, whenever a device looks at it: by the TRUE flow model's
+full scan-by-scan trajectories (`tvflow.kernels.FlowModel`, table mode) while a program
+runs, and by Brownian diffusion all the time, during scans too (in sub-steps of at most
+`substep` seconds). The true model may differ from the controller's (velocity factor,
+amplitude profile): that is the model mismatch a real sample has.
+
+The scanner maps a program to drive volts with the calibration the rig *believes*, and the
+beam lands where the TRUE drive map puts it; with an imperfect calibration the scan lands
+off target, as in the lab. (The path length is taken from the program: the true model's
+table is built for it once.) Beads do not interact; the controller's repulsion keeps them
+apart.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import threading
+
+import numpy as np
+
+from ._calibration import Affine2D, Calibration
+from ._camera import Camera
+from ._clock import RealClock, VirtualClock, make_clock
+from ._errors import HardwareValueError
+from ._program import ScanProgram
+from ._render import SimCameraSettings, add_noise, expected_electrons
+from ._scanner import Scanner
+from ._validate import finite, points, positive
+
+
+@dataclasses.dataclass(frozen=True)
+class _ActiveScan:
+    path: np.ndarray  # (3,) actual [cx, cy, θ] in the sample
+    model: object  # FlowModel
+    frequency: float
+    scan_count: int
+    t_start: float
+    t_end: float
+
+
+class SimSample:
+    """True bead positions [µm], advanced in time by flow and diffusion. Thread-safe.
+
+    Args:
+        positions: initial positions [µm], shape (N, 2).
+        params: the TRUE `FlowParams` (velocity factor, amplitude, ...).
+        diffusion: D [µm²/s].
+        rng: random generator for the Brownian motion.
+        clock: the rig's clock.
+        substep: longest interval [s] between Brownian kicks during a scan.
+        arch: Taichi arch for the true model.
+    """
+
+    def __init__(self, positions, *, params, diffusion: float, rng: np.random.Generator,
+                 clock, substep: float = 0.05, arch: str = "cpu") -> None:
+        self._pos = points(positions, "positions").copy()
+        self.params = params
+        self.diffusion = finite(diffusion, "diffusion")
+        if self.diffusion < 0:
+            raise HardwareValueError(f"diffusion must be >= 0 µm²/s, got {diffusion!r}")
+        self.substep = positive(substep, "substep")
+        self._rng = rng
+        self._clock = clock
+        self._arch = arch
+        self._t = clock.now()
+        self._scan: _ActiveScan | None = None
+        self._scans_done = 0
+        self._models: dict[tuple, object] = {}
+        self._lock = threading.RLock()
+        self.spot: tuple[np.ndarray, float] | None = None
+        """Parked laser spot (position µm (2,), power) or None."""
+        self.scans_applied = 0
+        """Total scans applied since construction."""
+
+    @property
+    def positions(self) -> np.ndarray:
+        """True positions now [µm], shape (N, 2) (a copy)."""
+        with self._lock:
+            self.advance_to(self._clock.now())
+            return self._pos.copy()
+
+    @property
+    def time(self) -> float:
+        """The time the state was last advanced to [s]."""
+        return self._t
+
+    def model_for(self, program: ScanProgram):
+        """The true FlowModel for a program's length, amplitude and power (cached)."""
+        from tvflow.kernels import FlowModel
+
+        key = (round(program.length, 6), program.amplitude, round(program.power, 9))
+        if key not in self._models:
+            p = dataclasses.replace(
+                self.params,
+                scan_length=program.length,
+                amplitude=program.amplitude,
+                peak_temperature_rise=self.params.peak_temperature_rise * max(program.power, 1e-9),
+            )
+            self._models[key] = FlowModel(p, arch=self._arch, mode="table")
+        return self._models[key]
+
+    def start_scan(self, path: np.ndarray, program: ScanProgram) -> None:
+        """Start sweeping the actual `path` [cx, cy, θ] for `program` at the clock's now."""
+        with self._lock:
+            now = self._clock.now()
+            self.advance_to(now)
+            model = self.model_for(program) if program.power > 0 else None
+            self._scan = _ActiveScan(np.asarray(path, dtype=np.float64), model,
+                                     program.scan_frequency, program.scan_count, now,
+                                     now + program.duration)
+            self._scans_done = 0
+            self.spot = None
+
+    def stop_scan(self) -> None:
+        """Laser off now: the running scan (if any) ends where it is; the spot goes off."""
+        with self._lock:
+            self.advance_to(self._clock.now())
+            self._scan = None
+            self.spot = None
+
+    def replace(self, positions, diffusion: float | None = None) -> None:
+        """Swap in other beads (e.g. a calibration slide) at the clock's now."""
+        with self._lock:
+            self.advance_to(self._clock.now())
+            self._pos = points(positions, "positions").copy()
+            if diffusion is not None:
+                self.diffusion = finite(diffusion, "diffusion")
+
+    def advance_to(self, t: float) -> None:
+        """Evolve the state to time t [s] (no-op for t <= the current time)."""
+        with self._lock:
+            while self._t < t:
+                scan = self._scan
+                if scan is None or self._t >= scan.t_end:
+                    if scan is not None:
+                        self._finish_scan(scan)
+                    self._diffuse(t - self._t)
+                    self._t = t
+                    continue
+                seg_end = min(t, scan.t_end, self._t + self.substep)
+                if seg_end >= scan.t_end:
+                    target = scan.scan_count
+                else:
+                    target = min(scan.scan_count,
+                                 math.floor((seg_end - scan.t_start) * scan.frequency + 1e-9))
+                self._diffuse(seg_end - self._t)
+                self._flow(scan, target - self._scans_done)
+                self._scans_done = max(self._scans_done, target)
+                self._t = seg_end
+            scan = self._scan
+            if scan is not None and self._t >= scan.t_end:
+                self._finish_scan(scan)
+
+    # -- internals -------------------------------------------------------------------
+    def _finish_scan(self, scan: _ActiveScan) -> None:
+        self._flow(scan, scan.scan_count - self._scans_done)
+        self._scans_done = scan.scan_count
+        self._scan = None
+
+    def _flow(self, scan: _ActiveScan, scans: int) -> None:
+        if scans <= 0 or scan.model is None or len(self._pos) == 0:
+            return
+        self._pos = scan.model.trajectories(self._pos, scan.path[None, :], scan_count=scans)[0]
+        self.scans_applied += scans
+
+    def _diffuse(self, dt: float) -> None:
+        if dt > 0 and self.diffusion > 0 and len(self._pos):
+            self._pos += self._rng.normal(0.0, math.sqrt(2.0 * self.diffusion * dt),
+                                          size=self._pos.shape)
+
+
+class SimCamera(Camera):
+    """Renders the shared sample through the TRUE camera map, with seeded noise."""
+
+    def __init__(self, microscope: SimMicroscope, *, exposure: float = 0.01) -> None:
+        self._scope = microscope
+        super().__init__(exposure=exposure)
+        self.last_truth: np.ndarray | None = None
+        """True bead positions [µm] (N, 2) when the last frame was taken."""
+
+    @property
+    def settings(self) -> SimCameraSettings:
+        return self._scope.camera_settings
+
+    def _do_start(self) -> None:
+        pass
+
+    def _do_stop(self) -> None:
+        pass
+
+    def _do_set_exposure(self, seconds: float) -> None:
+        pass
+
+    def _do_snap(self) -> tuple[np.ndarray, float]:
+        scope = self._scope
+        scope.clock.sleep(self.exposure)  # the exposure takes time; render at its end
+        t = scope.clock.now()
+        sample = scope.sample
+        with sample._lock:
+            sample.advance_to(t)
+            truth = sample._pos.copy()
+            spot = sample.spot
+        to_px = scope.true_camera_to_sample.inverse()
+        px_per_um = to_px.scale
+        spot_px = None if spot is None else to_px.apply(spot[0])
+        e = expected_electrons(
+            self.settings, to_px.apply(truth) if len(truth) else truth, px_per_um,
+            exposure=self.exposure, spot_px=spot_px, spot_power=0.0 if spot is None else spot[1],
+        )
+        self.last_truth = truth
+        return add_noise(self.settings, e, scope.camera_rng), t
+
+
+class SimScanner(Scanner):
+    """Sweeps the shared sample with the TRUE flow model, where the TRUE drive map puts it."""
+
+    def __init__(self, microscope: SimMicroscope, *, calibration: Calibration | None = None,
+                 drive_limits=((-10.0, 10.0), (-10.0, 10.0))) -> None:
+        self._scope = microscope
+        self.drive_limits = (tuple(drive_limits[0]), tuple(drive_limits[1]))
+        super().__init__(calibration=calibration, clock=microscope.clock)
+        self.applied: list[ScanProgram] = []
+        """Every program applied, in order."""
+
+    def actual_path(self, program: ScanProgram) -> np.ndarray:
+        """Where the beam really sweeps [cx, cy, θ] in the sample for `program`."""
+        believed = self.calibration
+        assert believed is not None
+        ends = self._scope.true_sample_to_drive.inverse().apply(believed.to_drive(program.endpoints))
+        c = ends.mean(axis=0)
+        d = ends[1] - ends[0]
+        return np.array([c[0], c[1], math.atan2(d[1], d[0])])
+
+    def _do_apply(self, program: ScanProgram) -> None:
+        self._scope.sample.start_scan(self.actual_path(program), program)
+        self.applied.append(program)
+
+    def _do_blank(self) -> None:
+        self._scope.sample.stop_scan()
+
+    def _do_park(self, drive: np.ndarray, power: float) -> None:
+        sample = self._scope.sample
+        sample.stop_scan()
+        sample.spot = (self._scope.true_sample_to_drive.inverse().apply(drive), power)
+
+
+class SimMicroscope:
+    """A simulated rig: sample, camera and scanner on one clock.
+
+    Args:
+        positions: initial bead positions [µm], shape (N, 2).
+        params: the TRUE flow parameters (`FlowParams`); default: the paper's.
+        diffusion: D [µm²/s] (0.01 for 3 µm beads in 60 % glycerol).
+        seed: seeds the Brownian motion and, independently, the camera noise.
+        clock: "virtual" (as fast as possible) or "real" (wall-clock time).
+        camera: `SimCameraSettings`.
+        camera_to_sample: TRUE px -> µm map; default: `pixel_size`, image centre at 0.
+        sample_to_drive: TRUE µm -> V map; default 0.1 V/µm, rotated 1°, offset 0.05 V.
+        field: half width of the usable drive square [V] (default 9 of the ±10 V range).
+        calibration: what the rig software believes; default: the true maps (perfect).
+        substep: longest interval [s] between Brownian kicks during a scan.
+        arch: Taichi arch for the true model; None: the running one, else "cpu".
+    """
+
+    def __init__(
+        self,
+        positions,
+        *,
+        params=None,
+        diffusion: float = 0.01,
+        seed: int = 0,
+        clock: str | RealClock | VirtualClock = "virtual",
+        camera: SimCameraSettings | None = None,
+        camera_to_sample: Affine2D | None = None,
+        sample_to_drive: Affine2D | None = None,
+        field: float = 9.0,
+        calibration: Calibration | None = None,
+        substep: float = 0.05,
+        arch: str | None = None,
+        exposure: float = 0.01,
+    ) -> None:
+        from tvflow.kernels import FlowParams
+
+        self.params = params if params is not None else FlowParams()
+        if not isinstance(self.params, FlowParams):
+            raise HardwareValueError(f"params must be a FlowParams, got {type(params).__name__}")
+        self.clock = make_clock(clock) if isinstance(clock, str) else clock
+        self.camera_settings = camera or SimCameraSettings()
+        h, w = self.camera_settings.shape
+        ps = self.camera_settings.pixel_size
+        self.true_camera_to_sample = camera_to_sample or Affine2D(
+            ((ps, 0.0, -ps * (w - 1) / 2), (0.0, ps, -ps * (h - 1) / 2))
+        )
+        self.true_sample_to_drive = sample_to_drive or Affine2D.similarity(
+            0.1, math.radians(1.0), (0.05, -0.05)
+        )
+        f = positive(field, "field")
+        self.true_calibration = Calibration(
+            self.true_camera_to_sample, self.true_sample_to_drive, (-f, -f), (f, f)
+        )
+        seq = np.random.SeedSequence(int(seed))
+        motion, noise = seq.spawn(2)
+        self.camera_rng = np.random.default_rng(noise)
+        self.sample = SimSample(positions, params=self.params, diffusion=diffusion,
+                                rng=np.random.default_rng(motion), clock=self.clock,
+                                substep=substep, arch=arch or _arch())
+        self.camera = SimCamera(self, exposure=exposure)
+        self.scanner = SimScanner(self, calibration=calibration or self.true_calibration)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """True bead positions now [µm], shape (N, 2)."""
+        return self.sample.positions
+
+    @contextlib.contextmanager
+    def swapped_sample(self, positions, *, diffusion: float = 0.0):
+        """Temporarily replace the beads (a calibration slide: fixed known points)."""
+        sample = self.sample
+        with sample._lock:
+            sample.advance_to(self.clock.now())
+            saved, saved_d = sample._pos.copy(), sample.diffusion
+        sample.replace(positions, diffusion)
+        try:
+            yield self
+        finally:
+            sample.replace(saved, saved_d)
+
+    def close(self) -> None:
+        self.scanner.close()
+        self.camera.close()
+
+    def __enter__(self) -> SimMicroscope:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _arch() -> str:
+    """The Taichi arch already running, else "cpu"."""
+    from tvflow.kernels import init
+
+    try:
+        return init("cpu").arch
+    except RuntimeError:  # already running on CUDA
+        return "cuda"
