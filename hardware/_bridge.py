@@ -59,8 +59,14 @@ class DecisionService:
         default_duration: used when a decision has no duration [s].
     """
 
-    def __init__(self, controller: Proposer, *, targets=None, scan_length: float = 15.54,
-                 default_duration: float = 1.67) -> None:
+    def __init__(
+        self,
+        controller: Proposer,
+        *,
+        targets=None,
+        scan_length: float = 15.54,
+        default_duration: float = 1.67,
+    ) -> None:
         if not callable(getattr(controller, "propose", None)):
             raise HardwareValueError(
                 f"controller must have propose(positions, targets), got {type(controller).__name__}"
@@ -113,9 +119,16 @@ class BridgeServer:
             before discarding stops [s].
     """
 
-    def __init__(self, service: DecisionService, *, host: str = "127.0.0.1", port: int = 0,
-                 client_timeout: float | None = 60.0, message_timeout: float = 5.0,
-                 resync_timeout: float = 0.5) -> None:
+    def __init__(
+        self,
+        service: DecisionService,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        client_timeout: float | None = 60.0,
+        message_timeout: float = 5.0,
+        resync_timeout: float = 0.5,
+    ) -> None:
         self.service = service
         self.client_timeout = client_timeout
         self.message_timeout = message_timeout
@@ -141,8 +154,9 @@ class BridgeServer:
     def start(self) -> BridgeServer:
         """Serve in a background thread."""
         if self._thread is None:
-            self._thread = threading.Thread(target=self.serve_forever, name="tvflow-bridge",
-                                            daemon=True)
+            self._thread = threading.Thread(
+                target=self.serve_forever, name="tvflow-bridge", daemon=True
+            )
             self._thread.start()
         return self
 
@@ -153,14 +167,18 @@ class BridgeServer:
             while not self._stop.is_set():
                 try:
                     conn, peer = self._sock.accept()
-                except (TimeoutError, socket.timeout):
+                except TimeoutError:
                     continue
                 except OSError:
                     if self._stop.is_set():
                         break
                     raise
-                t = threading.Thread(target=self._serve_client, args=(conn, peer),
-                                     name=f"tvflow-bridge-{peer[1]}", daemon=True)
+                t = threading.Thread(
+                    target=self._serve_client,
+                    args=(conn, peer),
+                    name=f"tvflow-bridge-{peer[1]}",
+                    daemon=True,
+                )
                 with self._lock:
                     self._clients.add(t)
                     self._conns.add(conn)
@@ -222,7 +240,7 @@ class BridgeServer:
         conn.settimeout(self.client_timeout)
         try:
             header = recv_exact(conn, HEADER.size)
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             log.info("client silent for %s s: closing", self.client_timeout)
             return False
         if header is None:
@@ -230,19 +248,26 @@ class BridgeServer:
         (length,) = HEADER.unpack(header)
         self.messages += 1
         if length > MAX_MESSAGE_BYTES:
-            self._reply(conn, error_reply(
-                f"message of {length} bytes refused: the limit is {MAX_MESSAGE_BYTES} bytes (1 MiB)"
-            ))
+            self._reply(
+                conn,
+                error_reply(
+                    f"message of {length} bytes refused: the limit is "
+                    f"{MAX_MESSAGE_BYTES} bytes (1 MiB)"
+                ),
+            )
             self._resync(conn, length)
             return True
         conn.settimeout(self.message_timeout)
         try:
             body = recv_exact(conn, length) if length else b""
-        except (TimeoutError, socket.timeout):
-            self._reply(conn, error_reply(
-                f"incomplete message: {length} bytes announced, not received in "
-                f"{self.message_timeout:g} s"
-            ))
+        except TimeoutError:
+            self._reply(
+                conn,
+                error_reply(
+                    f"incomplete message: {length} bytes announced, not received in "
+                    f"{self.message_timeout:g} s"
+                ),
+            )
             return False
         if body is None:
             return False
@@ -283,11 +308,11 @@ class BridgeServer:
                     return
                 if len(head) < HEADER.size + 1:
                     time.sleep(0.005)
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             return  # nothing followed: the client sent only the header
         if len(head) >= HEADER.size + 1:
             (n,) = HEADER.unpack(head[: HEADER.size])
-            if n <= MAX_MESSAGE_BYTES and head[HEADER.size:HEADER.size + 1] in b"{ \t\r\n":
+            if n <= MAX_MESSAGE_BYTES and head[HEADER.size : HEADER.size + 1] in b"{ \t\r\n":
                 return  # a new message begins here
         left = announced
         try:
@@ -296,6 +321,9 @@ class BridgeServer:
                 if not chunk:
                     return
                 left -= len(chunk)
-        except (TimeoutError, socket.timeout):
-            log.info("stream quiet after %d of %d oversized bytes: resynchronised",
-                     announced - left, announced)
+        except TimeoutError:
+            log.info(
+                "stream quiet after %d of %d oversized bytes: resynchronised",
+                announced - left,
+                announced,
+            )

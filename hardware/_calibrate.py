@@ -17,8 +17,9 @@ from ._detect import DetectionSettings, detect
 from ._errors import CalibrationError
 from ._validate import count, points, positive
 
-SPOT_SETTINGS = DetectionSettings(bead_diameter=2.0, threshold=8.0, min_area_fraction=0.05,
-                                  split_merged=False)
+SPOT_SETTINGS = DetectionSettings(
+    bead_diameter=2.0, threshold=8.0, min_area_fraction=0.05, split_merged=False
+)
 """Detection of the parked laser spot (a Gaussian of σ ≈ 0.6 µm)."""
 
 
@@ -31,9 +32,14 @@ def grid(count_per_side: int, spacing: float, centre=(0.0, 0.0)) -> np.ndarray:
     return np.stack([xx.ravel(), yy.ravel()], axis=1)
 
 
-def calibrate_camera(camera, slide_um, *, guess: Affine2D,
-                     settings: DetectionSettings | None = None,
-                     match_distance: float = 2.0) -> AffineFit:
+def calibrate_camera(
+    camera,
+    slide_um,
+    *,
+    guess: Affine2D,
+    settings: DetectionSettings | None = None,
+    match_distance: float = 2.0,
+) -> AffineFit:
     """Fit camera px -> sample µm from a slide of beads at known positions `slide_um`.
 
     Args:
@@ -61,9 +67,15 @@ def calibrate_camera(camera, slide_um, *, guess: Affine2D,
     return fit_affine(det.pixels[r[ok]], known[c[ok]])
 
 
-def calibrate_drive(camera, scanner, camera_to_sample: Affine2D, drive_points, *,
-                    power: float = 0.05,
-                    settings: DetectionSettings | None = None) -> tuple[AffineFit, np.ndarray]:
+def calibrate_drive(
+    camera,
+    scanner,
+    camera_to_sample: Affine2D,
+    drive_points,
+    *,
+    power: float = 0.05,
+    settings: DetectionSettings | None = None,
+) -> tuple[AffineFit, np.ndarray]:
     """Fit sample µm -> drive V by parking the beam at `drive_points` [V], shape (K, 2).
 
     Returns the fit and the spot positions [µm] (K, 2) (NaN where none was seen; those
@@ -74,8 +86,9 @@ def calibrate_drive(camera, scanner, camera_to_sample: Affine2D, drive_points, *
     try:
         for k, v in enumerate(volts):
             scanner.park(v, power=power)
-            det = detect(camera.snap(), calibration=camera_to_sample,
-                         settings=settings or SPOT_SETTINGS)
+            det = detect(
+                camera.snap(), calibration=camera_to_sample, settings=settings or SPOT_SETTINGS
+            )
             if det.count == 1:
                 seen[k] = det.positions[0]
     finally:
@@ -88,21 +101,44 @@ def calibrate_drive(camera, scanner, camera_to_sample: Affine2D, drive_points, *
     return fit_affine(seen[good], volts[good]), seen
 
 
-def calibrate(camera, scanner, slide_um, *, guess: Affine2D, drive_span: float,
-              drive_count: int = 5, margin: float = 0.0, power: float = 0.05,
-              bead_settings: DetectionSettings | None = None) -> Calibration:
+def calibrate(
+    camera,
+    scanner,
+    slide_um,
+    *,
+    guess: Affine2D,
+    drive_span: float,
+    drive_count: int = 5,
+    margin: float = 0.0,
+    power: float = 0.05,
+    bead_settings: DetectionSettings | None = None,
+) -> Calibration:
     """Both steps; the safe field is ±drive_span V (less `margin`) around 0 V.
 
     The caller puts the slide in for the first step and takes it out for the second.
     """
     cam_fit = calibrate_camera(camera, slide_um, guess=guess, settings=bead_settings)
-    return calibrate_drive_only(camera, scanner, cam_fit, drive_span=drive_span,
-                                drive_count=drive_count, margin=margin, power=power)
+    return calibrate_drive_only(
+        camera,
+        scanner,
+        cam_fit,
+        drive_span=drive_span,
+        drive_count=drive_count,
+        margin=margin,
+        power=power,
+    )
 
 
-def calibrate_drive_only(camera, scanner, cam_fit: AffineFit, *, drive_span: float,
-                         drive_count: int = 5, margin: float = 0.0,
-                         power: float = 0.05) -> Calibration:
+def calibrate_drive_only(
+    camera,
+    scanner,
+    cam_fit: AffineFit,
+    *,
+    drive_span: float,
+    drive_count: int = 5,
+    margin: float = 0.0,
+    power: float = 0.05,
+) -> Calibration:
     """Step 2 given step 1's fit; returns the whole `Calibration`."""
     span = positive(drive_span, "drive_span")
     volts = grid(drive_count, 2 * span / (drive_count - 1))
@@ -112,13 +148,25 @@ def calibrate_drive_only(camera, scanner, cam_fit: AffineFit, *, drive_span: flo
     # Residual of the drive fit expressed in µm (the fit's own residual is in V).
     back = drive_fit.transform.inverse().apply(volts[good])
     res_um = float(np.sqrt(np.mean(np.sum((back - seen[good]) ** 2, axis=1))))
-    return Calibration(cam_fit.transform, drive_fit.transform, tuple(lo), tuple(hi),
-                       camera_residual_um=cam_fit.rms_residual, drive_residual_um=res_um)
+    return Calibration(
+        cam_fit.transform,
+        drive_fit.transform,
+        tuple(lo),
+        tuple(hi),
+        camera_residual_um=cam_fit.rms_residual,
+        drive_residual_um=res_um,
+    )
 
 
-def calibrate_sim(microscope, *, slide_count: int = 7, slide_spacing: float = 20.0,
-                  drive_span: float = 7.0, drive_count: int = 5,
-                  guess: Affine2D | None = None) -> Calibration:
+def calibrate_sim(
+    microscope,
+    *,
+    slide_count: int = 7,
+    slide_spacing: float = 20.0,
+    drive_span: float = 7.0,
+    drive_count: int = 5,
+    guess: Affine2D | None = None,
+) -> Calibration:
     """Calibrate a `SimMicroscope` end to end, as one would the real rig.
 
     A slide of `slide_count`² beads at `slide_spacing` µm replaces the sample for step 1;
@@ -138,8 +186,9 @@ def calibrate_sim(microscope, *, slide_count: int = 7, slide_spacing: float = 20
         with microscope.swapped_sample(slide):
             cam_fit = calibrate_camera(cam, slide, guess=guess)
         with microscope.swapped_sample(np.empty((0, 2))):
-            return calibrate_drive_only(cam, microscope.scanner, cam_fit,
-                                        drive_span=drive_span, drive_count=drive_count)
+            return calibrate_drive_only(
+                cam, microscope.scanner, cam_fit, drive_span=drive_span, drive_count=drive_count
+            )
     finally:
         if not started:
             cam.stop()

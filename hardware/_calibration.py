@@ -82,13 +82,18 @@ class Affine2D:
         return cls(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
 
     @classmethod
-    def similarity(cls, scale: float, angle: float = 0.0, offset=(0.0, 0.0),
-                   *, flip_y: bool = False) -> Affine2D:
+    def similarity(
+        cls, scale: float, angle: float = 0.0, offset=(0.0, 0.0), *, flip_y: bool = False
+    ) -> Affine2D:
         """y = scale · R(angle) · diag(1, ±1) · x + offset."""
         c, s = math.cos(angle), math.sin(angle)
         fy = -1.0 if flip_y else 1.0
-        return cls(((scale * c, -scale * s * fy, float(offset[0])),
-                    (scale * s, scale * c * fy, float(offset[1]))))
+        return cls(
+            (
+                (scale * c, -scale * s * fy, float(offset[0])),
+                (scale * s, scale * c * fy, float(offset[1])),
+            )
+        )
 
 
 @dataclass(frozen=True)
@@ -131,8 +136,13 @@ def fit_affine(src, dst, *, outlier_threshold: float | None = None) -> AffineFit
     else:
         method, threshold = cv2.RANSAC, positive(outlier_threshold, "outlier_threshold")
     m, mask = cv2.estimateAffine2D(
-        s, d, method=method, ransacReprojThreshold=threshold, maxIters=4000,
-        confidence=0.999, refineIters=20,
+        s,
+        d,
+        method=method,
+        ransacReprojThreshold=threshold,
+        maxIters=4000,
+        confidence=0.999,
+        refineIters=20,
     )
     if m is None:
         raise CalibrationError("cv2.estimateAffine2D found no affine map for these points")
@@ -219,7 +229,7 @@ class Calibration:
         """Raise `FieldError` if either end of the program's sweep leaves the safe field."""
         ends = program.endpoints
         inside = self.contains(ends)
-        for which, ok, p in zip(("start", "end"), inside, ends):
+        for which, ok, p in zip(("start", "end"), inside, ends, strict=True):
             if not ok:
                 v = self.to_drive(p)
                 raise FieldError(
@@ -244,12 +254,21 @@ class Calibration:
     @classmethod
     def from_dict(cls, data: dict) -> Calibration:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise CalibrationError(f"not a {FORMAT} file (format = {data.get('format')!r})"
-                                   if isinstance(data, dict) else f"not a {FORMAT} object")
+            raise CalibrationError(
+                f"not a {FORMAT} file (format = {data.get('format')!r})"
+                if isinstance(data, dict)
+                else f"not a {FORMAT} object"
+            )
         if data.get("version") != VERSION:
             raise CalibrationError(f"calibration version {data.get('version')!r} is not {VERSION}")
-        known = {"camera_to_sample", "sample_to_drive", "drive_low", "drive_high",
-                 "camera_residual_um", "drive_residual_um"}
+        known = {
+            "camera_to_sample",
+            "sample_to_drive",
+            "drive_low",
+            "drive_high",
+            "camera_residual_um",
+            "drive_residual_um",
+        }
         unknown = set(data) - known - {"format", "version"}
         if unknown:
             raise CalibrationError(f"unknown calibration field(s): {sorted(unknown)}")

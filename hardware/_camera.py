@@ -31,7 +31,8 @@ class Frame:
         img = self.image
         if not isinstance(img, np.ndarray) or img.dtype != np.uint16 or img.ndim != 2:
             what = (
-                f"dtype {img.dtype}, shape {img.shape}" if isinstance(img, np.ndarray)
+                f"dtype {img.dtype}, shape {img.shape}"
+                if isinstance(img, np.ndarray)
                 else type(img).__name__
             )
             raise HardwareValueError(f"Frame.image must be a 2-D uint16 array, got {what}")
@@ -112,8 +113,9 @@ class Camera(abc.ABC):
         if not self._running:
             raise DeviceStateError(f"{type(self).__name__} is not started: call start() first")
         image, timestamp = self._call(self._do_snap)
-        frame = Frame(image=image, timestamp=timestamp, exposure=self._exposure,
-                      index=self._frame_count)
+        frame = Frame(
+            image=image, timestamp=timestamp, exposure=self._exposure, index=self._frame_count
+        )
         self._frame_count += 1
         return frame
 
@@ -148,7 +150,7 @@ class Camera(abc.ABC):
     @abc.abstractmethod
     def _do_set_exposure(self, seconds: float) -> None: ...
 
-    def _do_close(self) -> None:
+    def _do_close(self) -> None:  # noqa: B027 - optional hook, default no-op
         """Release SDK handles (default: nothing)."""
 
     # -- helpers ---------------------------------------------------------------------

@@ -119,9 +119,12 @@ def background(image: np.ndarray, disk_px: float) -> np.ndarray:
     img = image.astype(np.float32)
     h, w = img.shape
     factor = 4 if min(h, w) >= 64 else 1
-    small = cv2.resize(img, (max(1, w // factor), max(1, h // factor)),
-                       interpolation=cv2.INTER_AREA) if factor > 1 else img
-    k = max(3, int(math.ceil(disk_px / factor)) | 1)
+    small = (
+        cv2.resize(img, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
+        if factor > 1
+        else img
+    )
+    k = max(3, math.ceil(disk_px / factor) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     opened = cv2.morphologyEx(small, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_REFLECT)
     opened = cv2.GaussianBlur(opened, (0, 0), sigmaX=k / 2.0, borderType=cv2.BORDER_REFLECT)
@@ -150,7 +153,11 @@ def detect(
     t0 = time.perf_counter()
     img = getattr(image, "image", image)
     if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint16:
-        what = f"dtype {img.dtype}, shape {img.shape}" if isinstance(img, np.ndarray) else type(img).__name__
+        what = (
+            f"dtype {img.dtype}, shape {img.shape}"
+            if isinstance(img, np.ndarray)
+            else type(img).__name__
+        )
         raise HardwareValueError(f"image must be a 2-D uint16 array, got {what}")
     s = settings or DetectionSettings()
     affine = _as_affine(calibration)
@@ -173,8 +180,9 @@ def detect(
     keep = [i for i in range(1, n) if stats[i, 4] >= s.min_area_fraction * bead_area]
     # One bead's mask is wider than its disk (blur, threshold): take the median component
     # as the single-bead area when there are enough, else the disk grown by 2 px.
-    single_area = (float(np.median(stats[keep, 4])) if len(keep) >= 3
-                   else math.pi * (0.5 * bead_px + 2.0) ** 2)
+    single_area = (
+        float(np.median(stats[keep, 4])) if len(keep) >= 3 else math.pi * (0.5 * bead_px + 2.0) ** 2
+    )
     out_px, areas, merged, clipped = [], [], [], []
     warnings: list[str] = []
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
@@ -187,16 +195,21 @@ def detect(
             comp = cv2.dilate(comp, kernel)
         weights = np.where(comp > 0, np.maximum(residual[y0:y1, x0:x1], 0.0), 0.0)
         edge = x == 0 or y == 0 or x + bw >= w or y + bh >= h
-        beads = (max(2, round(area / single_area))
-                 if area > s.merge_area_factor * single_area else 1)
+        beads = max(2, round(area / single_area)) if area > s.merge_area_factor * single_area else 1
         if beads > 1 and s.split_merged:
-            centres = _split(comp, weights, beads) + (x0, y0)
+            centres = _split(comp, weights, beads) + np.array([x0, y0])
         else:
             total = float(weights.sum()) or 1.0
             cols = np.arange(x0, x1)
             rows = np.arange(y0, y1)
-            centres = np.array([[float(weights.sum(axis=0) @ cols) / total,
-                                 float(weights.sum(axis=1) @ rows) / total]])
+            centres = np.array(
+                [
+                    [
+                        float(weights.sum(axis=0) @ cols) / total,
+                        float(weights.sum(axis=1) @ rows) / total,
+                    ]
+                ]
+            )
         for c in centres:
             out_px.append(c)
             areas.append(area / len(centres))
@@ -220,9 +233,14 @@ def detect(
         else:
             warnings.append(f"extra beads: found {len(pix)}, expected {expected_count}")
     return Detection(
-        positions=pos, pixels=pix, areas=np.array(areas, dtype=np.float64),
-        merged=np.array(merged, dtype=bool), clipped=np.array(clipped, dtype=bool),
-        warnings=tuple(warnings), expected_count=expected_count, noise=noise,
+        positions=pos,
+        pixels=pix,
+        areas=np.array(areas, dtype=np.float64),
+        merged=np.array(merged, dtype=bool),
+        clipped=np.array(clipped, dtype=bool),
+        warnings=tuple(warnings),
+        expected_count=expected_count,
+        noise=noise,
         elapsed_ms=(time.perf_counter() - t0) * 1e3,
     )
 
@@ -250,13 +268,21 @@ def _split(comp: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
 class Detector:
     """`detect` with fixed calibration and settings; `detect(frame)` per frame."""
 
-    def __init__(self, calibration: Calibration | Affine2D | None = None, *,
-                 settings: DetectionSettings | None = None,
-                 expected_count: int | None = None) -> None:
+    def __init__(
+        self,
+        calibration: Calibration | Affine2D | None = None,
+        *,
+        settings: DetectionSettings | None = None,
+        expected_count: int | None = None,
+    ) -> None:
         self.affine = _as_affine(calibration)
         self.settings = settings or DetectionSettings()
         self.expected_count = expected_count
 
     def detect(self, frame) -> Detection:
-        return detect(frame, calibration=self.affine, settings=self.settings,
-                      expected_count=self.expected_count)
+        return detect(
+            frame,
+            calibration=self.affine,
+            settings=self.settings,
+            expected_count=self.expected_count,
+        )

@@ -88,14 +88,19 @@ class Wire:
         log: (event, details) tuples in order.
     """
 
-    def __init__(self, device: str = "Dev1", ao_count: int = 4, dac_range=(-10.0, 10.0),
-                 max_rate=(2.86e6, 2.0e6, 1.54e6, 1.25e6)) -> None:
+    def __init__(
+        self,
+        device: str = "Dev1",
+        ao_count: int = 4,
+        dac_range=(-10.0, 10.0),
+        max_rate=(2.86e6, 2.0e6, 1.54e6, 1.25e6),
+    ) -> None:
         self.device = device
         self.ao_count = ao_count
         self.dac_range = tuple(dac_range)
         self.max_rate = tuple(max_rate)
         self.log: list[tuple[str, dict]] = []
-        self._held = {ch: 0.0 for ch in self.channels}
+        self._held = dict.fromkeys(self.channels, 0.0)
         self._owner: dict[str, Task] = {}
         self._lock = threading.Lock()
 
@@ -139,26 +144,43 @@ class AOChannelCollection:
         self._task = task
         self._chans: list[_AOChannel] = []
 
-    def add_ao_voltage_chan(self, physical_channel, name_to_assign_to_channel="", min_val=-10.0,
-                            max_val=10.0, units=VoltageUnits.VOLTS, custom_scale_name=""):
+    def add_ao_voltage_chan(
+        self,
+        physical_channel,
+        name_to_assign_to_channel="",
+        min_val=-10.0,
+        max_val=10.0,
+        units=VoltageUnits.VOLTS,
+        custom_scale_name="",
+    ):
         task = self._task
         task._check_open()
         wire = task._wire
         names = [c.strip() for c in str(physical_channel).split(",") if c.strip()]
         for ch in names:
             if ch not in wire.channels:
-                raise DaqError(f"Physical channel specified does not exist on this device: {ch}",
-                               PHYSICAL_CHAN_DOES_NOT_EXIST, task.name)
+                raise DaqError(
+                    f"Physical channel specified does not exist on this device: {ch}",
+                    PHYSICAL_CHAN_DOES_NOT_EXIST,
+                    task.name,
+                )
         if not min_val < max_val:
-            raise DaqError(f"Minimum {min_val} is not less than maximum {max_val}",
-                           MIN_NOT_LESS_THAN_MAX, task.name)
+            raise DaqError(
+                f"Minimum {min_val} is not less than maximum {max_val}",
+                MIN_NOT_LESS_THAN_MAX,
+                task.name,
+            )
         lo, hi = wire.dac_range
         if min_val < lo or max_val > hi:
-            raise DaqError(f"Requested range {min_val}..{max_val} V is not in the DAC range "
-                           f"{lo}..{hi} V", AO_MIN_MAX_NOT_IN_DAC_RANGE, task.name)
+            raise DaqError(
+                f"Requested range {min_val}..{max_val} V is not in the DAC range {lo}..{hi} V",
+                AO_MIN_MAX_NOT_IN_DAC_RANGE,
+                task.name,
+            )
         for ch in names:
-            self._chans.append(_AOChannel(ch, name_to_assign_to_channel, float(min_val),
-                                          float(max_val)))
+            self._chans.append(
+                _AOChannel(ch, name_to_assign_to_channel, float(min_val), float(max_val))
+            )
         return self._chans[-1]
 
     def __len__(self) -> int:
@@ -172,19 +194,30 @@ class _Timing:
     def __init__(self, task: Task) -> None:
         self._task = task
 
-    def cfg_samp_clk_timing(self, rate, source="", active_edge=Edge.RISING,
-                            sample_mode=AcquisitionType.FINITE, samps_per_chan=1000):
+    def cfg_samp_clk_timing(
+        self,
+        rate,
+        source="",
+        active_edge=Edge.RISING,
+        sample_mode=AcquisitionType.FINITE,
+        samps_per_chan=1000,
+    ):
         task = self._task
         task._check_open()
         nchan = max(1, len(task.ao_channels))
         limit = task._wire.max_rate[min(nchan, len(task._wire.max_rate)) - 1]
         if not 0 < rate <= limit:
-            raise DaqError(f"Sample rate {rate} S/s exceeds the maximum {limit} S/s for "
-                           f"{nchan} AO channel(s)", SAMP_RATE_TOO_HIGH, task.name)
+            raise DaqError(
+                f"Sample rate {rate} S/s exceeds the maximum {limit} S/s for {nchan} AO channel(s)",
+                SAMP_RATE_TOO_HIGH,
+                task.name,
+            )
         if not isinstance(sample_mode, AcquisitionType) and sample_mode not in (
-                a.value for a in AcquisitionType):
-            raise DaqError(f"Invalid sample mode {sample_mode!r}", INVALID_ATTRIBUTE_VALUE,
-                           task.name)
+            a.value for a in AcquisitionType
+        ):
+            raise DaqError(
+                f"Invalid sample mode {sample_mode!r}", INVALID_ATTRIBUTE_VALUE, task.name
+            )
         task._timed = True
         task._rate = float(rate)
         task._mode = AcquisitionType(getattr(sample_mode, "value", sample_mode))
@@ -251,30 +284,46 @@ class Task:
         elif arr.ndim == 1:
             arr = arr.reshape(nchan, 1) if nchan > 1 else arr.reshape(1, -1)
         if arr.ndim != 2 or arr.shape[0] != nchan:
-            raise DaqError(f"Write cannot be performed: data has {arr.shape[0]} channel rows, "
-                           f"the task has {nchan} channels", WRITE_NUM_CHANS_MISMATCH, self.name)
-        for row, ch in zip(arr, self.ao_channels):
+            raise DaqError(
+                f"Write cannot be performed: data has {arr.shape[0]} channel rows, "
+                f"the task has {nchan} channels",
+                WRITE_NUM_CHANS_MISMATCH,
+                self.name,
+            )
+        for row, ch in zip(arr, self.ao_channels, strict=True):
             if not np.isfinite(row).all() or row.min() < ch.ao_min or row.max() > ch.ao_max:
                 raise DaqError(
                     f"Voltage data outside [{ch.ao_min}, {ch.ao_max}] V on {ch.physical_channel}"
                     f": {row.min()}..{row.max()}",
-                    SUPPLIED_VOLTAGE_DATA_OUTSIDE_SPECIFIED_RANGE, self.name)
+                    SUPPLIED_VOLTAGE_DATA_OUTSIDE_SPECIFIED_RANGE,
+                    self.name,
+                )
         samples = arr.shape[1]
         if auto_start is _UNSET:
             auto_start = samples == 1
         if not self._timed:
             # On-demand: the values appear on the wire at once (DAQmx starts, writes, stops).
             self._reserve()
-            for row, ch in zip(arr, self.ao_channels):
+            for row, ch in zip(arr, self.ao_channels, strict=True):
                 self._wire._held[ch.physical_channel] = float(row[-1])
-            self._wire.log.append(("static", {c.physical_channel: float(r[-1])
-                                              for r, c in zip(arr, self.ao_channels)}))
+            self._wire.log.append(
+                (
+                    "static",
+                    {
+                        c.physical_channel: float(r[-1])
+                        for r, c in zip(arr, self.ao_channels, strict=True)
+                    },
+                )
+            )
             if not self._started:
                 self._release()
             return samples
         if self._started:
-            raise DaqError("Fake: rewriting a running regeneration buffer is not modelled",
-                           INVALID_ATTRIBUTE_VALUE, self.name)
+            raise DaqError(
+                "Fake: rewriting a running regeneration buffer is not modelled",
+                INVALID_ATTRIBUTE_VALUE,
+                self.name,
+            )
         self._buffer = arr.copy()
         if auto_start:
             self.start()
@@ -285,16 +334,26 @@ class Task:
         if self._started:
             return
         if self._timed and self._buffer is None:
-            raise DaqError("Generation cannot be started because the output buffer is empty",
-                           CANT_PRIME_WITH_EMPTY_BUFFER, self.name)
+            raise DaqError(
+                "Generation cannot be started because the output buffer is empty",
+                CANT_PRIME_WITH_EMPTY_BUFFER,
+                self.name,
+            )
         self._reserve()
         self._started = True
         self._t_start = time.monotonic()
-        self._wire.log.append(("start", {"task": self.name, "rate": self._rate,
-                                         "mode": self._mode.name,
-                                         "samples": 0 if self._buffer is None
-                                         else self._buffer.shape[1],
-                                         "regen": self.out_stream.regen_mode.name}))
+        self._wire.log.append(
+            (
+                "start",
+                {
+                    "task": self.name,
+                    "rate": self._rate,
+                    "mode": self._mode.name,
+                    "samples": 0 if self._buffer is None else self._buffer.shape[1],
+                    "regen": self.out_stream.regen_mode.name,
+                },
+            )
+        )
 
     def stop(self):
         self._check_open()
@@ -339,7 +398,10 @@ class Task:
                 if owner is not None and owner is not self:
                     raise DaqError(
                         f"The specified resource is reserved: {ch.physical_channel} is in use "
-                        f"by task {owner.name!r}", RESOURCE_RESERVED, self.name)
+                        f"by task {owner.name!r}",
+                        RESOURCE_RESERVED,
+                        self.name,
+                    )
             for ch in self.ao_channels:
                 self._wire._owner[ch.physical_channel] = self
 
@@ -358,7 +420,8 @@ class Task:
             for i, ch in enumerate(self.ao_channels):
                 # Real AO holds the last generated sample when a task stops.
                 self._wire._held[ch.physical_channel] = held[ch.physical_channel] = float(
-                    self._buffer[i, k])
+                    self._buffer[i, k]
+                )
             self._wire.log.append(("stop", {"task": self.name, "held": held}))
         self._started = False
         self._release()
@@ -370,8 +433,11 @@ class FakeNidaqmx(types.SimpleNamespace):
     def __init__(self, wire: Wire | None = None) -> None:
         w = wire or Wire()
         constants = types.SimpleNamespace(
-            AcquisitionType=AcquisitionType, RegenerationMode=RegenerationMode,
-            VoltageUnits=VoltageUnits, Edge=Edge, WAIT_INFINITELY=WAIT_INFINITELY,
+            AcquisitionType=AcquisitionType,
+            RegenerationMode=RegenerationMode,
+            VoltageUnits=VoltageUnits,
+            Edge=Edge,
+            WAIT_INFINITELY=WAIT_INFINITELY,
         )
         errors = types.SimpleNamespace(DaqError=DaqError, Error=DaqError)
 

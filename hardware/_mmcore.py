@@ -59,7 +59,8 @@ class MicroManagerCamera(Camera):
             import mm_test_adapters
         except ImportError as exc:
             raise DriverError(
-                f"the demo camera needs 'mm-test-adapters': pip install 'tvflow[micromanager]': {exc}"
+                "the demo camera needs 'mm-test-adapters': "
+                f"pip install 'tvflow[micromanager]': {exc}"
             ) from None
         try:
             core = mm.CMMCorePlus()

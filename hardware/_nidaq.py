@@ -41,7 +41,7 @@ def import_nidaqmx():
     """The real `nidaqmx` module, or `DriverError` naming the extra to install."""
     try:
         import nidaqmx
-        import nidaqmx.constants  # noqa: F401
+        import nidaqmx.constants
     except ImportError as exc:
         raise DriverError(
             "the NI-DAQmx scanner needs the 'nidaqmx' package: pip install 'tvflow[nidaq]' "
@@ -84,8 +84,10 @@ class NidaqScanner(Scanner):
         self.flyback_samples = count(flyback_samples, "flyback_samples", minimum=1)
         self.amplitude_full_scale = positive(amplitude_full_scale, "amplitude_full_scale")
         self.rest = pair(rest, "rest")
-        self.drive_limits = (pair(drive_limits[0], "drive_limits[0]"),
-                             pair(drive_limits[1], "drive_limits[1]"))
+        self.drive_limits = (
+            pair(drive_limits[0], "drive_limits[0]"),
+            pair(drive_limits[1], "drive_limits[1]"),
+        )
         self.min_buffer = count(min_buffer, "min_buffer", minimum=1)
         self._task = None
         self._timer: threading.Timer | None = None
@@ -95,9 +97,13 @@ class NidaqScanner(Scanner):
 
     # -- driver hooks ----------------------------------------------------------------
     def _do_apply(self, program: ScanProgram) -> None:
-        wf = compile_waveform(program, self.calibration, sample_rate=self.sample_rate,
-                              flyback_samples=self.flyback_samples,
-                              amplitude_full_scale=self.amplitude_full_scale)
+        wf = compile_waveform(
+            program,
+            self.calibration,
+            sample_rate=self.sample_rate,
+            flyback_samples=self.flyback_samples,
+            amplitude_full_scale=self.amplitude_full_scale,
+        )
         self._halt()
         periods = max(1, math.ceil(self.min_buffer / wf.samples_per_scan))
         data = wf.tiled(periods)
@@ -106,7 +112,8 @@ class NidaqScanner(Scanner):
         try:
             self._add_channels(task)
             task.timing.cfg_samp_clk_timing(
-                self.sample_rate, sample_mode=const.AcquisitionType.CONTINUOUS,
+                self.sample_rate,
+                sample_mode=const.AcquisitionType.CONTINUOUS,
                 samps_per_chan=data.shape[1],
             )
             task.out_stream.regen_mode = const.RegenerationMode.ALLOW_REGENERATION
@@ -131,8 +138,10 @@ class NidaqScanner(Scanner):
         self._halt()
         with self._daq.Task("tvflow-park") as task:
             self._add_channels(task)
-            task.write([float(drive[0]), float(drive[1]), power * self.amplitude_full_scale],
-                       auto_start=True)
+            task.write(
+                [float(drive[0]), float(drive[1]), power * self.amplitude_full_scale],
+                auto_start=True,
+            )
 
     def _do_close(self) -> None:
         self._halt()
@@ -143,8 +152,9 @@ class NidaqScanner(Scanner):
         ao = task.ao_channels
         ao.add_ao_voltage_chan(self.channels.x, min_val=xl, max_val=xh)
         ao.add_ao_voltage_chan(self.channels.y, min_val=yl, max_val=yh)
-        ao.add_ao_voltage_chan(self.channels.amplitude, min_val=0.0,
-                               max_val=self.amplitude_full_scale)
+        ao.add_ao_voltage_chan(
+            self.channels.amplitude, min_val=0.0, max_val=self.amplitude_full_scale
+        )
 
     def _halt(self) -> None:
         """Cancel the timer and stop and close the buffered task (outputs then hold)."""
@@ -163,5 +173,5 @@ class NidaqScanner(Scanner):
             if token == self._token and self._task is not None:
                 try:
                     self.blank()
-                except Exception:  # noqa: BLE001 - a timer thread has nobody to tell;
+                except Exception:
                     pass  # the next public call blanks again and raises

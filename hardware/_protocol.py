@@ -162,7 +162,9 @@ def parse_client_message(obj: dict) -> TargetsMessage | PositionsMessage | Heart
         kind = ClientMessageType(kind)
     except ValueError:
         choices = ", ".join(repr(t.value) for t in ClientMessageType)
-        raise ProtocolError(f"unexpected message type {obj['type']!r} (expected {choices})") from None
+        raise ProtocolError(
+            f"unexpected message type {obj['type']!r} (expected {choices})"
+        ) from None
     if kind is ClientMessageType.HEARTBEAT:
         return HeartbeatMessage()
     if "positions" not in obj:
@@ -181,9 +183,14 @@ def parse_client_message(obj: dict) -> TargetsMessage | PositionsMessage | Heart
 
 # -- server replies ------------------------------------------------------------------
 def scan_reply(frame: int, centre, angle: float, length: float, duration: float) -> dict:
-    return {"type": ServerMessageType.SCAN.value, "frame": int(frame),
-            "centre": [float(centre[0]), float(centre[1])], "angle": float(angle),
-            "length": float(length), "duration": float(duration)}
+    return {
+        "type": ServerMessageType.SCAN.value,
+        "frame": int(frame),
+        "centre": [float(centre[0]), float(centre[1])],
+        "angle": float(angle),
+        "length": float(length),
+        "duration": float(duration),
+    }
 
 
 def idle_reply(frame: int) -> dict:

@@ -43,9 +43,15 @@ class PylonCamera(Camera):
         timeout: longest wait for a frame [s].
     """
 
-    def __init__(self, *, serial: str | None = None, pixel_format: str = "Mono16",
-                 roi: tuple[int, int] | None = None, exposure: float = 0.01,
-                 timeout: float = 2.0) -> None:
+    def __init__(
+        self,
+        *,
+        serial: str | None = None,
+        pixel_format: str = "Mono16",
+        roi: tuple[int, int] | None = None,
+        exposure: float = 0.01,
+        timeout: float = 2.0,
+    ) -> None:
         pylon = import_pylon()
         self._pylon = pylon
         self.timeout = float(timeout)
@@ -123,8 +129,9 @@ class PylonEmulatorCamera(PylonCamera):
     image is what pylon delivered; timestamp and exposure are the source frame's.
     """
 
-    def __init__(self, source: Camera, *, directory: str | None = None,
-                 timeout: float = 2.0) -> None:
+    def __init__(
+        self, source: Camera, *, directory: str | None = None, timeout: float = 2.0
+    ) -> None:
         os.environ.setdefault("PYLON_CAMEMU", "1")
         self.source = source
         self._dir = directory or tempfile.mkdtemp(prefix="tvflow-camemu-")

@@ -46,8 +46,9 @@ class SimCameraSettings:
 
     def __post_init__(self) -> None:
         h, w = self.shape
-        object.__setattr__(self, "shape", (count(h, "shape[0]", minimum=8),
-                                           count(w, "shape[1]", minimum=8)))
+        object.__setattr__(
+            self, "shape", (count(h, "shape[0]", minimum=8), count(w, "shape[1]", minimum=8))
+        )
         for name in ("pixel_size", "bead_diameter", "blur", "spot_sigma", "gain"):
             object.__setattr__(self, name, positive(getattr(self, name), name))
         for name in ("background", "bead_signal", "spot_signal", "read_noise", "offset"):
@@ -93,8 +94,8 @@ def expected_electrons(
         xx = np.arange(c0, c1) - cx
         yy = np.arange(r0, r1) - cy
         r = np.hypot(xx[None, :], yy[:, None])
-        img[r0:r1, c0:c1] += settings.bead_signal * k * 0.5 * erfc(
-            (r - radius) / (math.sqrt(2.0) * blur)
+        img[r0:r1, c0:c1] += (
+            settings.bead_signal * k * 0.5 * erfc((r - radius) / (math.sqrt(2.0) * blur))
         )
     if spot_px is not None and spot_power > 0:
         sx, sy = (float(v) for v in np.reshape(spot_px, 2))
@@ -105,14 +106,18 @@ def expected_electrons(
         if c0 < c1 and r0 < r1:
             xx = np.arange(c0, c1) - sx
             yy = np.arange(r0, r1) - sy
-            img[r0:r1, c0:c1] += spot_power * settings.spot_signal * k * np.exp(
-                -(xx[None, :] ** 2 + yy[:, None] ** 2) / (2.0 * sig * sig)
+            img[r0:r1, c0:c1] += (
+                spot_power
+                * settings.spot_signal
+                * k
+                * np.exp(-(xx[None, :] ** 2 + yy[:, None] ** 2) / (2.0 * sig * sig))
             )
     return img
 
 
-def add_noise(settings: SimCameraSettings, electrons: np.ndarray, rng: np.random.Generator
-              ) -> np.ndarray:
+def add_noise(
+    settings: SimCameraSettings, electrons: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     """Shot noise (Poisson), read noise (Gaussian), gain and offset -> uint16 [ADU]."""
     e = rng.poisson(electrons).astype(np.float64)
     e += rng.normal(0.0, settings.read_noise, size=e.shape) if settings.read_noise else 0.0

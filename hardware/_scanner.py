@@ -180,7 +180,7 @@ class Scanner(abc.ABC):
     @abc.abstractmethod
     def _do_park(self, drive: np.ndarray, power: float) -> None: ...
 
-    def _do_close(self) -> None:
+    def _do_close(self) -> None:  # noqa: B027 - optional hook, default no-op
         """Release SDK handles (default: nothing)."""
 
     # -- helpers ---------------------------------------------------------------------

@@ -55,8 +55,17 @@ class SimSample:
         arch: Taichi arch for the true model.
     """
 
-    def __init__(self, positions, *, params, diffusion: float, rng: np.random.Generator,
-                 clock, substep: float = 0.05, arch: str = "cpu") -> None:
+    def __init__(
+        self,
+        positions,
+        *,
+        params,
+        diffusion: float,
+        rng: np.random.Generator,
+        clock,
+        substep: float = 0.05,
+        arch: str = "cpu",
+    ) -> None:
         self._pos = points(positions, "positions").copy()
         self.params = params
         self.diffusion = finite(diffusion, "diffusion")
@@ -109,9 +118,14 @@ class SimSample:
             now = self._clock.now()
             self.advance_to(now)
             model = self.model_for(program) if program.power > 0 else None
-            self._scan = _ActiveScan(np.asarray(path, dtype=np.float64), model,
-                                     program.scan_frequency, program.scan_count, now,
-                                     now + program.duration)
+            self._scan = _ActiveScan(
+                np.asarray(path, dtype=np.float64),
+                model,
+                program.scan_frequency,
+                program.scan_count,
+                now,
+                now + program.duration,
+            )
             self._scans_done = 0
             self.spot = None
 
@@ -145,8 +159,10 @@ class SimSample:
                 if seg_end >= scan.t_end:
                     target = scan.scan_count
                 else:
-                    target = min(scan.scan_count,
-                                 math.floor((seg_end - scan.t_start) * scan.frequency + 1e-9))
+                    target = min(
+                        scan.scan_count,
+                        math.floor((seg_end - scan.t_start) * scan.frequency + 1e-9),
+                    )
                 self._diffuse(seg_end - self._t)
                 self._flow(scan, target - self._scans_done)
                 self._scans_done = max(self._scans_done, target)
@@ -169,8 +185,9 @@ class SimSample:
 
     def _diffuse(self, dt: float) -> None:
         if dt > 0 and self.diffusion > 0 and len(self._pos):
-            self._pos += self._rng.normal(0.0, math.sqrt(2.0 * self.diffusion * dt),
-                                          size=self._pos.shape)
+            self._pos += self._rng.normal(
+                0.0, math.sqrt(2.0 * self.diffusion * dt), size=self._pos.shape
+            )
 
 
 class SimCamera(Camera):
@@ -208,8 +225,12 @@ class SimCamera(Camera):
         px_per_um = to_px.scale
         spot_px = None if spot is None else to_px.apply(spot[0])
         e = expected_electrons(
-            self.settings, to_px.apply(truth) if len(truth) else truth, px_per_um,
-            exposure=self.exposure, spot_px=spot_px, spot_power=0.0 if spot is None else spot[1],
+            self.settings,
+            to_px.apply(truth) if len(truth) else truth,
+            px_per_um,
+            exposure=self.exposure,
+            spot_px=spot_px,
+            spot_power=0.0 if spot is None else spot[1],
         )
         self.last_truth = truth
         return add_noise(self.settings, e, scope.camera_rng), t
@@ -218,8 +239,13 @@ class SimCamera(Camera):
 class SimScanner(Scanner):
     """Sweeps the shared sample with the TRUE flow model, where the TRUE drive map puts it."""
 
-    def __init__(self, microscope: SimMicroscope, *, calibration: Calibration | None = None,
-                 drive_limits=((-10.0, 10.0), (-10.0, 10.0))) -> None:
+    def __init__(
+        self,
+        microscope: SimMicroscope,
+        *,
+        calibration: Calibration | None = None,
+        drive_limits=((-10.0, 10.0), (-10.0, 10.0)),
+    ) -> None:
         self._scope = microscope
         self.drive_limits = (tuple(drive_limits[0]), tuple(drive_limits[1]))
         super().__init__(calibration=calibration, clock=microscope.clock)
@@ -230,7 +256,9 @@ class SimScanner(Scanner):
         """Where the beam really sweeps [cx, cy, θ] in the sample for `program`."""
         believed = self.calibration
         assert believed is not None
-        ends = self._scope.true_sample_to_drive.inverse().apply(believed.to_drive(program.endpoints))
+        ends = self._scope.true_sample_to_drive.inverse().apply(
+            believed.to_drive(program.endpoints)
+        )
         c = ends.mean(axis=0)
         d = ends[1] - ends[0]
         return np.array([c[0], c[1], math.atan2(d[1], d[0])])
@@ -305,9 +333,15 @@ class SimMicroscope:
         seq = np.random.SeedSequence(int(seed))
         motion, noise = seq.spawn(2)
         self.camera_rng = np.random.default_rng(noise)
-        self.sample = SimSample(positions, params=self.params, diffusion=diffusion,
-                                rng=np.random.default_rng(motion), clock=self.clock,
-                                substep=substep, arch=arch or _arch())
+        self.sample = SimSample(
+            positions,
+            params=self.params,
+            diffusion=diffusion,
+            rng=np.random.default_rng(motion),
+            clock=self.clock,
+            substep=substep,
+            arch=arch or _arch(),
+        )
         self.camera = SimCamera(self, exposure=exposure)
         self.scanner = SimScanner(self, calibration=calibration or self.true_calibration)
 

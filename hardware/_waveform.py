@@ -117,7 +117,9 @@ def profile(amplitude: str, tau: np.ndarray, half_length: float) -> np.ndarray:
     return np.ones_like(tau)
 
 
-def sweep_positions(program: ScanProgram, samples: int, flyback: int) -> tuple[np.ndarray, np.ndarray]:
+def sweep_positions(
+    program: ScanProgram, samples: int, flyback: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(τ (P,) [µm], lit (P,) bool) for one period: the sweep, then the fly-back at −l."""
     s = samples - flyback
     l = 0.5 * program.length
@@ -161,8 +163,9 @@ def compile_waveform(
     lo, hi = np.array(calibration.drive_low), np.array(calibration.drive_high)
     clamped = np.clip(drive, lo, hi)
     n_clamped = int(np.count_nonzero(clamped != drive))
-    amp = np.where(lit, program.power * full * profile(program.amplitude, tau, 0.5 * program.length),
-                   0.0)
+    amp = np.where(
+        lit, program.power * full * profile(program.amplitude, tau, 0.5 * program.length), 0.0
+    )
     samples = np.ascontiguousarray(np.vstack([clamped.T, np.clip(amp, 0.0, full)[None]]))
     samples.setflags(write=False)
     return Waveform(samples, rate, program.scan_count, f, n_clamped)

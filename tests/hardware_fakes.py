@@ -9,7 +9,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-
 from tvflow.hardware import read_message, send_message
 
 
@@ -49,8 +48,9 @@ class FakeController:
             return FakeDecision(None, 0.0)
         i = int(np.argmax(dist))
         angle = math.atan2(-err[i, 1], -err[i, 0])
-        return FakeDecision(np.array([p[i, 0], p[i, 1], angle]), self.duration,
-                            round(2000 * self.duration))
+        return FakeDecision(
+            np.array([p[i, 0], p[i, 1], angle]), self.duration, round(2000 * self.duration)
+        )
 
 
 class FakeLabVIEW:

@@ -1,0 +1,85 @@
+"""`tvflow serve --port P [--scenario FILE] [--host H]`: decisions for LabVIEW over TCP."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--port", type=int, default=5005, help="TCP port (default 5005; 0 = any)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="interface to bind (default 127.0.0.1, this machine only)",
+    )
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario TOML (flow, objective, controller, targets), as for "
+        "`tvflow simulate`; default: paper flow, 1.67 s, targets from the client",
+    )
+    parser.add_argument("--seed", type=int, default=None, help="controller seed")
+    parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
+    parser.add_argument(
+        "--client-timeout",
+        type=float,
+        default=60.0,
+        help="drop a client silent this long [s] (heartbeats keep it)",
+    )
+
+
+def serve(
+    scenario,
+    *,
+    host: str,
+    port: int,
+    seed=None,
+    arch: str = "cpu",
+    client_timeout: float | None = 60.0,
+    with_targets: bool = True,
+) -> int:
+    """Serve until Ctrl-C; prints the bound address first (port 0 picks one)."""
+    from ._bridge import BridgeServer, DecisionService
+    from ._setup import loop_parts
+
+    parts = loop_parts(scenario, seed=seed, arch=arch)
+    service = DecisionService(
+        parts.controller,
+        targets=parts.targets if with_targets else None,
+        scan_length=scenario.flow.scan_length,
+        default_duration=scenario.period,
+    )
+    server = BridgeServer(service, host=host, port=port, client_timeout=client_timeout)
+    h, p = server.address
+    print(
+        f"tvflow serve: listening on {h}:{p} ({scenario.controller.method}, "
+        f"period {scenario.period:g} s)",
+        flush=True,
+    )
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print("tvflow serve: stopped", file=sys.stderr)
+    finally:
+        server.stop()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from ._setup import default_scenario, read_config
+
+    if args.scenario is None:
+        scenario, with_targets = default_scenario(), False
+    else:
+        scenario, _ = read_config(args.scenario)
+        with_targets = True
+    return serve(
+        scenario,
+        host=args.host,
+        port=args.port,
+        seed=args.seed,
+        arch=args.arch,
+        client_timeout=args.client_timeout,
+        with_targets=with_targets,
+    )
