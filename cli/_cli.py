@@ -13,7 +13,7 @@ import sys
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("tvflow.engine._cmd_simulate", "run a scenario on the simulated sample"),
-    "run": ("tvflow.engine._cmd_run", "closed loop against a microscope (sim, labview, nidaq)"),
+    "run": ("tvflow.hardware._cmd_run", "closed loop against a microscope (sim, labview, nidaq)"),
     "serve": ("tvflow.hardware._cmd_serve", "serve decisions to LabVIEW over TCP"),
     "demo": ("tvflow.demos._cmd_demo", "run a demo scenario with the live rerun view"),
     "bench": ("tvflow.kernels._cmd_bench", "measure kernel performance on this machine"),
