@@ -6,6 +6,7 @@ pymmcore-plus is imported only when a camera is built.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
@@ -15,7 +16,9 @@ from ._errors import DriverError
 
 def import_pymmcore_plus():
     try:
-        import pymmcore_plus
+        with warnings.catch_warnings():  # SWIG module init warnings (see _pylon.py)
+            warnings.filterwarnings("ignore", "builtin type", DeprecationWarning)
+            import pymmcore_plus
     except ImportError as exc:
         raise DriverError(
             "the Micro-Manager camera needs 'pymmcore-plus': "
@@ -39,6 +42,7 @@ class MicroManagerCamera(Camera):
     def __init__(self, *, core=None, config: str | None = None, exposure: float = 0.01) -> None:
         mm = import_pymmcore_plus()
         try:
+            self._owns_core = core is None
             self.core = core if core is not None else mm.CMMCorePlus()
             if config is not None:
                 self.core.loadSystemConfiguration(config)
@@ -71,7 +75,9 @@ class MicroManagerCamera(Camera):
             core.setProperty("Camera", "PixelType", f"{bit_depth}bit")
         except Exception as exc:
             raise DriverError(f"cannot load the Micro-Manager DemoCamera: {exc}") from exc
-        return cls(core=core, exposure=exposure)
+        cam = cls(core=core, exposure=exposure)
+        cam._owns_core = True
+        return cam
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -95,3 +101,6 @@ class MicroManagerCamera(Camera):
 
     def _do_close(self) -> None:
         self._do_stop()
+        if self._owns_core:
+            # Unload while we still can: two live cores holding the same adapter crash.
+            self.core.unloadAllDevices()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+import warnings
 
 import numpy as np
 
@@ -24,7 +25,11 @@ from ._errors import DriverError, HardwareGlitch
 def import_pylon():
     """`pypylon.pylon`, or `DriverError` naming the extra to install."""
     try:
-        from pypylon import pylon
+        # pypylon's SWIG modules warn while they initialise; under warnings-as-errors (our
+        # pytest setting) that exception inside the C module init segfaults. Silence it.
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "builtin type", DeprecationWarning)
+            from pypylon import pylon
     except ImportError as exc:
         raise DriverError(
             f"the Basler camera needs 'pypylon': pip install 'tvflow[basler]': {exc}"
