@@ -38,7 +38,7 @@ def calibrate_camera(
     *,
     guess: Affine2D,
     settings: DetectionSettings | None = None,
-    match_distance: float = 2.0,
+    match_distance: float | None = None,
 ) -> AffineFit:
     """Fit camera px -> sample µm from a slide of beads at known positions `slide_um`.
 
@@ -47,11 +47,16 @@ def calibrate_camera(
         slide_um: known bead positions [µm], shape (M, 2), M >= 3.
         guess: a rough px -> µm map (nominal pixel size, orientation), good to about
             half the slide spacing, used only to pair detections with slide points.
-        match_distance: largest accepted pairing distance [µm] under the guess.
+        match_distance: largest accepted pairing distance [µm] under the guess;
+            default: 0.4 × the slide's nearest-neighbour spacing.
     """
     from scipy.optimize import linear_sum_assignment
 
     known = points(slide_um, "slide_um")
+    if match_distance is None:
+        gaps = np.linalg.norm(known[:, None, :] - known[None, :, :], axis=2)
+        np.fill_diagonal(gaps, np.inf)
+        match_distance = 0.4 * float(gaps.min()) if len(known) > 1 else 2.0
     det = detect(camera.snap(), calibration=None, settings=settings)
     if det.count < 3:
         raise CalibrationError(f"camera calibration: found {det.count} beads on the slide")
