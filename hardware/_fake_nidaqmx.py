@@ -255,11 +255,23 @@ class Task:
         self._samps_per_chan = 0
         self._buffer: np.ndarray | None = None
         self._t_start = 0.0
-        self.ao_channels = AOChannelCollection(self)
-        self.timing = _Timing(self)
-        self.out_stream = _OutStream(self)
+        self._ao_channels = AOChannelCollection(self)
+        self._timing = _Timing(self)
+        self._out_stream = _OutStream(self)
 
     # -- properties ------------------------------------------------------------------
+    @property
+    def ao_channels(self) -> AOChannelCollection:
+        return self._ao_channels
+
+    @property
+    def timing(self) -> _Timing:
+        return self._timing
+
+    @property
+    def out_stream(self) -> _OutStream:
+        return self._out_stream
+
     @property
     def name(self) -> str:
         return self._name

@@ -141,6 +141,8 @@ class PylonEmulatorCamera(PylonCamera):
         self.source = source
         self._dir = directory or tempfile.mkdtemp(prefix="tvflow-camemu-")
         self._feed = 0
+        self.last_source_frame = None
+        """The source frame behind the last snap."""
         self._source_time = 0.0
         probe = source.snap() if source.running else None
         self._shape = probe.shape if probe is not None else None
@@ -171,6 +173,7 @@ class PylonEmulatorCamera(PylonCamera):
         import cv2
 
         frame = self.source.snap()
+        self.last_source_frame = frame
         h, w = frame.shape
         cam = self._cam
         if cam.IsGrabbing():
