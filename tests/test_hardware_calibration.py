@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.hardware import (
     Affine2D,
     Calibration,
@@ -71,8 +70,9 @@ def test_fit_affine_refuses_degenerate_input():
 
 
 def _cal() -> Calibration:
-    return Calibration(CAM, DRIVE, (-7.0, -6.0), (7.5, 6.5), camera_residual_um=0.004,
-                       drive_residual_um=0.003)
+    return Calibration(
+        CAM, DRIVE, (-7.0, -6.0), (7.5, 6.5), camera_residual_um=0.004, drive_residual_um=0.003
+    )
 
 
 def test_calibration_round_trips_through_a_file(tmp_path):
@@ -91,12 +91,14 @@ def test_calibration_round_trips_through_a_file(tmp_path):
 
 @pytest.mark.parametrize(
     ("edit", "match"),
-    [(lambda d: d.update(format="other"), "not a tvflow-calibration"),
-     (lambda d: d.update(version=7), "version"),
-     (lambda d: d.update(colour="red"), "unknown calibration field"),
-     (lambda d: d.pop("sample_to_drive"), "lacks"),
-     (lambda d: d.update(drive_low=[1, 1], drive_high=[0, 0]), "empty"),
-     (lambda d: d.update(camera_to_sample=[[1, 2, 3]]), "2x3")],
+    [
+        (lambda d: d.update(format="other"), "not a tvflow-calibration"),
+        (lambda d: d.update(version=7), "version"),
+        (lambda d: d.update(colour="red"), "unknown calibration field"),
+        (lambda d: d.pop("sample_to_drive"), "lacks"),
+        (lambda d: d.update(drive_low=[1, 1], drive_high=[0, 0]), "empty"),
+        (lambda d: d.update(camera_to_sample=[[1, 2, 3]]), "2x3"),
+    ],
 )
 def test_calibration_load_names_what_is_wrong(tmp_path, edit, match):
     data = _cal().to_dict()
@@ -117,8 +119,9 @@ def test_calibration_load_refuses_bad_json(tmp_path):
 def test_safe_field():
     cal = _cal()
     corners = cal.field_corners()
-    np.testing.assert_allclose(cal.to_drive(corners), [[-7, -6], [7.5, -6], [7.5, 6.5], [-7, 6.5]],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        cal.to_drive(corners), [[-7, -6], [7.5, -6], [7.5, 6.5], [-7, 6.5]], atol=1e-12
+    )
     assert cal.contains(corners).all()
     centre = cal.from_drive(np.array([0.25, 0.25]))
     assert cal.contains(centre[None])[0]
@@ -136,12 +139,23 @@ def test_safe_field():
 def test_calibrate_sim_end_to_end_recovers_the_true_maps():
     true_cam = Affine2D.similarity(0.1612, math.radians(1.3), (-30.0, -32.0))
     true_drive = Affine2D.similarity(0.104, math.radians(-2.0), (0.2, 0.1))
-    scope = SimMicroscope(np.array([[3.0, 2.0]]), diffusion=0.01, seed=7,
-                          camera=SimCameraSettings(shape=(384, 384)),
-                          camera_to_sample=true_cam, sample_to_drive=true_drive)
+    scope = SimMicroscope(
+        np.array([[3.0, 2.0]]),
+        diffusion=0.01,
+        seed=7,
+        camera=SimCameraSettings(shape=(384, 384)),
+        camera_to_sample=true_cam,
+        sample_to_drive=true_drive,
+    )
     before = scope.positions
-    cal = calibrate_sim(scope, slide_count=5, slide_spacing=10.0, drive_span=2.5, drive_count=4,
-                        guess=Affine2D.similarity(0.162, 0.0, (-31.0, -31.0)))
+    cal = calibrate_sim(
+        scope,
+        slide_count=5,
+        slide_spacing=10.0,
+        drive_span=2.5,
+        drive_count=4,
+        guess=Affine2D.similarity(0.162, 0.0, (-31.0, -31.0)),
+    )
     pts = grid(5, 10.0)
     np.testing.assert_allclose(cal.pixels_to_sample(true_cam.inverse().apply(pts)), pts, atol=0.01)
     np.testing.assert_allclose(cal.to_drive(pts), true_drive.apply(pts), atol=0.002)

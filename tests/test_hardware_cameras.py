@@ -32,7 +32,7 @@ def pylon_emulator():
 
 
 def test_pylon_emulator_delivers_our_frames_bit_for_bit(pylon_emulator):
-    scope, cam = pylon_emulator
+    _, cam = pylon_emulator
     assert "Emu" in cam.device_class
     cam.start()
     for _ in range(3):

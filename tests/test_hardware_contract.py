@@ -7,6 +7,7 @@ Drivers whose SDK is missing are skipped with the reason.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 
@@ -82,14 +83,14 @@ def test_camera_snaps_uint16_frames_with_timestamp_and_exposure(camera):
     camera.exposure = 0.005
     camera.start()
     frames = [camera.snap() for _ in range(3)]
-    for k, f in enumerate(frames):
+    for f in frames:
         assert isinstance(f, Frame)
         assert f.image.dtype == np.uint16 and f.image.ndim == 2
         assert f.exposure == pytest.approx(0.005)
         assert np.isfinite(f.timestamp)
         assert not f.image.flags.writeable
     assert [f.index for f in frames] == [frames[0].index + k for k in range(3)]
-    assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:], strict=False))
+    assert all(b.timestamp >= a.timestamp for a, b in itertools.pairwise(frames))
     camera.stop()
     assert not camera.running
 

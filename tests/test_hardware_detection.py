@@ -9,7 +9,6 @@ import time
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
-
 from tvflow.hardware import (
     Affine2D,
     Detection,
@@ -43,9 +42,14 @@ def test_detection_within_20_nm_of_ground_truth(seed):
     shape = (384, 448)
     # A camera that is slightly rotated and not centred: the affine must carry that.
     cam_map = Affine2D.similarity(0.162, math.radians(2.5), (-30.0, -27.0))
-    truth0 = _spread(rng, 12, 24.0, 6.0) + [6.0, 4.0]
-    scope = SimMicroscope(truth0, diffusion=0.0, seed=seed, camera=SimCameraSettings(shape=shape),
-                          camera_to_sample=cam_map)
+    truth0 = _spread(rng, 12, 24.0, 6.0) + np.array([6.0, 4.0])
+    scope = SimMicroscope(
+        truth0,
+        diffusion=0.0,
+        seed=seed,
+        camera=SimCameraSettings(shape=shape),
+        camera_to_sample=cam_map,
+    )
     scope.camera.start()
     worst = 0.0
     for _ in range(4):
@@ -61,8 +65,9 @@ def test_detection_within_20_nm_of_ground_truth(seed):
 
 
 def test_detection_time_per_frame_is_reported():
-    scope = SimMicroscope(_spread(np.random.default_rng(5), 9, 60.0, 8.0), diffusion=0.0,
-                          seed=5)  # full 1024 x 1024 frame
+    scope = SimMicroscope(
+        _spread(np.random.default_rng(5), 9, 60.0, 8.0), diffusion=0.0, seed=5
+    )  # full 1024 x 1024 frame
     scope.camera.start()
     frame = scope.camera.snap()
     detect(frame, calibration=scope.true_calibration)  # warm up cv2
@@ -87,8 +92,12 @@ def test_merged_beads_are_reported_and_split():
     assert err[2:].max() < 0.02  # the separate ones are exact
     assert err[:2].max() < 0.3  # the split pair is close
     assert det.merged[c[:2]].all()
-    unsplit = detect(frame, calibration=scope.true_calibration, expected_count=4,
-                     settings=DetectionSettings(split_merged=False))
+    unsplit = detect(
+        frame,
+        calibration=scope.true_calibration,
+        expected_count=4,
+        settings=DetectionSettings(split_merged=False),
+    )
     assert unsplit.count == 3 and unsplit.missing == 1
     assert any("missing beads: found 3 of 4" in w for w in unsplit.warnings)
 
@@ -106,8 +115,9 @@ def test_missing_and_clipped_beads_are_reported():
 
 
 def test_empty_frame_and_no_calibration():
-    scope = SimMicroscope(np.empty((0, 2)), diffusion=0.0, seed=0,
-                          camera=SimCameraSettings(shape=(64, 64)))
+    scope = SimMicroscope(
+        np.empty((0, 2)), diffusion=0.0, seed=0, camera=SimCameraSettings(shape=(64, 64))
+    )
     scope.camera.start()
     det = detect(scope.camera.snap(), expected_count=2)
     assert det.count == 0 and det.positions.shape == (0, 2) and det.missing == 2

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.hardware import (
     DEFAULT_SAMPLE_RATE,
     Affine2D,
@@ -27,17 +26,27 @@ def test_program_fields_and_validation():
     assert p.centre == (1.0, 2.0) and p.length == 15.54 and p.scan_frequency == 2000.0
     assert p.amplitude == "cos2" and p.power == 1.0
     assert p.scan_count == round(2000 * 1.67)
-    np.testing.assert_allclose(p.endpoints, [[1 - 7.77 * math.cos(0.5), 2 - 7.77 * math.sin(0.5)],
-                                             [1 + 7.77 * math.cos(0.5), 2 + 7.77 * math.sin(0.5)]])
+    np.testing.assert_allclose(
+        p.endpoints,
+        [
+            [1 - 7.77 * math.cos(0.5), 2 - 7.77 * math.sin(0.5)],
+            [1 + 7.77 * math.cos(0.5), 2 + 7.77 * math.sin(0.5)],
+        ],
+    )
     np.testing.assert_allclose(p.path, [1, 2, 0.5])
     with pytest.raises(AttributeError):
         p.angle = 1.0  # frozen
     for kwargs, field in [
-        ({"centre": (0, math.nan)}, "centre"), ({"centre": (1, 2, 3)}, "centre"),
-        ({"angle": math.inf}, "angle"), ({"length": 0}, "length"),
-        ({"scan_frequency": -1}, "scan_frequency"), ({"duration": 0}, "duration"),
-        ({"duration": 1e-5}, "holds no scan"), ({"amplitude": "square"}, "amplitude"),
-        ({"power": 1.5}, "power"), ({"power": True}, "power"),
+        ({"centre": (0, math.nan)}, "centre"),
+        ({"centre": (1, 2, 3)}, "centre"),
+        ({"angle": math.inf}, "angle"),
+        ({"length": 0}, "length"),
+        ({"scan_frequency": -1}, "scan_frequency"),
+        ({"duration": 0}, "duration"),
+        ({"duration": 1e-5}, "holds no scan"),
+        ({"amplitude": "square"}, "amplitude"),
+        ({"power": 1.5}, "power"),
+        ({"power": True}, "power"),
     ]:
         args = {"centre": (0, 0), "angle": 0.0, **kwargs}
         with pytest.raises(HardwareValueError, match=field):
@@ -82,8 +91,9 @@ def test_waveform_sample_by_sample(amplitude):
         assert wf.amplitude[k] == pytest.approx(amp, abs=1e-12)
     # The sweep is linear in time, symmetric about the centre, and runs along +u.
     assert np.all(np.diff(wf.x[: P - 2]) * np.sign(np.diff(wf.x[: P - 2]).mean()) > 0)
-    np.testing.assert_allclose(wf.samples[:2, : P - 2].mean(axis=1), CAL.to_drive(np.array(prog.centre)),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        wf.samples[:2, : P - 2].mean(axis=1), CAL.to_drive(np.array(prog.centre)), atol=1e-12
+    )
     if amplitude == "cos2":
         # Zero at both ends of the path, peak at its middle.
         assert wf.amplitude[0] < 1e-3 and wf.amplitude[P - 3] < 1e-3
@@ -113,9 +123,13 @@ def test_waveform_clamps_to_the_safe_field():
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"sample_rate": 333_333.0}, "integer"), ({"sample_rate": 4000.0}, ">= 4"),
-     ({"flyback_samples": 0}, "flyback_samples"), ({"flyback_samples": 100}, "P/4"),
-     ({"amplitude_full_scale": 0}, "amplitude_full_scale")],
+    [
+        ({"sample_rate": 333_333.0}, "integer"),
+        ({"sample_rate": 4000.0}, ">= 4"),
+        ({"flyback_samples": 0}, "flyback_samples"),
+        ({"flyback_samples": 100}, "P/4"),
+        ({"amplitude_full_scale": 0}, "amplitude_full_scale"),
+    ],
 )
 def test_waveform_refuses_bad_settings(kwargs, match):
     with pytest.raises(HardwareValueError, match=match):
