@@ -247,8 +247,8 @@ def test_round_trip_latency(client):
         assert reply["frame"] == k
     ms = np.array(times) * 1e3
     print(
-        f"\nbridge round trip over loopback (instant fake controller): median {np.median(ms):.3f} ms,"
-        f" p99 {np.percentile(ms, 99):.3f} ms"
+        "\nbridge round trip over loopback (instant fake controller): "
+        f"median {np.median(ms):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms"
     )
     assert np.median(ms) < 20.0
 
