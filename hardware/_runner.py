@@ -9,7 +9,8 @@ engine). Cycle k starts at t_k on the rig's clock:
    `decision_latency`), because particles diffuse while the computer thinks;
 3. scan the chosen path for its duration (no path: the laser stays off) and wait for it;
 4. record, and wait for t_{k+1} = max(t_k + period, end of the scan). A cycle whose
-   decision plus scan outlasts the period is an overrun, counted and reported.
+   decision plus scan (from the moment the frame is in) outlasts the period is an
+   overrun, counted and reported.
 
 Whatever ends the run (the step budget, a target RMS, a wall-clock timeout, Ctrl-C, an
 error) the laser is blanked, the camera stopped, and every sink gets `on_end` to flush.
@@ -308,6 +309,7 @@ class Runner:
         s = self.settings
         clock = self.clock
         frame = self.camera.snap()
+        t_seen = clock.now()  # the frame is in: decision and scan run from here
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=np.float64)
         detection = self.detector.detect(frame)
         positions, stale, track_warnings = tracker.update(detection)
@@ -333,8 +335,8 @@ class Runner:
                     raise HardwareTimeout(
                         f"scan did not finish within {program.duration + s.scan_slack:g} s"
                     )
-        busy = clock.now() - t_frame
-        cycle = max(s.period, busy)
+        busy = clock.now() - t_seen
+        cycle = max(s.period, clock.now() - t_frame)
         return CycleRecord(
             step=step,
             time=t_frame,

@@ -24,7 +24,7 @@ import numpy as np
 
 from ._calibration import Affine2D, Calibration
 from ._camera import Camera
-from ._clock import RealClock, VirtualClock, make_clock
+from ._clock import ClockMode, RealClock, VirtualClock, make_clock
 from ._errors import HardwareValueError
 from ._program import ScanProgram
 from ._render import SimCameraSettings, add_noise, expected_electrons
@@ -191,7 +191,12 @@ class SimSample:
 
 
 class SimCamera(Camera):
-    """Renders the shared sample through the TRUE camera map, with seeded noise."""
+    """Renders the shared sample through the TRUE camera map, with seeded noise.
+
+    On a real clock a snap takes the exposure time; on a virtual clock it is an instant
+    snapshot (as the engine's simulated observation is), so the loop's timing is the
+    decision plus the scan.
+    """
 
     def __init__(self, microscope: SimMicroscope, *, exposure: float = 0.01) -> None:
         self._scope = microscope
@@ -214,7 +219,8 @@ class SimCamera(Camera):
 
     def _do_snap(self) -> tuple[np.ndarray, float]:
         scope = self._scope
-        scope.clock.sleep(self.exposure)  # the exposure takes time; render at its end
+        if scope.clock.mode is ClockMode.REAL:
+            scope.clock.sleep(self.exposure)  # a real exposure takes time; render at its end
         t = scope.clock.now()
         sample = scope.sample
         with sample._lock:

@@ -77,9 +77,9 @@ def test_overruns_are_counted_and_the_next_frame_waits():
         scope, FakeController(duration=0.45), sinks=[sink], decision_latency=0.1, max_steps=3
     ).run()
     assert summary.overruns == 3
-    # exposure 10 ms + decision 100 ms + scan 450 ms > 500 ms
-    assert all(r.overrun and r.cycle_s == pytest.approx(0.56) for r in sink.records)
-    np.testing.assert_allclose(np.diff([r.time for r in sink.records]), 0.56, atol=1e-9)
+    # decision 100 ms + scan 450 ms > 500 ms
+    assert all(r.overrun and r.cycle_s == pytest.approx(0.55) for r in sink.records)
+    np.testing.assert_allclose(np.diff([r.time for r in sink.records]), 0.55, atol=1e-9)
 
 
 def test_measured_decision_time_is_charged_on_a_virtual_clock():
