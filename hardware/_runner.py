@@ -234,7 +234,7 @@ class Runner:
         self.clock = clock or scanner._clock
         self.truth = truth
         self.sinks = list(sinks)
-        self.records_kept = 0
+        self._expected = None  # where the beads should be at the next frame
         self.summary: RunSummary | None = None
         if detector.expected_count is None:
             detector.expected_count = len(self.targets)
@@ -248,6 +248,7 @@ class Runner:
         s = self.settings
         clock = self.clock
         tracker = Tracker(len(self.targets), max_jump=s.max_jump)
+        self._expected = None
         wall0 = time.perf_counter()
         t0 = clock.now()
         stats = _Stats()
@@ -312,7 +313,7 @@ class Runner:
         t_seen = clock.now()  # the frame is in: decision and scan run from here
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=np.float64)
         detection = self.detector.detect(frame)
-        positions, stale, track_warnings = tracker.update(detection)
+        positions, stale, track_warnings = tracker.update(detection, self._expected)
         w0 = time.perf_counter()
         decision = self.controller.propose(positions, self.targets)
         decision_s = time.perf_counter() - w0
@@ -335,6 +336,10 @@ class Runner:
                     raise HardwareTimeout(
                         f"scan did not finish within {program.duration + s.scan_slack:g} s"
                     )
+        # The controller's prediction guides the next frame's tracking (when it has one,
+        # and only if the scan really ran).
+        predicted = getattr(decision, "predicted_positions", None)
+        self._expected = predicted if program is not None and predicted is not None else None
         busy = clock.now() - t_seen
         cycle = max(s.period, clock.now() - t_frame)
         return CycleRecord(

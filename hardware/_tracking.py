@@ -12,13 +12,16 @@ from ._validate import positive
 class Tracker:
     """Pairs each frame's detections with the N tracked beads (optimal assignment).
 
-    A bead with no detection within `max_jump` µm keeps its last position and is marked
-    stale; detections nobody claims are ignored. Both are reported as warnings, and the
-    loop goes on with N positions.
+    Detections are paired with where each bead is expected: the controller's prediction
+    after the last scan when there is one (a bead on the path moves ~10 µm per step),
+    else its last position. When exactly N beads are seen, all are paired; otherwise a
+    bead with no detection within `max_jump` µm of its expected place keeps its last
+    position and is marked stale, and detections nobody claims are ignored. Both are
+    reported as warnings, and the loop goes on with N positions.
 
     Args:
         count: N, the number of beads to track.
-        max_jump: largest plausible move between two frames [µm].
+        max_jump: largest plausible distance from the expected place [µm].
     """
 
     def __init__(self, count: int, *, max_jump: float = 6.0) -> None:
@@ -28,8 +31,16 @@ class Tracker:
         """Tracked positions [µm] (N, 2), or None before the first frame."""
         self.stale_frames = np.zeros(self.count, dtype=int)
 
-    def update(self, detection: Detection) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-        """(positions (N, 2) µm, stale (N,) bool, warnings) after this frame."""
+    def update(
+        self, detection: Detection, expected=None
+    ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        """(positions (N, 2) µm, stale (N,) bool, warnings) after this frame.
+
+        Args:
+            detection: this frame's detection.
+            expected: where each tracked bead should be now [µm] (N, 2), e.g. the
+                controller's predicted positions; None: the last positions.
+        """
         from scipy.optimize import linear_sum_assignment
 
         seen = detection.positions
@@ -42,11 +53,20 @@ class Tracker:
             return self.positions.copy(), np.zeros(self.count, dtype=bool), ()
         warnings: list[str] = []
         new = self.positions.copy()
+        ref = self.positions
+        if expected is not None:
+            exp = np.asarray(expected, dtype=np.float64)
+            if exp.shape == ref.shape and np.isfinite(exp).all():
+                ref = exp
         matched = np.zeros(self.count, dtype=bool)
         if len(seen):
-            d = np.linalg.norm(self.positions[:, None, :] - seen[None, :, :], axis=2)
+            d = np.linalg.norm(ref[:, None, :] - seen[None, :, :], axis=2)
             rows, cols = linear_sum_assignment(d)
-            ok = d[rows, cols] <= self.max_jump
+            ok = (
+                np.ones(len(rows), dtype=bool)
+                if len(seen) == self.count
+                else d[rows, cols] <= self.max_jump
+            )
             new[rows[ok]] = seen[cols[ok]]
             matched[rows[ok]] = True
             extra = len(seen) - int(ok.sum())

@@ -273,3 +273,26 @@ def test_settings_are_validated():
         RunnerSettings(period=1.0, power=2.0)
     with pytest.raises(ValueError, match="stop_rms"):
         RunnerSettings(period=1.0, stop_rms=-1.0)
+
+
+def test_tracking_follows_the_prediction_across_long_jumps():
+    from tvflow.hardware import Detection
+    from tvflow.hardware._tracking import Tracker
+
+    def det(pts):
+        pts = np.asarray(pts, dtype=float)
+        n = len(pts)
+        return Detection(
+            pts, pts, np.ones(n), np.zeros(n, bool), np.zeros(n, bool), (), None, 1.0, 0.0
+        )
+
+    tracker = Tracker(2, max_jump=3.0)
+    tracker.update(det([[0.0, 0.0], [20.0, 0.0]]))
+    # Bead 0 was scanned 14 µm to the right, next to bead 1; one detection is missing.
+    pos, stale, warnings = tracker.update(det([[13.5, 0.5]]), expected=[[14.0, 0.0], [20.0, 0.0]])
+    np.testing.assert_allclose(pos, [[13.5, 0.5], [20.0, 0.0]])
+    assert stale.tolist() == [False, True] and warnings
+    # All seen: paired by the expectation, whatever the order of the detections.
+    pos, stale, _ = tracker.update(det([[20.2, 0.1], [13.0, 1.0]]))
+    np.testing.assert_allclose(pos, [[13.0, 1.0], [20.2, 0.1]])
+    assert not stale.any()
