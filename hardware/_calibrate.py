@@ -163,34 +163,68 @@ def calibrate_drive_only(
     )
 
 
+def field_of_view(camera_to_sample: Affine2D, shape: tuple[int, int]) -> np.ndarray:
+    """The image's corners in sample µm, shape (4, 2) (pixel centres at the edges)."""
+    h, w = shape
+    px = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], dtype=np.float64)
+    return camera_to_sample.apply(px)
+
+
+def estimate_drive_scale(
+    camera, scanner, camera_to_sample: Affine2D, *, step: float = 0.5, power: float = 0.05
+) -> tuple[np.ndarray, float]:
+    """A coarse look before the drive grid: (spot µm at 0 V (2,), µm per V).
+
+    Parks the beam at (0, 0), (step, 0) and (0, step) V. The laser is blanked afterwards.
+    """
+    fit_pts = np.array([[0.0, 0.0], [step, 0.0], [0.0, step]])
+    _, seen = calibrate_drive(camera, scanner, camera_to_sample, fit_pts, power=power)
+    if not np.isfinite(seen).all():
+        raise CalibrationError("drive calibration: the spot is not in view near 0 V")
+    scale = 0.5 * (np.linalg.norm(seen[1] - seen[0]) + np.linalg.norm(seen[2] - seen[0])) / step
+    return seen[0], float(scale)
+
+
 def calibrate_sim(
     microscope,
     *,
     slide_count: int = 7,
-    slide_spacing: float = 20.0,
-    drive_span: float = 7.0,
+    slide_spacing: float | None = None,
+    drive_span: float | None = None,
     drive_count: int = 5,
     guess: Affine2D | None = None,
+    fill: float = 0.75,
 ) -> Calibration:
     """Calibrate a `SimMicroscope` end to end, as one would the real rig.
 
-    A slide of `slide_count`² beads at `slide_spacing` µm replaces the sample for step 1;
-    an empty sample for step 2; the real sample comes back afterwards. The guess is the
-    nominal pixel size about the image centre (the true map is not used).
+    A slide of `slide_count`² beads replaces the sample for step 1; an empty sample for
+    step 2; the real sample comes back afterwards. The guess is the nominal pixel size
+    about the image centre (the true maps are not used). Unless given, the slide spacing
+    and the drive span are chosen so that slide and drive grid cover `fill` of the field
+    of view (the drive scale from a coarse three-point look).
     """
     cam = microscope.camera
     started = cam.running
     cam.start()
     try:
+        s = microscope.camera_settings
+        h, w = s.shape
+        ps = s.pixel_size
         if guess is None:
-            s = microscope.camera_settings
-            h, w = s.shape
-            ps = s.pixel_size
             guess = Affine2D(((ps, 0.0, -ps * w / 2), (0.0, ps, -ps * h / 2)))
+        half_view = 0.5 * ps * (min(h, w) - 1)
+        if slide_spacing is None:
+            slide_spacing = 2 * fill * half_view / (slide_count - 1)
         slide = grid(slide_count, slide_spacing)
         with microscope.swapped_sample(slide):
             cam_fit = calibrate_camera(cam, slide, guess=guess)
         with microscope.swapped_sample(np.empty((0, 2))):
+            if drive_span is None:
+                centre, um_per_v = estimate_drive_scale(cam, microscope.scanner, cam_fit.transform)
+                room = fill * half_view - float(np.abs(centre).max())
+                if room <= 0:
+                    raise CalibrationError("drive calibration: 0 V is at the edge of the view")
+                drive_span = room / um_per_v
             return calibrate_drive_only(
                 cam, microscope.scanner, cam_fit, drive_span=drive_span, drive_count=drive_count
             )

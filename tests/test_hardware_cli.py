@@ -1,0 +1,186 @@
+"""`tvflow run` and `tvflow serve`: the [hardware] table, and end to end on the sim rig.
+
+The end-to-end tests need `tvflow.engine` (scenarios, controllers); they skip, saying so,
+until it exports what the hardware layer uses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from hardware_fakes import FakeLabVIEW
+from tvflow.hardware import HardwareError, HardwareValueError, _cmd_run
+from tvflow.hardware._config import hardware_config
+
+
+def _engine_or_skip():
+    from tvflow.hardware._setup import engine
+
+    try:
+        return engine()
+    except HardwareError as exc:
+        pytest.skip(str(exc))
+
+
+def test_hardware_table_defaults_and_values():
+    cfg = hardware_config(
+        {
+            "period": 0.5,
+            "camera": "sim",
+            "sim": {"shape": [256, 320]},
+            "nidaq": {"x": "Dev2/ao0"},
+            "decision_latency": "measured",
+        }
+    )
+    assert cfg.period == 0.5 and cfg.sim.shape == (256, 320) and cfg.nidaq.x == "Dev2/ao0"
+    assert cfg.decision_latency is None and cfg.calibration == "auto"
+    assert hardware_config(None).clock == "virtual"
+
+
+@pytest.mark.parametrize(
+    ("table", "match"),
+    [
+        ({"perod": 1.0}, "unknown key hardware.perod"),
+        ({"sim": {"pixelsize": 0.1}}, "unknown key hardware.sim.pixelsize"),
+        ({"period": "fast"}, "hardware.period must be a number"),
+        ({"max_steps": 1.5}, "hardware.max_steps must be an integer"),
+        ({"camera": "webcam"}, "hardware.camera must be one of"),
+        ({"clock": "wall"}, "hardware.clock"),
+        ({"sim": {"shape": [4, 4]}}, "hardware.sim.shape"),
+        ({"sim": 3}, r"\[hardware.sim\] must be a table"),
+        ({"decision_latency": -1}, "decision_latency"),
+    ],
+)
+def test_hardware_table_errors_name_the_field(table, match):
+    with pytest.raises(HardwareValueError, match=match):
+        hardware_config(table)
+
+
+def test_run_arguments():
+    parser = argparse.ArgumentParser()
+    _cmd_run.add_arguments(parser)
+    args = parser.parse_args(["cfg.toml"])
+    assert (args.config, args.hardware, args.record) == ("cfg.toml", "sim", None)
+    args = parser.parse_args(["cfg.toml", "--hardware", "labview", "--max-steps", "3"])
+    assert (args.hardware, args.max_steps) == ("labview", 3)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["cfg.toml", "--hardware", "arduino"])
+
+
+CONFIG = """
+seed = 4
+[flow]
+velocity_factor = 3.0
+[step]
+duration = 0.5
+[controller]
+method = "best-of-batch"
+durations = [0.125, 0.25, 0.5]
+window = [-20.0, -20.0, 20.0, 20.0]
+max_candidates = 256
+batch = 256
+[particles]
+positions = [[-6.0, 3.0], [7.0, -4.0]]
+[targets]
+positions = [[0.0, 0.0], [10.0, 0.0]]
+[run]
+max_steps = 4
+stop_rms = 0.0
+diffusion = 0.01
+true_velocity_factor = 2.4
+[hardware]
+calibration = "auto"
+[hardware.sim]
+shape = [320, 320]
+"""
+
+
+def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
+    _engine_or_skip()
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        CONFIG.replace(
+            'calibration = "auto"',
+            f'calibration = "auto"\nsave_calibration = "{tmp_path / "cal.json"}"',
+        )
+    )
+    parser = argparse.ArgumentParser()
+    _cmd_run.add_arguments(parser)
+    args = parser.parse_args(
+        [
+            str(cfg),
+            "--record",
+            str(tmp_path / "run.jsonl"),
+            "--json",
+            str(tmp_path / "summary.json"),
+        ]
+    )
+    assert _cmd_run.run(args) == 0
+    out = capsys.readouterr().out
+    assert "step    3" in out and "max_steps after 4 steps" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 4 and len(summary["rms_true_history_um"]) == 4
+    lines = (tmp_path / "run.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["type"] == "end"
+    assert (tmp_path / "cal.json").exists()
+
+
+def test_tvflow_run_rejects_unknown_hardware_keys(tmp_path):
+    _engine_or_skip()
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(CONFIG.replace("[hardware]", "[hardware]\nlaser = 3"))
+    parser = argparse.ArgumentParser()
+    _cmd_run.add_arguments(parser)
+    with pytest.raises(ValueError, match=r"unknown key hardware\.laser"):
+        _cmd_run.run(parser.parse_args([str(cfg)]))
+
+
+def test_tvflow_serve_end_to_end(tmp_path):
+    _engine_or_skip()
+    cfg = tmp_path / "serve.toml"
+    cfg.write_text(CONFIG)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with subprocess.Popen(
+        [sys.executable, "-m", "tvflow", "serve", "--port", "0", "--scenario", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    ) as proc:
+        try:
+            line = ""
+            deadline = time.monotonic() + 120
+            while "listening on" not in line and time.monotonic() < deadline:
+                line = proc.stdout.readline()
+                if not line and proc.poll() is not None:
+                    pytest.fail(f"serve exited: {proc.stderr.read()}")
+            address = line.split("listening on ")[1].split()[0]
+            host, port = address.rsplit(":", 1)
+            assert host == "127.0.0.1"
+            with FakeLabVIEW((host, int(port)), timeout=60.0) as client:
+                reply = client.ask(
+                    {
+                        "type": "positions",
+                        "frame": 1,
+                        "time": 0.0,
+                        "positions": [[-6.0, 3.0], [7.0, -4.0]],
+                    }
+                )
+                assert reply["type"] in ("scan", "idle") and reply["frame"] == 1
+                client.send_body(b"junk")
+                assert client.recv()["type"] == "error"
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
+    assert proc.returncode == 0
