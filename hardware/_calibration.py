@@ -16,6 +16,7 @@ import json
 import math
 import os
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,8 @@ def _matrix(value, name: str) -> tuple[tuple[float, float, float], tuple[float, 
 class Affine2D:
     """y = A x + b, stored as the 2x3 matrix [A | b] (row-major tuples)."""
 
-    matrix: tuple[tuple[float, float, float], tuple[float, float, float]]
+    matrix: Any
+    """[[a, b, tx], [c, d, ty]]: any 2x3 array-like; stored as a tuple of two 3-tuples."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "matrix", _matrix(self.matrix, "Affine2D.matrix"))

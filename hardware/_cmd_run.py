@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         power=hw.power,
         decision_latency=latency,
     )
-    sinks = [] if args.quiet else [_Printer(sys.stdout)]
+    sinks: list = [] if args.quiet else [_Printer(sys.stdout)]
     if hw.record:
         sinks.append(JsonlSink(hw.record))
     runner = Runner(

@@ -114,7 +114,7 @@ class HardwareConfig:
     save_calibration: str | None = None
     record: str | None = None
     clock: str = "virtual"
-    decision_latency: float | str | None = None
+    decision_latency: float | None = None  # None: 'measured' (or the scenario's)
     sim: SimConfig = field(default_factory=SimConfig)
     nidaq: NidaqConfig = field(default_factory=NidaqConfig)
     labview: LabviewConfig = field(default_factory=LabviewConfig)

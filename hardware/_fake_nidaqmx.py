@@ -400,6 +400,7 @@ class Task:
         return [c.physical_channel for c in self.ao_channels].index(channel)
 
     def _position(self) -> int:
+        assert self._buffer is not None
         n = self._buffer.shape[1]
         return int((time.monotonic() - self._t_start) * self._rate) % n
 

@@ -97,9 +97,11 @@ class NidaqScanner(Scanner):
 
     # -- driver hooks ----------------------------------------------------------------
     def _do_apply(self, program: ScanProgram) -> None:
+        cal = self.calibration
+        assert cal is not None  # Scanner.apply refuses to scan without one
         wf = compile_waveform(
             program,
-            self.calibration,
+            cal,
             sample_rate=self.sample_rate,
             flyback_samples=self.flyback_samples,
             amplitude_full_scale=self.amplitude_full_scale,

@@ -18,7 +18,7 @@ import warnings
 
 import numpy as np
 
-from ._camera import Camera
+from ._camera import Camera, Frame
 from ._errors import DriverError, HardwareGlitch
 
 
@@ -141,7 +141,7 @@ class PylonEmulatorCamera(PylonCamera):
         self.source = source
         self._dir = directory or tempfile.mkdtemp(prefix="tvflow-camemu-")
         self._feed = 0
-        self.last_source_frame = None
+        self.last_source_frame: Frame | None = None
         """The source frame behind the last snap."""
         self._source_time = 0.0
         probe = source.snap() if source.running else None

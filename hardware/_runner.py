@@ -25,7 +25,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import IO, Protocol
 
 import numpy as np
 
@@ -412,7 +412,7 @@ class JsonlSink:
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = os.fspath(path)
-        self._fh = None
+        self._fh: IO[str] | None = None
 
     def on_start(self, runner: Runner) -> None:
         self._fh = open(self.path, "w", encoding="utf-8")

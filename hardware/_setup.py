@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ def _toml():
     return tomllib
 
 
-def read_config(source: str | Path) -> tuple[object, HardwareConfig]:
+def read_config(source: str | Path) -> tuple[Any, HardwareConfig]:
     """(scenario, hardware config) from a TOML file: a scenario plus a `[hardware]` table.
 
     A built-in scenario name works too (all hardware defaults).
@@ -89,7 +90,7 @@ class LoopParts:
         plant_seed: seed material for a simulated rig's randomness.
     """
 
-    controller: object
+    controller: Any
     positions: np.ndarray
     targets: np.ndarray
     plant_seed: np.random.SeedSequence

@@ -19,6 +19,7 @@ import contextlib
 import dataclasses
 import math
 import threading
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ from ._validate import finite, points, positive
 @dataclasses.dataclass(frozen=True)
 class _ActiveScan:
     path: np.ndarray  # (3,) actual [cx, cy, θ] in the sample
-    model: object  # FlowModel
+    model: Any  # FlowModel, or None for a zero-power program
     frequency: float
     scan_count: int
     t_start: float
