@@ -190,3 +190,21 @@ def test_exposure_scales_the_signal():
     scope.camera.start()
     scope.camera.exposure = 0.02
     assert scope.camera.snap().image.mean() == pytest.approx(100 + 200, rel=0.01)
+
+
+@pytest.mark.parametrize("exact", [False, True], ids=["gaussian-approx", "poisson"])
+@pytest.mark.parametrize("background", [5.0, 400.0], ids=["dim", "bright"])
+def test_shot_noise_mean_and_variance(exact, background):
+    settings = SimCameraSettings(
+        shape=(256, 256),
+        background=background,
+        read_noise=1.5,
+        offset=100.0,
+        exact_shot_noise=exact,
+    )
+    scope = SimMicroscope(np.empty((0, 2)), diffusion=0.0, seed=9, camera=settings)
+    scope.camera.start()
+    img = scope.camera.snap().image.astype(float)
+    assert img.mean() == pytest.approx(100.0 + background, abs=0.1)
+    # var = λ + read² + 1/12 (rounding to ADU)
+    assert img.var() == pytest.approx(background + 1.5**2 + 1 / 12, rel=0.03)
