@@ -205,6 +205,7 @@ def test_shot_noise_mean_and_variance(exact, background):
     scope = SimMicroscope(np.empty((0, 2)), diffusion=0.0, seed=9, camera=settings)
     scope.camera.start()
     img = scope.camera.snap().image.astype(float)
-    assert img.mean() == pytest.approx(100.0 + background, abs=0.1)
+    se = np.sqrt((background + 2.25) / img.size)
+    assert img.mean() == pytest.approx(100.0 + background, abs=5 * se)
     # var = λ + read² + 1/12 (rounding to ADU)
     assert img.var() == pytest.approx(background + 1.5**2 + 1 / 12, rel=0.03)
