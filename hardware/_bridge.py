@@ -79,6 +79,18 @@ class DecisionService:
         self.decision_ms: list[float] = []
         """Wall time of every decision [ms], in order."""
 
+    def warm_up(self) -> None:
+        """One throw-away decision (kernel compilation, flow tables), so that the first
+        real frame is answered at full speed. Errors are ignored; needs targets."""
+        with self._lock:
+            if self.targets is None:
+                return
+            near = self.targets + 1.0  # 1 µm off every target: something to decide
+            try:
+                self.controller.propose(near, self.targets)
+            except Exception as exc:  # noqa: BLE001 - a warm-up must never stop the server
+                log.info("warm-up decision failed: %s", exc)
+
     def set_targets(self, targets: np.ndarray) -> None:
         with self._lock:
             self.targets = points(targets, "targets")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,6 +58,8 @@ def serve(
         f"period {scenario.period:g} s)",
         flush=True,
     )
+    # Compile and tabulate while the first client connects (its frame waits on the lock).
+    threading.Thread(target=service.warm_up, name="tvflow-warm-up", daemon=True).start()
     try:
         server.serve_forever()
     except KeyboardInterrupt:

@@ -197,7 +197,7 @@ class Runner:
         controller: anything with `propose(positions, targets)` returning `.path`
             ((3,) or None) and `.duration` [s].
         targets: [µm] (N, 2); N beads are tracked.
-        detector: a `Detector` with the camera calibration.
+        detector: a `Detector`; None: one with the scanner's calibration.
         settings: `RunnerSettings`.
         flow: `FlowParams` for the scan programs (length, frequency, amplitude); None: the
             paper's.
@@ -213,7 +213,7 @@ class Runner:
         controller,
         targets,
         *,
-        detector: Detector,
+        detector: Detector | None = None,
         settings: RunnerSettings,
         flow=None,
         clock=None,
@@ -228,6 +228,8 @@ class Runner:
         self.scanner = scanner
         self.controller = controller
         self.targets = points(targets, "targets")
+        if detector is None:
+            detector = Detector(scanner.calibration)
         self.detector = detector
         self.settings = settings
         self.flow = flow

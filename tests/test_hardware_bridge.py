@@ -260,3 +260,16 @@ def test_serve_arguments_default_to_loopback():
     assert (args.port, args.host, args.scenario) == (6000, "127.0.0.1", None)
     args = parser.parse_args(["--port", "6000", "--host", "0.0.0.0", "--scenario", "x.toml"])
     assert (args.host, args.scenario) == ("0.0.0.0", "x.toml")
+
+
+def test_warm_up_makes_one_quiet_decision():
+    controller = FakeController()
+    service = DecisionService(controller)
+    service.warm_up()  # no targets yet: nothing to do
+    assert controller.calls == 0
+    service.set_targets(np.array(TARGETS))
+    service.warm_up()
+    assert controller.calls == 1
+    broken = DecisionService(FakeController(), targets=[[0.0, 0.0]])
+    broken.controller.propose = lambda p, t: 1 / 0
+    broken.warm_up()  # swallowed: a warm-up never stops the server
