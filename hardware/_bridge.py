@@ -88,7 +88,7 @@ class DecisionService:
             near = self.targets + 1.0  # 1 µm off every target: something to decide
             try:
                 self.controller.propose(near, self.targets)
-            except Exception as exc:
+            except Exception as exc:  # a warm-up must never stop the server
                 log.info("warm-up decision failed: %s", exc)
 
     def set_targets(self, targets: np.ndarray) -> None:

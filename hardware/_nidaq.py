@@ -175,5 +175,5 @@ class NidaqScanner(Scanner):
             if token == self._token and self._task is not None:
                 try:
                     self.blank()
-                except Exception:
-                    pass  # the next public call blanks again and raises
+                except Exception:  # a timer thread has nobody to tell: the next
+                    pass  # public call blanks again and raises
