@@ -65,6 +65,18 @@ class _Printer:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ._errors import HardwareError
+
+    try:
+        return _run(args)
+    except HardwareError as exc:
+        if isinstance(exc, ValueError):
+            raise  # the command line reports it as a usage error
+        print(f"tvflow run: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
     from ._config import HardwareKind
     from ._detect import Detector
     from ._runner import JsonlSink, Runner, RunnerSettings

@@ -70,6 +70,18 @@ def serve(
 
 
 def run(args: argparse.Namespace) -> int:
+    from ._errors import HardwareError
+
+    try:
+        return _run(args)
+    except HardwareError as exc:
+        if isinstance(exc, ValueError):
+            raise  # the command line reports it as a usage error
+        print(f"tvflow serve: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
     from ._setup import default_scenario, read_config
 
     if args.scenario is None:

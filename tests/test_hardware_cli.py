@@ -184,3 +184,28 @@ def test_tvflow_serve_end_to_end(tmp_path):
                 proc.kill()
                 proc.wait(timeout=10)
     assert proc.returncode == 0
+
+
+def test_tvflow_run_nidaq_without_a_driver_fails_cleanly(tmp_path, capsys):
+    _engine_or_skip()
+    from tvflow.hardware import Affine2D, Calibration
+
+    cal = tmp_path / "cal.json"
+    Calibration(Affine2D.similarity(0.162), Affine2D.similarity(0.1), (-5, -5), (5, 5)).save(cal)
+    cfg = tmp_path / "nidaq.toml"
+    cfg.write_text(CONFIG.replace('calibration = "auto"', f'calibration = "{cal}"'))
+    parser = argparse.ArgumentParser()
+    _cmd_run.add_arguments(parser)
+    rc = _cmd_run.run(parser.parse_args([str(cfg), "--hardware", "nidaq"]))
+    assert rc == 1
+    assert "NI-DAQmx" in capsys.readouterr().err
+
+
+def test_tvflow_run_nidaq_needs_a_calibration_file(tmp_path):
+    _engine_or_skip()
+    cfg = tmp_path / "nidaq.toml"
+    cfg.write_text(CONFIG)
+    parser = argparse.ArgumentParser()
+    _cmd_run.add_arguments(parser)
+    with pytest.raises(ValueError, match="calibration file"):
+        _cmd_run.run(parser.parse_args([str(cfg), "--hardware", "nidaq"]))
