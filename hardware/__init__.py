@@ -35,8 +35,10 @@ from ._protocol import (
 )
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._render import SimCameraSettings
+from ._runner import CycleRecord, JsonlSink, MemorySink, Runner, RunnerSettings, RunSummary, Sink
 from ._scanner import Scanner
 from ._sim import SimCamera, SimMicroscope, SimSample, SimScanner
+from ._tracking import Tracker
 from ._waveform import DEFAULT_FLYBACK_SAMPLES, DEFAULT_SAMPLE_RATE, Waveform, compile_waveform
 
 __all__ = [
@@ -52,6 +54,7 @@ __all__ = [
     "Camera",
     "ClientMessageType",
     "ClockMode",
+    "CycleRecord",
     "DecisionService",
     "Detection",
     "DetectionSettings",
@@ -65,6 +68,8 @@ __all__ = [
     "HardwareGlitch",
     "HardwareTimeout",
     "HardwareValueError",
+    "JsonlSink",
+    "MemorySink",
     "MicroManagerCamera",
     "NidaqChannels",
     "NidaqScanner",
@@ -73,6 +78,9 @@ __all__ = [
     "PylonCamera",
     "PylonEmulatorCamera",
     "RealClock",
+    "RunSummary",
+    "Runner",
+    "RunnerSettings",
     "ScanProgram",
     "Scanner",
     "ServerMessageType",
@@ -81,6 +89,8 @@ __all__ = [
     "SimMicroscope",
     "SimSample",
     "SimScanner",
+    "Sink",
+    "Tracker",
     "VirtualClock",
     "Waveform",
     "calibrate",
