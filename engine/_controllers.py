@@ -1,0 +1,269 @@
+"""Model-predictive controllers: random search (paper) and best-of-batch (greedy MPC).
+
+Both implement `propose(positions, targets) -> Decision`: they sample candidate scan paths,
+predict where every particle goes under each with the flow model's full trajectories (one
+`FlowModel.trajectories` call per batch and scan count, all candidates at once), score the
+outcomes with σ, and pick one. The assignment is fixed for the whole step.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from functools import reduce
+
+import numpy as np
+
+from ._assignment import assign
+from ._decision import ControllerMethod, ControllerParams, Decision
+from ._geometry import nearest_distance
+from ._objective import ObjectiveParams, objective, rms_distance
+from ._reach import path_distance_cap
+from ._sampling import DRAW_LIMIT_FACTOR, CandidateSampler
+
+
+HISTORY_FRAMES_MAX = 64
+"""Most recorded frames per trajectory for evaluating several durations in one pass."""
+
+
+def _as_rng(rng) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    return np.random.default_rng(rng)
+
+
+class Controller(abc.ABC):
+    """Common machinery: validation, assignment, sampling, timing.
+
+    Args:
+        params: what the controller may do.
+        model: the controller's `tvflow.kernels.FlowModel` (its prediction of the sample).
+        objective: the objective weights.
+        period: the feedback period Δt [s]; the default scan duration.
+        rng: a numpy Generator, or a seed for one.
+    """
+
+    method: ControllerMethod
+
+    def __init__(
+        self,
+        params: ControllerParams,
+        *,
+        model,
+        objective: ObjectiveParams,
+        period: float,
+        rng=None,
+    ) -> None:
+        if not isinstance(params, ControllerParams):
+            raise ValueError(f"params must be a ControllerParams, got {type(params).__name__}")
+        if not isinstance(objective, ObjectiveParams):
+            raise ValueError(f"objective must be an ObjectiveParams, got {type(objective).__name__}")
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not (
+            math.isfinite(period) and period > 0
+        ):
+            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
+        self.params = params
+        self.model = model
+        self.objective = objective
+        self.period = float(period)
+        flow = model.params
+        durations = params.durations if params.durations is not None else (self.period,)
+        # One entry per distinct scan count, in the order given.
+        self.schedule: list[tuple[float, int]] = []
+        for i, d in enumerate(durations):
+            if d > self.period * (1 + 1e-12):
+                raise ValueError(
+                    f"ControllerParams.durations[{i}] = {d:g} s exceeds the period {self.period:g} s"
+                )
+            n = flow.scan_count(d)
+            if n < 1:
+                raise ValueError(
+                    f"ControllerParams.durations[{i}] = {d:g} s holds no scan at "
+                    f"f = {flow.scan_frequency:g} Hz"
+                )
+            if n not in (m for _, m in self.schedule):
+                self.schedule.append((float(d), n))
+        self.rng = _as_rng(rng)
+        self.sampler = CandidateSampler(
+            params.window, flow.half_length, self.rng, min_distance=params.min_path_distance
+        )
+
+    def propose(self, positions, targets, *, assignment=None) -> Decision:
+        """Choose the scan path for one step.
+
+        Args:
+            positions: observed particle positions [µm], shape (N, 2).
+            targets: target positions [µm], shape (N, 2).
+            assignment: particle i goes to ``targets[assignment[i]]``; None computes the
+                optimal (Hungarian) assignment here.
+
+        Returns:
+            The `Decision`; its predicted positions are in the order of `positions`.
+        """
+        start = time.perf_counter()
+        p = np.asarray(positions, dtype=np.float64)
+        t = np.asarray(targets, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2 or t.shape != p.shape:
+            raise ValueError(
+                f"positions and targets must both have shape (N, 2), got {p.shape} and {t.shape}"
+            )
+        if not (np.isfinite(p).all() and np.isfinite(t).all()):
+            raise ValueError("positions and targets must be finite")
+        if assignment is None:
+            assignment = assign(p, t)
+        goal = t[np.asarray(assignment)]
+        sigma_now = float(objective(p, goal, self.objective))
+        cap = math.inf
+        if self.params.distance_cap:
+            cap = self.params.distance_cap_factor * path_distance_cap(
+                self.model.params,
+                duration=max(d for d, _ in self.schedule),
+                improvement=self.params.required_improvement,
+                rms=float(rms_distance(p, goal)),
+            )
+        found, evaluated = self._search(p, goal, sigma_now, cap)
+        ms = 1e3 * (time.perf_counter() - start)
+        if found is None:
+            return Decision(
+                path=None, duration=0.0, scan_count=0, predicted_objective=sigma_now,
+                current_objective=sigma_now, candidates_evaluated=evaluated, decision_ms=ms,
+                predicted_positions=p,
+            )
+        path, duration, n, sigma, predicted, index = found
+        dist = float(nearest_distance(path[None], p, self.model.params.half_length)[0])
+        return Decision(
+            path=path, duration=duration, scan_count=n, predicted_objective=float(sigma),
+            current_objective=sigma_now, candidates_evaluated=evaluated, decision_ms=ms,
+            predicted_positions=predicted, path_distance=dist, accepted_index=index,
+        )
+
+    def predicted_trajectory(self, positions, decision: Decision, *, record_every: int) -> np.ndarray:
+        """The model's trajectory of the chosen path [µm], shape (N, n // k + 1, 2).
+
+        Frame 0 is `positions`; frames are `record_every` scans apart. Stalled decisions give
+        the positions as a single frame.
+        """
+        p = np.asarray(positions, dtype=np.float64)
+        if decision.path is None:
+            return p[:, None, :].copy()
+        _, hist = self.model.trajectories(
+            p, decision.path[None], scan_count=decision.scan_count, record_every=record_every
+        )
+        return hist[0]
+
+    def _predict(self, p: np.ndarray, paths: np.ndarray) -> list[np.ndarray]:
+        """Predicted positions (C, N, 2) [µm] for each entry of `self.schedule`.
+
+        Scan-by-scan modes get every duration from one trajectories pass, recording every
+        gcd(scan counts) scans, when that history is small; otherwise (and in "map" mode,
+        whose look-ups are per scan count) one call per distinct scan count.
+        """
+        counts = [n for _, n in self.schedule]
+        if len(counts) > 1 and getattr(self.model, "mode", None) != "map":
+            k = reduce(math.gcd, counts)
+            frames = max(counts) // k + 1
+            if frames <= HISTORY_FRAMES_MAX and len(paths) * len(p) * frames * 16 <= 1 << 28:
+                _, hist = self.model.trajectories(
+                    p, paths, scan_count=max(counts), record_every=k
+                )
+                return [hist[:, :, n // k] for n in counts]
+        return [self.model.trajectories(p, paths, scan_count=n) for n in counts]
+
+    def _batches(self, particles: np.ndarray, cap: float):
+        """Yield (candidates (k, 4), offset) batches until `max_candidates` are drawn.
+
+        Candidate rows are [centre_x, centre_y, angle, u] (see `CandidateSampler.raw`).
+        """
+        budget = self.params.max_candidates
+        draw_budget = DRAW_LIMIT_FACTOR * budget
+        done = 0
+        while done < budget and draw_budget > 0:
+            want = min(self.params.batch, budget - done)
+            paths, used = self.sampler.draw(
+                want, particles, max_distance=cap, draw_budget=draw_budget
+            )
+            draw_budget -= used
+            if len(paths) == 0:
+                return
+            yield paths, done
+            done += len(paths)
+
+    @abc.abstractmethod
+    def _search(self, p, goal, sigma_now: float, cap: float):
+        """Return ((path, duration, n, σ, predicted (N,2), index) or None, evaluated)."""
+
+
+class RandomSearch(Controller):
+    """The paper's random search (Methods, Fig. 1c).
+
+    Candidates are drawn in batches of `batch` and evaluated together; the first in sampling
+    order with σ_pred <= (1 − p)·σ_now is applied. When `max_candidates` pass without one,
+    the step is stalled and applies no scan.
+
+    With several `durations` (an extension; the paper scans the full period), the duration
+    is one more random parameter of a candidate, drawn uniformly from the list.
+    """
+
+    method = ControllerMethod.RANDOM_SEARCH
+
+    def _search(self, p, goal, sigma_now, cap):
+        threshold = (1.0 - self.params.required_improvement) * sigma_now
+        J = len(self.schedule)
+        evaluated = 0
+        for cands, offset in self._batches(p, cap):
+            paths = cands[:, :3]
+            choice = np.minimum((cands[:, 3] * J).astype(np.intp), J - 1)
+            pred = np.empty((len(paths), len(p), 2))
+            for j, (_, n) in enumerate(self.schedule):
+                sel = np.flatnonzero(choice == j)
+                if len(sel):
+                    pred[sel] = self.model.trajectories(p, paths[sel], scan_count=n)
+            sigma = objective(pred, goal, self.objective)
+            evaluated += len(paths)
+            ok = np.flatnonzero(sigma <= threshold)
+            if len(ok):
+                i = int(ok[0])
+                self.sampler.unread(i + 1)
+                duration, n = self.schedule[choice[i]]
+                return (paths[i].copy(), duration, n, sigma[i], pred[i].copy(), offset + i), evaluated
+        return None, evaluated
+
+
+class BestOfBatch(Controller):
+    """Greedy MPC: the best of `max_candidates` paths × every duration, if it lowers σ.
+
+    Each candidate path is evaluated at each scan duration (one trajectories call per batch
+    and distinct scan count); the laser scans for the chosen duration and then waits for the
+    rest of the period.
+    """
+
+    method = ControllerMethod.BEST_OF_BATCH
+
+    def _search(self, p, goal, sigma_now, cap):
+        best = None
+        best_sigma = sigma_now
+        evaluated = 0
+        for cands, offset in self._batches(p, cap):
+            paths = cands[:, :3]
+            outcomes = self._predict(p, paths)
+            for (duration, n), pred in zip(self.schedule, outcomes):
+                sigma = objective(pred, goal, self.objective)
+                sigma = np.where(np.isnan(sigma), np.inf, sigma)
+                evaluated += len(paths)
+                i = int(np.argmin(sigma))
+                if sigma[i] < best_sigma:
+                    best_sigma = float(sigma[i])
+                    best = (paths[i].copy(), duration, n, best_sigma, pred[i].copy(), offset + i)
+        return best, evaluated
+
+
+def make_controller(
+    params: ControllerParams, *, model, objective: ObjectiveParams, period: float, rng=None
+) -> Controller:
+    """The controller for `params.method` (see `Controller` for the arguments)."""
+    cls = {
+        ControllerMethod.RANDOM_SEARCH: RandomSearch,
+        ControllerMethod.BEST_OF_BATCH: BestOfBatch,
+    }[ControllerMethod(params.method)]
+    return cls(params, model=model, objective=objective, period=period, rng=rng)

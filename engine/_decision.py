@@ -1,0 +1,172 @@
+"""Controller parameters and the decision a controller returns."""
+
+from __future__ import annotations
+
+import enum
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class ControllerMethod(str, enum.Enum):
+    """How a controller searches the scan paths."""
+
+    RANDOM_SEARCH = "random-search"
+    """The paper's random search: accept the first candidate improving σ by the fraction p."""
+    BEST_OF_BATCH = "best-of-batch"
+    """Greedy MPC: evaluate `max_candidates` (× every duration), apply the best if σ drops."""
+
+
+def _number(name: str, value, *, lo: float, hi: float = math.inf, lo_open=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"ControllerParams.{name} must be a number, got {value!r}")
+    value = float(value)
+    bad_lo = value <= lo if lo_open else value < lo
+    if not math.isfinite(value) or bad_lo or value > hi:
+        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise ValueError(f"ControllerParams.{name} must be in {rng}, got {value!r}")
+    return value
+
+
+def _count(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"ControllerParams.{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """What a controller may do and how hard it searches.
+
+    Attributes:
+        method: a `ControllerMethod` value, "random-search" or "best-of-batch".
+        required_improvement: p, the fraction by which random search must lower σ
+            (σ_pred <= (1 − p) σ_now); also sets the distance cap. 0 < p <= 1.
+        durations: scan durations [s] a step may use, each in (0, period]; None means
+            the full period (the paper). The laser scans for the chosen one and then waits
+            for the rest of the period. Best-of-batch tries every candidate path at every
+            duration; random search draws each candidate's duration uniformly from the
+            list (durations that round to the same scan count count once).
+        window: (xmin, ymin, xmax, ymax) [µm], where scan-path centres are sampled
+            uniformly (the angle is uniform in [0, 2π)).
+        max_candidates: the per-step budget of candidate paths evaluated by the model.
+        batch: candidates drawn and evaluated together (data-parallel).
+        min_path_distance: [µm] every particle must be at least this far from the scan
+            segment (paper Fig. S4); 0 = no constraint.
+        distance_cap: if true, the nearest particle must be within
+            ``distance_cap_factor · (v B Δt / p)^{1/2} L^{−1/2}`` of the segment
+            (the action-at-a-distance bound, paper eq. 9).
+        distance_cap_factor: the factor above (> 0).
+    """
+
+    method: str = ControllerMethod.RANDOM_SEARCH.value
+    required_improvement: float = 0.05
+    durations: tuple[float, ...] | None = None
+    window: tuple[float, float, float, float] = (-88.8, -88.8, 88.8, 88.8)
+    max_candidates: int = 20000
+    batch: int = 1024
+    min_path_distance: float = 0.0
+    distance_cap: bool = False
+    distance_cap_factor: float = 1.0
+
+    def __post_init__(self) -> None:
+        try:
+            method = ControllerMethod(self.method)
+        except ValueError:
+            choices = ", ".join(repr(m.value) for m in ControllerMethod)
+            raise ValueError(
+                f"ControllerParams.method must be one of {choices}, got {self.method!r}"
+            ) from None
+        set_ = object.__setattr__
+        set_(self, "method", method.value)
+        set_(self, "required_improvement",
+             _number("required_improvement", self.required_improvement, lo=0.0, hi=1.0,
+                     lo_open=True))
+        if self.durations is not None:
+            if isinstance(self.durations, (str, bytes)) or not hasattr(self.durations, "__len__"):
+                raise ValueError(
+                    f"ControllerParams.durations must be a list of seconds, got {self.durations!r}"
+                )
+            if len(self.durations) == 0:
+                raise ValueError("ControllerParams.durations must not be empty")
+            durs = tuple(
+                _number(f"durations[{i}]", d, lo=0.0, lo_open=True)
+                for i, d in enumerate(self.durations)
+            )
+            set_(self, "durations", durs)
+        if isinstance(self.window, (str, bytes)) or len(self.window) != 4:
+            raise ValueError(
+                f"ControllerParams.window must be [xmin, ymin, xmax, ymax] in µm, got {self.window!r}"
+            )
+        win = tuple(
+            _number(f"window[{i}]", w, lo=-math.inf) for i, w in enumerate(self.window)
+        )
+        if not (win[0] < win[2] and win[1] < win[3]):
+            raise ValueError(
+                "ControllerParams.window cannot contain a path: it needs xmin < xmax and "
+                f"ymin < ymax, got {list(win)}"
+            )
+        set_(self, "window", win)
+        set_(self, "max_candidates", _count("max_candidates", self.max_candidates))
+        set_(self, "batch", _count("batch", self.batch))
+        set_(self, "min_path_distance",
+             _number("min_path_distance", self.min_path_distance, lo=0.0))
+        if not isinstance(self.distance_cap, (bool, np.bool_)):
+            raise ValueError(
+                f"ControllerParams.distance_cap must be true or false, got {self.distance_cap!r}"
+            )
+        set_(self, "distance_cap", bool(self.distance_cap))
+        set_(self, "distance_cap_factor",
+             _number("distance_cap_factor", self.distance_cap_factor, lo=0.0, lo_open=True))
+
+
+def _frozen(a: np.ndarray | None) -> np.ndarray | None:
+    if a is None:
+        return None
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Decision:
+    """What a controller proposes for one step.
+
+    Attributes:
+        path: the scan path [centre_x µm, centre_y µm, angle rad], shape (3,); None when
+            the controller found nothing acceptable (the step is stalled, no scan).
+        duration: how long the laser scans [s]; 0 when stalled.
+        scan_count: scans applied, round(f · duration); 0 when stalled.
+        predicted_objective: σ predicted after the scan (σ_now when stalled).
+        current_objective: σ at the positions the decision was made on.
+        candidates_evaluated: candidate (path, duration) outcomes the model computed.
+        decision_ms: wall time of the decision [ms].
+        predicted_positions: predicted particle positions after the scan [µm], shape
+            (N, 2), in the order of the positions given (the given positions when stalled).
+        path_distance: distance from the scan segment to the nearest particle [µm]
+            (NaN when stalled).
+        accepted_index: position of the chosen candidate in sampling order (None when
+            stalled).
+    """
+
+    path: np.ndarray | None
+    duration: float
+    scan_count: int
+    predicted_objective: float
+    current_objective: float
+    candidates_evaluated: int
+    decision_ms: float
+    predicted_positions: np.ndarray
+    path_distance: float = math.nan
+    accepted_index: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", _frozen(self.path))
+        object.__setattr__(self, "predicted_positions", _frozen(self.predicted_positions))
+
+    @property
+    def stalled(self) -> bool:
+        """True when no scan is applied this step."""
+        return self.path is None
