@@ -1,0 +1,59 @@
+"""Building the controller's flow model and the plant's true one from parameters."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from tvflow.kernels import FlowParams, Mode
+
+DEFAULT_MODE = Mode.TABLE.value
+"""How engine models evaluate trajectories unless told otherwise ("exact", "table", "map").
+
+"table" (cubic B-spline per-scan field, scan by scan) is the default for now; "map" (the
+tabulated whole step) is the intended default once it lands in `tvflow.kernels`.
+"""
+
+
+def true_flow_params(flow: FlowParams, *, velocity_factor: float | None = None,
+                     amplitude: str | None = None) -> FlowParams:
+    """The plant's flow parameters: the model's, with another v or amplitude if given."""
+    changes = {}
+    if velocity_factor is not None:
+        changes["velocity_factor"] = velocity_factor
+    if amplitude is not None:
+        changes["amplitude"] = amplitude
+    return replace(flow, **changes) if changes else flow
+
+
+def make_models(flow: FlowParams, true_flow: FlowParams | None = None, *, mode: str | None = None,
+                arch: str = "cpu"):
+    """(controller model, plant model); one shared instance when the parameters agree.
+
+    Args:
+        flow: the controller's flow parameters.
+        true_flow: the plant's; None = the same as `flow`.
+        mode: "exact", "table" or "map"; None = `DEFAULT_MODE`.
+        arch: "cpu" or "cuda" (Taichi is initialised once per process).
+    """
+    mode = DEFAULT_MODE if mode is None else mode
+    model = flow_model(flow, mode=mode, arch=arch)
+    if true_flow is None or true_flow == flow:
+        return model, model
+    return model, flow_model(true_flow, mode=mode, arch=arch)
+
+
+_MODELS: dict[tuple, object] = {}
+
+
+def flow_model(flow: FlowParams, *, mode: str, arch: str = "cpu"):
+    """A `FlowModel`, shared per (parameters, mode, arch) within the process.
+
+    Reusing one instance keeps its tables (and, in "map" mode, its step maps, which take
+    seconds to build per scan count) across runs.
+    """
+    from tvflow.kernels import FlowModel
+
+    key = (flow, mode, arch)
+    if key not in _MODELS:
+        _MODELS[key] = FlowModel(flow, arch=arch, mode=mode)
+    return _MODELS[key]

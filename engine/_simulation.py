@@ -1,0 +1,173 @@
+"""A simulated sample: the plant the controller acts on.
+
+Positions are advanced by the kernels' full scan-by-scan trajectories under the TRUE flow
+model, which may differ from the controller's (another velocity factor, the constant
+amplitude). Brownian motion acts over the whole step, laser on or off, and the camera adds
+detection noise.
+
+Timeline of one step, starting at the observation (time t):
+
+    decision (laser off, τ_d) → scan (duration d, with diffusion kicks in between chunks)
+    → rest (laser off) until t + max(period, τ_d + d)
+
+So the step lasts max(period, τ_d + d): a slow decision both delays the scan past the frame
+and lets the particles diffuse away from the positions the decision was made on.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._objective import min_pair_distance
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Stochastic and sampling settings of the simulated sample.
+
+    Attributes:
+        diffusion: D [µm²/s], the Brownian diffusion coefficient; 0 = deterministic.
+        detection_noise: σ [µm], standard deviation per axis of the observed positions.
+        diffusion_substeps: with D > 0, the scan is applied in this many chunks with a
+            Gaussian diffusion kick after each, so diffusion also acts during the scan.
+        frames_per_step: true positions sampled per scan (about evenly in scans) for the
+            minimum pair distance and for viewers; 0 = start and end only.
+    """
+
+    diffusion: float = 0.0
+    detection_noise: float = 0.0
+    diffusion_substeps: int = 4
+    frames_per_step: int = 32
+
+    def __post_init__(self) -> None:
+        for name in ("diffusion", "detection_noise"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
+                math.isfinite(v) and v >= 0
+            ):
+                raise ValueError(f"PlantParams.{name} must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        for name, lo in (("diffusion_substeps", 1), ("frames_per_step", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
+                raise ValueError(f"PlantParams.{name} must be an integer >= {lo}, got {v!r}")
+            object.__setattr__(self, name, int(v))
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutcome:
+    """What happened to the sample during one step.
+
+    Attributes:
+        elapsed: step duration [s], max(period, decision time + scan duration).
+        trajectory: true positions during the step [µm], shape (N, K, 2); frame 0 is at the
+            observation, the last frame at the end of the step.
+        min_pair_distance: the smallest pair distance over those frames [µm].
+    """
+
+    elapsed: float
+    trajectory: np.ndarray
+    min_pair_distance: float
+
+
+class SimulatedSample:
+    """Particles in a simulated chamber, moved by a true flow model and by diffusion.
+
+    Args:
+        model: the true `tvflow.kernels.FlowModel`.
+        positions: initial positions [µm], shape (N, 2).
+        period: the feedback period [s].
+        params: diffusion, detection noise and sampling.
+        rng: a numpy Generator (or seed) for diffusion and detection noise.
+    """
+
+    def __init__(self, model, positions, *, period: float, params: PlantParams | None = None,
+                 rng=None) -> None:
+        p = np.array(positions, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2 or not np.isfinite(p).all():
+            raise ValueError(f"positions must be finite, shape (N, 2), got shape {p.shape}")
+        if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
+        self.model = model
+        self.period = float(period)
+        self.params = params or PlantParams()
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        self._positions = p
+        self.time = 0.0
+        """Simulated time since the start [s]."""
+
+    def true_positions(self) -> np.ndarray:
+        """The true positions now [µm], shape (N, 2) (a copy)."""
+        return self._positions.copy()
+
+    def observe(self) -> np.ndarray:
+        """The camera's view: true positions plus detection noise [µm], shape (N, 2)."""
+        s = self.params.detection_noise
+        if s == 0.0:
+            return self._positions.copy()
+        return self._positions + self.rng.normal(0.0, s, size=self._positions.shape)
+
+    def _diffuse(self, dt: float) -> None:
+        D = self.params.diffusion
+        if D > 0.0 and dt > 0.0:
+            self._positions = self._positions + self.rng.normal(
+                0.0, math.sqrt(2.0 * D * dt), size=self._positions.shape
+            )
+
+    def _scan(self, path: np.ndarray, count: int) -> np.ndarray:
+        """Apply `count` scans; return the true frames (N, K, 2), start and end included."""
+        start = self._positions
+        want = self.params.frames_per_step
+        if want == 0:
+            end = self.model.trajectories(start, path[None], scan_count=count)[0]
+            frames = np.stack([start, end], axis=1)
+        else:
+            k = max(1, count // want)
+            end, hist = self.model.trajectories(
+                start, path[None], scan_count=count, record_every=k
+            )
+            end, frames = end[0], hist[0]
+            if count % k:
+                frames = np.concatenate([frames, end[:, None, :]], axis=1)
+        self._positions = end
+        return frames
+
+    def advance(self, path, *, scan_count: int, duration: float, decision_time: float = 0.0
+                ) -> StepOutcome:
+        """Run one step: wait for the decision, scan `path`, rest until the next frame.
+
+        Args:
+            path: [centre_x µm, centre_y µm, angle rad], shape (3,), or None for no scan.
+            scan_count: scans to apply (ignored when `path` is None).
+            duration: the scan duration [s], <= period (ignored when `path` is None).
+            decision_time: how long the decision took [s]; the laser is off meanwhile.
+        """
+        if not (math.isfinite(decision_time) and decision_time >= 0):
+            raise ValueError(f"decision_time must be >= 0 s, got {decision_time!r}")
+        frames = [self._positions[:, None, :]]
+        self._diffuse(decision_time)
+        scan_time = 0.0
+        if path is not None and scan_count > 0:
+            path = np.asarray(path, dtype=np.float64)
+            scan_time = float(duration)
+            chunks = self.params.diffusion_substeps if self.params.diffusion > 0 else 1
+            counts = [len(c) for c in np.array_split(np.arange(scan_count), chunks)]
+            for m in counts:
+                if m == 0:
+                    continue
+                frames.append(self._scan(path, m))
+                self._diffuse(scan_time * m / scan_count)
+        elapsed = max(self.period, decision_time + scan_time)
+        self._diffuse(elapsed - decision_time - scan_time)
+        frames.append(self._positions[:, None, :])
+        self.time += elapsed
+        traj = np.concatenate(frames, axis=1)
+        return StepOutcome(
+            elapsed=elapsed,
+            trajectory=traj,
+            min_pair_distance=float(np.min(min_pair_distance(np.swapaxes(traj, 0, 1)))),
+        )
