@@ -1,0 +1,617 @@
+"""`RerunSink`: the step loop as a live rerun recording (entity paths are a contract).
+
+Entity layout, all positions in sample µm (the 2-D view shows +y downwards, as the
+camera image does):
+
+    particles            Points2D   true positions at each observation, radius = bead radius,
+                                    one stable colour per particle (index order of the sample)
+    targets              Points2D   static, translucent green disks of the bead radius
+    assignment           LineStrips2D  particle → its assigned target
+    scan/path            LineStrips2D + Arrows2D  the chosen segment (length 2l) and the scan
+                                    direction; empty when the step is stalled
+    scan/trajectories    LineStrips2D  the model's predicted path of every particle over the
+                                    step (`RunParams.record_every`; else start → predicted end)
+    scan/candidates      LineStrips2D  optional subsample of the candidate paths evaluated
+    camera/image         EncodedImage  the frame the decision was made on, where frames exist
+    metrics/rms, metrics/objective, metrics/path_distance, metrics/min_pair_distance,
+    metrics/decision_ms, metrics/candidates   Scalars
+
+Every per-step entity gets exactly one row per step, on the `step` sequence timeline and
+the `sim_time` duration timeline [s] (the sample's clock: simulated, or the rig's clock).
+Styles (radii, colours, series names) are logged once, static.
+
+Three front ends share the logging primitives of `RerunSink`:
+- `RerunSink` itself is a `tvflow.engine` `Sink` (`run_loop`, `tvflow simulate`);
+- `RerunRigSink` is a sink of the hardware `Runner` (`tvflow run`), with camera frames;
+- `RerunProposer` wraps a controller and logs every decision it makes (`tvflow serve`).
+
+rerun is imported lazily: importing `tvflow.engine` never imports it.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+BEAD_RADIUS = 1.5
+"""Radius of the paper's 3 µm polystyrene beads [µm]."""
+
+STEP_TIMELINE = "step"
+TIME_TIMELINE = "sim_time"
+
+# Paper Fig. 3a: green target circles, magenta scan path, cyan flow arrow.
+TARGET_COLOR = (60, 200, 90, 150)
+PATH_COLOR = (230, 40, 200, 255)
+ARROW_COLOR = (0, 220, 255, 255)
+ASSIGNMENT_COLOR = (200, 200, 200, 110)
+CANDIDATE_COLOR = (255, 255, 255, 40)
+
+# Okabe–Ito and Tableau hues, distinct on a dark background; golden-ratio hues beyond.
+_PALETTE = (
+    (230, 159, 0),
+    (86, 180, 233),
+    (240, 228, 66),
+    (213, 94, 0),
+    (204, 121, 167),
+    (0, 158, 115),
+    (255, 127, 80),
+    (148, 103, 189),
+    (188, 189, 34),
+    (23, 190, 207),
+    (255, 152, 150),
+    (174, 199, 232),
+)
+
+METRICS: dict[str, tuple[str, tuple[int, int, int]]] = {
+    "rms": ("RMS distance to targets [µm]", (86, 180, 233)),
+    "objective": ("objective σ", (230, 159, 0)),
+    "path_distance": ("scan path → nearest particle [µm]", (230, 40, 200)),
+    "min_pair_distance": ("closest pair [µm]", (240, 228, 66)),
+    "decision_ms": ("decision time [ms]", (0, 158, 115)),
+    "candidates": ("candidates evaluated", (204, 121, 167)),
+}
+"""metrics/<key> → (series name, colour)."""
+
+
+def particle_colors(count: int) -> np.ndarray:
+    """A stable, distinct RGB colour per particle index, uint8 shape (count, 3)."""
+    out = []
+    for i in range(count):
+        if i < len(_PALETTE):
+            out.append(_PALETTE[i])
+        else:
+            h = (i * 0.618033988749895) % 1.0
+            out.append(tuple(int(255 * c) for c in colorsys.hsv_to_rgb(h, 0.65, 0.95)))
+    return np.array(out, dtype=np.uint8).reshape(-1, 3)
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrame:
+    """A camera image and where it lies in the sample.
+
+    Attributes:
+        image: the frame, 2-D array (height, width), any numeric dtype.
+        pixel_to_sample: 2 × 3 affine matrix [µm]: (x, y) = A @ (column, row, 1).
+    """
+
+    image: np.ndarray
+    pixel_to_sample: np.ndarray
+
+
+def path_segment(path, half_length: float) -> np.ndarray:
+    """The scan segment's two ends [µm], shape (2, 2), from [cx, cy, θ] and l [µm]."""
+    cx, cy, th = (float(v) for v in path)
+    u = np.array([math.cos(th), math.sin(th)])
+    c = np.array([cx, cy])
+    return np.stack([c - half_length * u, c + half_length * u])
+
+
+def view_bounds(
+    *point_sets, margin: float = 12.0
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A square ((x0, x1), (y0, y1)) [µm] around all given (N, 2) point sets, plus a margin."""
+    pts = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in point_sets])
+    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    c, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2
+    return (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
+
+
+def default_blueprint(*, bounds=None, extra_views: Sequence = (), playback_speed: float = 10.0):
+    """The default layout: the 2-D sample view left, the time series right.
+
+    Args:
+        bounds: ((x0, x1), (y0, y1)) [µm] of the sample view; None = fit the data.
+        extra_views: more rerun blueprint views (e.g. a demo's plots), added as the first
+            tabs under the time series.
+        playback_speed: × real time on the `sim_time` timeline.
+    """
+    import rerun.blueprint as rrb
+
+    spatial = rrb.Spatial2DView(
+        name="sample (µm)",
+        origin="/",
+        contents=["+ /camera/**", "+ /targets", "+ /assignment", "+ /scan/**", "+ /particles"],
+        visual_bounds=None
+        if bounds is None
+        else rrb.VisualBounds2D(x_range=bounds[0], y_range=bounds[1]),
+        background=(16, 16, 20),
+    )
+
+    def series(name: str, *keys: str):
+        return rrb.TimeSeriesView(
+            name=name,
+            origin="/metrics",
+            contents=[f"+ /metrics/{k}" for k in keys],
+            plot_legend=rrb.PlotLegend("RightTop", visible=len(keys) > 1),
+            # The whole run, not a window around the time cursor.
+            axis_x=rrb.TimeAxis(
+                view_range=rrb.TimeRange(
+                    start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+                )
+            ),
+        )
+
+    right = [
+        series("RMS distance to targets [µm]", "rms"),
+        series("objective σ", "objective"),
+        rrb.Tabs(
+            *extra_views,
+            series("distances [µm]", "path_distance", "min_pair_distance"),
+            series("decision time [ms]", "decision_ms"),
+            series("candidates evaluated", "candidates"),
+        ),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(spatial, rrb.Vertical(*right, row_shares=[2, 1, 2]), column_shares=[3, 2]),
+        # Following: a live view tracks the newest step; a saved file opens at its end.
+        rrb.TimePanel(
+            timeline=TIME_TIMELINE,
+            playback_speed=playback_speed,
+            play_state="following",
+            state="collapsed",
+        ),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
+class RerunSink:
+    """Logs a run to an explicit `rerun.RecordingStream`; a `tvflow.engine` `Sink`.
+
+    Args:
+        recording: where to log (never the global recording).
+        bead_radius: drawn radius of particles and targets [µm].
+        log_candidates: how many evaluated candidate paths to draw per step at
+            `scan/candidates` (0 = none). Needs decisions that carry `candidate_paths`
+            (k, 3); others log an empty row there.
+        frame_source: called at every step; returns the `CameraFrame` the decision was made
+            on, or None. Logged to `camera/image`.
+        send_blueprint: send `default_blueprint` at the start of the run.
+        extra_views: passed to `default_blueprint`.
+        max_image_side: frames are binned down to at most this many pixels a side [px].
+    """
+
+    def __init__(
+        self,
+        recording,
+        *,
+        bead_radius: float = BEAD_RADIUS,
+        log_candidates: int = 0,
+        frame_source: Callable[[], CameraFrame | None] | None = None,
+        send_blueprint: bool = True,
+        extra_views: Sequence = (),
+        max_image_side: int = 512,
+    ) -> None:
+        if recording is None:
+            raise ValueError("RerunSink needs a rerun.RecordingStream, got None")
+        if not (math.isfinite(bead_radius) and bead_radius > 0):
+            raise ValueError(f"bead_radius must be a positive number of µm, got {bead_radius!r}")
+        if (
+            isinstance(log_candidates, bool)
+            or int(log_candidates) != log_candidates
+            or (log_candidates < 0)
+        ):
+            raise ValueError(f"log_candidates must be an integer >= 0, got {log_candidates!r}")
+        self.recording = recording
+        self.bead_radius = float(bead_radius)
+        self.log_candidates = int(log_candidates)
+        self.frame_source = frame_source
+        self.send_blueprint = send_blueprint
+        self.extra_views = tuple(extra_views)
+        self.max_image_side = int(max_image_side)
+        self.half_length = 0.0
+        self.steps_logged = 0
+        self._image_scale: tuple[float, float] | None = None
+        self._image_placed = False
+
+    # -- tvflow.engine Sink protocol ---------------------------------------------------
+    def on_start(self, start) -> None:
+        """Static styles and targets, and the default blueprint (from a `RunStart`)."""
+        self.log_start(start.targets, start.positions, half_length=start.half_length)
+
+    def on_step(self, record) -> None:
+        """One row per per-step entity (from a `StepRecord`)."""
+        d = record.decision
+        self.log_step(
+            step=record.step,
+            time=record.time,
+            positions=record.positions,
+            goals=record.targets,
+            path=d.path,
+            predicted=_predicted_strips(record.predicted_trajectory, record.observed, d),
+            candidates=getattr(d, "candidate_paths", None),
+            frame=None if self.frame_source is None else self.frame_source(),
+            metrics={
+                "rms": record.rms,
+                "objective": record.objective,
+                "path_distance": record.path_distance,
+                "min_pair_distance": record.min_pair_distance,
+                "decision_ms": d.decision_ms,
+                "candidates": d.candidates_evaluated,
+            },
+        )
+
+    def on_end(self, result) -> None:
+        """A text summary at `log` (from a `RunResult`), then flush."""
+        self.log_text(
+            f"{result.stop_reason}: {result.steps} steps, final RMS {result.final_rms:.3g} µm, "
+            f"closest pair {result.min_pair_distance:.3g} µm, "
+            f"{result.sim_time:.1f} s simulated, {result.wall_time:.1f} s wall",
+            warn=not result.converged,
+        )
+
+    # -- logging primitives ------------------------------------------------------------
+    def log_start(self, targets, positions, *, half_length: float) -> None:
+        """Static styles and `targets`, and the blueprint.
+
+        Args:
+            targets: target positions [µm], shape (N, 2).
+            positions: initial positions [µm], shape (N, 2) (for the view bounds).
+            half_length: l, half the scan path length [µm].
+        """
+        import rerun as rr
+
+        rec = self.recording
+        targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+        self.half_length = float(half_length)
+        n = len(targets)
+        colors = particle_colors(n)
+        r = self.bead_radius
+        if self.send_blueprint:
+            bounds = view_bounds(positions, targets)
+            rec.send_blueprint(default_blueprint(bounds=bounds, extra_views=self.extra_views))
+        rec.log(
+            "targets",
+            rr.Points2D(targets, radii=r, colors=TARGET_COLOR, draw_order=10.0),
+            static=True,
+        )
+        rec.log(
+            "particles",
+            rr.Points2D.from_fields(radii=r, colors=colors, draw_order=40.0),
+            static=True,
+        )
+        rec.log(
+            "assignment",
+            rr.LineStrips2D.from_fields(radii=0.2, colors=ASSIGNMENT_COLOR, draw_order=15.0),
+            static=True,
+        )
+        rec.log(
+            "scan/path",
+            rr.LineStrips2D.from_fields(radii=0.6, colors=PATH_COLOR, draw_order=30.0),
+            rr.Arrows2D.from_fields(radii=0.5, colors=ARROW_COLOR, draw_order=31.0),
+            static=True,
+        )
+        traj_colors = np.column_stack([colors, np.full(n, 170, dtype=np.uint8)])
+        rec.log(
+            "scan/trajectories",
+            rr.LineStrips2D.from_fields(radii=0.3, colors=traj_colors, draw_order=20.0),
+            static=True,
+        )
+        if self.log_candidates:
+            rec.log(
+                "scan/candidates",
+                rr.LineStrips2D.from_fields(radii=0.15, colors=CANDIDATE_COLOR, draw_order=5.0),
+                static=True,
+            )
+        for key, (name, color) in METRICS.items():
+            style = (
+                rr.SeriesPoints(names=name, colors=color, markers="circle", marker_sizes=2.5)
+                if key == "path_distance"
+                else rr.SeriesLines(names=name, colors=color, widths=2.0)
+            )
+            rec.log(f"metrics/{key}", style, static=True)
+
+    def log_step(
+        self,
+        *,
+        step: int,
+        time: float,
+        positions,
+        goals,
+        path,
+        predicted=(),
+        candidates=None,
+        frame: CameraFrame | None = None,
+        metrics=None,
+    ) -> None:
+        """One row on every per-step entity.
+
+        Args:
+            step: the step index.
+            time: the sample's clock at the observation [s].
+            positions: particle positions [µm], shape (N, 2), in a stable particle order.
+            goals: each particle's assigned target [µm], shape (N, 2).
+            path: the applied scan path [cx µm, cy µm, θ rad], shape (3,), or None (stalled).
+            predicted: per-particle predicted strips [µm], each shape (K, 2).
+            candidates: candidate paths (k, 3) to subsample, or None.
+            frame: the camera frame, or None.
+            metrics: metrics/<key> values, keys of `METRICS` (missing ones are NaN).
+        """
+        import rerun as rr
+
+        rec = self.recording
+        rec.set_time(STEP_TIMELINE, sequence=int(step))
+        rec.set_time(TIME_TIMELINE, duration=float(time))
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        rec.log("particles", rr.Points2D.from_fields(positions=pos))
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        rec.log("assignment", rr.LineStrips2D.from_fields(strips=np.stack([pos, goals], axis=1)))
+        if path is None:
+            segment = np.zeros((0, 2, 2))
+            origins = vectors = np.zeros((0, 2))
+        else:
+            ends = path_segment(path, self.half_length)
+            segment = ends[None]
+            # The arrow covers the middle half of the segment, pointing along the scan.
+            origins = (0.75 * ends[0] + 0.25 * ends[1])[None]
+            vectors = (0.5 * (ends[1] - ends[0]))[None]
+        rec.log(
+            "scan/path",
+            rr.LineStrips2D.from_fields(strips=segment),
+            rr.Arrows2D.from_fields(origins=origins, vectors=vectors),
+        )
+        rec.log(
+            "scan/trajectories",
+            rr.LineStrips2D.from_fields(
+                strips=[np.asarray(s, dtype=np.float64) for s in predicted]
+            ),
+        )
+        if self.log_candidates:
+            strips = (
+                []
+                if candidates is None
+                else [
+                    path_segment(c, self.half_length)
+                    for c in np.asarray(candidates).reshape(-1, 3)[: self.log_candidates]
+                ]
+            )
+            rec.log("scan/candidates", rr.LineStrips2D.from_fields(strips=strips))
+        if frame is not None:
+            self.log_frame(frame)
+        metrics = metrics or {}
+        for key in METRICS:
+            value = metrics.get(key)
+            rec.log(f"metrics/{key}", rr.Scalars(math.nan if value is None else float(value)))
+        self.steps_logged += 1
+
+    def log_text(self, text: str, *, warn: bool = False) -> None:
+        """A line at `log` (at the current time), then flush."""
+        import rerun as rr
+
+        self.recording.log("log", rr.TextLog(text, level="WARN" if warn else "INFO"))
+        self.recording.flush()
+
+    def log_frame(self, frame: CameraFrame) -> None:
+        """Log one camera frame at `camera/image` (binned, scaled to 8 bits, JPEG)."""
+        import rerun as rr
+
+        img = np.asarray(frame.image, dtype=np.float32)
+        b = max(1, math.ceil(max(img.shape) / self.max_image_side))
+        if b > 1:
+            h, w = (img.shape[0] // b) * b, (img.shape[1] // b) * b
+            img = img[:h, :w].reshape(h // b, b, w // b, b).mean(axis=(1, 3))
+        if self._image_scale is None:  # fixed for the run, so brightness does not flicker
+            lo, hi = np.percentile(img, [1.0, 99.9])
+            self._image_scale = (float(lo), float(max(hi - lo, 1e-6)))
+        lo, span = self._image_scale
+        u8 = np.clip((img - lo) / span * 255.0, 0, 255).astype(np.uint8)
+        if not self._image_placed:
+            a = np.asarray(frame.pixel_to_sample, dtype=np.float64).reshape(2, 3)
+            # Binned pixel j covers original pixels b·j … b·j + b − 1 (centre b·j + (b − 1)/2);
+            # rerun draws pixel j from j to j + 1 (centre j + 0.5).
+            m = a[:, :2] * b
+            t = a[:, 2] + a[:, :2] @ np.full(2, (b - 1) / 2) - m @ np.full(2, 0.5)
+            self.recording.log(
+                "camera/image",
+                rr.Transform3D(
+                    translation=[t[0], t[1], 0.0],
+                    mat3x3=[[m[0, 0], m[0, 1], 0.0], [m[1, 0], m[1, 1], 0.0], [0.0, 0.0, 1.0]],
+                ),
+                static=True,
+            )
+            self._image_placed = True
+        self.recording.log(
+            "camera/image",
+            rr.EncodedImage(contents=_jpeg(u8), media_type="image/jpeg", draw_order=-10.0),
+        )
+
+
+def _jpeg(u8: np.ndarray) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", u8, [int(cv2.IMWRITE_JPEG_QUALITY), 85])
+    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def _predicted_strips(trajectory, start, decision):
+    """Per-particle (K, 2) strips of the predicted motion over a step [µm].
+
+    The model's trajectory (N, K, 2) where recorded; else the straight line from `start`
+    (N, 2) to the decision's predicted positions; nothing for a stalled decision.
+    """
+    if decision.path is None:
+        return []
+    if trajectory is not None:
+        traj = np.asarray(trajectory, dtype=np.float64)
+        if traj.ndim == 3 and traj.shape[1] >= 2:
+            return list(traj)
+    a = np.asarray(start, dtype=np.float64)
+    b = np.asarray(getattr(decision, "predicted_positions", None), dtype=np.float64)
+    if b.shape != a.shape:
+        return []
+    return list(np.stack([a, b], axis=1))
+
+
+def _goals(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Each particle's target under the optimal assignment [µm], shape (N, 2)."""
+    from ._assignment import assign
+
+    if len(positions) != len(targets) or len(positions) == 0:
+        return positions
+    return targets[np.asarray(assign(positions, targets))]
+
+
+def _min_pair(positions: np.ndarray) -> float:
+    from ._objective import min_pair_distance
+
+    return float(min_pair_distance(positions))
+
+
+class RerunRigSink(RerunSink):
+    """`RerunSink` for the hardware `Runner` (`tvflow run`): its `CycleRecord`s and frames.
+
+    `particles` are the tracked positions the controller saw (stable bead identities);
+    `metrics/rms` is the true RMS where the rig knows it (simulated microscopes), else the
+    tracked one. Predicted trajectories come from the runner's controller, every
+    `record_every` scans. Takes the same options as `RerunSink`.
+    """
+
+    def __init__(self, recording, *, record_every: int | None = 100, **options) -> None:
+        super().__init__(recording, **options)
+        self.record_every = record_every
+        self._controller = None
+        self._t0 = 0.0
+        self._flow = None
+
+    def on_start(self, runner) -> None:
+        self._controller = runner.controller
+        self._flow = (
+            runner.flow
+            if runner.flow is not None
+            else getattr(getattr(runner.controller, "model", None), "params", None)
+        )
+        half = 0.5 * self._flow.scan_length if self._flow is not None else 7.77
+        self._t0 = float(runner.clock.now())
+        self._affine = np.asarray(runner.detector.affine.array, dtype=np.float64)
+        truth = runner.truth() if runner.truth is not None else runner.targets
+        self.log_start(runner.targets, truth, half_length=half)
+
+    def on_step(self, r) -> None:
+        pos = np.asarray(r.positions, dtype=np.float64)
+        targets = np.asarray(r.targets, dtype=np.float64)
+        d = r.decision
+        path = None if r.program is None else r.program.path
+        if r.program is not None:
+            self.half_length = 0.5 * r.program.length
+        predicted = []
+        if path is not None:
+            traj = None
+            if self.record_every and hasattr(self._controller, "predicted_trajectory"):
+                traj = self._controller.predicted_trajectory(pos, d, record_every=self.record_every)
+            predicted = _predicted_strips(traj, pos, d)
+        truth = r.true_positions
+        rms = r.rms if truth is None or not math.isfinite(r.rms_true) else r.rms_true
+        self.log_step(
+            step=r.step,
+            time=r.time - self._t0,
+            positions=pos,
+            goals=_goals(pos, targets),
+            path=path,
+            predicted=predicted,
+            candidates=getattr(d, "candidate_paths", None),
+            frame=CameraFrame(r.frame.image, self._affine),
+            metrics={
+                "rms": rms,
+                "objective": getattr(d, "current_objective", None),
+                "path_distance": getattr(d, "path_distance", None) if path is not None else None,
+                "min_pair_distance": _min_pair(pos if truth is None else truth),
+                "decision_ms": r.decision_ms,
+                "candidates": getattr(d, "candidates_evaluated", None),
+            },
+        )
+
+    def on_end(self, summary) -> None:
+        self.log_text(
+            f"{summary.reason}: {summary.steps} steps, {summary.stalled_steps} stalled, "
+            f"{summary.overruns} overrun(s), rig time {summary.rig_time_s:.1f} s"
+            + (f" ({summary.error})" if summary.error else ""),
+            warn=summary.reason not in ("max_steps", "stop_rms"),
+        )
+
+
+class RerunProposer:
+    """Wraps a controller (`propose(positions, targets)`) and logs every decision it makes.
+
+    For `tvflow serve`, where LabVIEW owns the loop: each call is one step, timed by the
+    wall clock since the first call. Thread-safe as far as the wrapped controller is (the
+    `DecisionService` serialises calls).
+
+    Args:
+        controller: the engine controller.
+        recording: where to log.
+        options: `RerunSink` options.
+    """
+
+    def __init__(self, controller, recording, **options) -> None:
+        import time
+
+        self.controller = controller
+        self.sink = RerunSink(recording, **options)
+        self._clock = time.perf_counter
+        self._t0: float | None = None
+        self._targets_logged: np.ndarray | None = None
+
+    def __getattr__(self, name):  # model, params, period, ... of the wrapped controller
+        return getattr(self.controller, name)
+
+    def propose(self, positions, targets, **kwargs):
+        decision = self.controller.propose(positions, targets, **kwargs)
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        tgt = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+        now = self._clock()
+        if self._t0 is None:
+            self._t0 = now
+        if self._targets_logged is None or not np.array_equal(self._targets_logged, tgt):
+            half = getattr(
+                getattr(getattr(self.controller, "model", None), "params", None),
+                "half_length",
+                7.77,
+            )
+            self.sink.log_start(tgt, pos, half_length=half)
+            self._targets_logged = tgt.copy()
+        goals = _goals(pos, tgt)
+        self.sink.log_step(
+            step=self.sink.steps_logged,
+            time=now - self._t0,
+            positions=pos,
+            goals=goals,
+            path=decision.path,
+            predicted=_predicted_strips(None, pos, decision),
+            candidates=getattr(decision, "candidate_paths", None),
+            metrics={
+                "rms": float(np.sqrt(np.mean(np.sum((pos - goals) ** 2, axis=1)))),
+                "objective": decision.current_objective,
+                "path_distance": decision.path_distance,
+                "min_pair_distance": _min_pair(pos),
+                "decision_ms": decision.decision_ms,
+                "candidates": decision.candidates_evaluated,
+            },
+        )
+        self.sink.recording.flush()
+        return decision
