@@ -1,0 +1,305 @@
+"""The paper's experiments (Figs. 3 and 4) on the simulated microscope, live in rerun.
+
+The plant is `tvflow.hardware.SimMicroscope`: beads diffusing (D = 0.01 µm²/s), moved by a
+TRUE flow 20 % slower than the controller's model, imaged by a simulated camera and found
+again by the detector. The hardware `Runner` closes the loop (frame → detection →
+tracking → decision → scan) on a virtual clock, charging a fixed decision time.
+
+Where the hardware layer cannot be imported, the demo falls back to the engine's
+`SimulatedSample` (diffusion plus Gaussian detection noise, no camera) and says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._args import demo_parser, kernel_mode, step_budget
+from ._progress import ProgressSink
+
+TINY_CANDIDATES = 1024
+"""--tiny: candidate paths per step."""
+
+DECISION_TIME = 0.3
+"""[s] charged per decision on the virtual clock (laser off, beads diffusing): fixed, so a
+seeded run is reproducible; the paper's searches took < 1 s to 12 s."""
+
+FALLBACK_DETECTION_NOISE = 0.05
+"""[µm] per axis, the engine fallback's stand-in for detection error."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The simulated camera: (height, width) [px] and pixel size [µm]."""
+
+    shape: tuple[int, int]
+    pixel_size: float
+
+
+@dataclass(frozen=True)
+class ClosedLoopDemo:
+    """One closed-loop demo.
+
+    Attributes:
+        name: the demo's name.
+        figure: the paper's figure it reproduces.
+        description: one paragraph for --help.
+        scenario: scenario TOML (a `tvflow simulate` scenario).
+        default_steps, tiny_steps: step budgets.
+        camera, tiny_camera: the simulated camera (a coarser, smaller one with --tiny).
+        views: optional () -> extra rerun blueprint views for the demo's plots.
+    """
+
+    name: str
+    figure: str
+    description: str
+    scenario: str
+    default_steps: int
+    tiny_steps: int
+    camera: Camera = Camera((1024, 1024), 0.162)
+    tiny_camera: Camera = Camera((256, 256), 0.65)
+    views: Callable | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class LoopTrace:
+    """What a closed-loop run did, one entry per step (the observation it started from).
+
+    Attributes:
+        plant: "simulated microscope" or the fallback's name.
+        time: the rig clock at each observation [s], shape (K,).
+        rms: TRUE RMS distance to the optimally assigned targets [µm], shape (K,).
+        rms_seen: RMS of the positions the controller saw (detected, tracked) [µm], (K,).
+        path_distance: centre of the applied scan path to the nearest particle [µm], (K,);
+            NaN where no scan was applied.
+        positions: true positions at each observation [µm], shape (K, N, 2).
+        errors: true position − assigned target [µm], shape (K, N, 2).
+        duration: scan duration of each step's path [s] (0 when none), (K,).
+        stalled: steps that applied no scan.
+        wall_time: [s] of the loop.
+    """
+
+    plant: str
+    time: np.ndarray
+    rms: np.ndarray
+    rms_seen: np.ndarray
+    path_distance: np.ndarray
+    positions: np.ndarray
+    errors: np.ndarray
+    duration: np.ndarray
+    stalled: int
+    wall_time: float
+
+
+def _errors(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    from tvflow.engine._assignment import assign
+
+    return positions - targets[np.asarray(assign(positions, targets))]
+
+
+def _rms(err: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=-1))))
+
+
+def _centre_distance(path, positions: np.ndarray) -> float:
+    if path is None:
+        return math.nan
+    c = np.asarray(path, dtype=np.float64)[:2]
+    return float(np.min(np.linalg.norm(positions - c, axis=1)))
+
+
+def load_demo_scenario(demo: ClosedLoopDemo, args):
+    """The demo's scenario with the command line's step budget (and --tiny search)."""
+    from tvflow.engine._scenario import parse_scenario
+
+    sc = parse_scenario(demo.scenario, source=f"{demo.name}.toml", name=demo.name)
+    run = dataclasses.replace(
+        sc.run, max_steps=step_budget(args, tiny=demo.tiny_steps, default=demo.default_steps)
+    )
+    ctl = sc.controller
+    if args.tiny:
+        ctl = dataclasses.replace(ctl, max_candidates=TINY_CANDIDATES, batch=256)
+    return dataclasses.replace(sc, run=run, controller=ctl)
+
+
+def _parts(sc, *, seed: int | None, mode: str, arch: str):
+    """(controller, initial positions, targets, plant seed), seeded as `tvflow simulate`."""
+    from tvflow.engine._controllers import make_controller
+    from tvflow.engine._models import make_models
+    from tvflow.engine._scenario import layout_positions
+
+    seed = sc.seed if seed is None else int(seed)
+    layout_ss, controller_ss, plant_ss = np.random.SeedSequence(seed).spawn(3)
+    rng = np.random.default_rng(layout_ss)
+    positions = layout_positions(sc.particles, rng)
+    targets = layout_positions(sc.targets, rng)
+    model, _ = make_models(sc.flow, sc.true_flow, mode=mode, arch=arch)
+    controller = make_controller(
+        sc.controller,
+        model=model,
+        objective=sc.objective,
+        period=sc.period,
+        rng=np.random.default_rng(controller_ss),
+    )
+    return controller, positions, targets, plant_ss
+
+
+def _hardware():
+    """(Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector) or None."""
+    try:
+        from tvflow.hardware import Detector, SimCameraSettings, SimMicroscope
+        from tvflow.hardware._runner import MemorySink, Runner, RunnerSettings
+    except ImportError:
+        return None
+    return Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector
+
+
+def run_closed_loop(demo: ClosedLoopDemo, args, sc, out) -> LoopTrace:
+    """Run `sc` on the simulated microscope (or the fallback), logging to `out`."""
+    mode = kernel_mode(args)
+    controller, positions, targets, plant_ss = _parts(sc, seed=args.seed, mode=mode, arch=args.arch)
+    progress = ProgressSink(sc.run.max_steps, label=demo.name)
+    views = demo.views() if (demo.views and out.recording is not None) else ()
+    hw = _hardware()
+    if hw is None:
+        return _run_fallback(sc, controller, positions, targets, plant_ss, out, views, progress)
+    Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector = hw
+    cam = demo.tiny_camera if args.tiny else demo.camera
+    from tvflow.engine._rerun_sink import RerunRigSink
+
+    sim = SimMicroscope(
+        positions,
+        params=sc.true_flow,
+        diffusion=sc.plant.diffusion,
+        seed=int(plant_ss.generate_state(1)[0]),
+        clock="virtual",
+        camera=SimCameraSettings(shape=cam.shape, pixel_size=cam.pixel_size),
+        arch=args.arch,
+    )
+    memory = MemorySink()
+    sinks = [memory, progress]
+    if out.recording is not None:
+        sinks.insert(
+            0, RerunRigSink(out.recording, record_every=sc.run.record_every, extra_views=views)
+        )
+    runner = Runner(
+        sim.camera,
+        sim.scanner,
+        controller,
+        targets,
+        detector=Detector(sim.true_calibration),
+        settings=RunnerSettings(
+            period=sc.period,
+            max_steps=sc.run.max_steps,
+            stop_rms=0.0,
+            decision_latency=DECISION_TIME,
+        ),
+        flow=sc.flow,
+        clock=sim.clock,
+        truth=lambda: sim.positions,
+        sinks=sinks,
+    )
+    try:
+        summary = runner.run()
+    finally:
+        sim.close()
+    recs = memory.records
+    errors = np.array([_errors(r.true_positions, r.targets) for r in recs]).reshape(
+        len(recs), len(targets), 2
+    )
+    return LoopTrace(
+        plant=f"simulated microscope ({cam.shape[1]} × {cam.shape[0]} px camera, detection, "
+        "tracking)",
+        time=np.array([r.time for r in recs]),
+        rms=np.array([_rms(e) for e in errors]),
+        rms_seen=np.array([r.rms for r in recs]),
+        path_distance=np.array(
+            [
+                _centre_distance(None if r.program is None else r.program.path, r.true_positions)
+                for r in recs
+            ]
+        ),
+        positions=np.array([r.true_positions for r in recs]).reshape(errors.shape),
+        errors=errors,
+        duration=np.array([0.0 if r.program is None else r.program.duration for r in recs]),
+        stalled=summary.stalled_steps,
+        wall_time=summary.wall_time_s,
+    )
+
+
+def _run_fallback(sc, controller, positions, targets, plant_ss, out, views, progress) -> LoopTrace:
+    from tvflow.engine._loop import RunParams, run_loop
+    from tvflow.engine._objective import rms_distance
+    from tvflow.engine._simulation import SimulatedSample
+
+    print(
+        "  note: tvflow.hardware's simulated microscope is unavailable; running on the "
+        "engine's SimulatedSample (diffusion + detection noise, no camera)",
+        file=sys.stderr,
+    )
+    plant = dataclasses.replace(sc.plant, detection_noise=FALLBACK_DETECTION_NOISE)
+    sample = SimulatedSample(
+        controller.model if sc.true_flow == sc.flow else _true_model(sc, controller),
+        positions,
+        period=sc.period,
+        params=plant,
+        rng=np.random.default_rng(plant_ss),
+    )
+    params = RunParams(
+        max_steps=sc.run.max_steps,
+        stop_rms=0.0,
+        max_stalled_steps=0,
+        decision_time=DECISION_TIME,
+        record_every=sc.run.record_every,
+    )
+    sinks = [*out.sinks(extra_views=views), progress]
+    result = run_loop(sample, controller, targets, params=params, sinks=sinks)
+    recs = result.records
+    errors = np.array([r.positions - r.targets for r in recs]).reshape(len(recs), -1, 2)
+    return LoopTrace(
+        plant=f"engine SimulatedSample (fallback; detection noise {FALLBACK_DETECTION_NOISE} µm)",
+        time=np.array([r.time for r in recs]),
+        rms=np.array([r.rms for r in recs]),
+        rms_seen=np.array([float(rms_distance(r.observed, r.targets)) for r in recs]),
+        path_distance=np.array([_centre_distance(r.decision.path, r.positions) for r in recs]),
+        positions=np.array([r.positions for r in recs]).reshape(errors.shape),
+        errors=errors,
+        duration=np.array([r.decision.duration for r in recs]),
+        stalled=result.stalled_steps,
+        wall_time=result.wall_time,
+    )
+
+
+def _true_model(sc, controller):
+    from tvflow.engine._models import flow_model
+
+    return flow_model(sc.true_flow, mode=controller.model.mode, arch="cpu")
+
+
+def describe(demo: ClosedLoopDemo, sc, args) -> None:
+    """The demo's opening lines."""
+    p = sc.controller
+    print(f"tvflow demo {demo.name} ({demo.figure}): {sc.description}")
+    print(
+        f"  {p.method}, p = {p.required_improvement:g}, model v = {sc.flow.velocity_factor:g}, "
+        f"true v = {sc.true_flow.velocity_factor:g}, Δt = {sc.period:g} s, "
+        f"D = {sc.plant.diffusion:g} µm²/s, decision {DECISION_TIME:g} s, "
+        f"{sc.run.max_steps} steps, {p.max_candidates} candidates, kernels: "
+        f"{kernel_mode(args)} on {args.arch}"
+    )
+    sys.stdout.flush()
+
+
+def converged_at(rms: np.ndarray, threshold: float) -> int | None:
+    """The first step whose true RMS is at most `threshold` [µm], or None."""
+    hit = np.flatnonzero(np.asarray(rms) <= threshold)
+    return int(hit[0]) if len(hit) else None
+
+
+def parser(demo: ClosedLoopDemo):
+    return demo_parser(demo.name, f"{demo.figure}: {demo.description}", steps=demo.default_steps)

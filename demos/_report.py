@@ -1,0 +1,43 @@
+"""What a demo prints at the end: a summary table and the checks of its physical outcome."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Check:
+    """One physical outcome a demo promises.
+
+    Attributes:
+        name: what is checked, in words.
+        passed: whether it holds.
+        detail: the measured value against the threshold.
+    """
+
+    name: str
+    passed: bool
+    detail: str
+
+
+def print_summary(title: str, rows: Sequence[tuple[str, str]]) -> None:
+    """A two-column table: quantity, value."""
+    width = max((len(k) for k, _ in rows), default=0)
+    print(f"\n{title}")
+    print("-" * max(len(title), width + 24))
+    for key, value in rows:
+        print(f"  {key:<{width}}  {value}")
+
+
+def print_checks(checks: Sequence[Check]) -> int:
+    """Print PASS/FAIL per check; returns the exit code (0 when all pass, else 1)."""
+    print("\nchecks")
+    for c in checks:
+        print(f"  [{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}")
+    failed = [c for c in checks if not c.passed]
+    if failed:
+        print(f"{len(failed)} of {len(checks)} checks failed")
+        return 1
+    print(f"all {len(checks)} checks passed")
+    return 0
