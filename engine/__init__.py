@@ -1,0 +1,99 @@
+"""Objectives, assignment, model-predictive controllers, the simulated sample, the step
+loop and scenario files: the paper's algorithm (Methods, Fig. 1c) as a library.
+
+Nothing heavy is imported here: Taichi starts when a flow model is built, scipy and munkres
+when an assignment is computed.
+"""
+
+from ._assignment import MUNKRES_MAX_COUNT, AssignmentSolver, assign, assignment_cost
+from ._controllers import BestOfBatch, Controller, RandomSearch, make_controller
+from ._decision import ControllerMethod, ControllerParams, Decision
+from ._geometry import nearest_distance, segment_distances
+from ._loop import (
+    MEASURED,
+    RunParams,
+    RunResult,
+    RunStart,
+    Sample,
+    Sink,
+    StepRecord,
+    StopReason,
+    run_loop,
+)
+from ._models import DEFAULT_MODE, flow_model, make_models, true_flow_params
+from ._objective import (
+    ObjectiveParams,
+    min_pair_distance,
+    objective,
+    pair_distances,
+    repulsion_energy,
+    rms_distance,
+)
+from ._reach import action_prefactor, path_distance_cap
+from ._sampling import CandidateSampler
+from ._scenario import (
+    LayoutGrid,
+    LayoutRandom,
+    Scenario,
+    ScenarioError,
+    builtin_scenarios,
+    layout_positions,
+    load_scenario,
+    parse_scenario,
+    scenario_from_dict,
+)
+from ._simulate import simulate_scenario
+from ._simulation import PlantParams, SimulatedSample, StepOutcome
+from ._summary import run_summary
+
+__all__ = [
+    "DEFAULT_MODE",
+    "MEASURED",
+    "MUNKRES_MAX_COUNT",
+    "AssignmentSolver",
+    "BestOfBatch",
+    "CandidateSampler",
+    "Controller",
+    "ControllerMethod",
+    "ControllerParams",
+    "Decision",
+    "LayoutGrid",
+    "LayoutRandom",
+    "ObjectiveParams",
+    "PlantParams",
+    "RandomSearch",
+    "RunParams",
+    "RunResult",
+    "RunStart",
+    "Sample",
+    "Scenario",
+    "ScenarioError",
+    "SimulatedSample",
+    "Sink",
+    "StepOutcome",
+    "StepRecord",
+    "StopReason",
+    "action_prefactor",
+    "assign",
+    "assignment_cost",
+    "builtin_scenarios",
+    "flow_model",
+    "layout_positions",
+    "load_scenario",
+    "make_controller",
+    "make_models",
+    "min_pair_distance",
+    "nearest_distance",
+    "objective",
+    "pair_distances",
+    "parse_scenario",
+    "path_distance_cap",
+    "repulsion_energy",
+    "rms_distance",
+    "run_loop",
+    "run_summary",
+    "scenario_from_dict",
+    "segment_distances",
+    "simulate_scenario",
+    "true_flow_params",
+]

@@ -18,7 +18,7 @@ import numpy as np
 from ._assignment import assign
 from ._decision import ControllerMethod, ControllerParams, Decision
 from ._geometry import nearest_distance
-from ._objective import ObjectiveParams, objective, rms_distance
+from ._objective import ObjectiveParams, objective, repulsion_energy, rms_distance
 from ._reach import path_distance_cap
 from ._sampling import DRAW_LIMIT_FACTOR, CandidateSampler
 
@@ -152,23 +152,43 @@ class Controller(abc.ABC):
         )
         return hist[0]
 
-    def _predict(self, p: np.ndarray, paths: np.ndarray) -> list[np.ndarray]:
-        """Predicted positions (C, N, 2) [µm] for each entry of `self.schedule`.
+    def _evaluate(self, p, goal, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """σ (C,) and predicted final positions (C, N, 2) [µm] after `n` scans of each path.
 
-        Scan-by-scan modes get every duration from one trajectories pass, recording every
-        gcd(scan counts) scans, when that history is small; otherwise (and in "map" mode,
-        whose look-ups are per scan count) one call per distinct scan count.
+        With `repulsion_frames` > 0 and repulsion in σ, V_LJ is the largest over the final
+        positions and that many evenly spaced frames of each trajectory.
+        """
+        frames = self.params.repulsion_frames
+        if frames == 0 or self.objective.repulsion_weight == 0.0:
+            final = self.model.trajectories(p, paths, scan_count=n)
+            return objective(final, goal, self.objective), final
+        final, hist = self.model.trajectories(
+            p, paths, scan_count=n, record_every=max(1, n // frames)
+        )
+        o = self.objective
+        v = np.max(repulsion_energy(np.swapaxes(hist[:, :, 1:], 1, 2), o), axis=1)
+        v = np.maximum(v, repulsion_energy(final, o))
+        return o.rms_weight * rms_distance(final, goal) + o.repulsion_weight * v, final
+
+    def _evaluate_all(self, p, goal, paths) -> list[tuple[np.ndarray, np.ndarray]]:
+        """`_evaluate` for each entry of `self.schedule`.
+
+        Without trajectory frames, scan-by-scan modes get every duration from one pass,
+        recording every gcd(scan counts) scans, when that history is small; otherwise (and
+        in "map" mode, whose look-ups are per scan count) one call per scan count.
         """
         counts = [n for _, n in self.schedule]
-        if len(counts) > 1 and getattr(self.model, "mode", None) != "map":
+        plain = self.params.repulsion_frames == 0 or self.objective.repulsion_weight == 0.0
+        if plain and len(counts) > 1 and getattr(self.model, "mode", None) != "map":
             k = reduce(math.gcd, counts)
             frames = max(counts) // k + 1
             if frames <= HISTORY_FRAMES_MAX and len(paths) * len(p) * frames * 16 <= 1 << 28:
                 _, hist = self.model.trajectories(
                     p, paths, scan_count=max(counts), record_every=k
                 )
-                return [hist[:, :, n // k] for n in counts]
-        return [self.model.trajectories(p, paths, scan_count=n) for n in counts]
+                finals = [np.ascontiguousarray(hist[:, :, n // k]) for n in counts]
+                return [(objective(f, goal, self.objective), f) for f in finals]
+        return [self._evaluate(p, goal, paths, n) for n in counts]
 
     def _batches(self, particles: np.ndarray, cap: float):
         """Yield (candidates (k, 4), offset) batches until `max_candidates` are drawn.
@@ -215,11 +235,11 @@ class RandomSearch(Controller):
             paths = cands[:, :3]
             choice = np.minimum((cands[:, 3] * J).astype(np.intp), J - 1)
             pred = np.empty((len(paths), len(p), 2))
+            sigma = np.empty(len(paths))
             for j, (_, n) in enumerate(self.schedule):
                 sel = np.flatnonzero(choice == j)
                 if len(sel):
-                    pred[sel] = self.model.trajectories(p, paths[sel], scan_count=n)
-            sigma = objective(pred, goal, self.objective)
+                    sigma[sel], pred[sel] = self._evaluate(p, goal, paths[sel], n)
             evaluated += len(paths)
             ok = np.flatnonzero(sigma <= threshold)
             if len(ok):
@@ -246,9 +266,8 @@ class BestOfBatch(Controller):
         evaluated = 0
         for cands, offset in self._batches(p, cap):
             paths = cands[:, :3]
-            outcomes = self._predict(p, paths)
-            for (duration, n), pred in zip(self.schedule, outcomes):
-                sigma = objective(pred, goal, self.objective)
+            outcomes = self._evaluate_all(p, goal, paths)
+            for (duration, n), (sigma, pred) in zip(self.schedule, outcomes):
                 sigma = np.where(np.isnan(sigma), np.inf, sigma)
                 evaluated += len(paths)
                 i = int(np.argmin(sigma))

@@ -59,6 +59,11 @@ class ControllerParams:
             ``distance_cap_factor · (v B Δt / p)^{1/2} L^{−1/2}`` of the segment
             (the action-at-a-distance bound, paper eq. 9).
         distance_cap_factor: the factor above (> 0).
+        repulsion_frames: with repulsion in σ, also evaluate V_LJ at this many evenly
+            spaced frames of each predicted trajectory and use the largest, so that
+            particles may not pass through each other during a scan. 0 (the paper) looks at
+            the final positions only. Frames need scan-by-scan trajectories (slow in "map"
+            mode).
     """
 
     method: str = ControllerMethod.RANDOM_SEARCH.value
@@ -70,6 +75,7 @@ class ControllerParams:
     min_path_distance: float = 0.0
     distance_cap: bool = False
     distance_cap_factor: float = 1.0
+    repulsion_frames: int = 0
 
     def __post_init__(self) -> None:
         try:
@@ -111,6 +117,10 @@ class ControllerParams:
         set_(self, "window", win)
         set_(self, "max_candidates", _count("max_candidates", self.max_candidates))
         set_(self, "batch", _count("batch", self.batch))
+        v = self.repulsion_frames
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
+            raise ValueError(f"ControllerParams.repulsion_frames must be an integer >= 0, got {v!r}")
+        set_(self, "repulsion_frames", int(v))
         set_(self, "min_path_distance",
              _number("min_path_distance", self.min_path_distance, lo=0.0))
         if not isinstance(self.distance_cap, (bool, np.bool_)):

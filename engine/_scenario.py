@@ -1,0 +1,414 @@
+"""Scenario files: TOML in, a validated `Scenario` out (schema of issue 3, extended).
+
+Every key is checked: unknown keys, wrong types and out-of-range values raise
+`ScenarioError` naming the field (``controller.max_candidates``), syntax errors give the
+line. Built-in scenarios live beside this module in ``scenarios/*.toml`` and load by name.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import numbers
+import re
+import sys
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from tvflow.kernels import FlowParams, Mode
+
+from ._decision import ControllerParams
+from ._loop import MEASURED, RunParams
+from ._models import DEFAULT_MODE, true_flow_params
+from ._objective import ObjectiveParams
+from ._simulation import PlantParams
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+
+class ScenarioError(ValueError):
+    """A scenario file or mapping is invalid; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class LayoutRandom:
+    """Positions uniform in a window [µm], at least `min_distance` [µm] apart."""
+
+    count: int
+    window: tuple[float, float, float, float]
+    min_distance: float = 0.0
+
+
+@dataclass(frozen=True)
+class LayoutGrid:
+    """A rows × cols grid, `spacing` [µm] centre to centre, centred on `centre` [µm]."""
+
+    rows: int
+    cols: int
+    spacing: float
+    centre: tuple[float, float] = (0.0, 0.0)
+
+    def positions(self) -> np.ndarray:
+        """Grid points [µm], shape (rows · cols, 2), row by row."""
+        ix = (np.arange(self.cols) - (self.cols - 1) / 2) * self.spacing + self.centre[0]
+        iy = (np.arange(self.rows) - (self.rows - 1) / 2) * self.spacing + self.centre[1]
+        yy, xx = np.meshgrid(iy, ix, indexing="ij")
+        return np.column_stack([xx.ravel(), yy.ravel()])
+
+
+RANDOM_PLACEMENT_TRIES = 10_000
+"""Rejection-sampling attempts per particle for `LayoutRandom.min_distance`."""
+
+
+def layout_positions(layout, rng: np.random.Generator) -> np.ndarray:
+    """Concrete positions [µm], shape (N, 2), for a layout (random ones drawn from `rng`)."""
+    if isinstance(layout, LayoutGrid):
+        return layout.positions()
+    if isinstance(layout, LayoutRandom):
+        x0, y0, x1, y1 = layout.window
+        out: list[np.ndarray] = []
+        for i in range(layout.count):
+            for _ in range(RANDOM_PLACEMENT_TRIES):
+                p = rng.uniform((x0, y0), (x1, y1))
+                if all(np.hypot(*(p - q)) >= layout.min_distance for q in out):
+                    out.append(p)
+                    break
+            else:
+                raise ScenarioError(
+                    f"cannot place particle {i} at least {layout.min_distance:g} µm from the "
+                    f"others in the window {list(layout.window)}"
+                )
+        return np.array(out).reshape(-1, 2)
+    return np.array(layout, dtype=np.float64)
+
+
+def layout_count(layout) -> int:
+    """How many positions a layout holds."""
+    if isinstance(layout, LayoutGrid):
+        return layout.rows * layout.cols
+    if isinstance(layout, LayoutRandom):
+        return layout.count
+    return len(layout)
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything a simulation run needs, validated.
+
+    Attributes:
+        name: a label (the file stem, or the built-in's name).
+        description: free text.
+        seed: the default seed (`simulate_scenario(seed=...)` overrides it).
+        flow: the controller model's flow parameters.
+        true_flow: the plant's flow parameters.
+        period: the feedback period Δt [s] ([step] duration).
+        objective: the objective weights.
+        controller: the controller parameters.
+        particles: initial layout (positions array, `LayoutRandom` or `LayoutGrid`).
+        targets: target layout.
+        run: stopping and recording.
+        plant: diffusion and detection noise.
+        mode: the kernels' mode ("exact", "table" or "map").
+    """
+
+    name: str
+    description: str
+    seed: int
+    flow: FlowParams
+    true_flow: FlowParams
+    period: float
+    objective: ObjectiveParams
+    controller: ControllerParams
+    particles: object
+    targets: object
+    run: RunParams
+    plant: PlantParams
+    mode: str
+
+
+# ------------------------------------------------------------------ schema helpers
+_SECTIONS = {
+    "flow": {f.name for f in fields(FlowParams)},
+    "step": {"duration"},
+    "objective": {f.name for f in fields(ObjectiveParams)},
+    "controller": {f.name for f in fields(ControllerParams)},
+    "particles": {"positions", "random", "grid"},
+    "targets": {"positions", "random", "grid"},
+    "run": {"max_steps", "stop_rms", "max_stalled_steps", "diffusion", "true_velocity_factor",
+            "true_amplitude", "detection_noise", "decision_time", "diffusion_substeps",
+            "frames_per_step", "record_every"},
+    "model": {"mode"},
+}
+_TOP = {"seed", "name", "description", *_SECTIONS}
+_LAYOUT_KEYS = {
+    "random": {"count", "window", "min_distance"},
+    "grid": {"rows", "cols", "spacing", "centre"},
+}
+
+
+class _Reader:
+    """Typed, named access to one parsed TOML document."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, message: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: {message}")
+
+    def keys(self, table: dict, allowed: set[str], where: str) -> None:
+        for key in table:
+            if key not in allowed:
+                near = difflib.get_close_matches(key, sorted(allowed), n=1)
+                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                place = f"[{where}]" if where else "the top level"
+                raise self.fail(
+                    f"unknown key {key!r} in {place}{hint}; allowed: {', '.join(sorted(allowed))}"
+                )
+
+    def table(self, data: dict, key: str) -> dict:
+        value = data.get(key, {})
+        if not isinstance(value, dict):
+            raise self.fail(f"{key} must be a table ([{key}]), got {value!r}")
+        return value
+
+    def number(self, value, field: str, *, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise self.fail(f"{field} must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.fail(f"{field} must be finite, got {value!r}")
+        if (v <= lo if lo_open else v < lo) or v > hi:
+            lo_s = "(" if lo_open else "["
+            raise self.fail(f"{field} must be in {lo_s}{lo:g}, {hi:g}], got {value!r}")
+        return v
+
+    def integer(self, value, field: str, *, lo: int = 0) -> int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise self.fail(f"{field} must be an integer, got {value!r}")
+        if value < lo:
+            raise self.fail(f"{field} must be an integer >= {lo}, got {value!r}")
+        return int(value)
+
+    def string(self, value, field: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(f"{field} must be a string, got {value!r}")
+        return value
+
+    def vector(self, value, field: str, length: int) -> tuple[float, ...]:
+        if not isinstance(value, list) or len(value) != length:
+            raise self.fail(f"{field} must be a list of {length} numbers, got {value!r}")
+        return tuple(self.number(v, f"{field}[{i}]") for i, v in enumerate(value))
+
+    def window(self, value, field: str) -> tuple[float, float, float, float]:
+        w = self.vector(value, field, 4)
+        if not (w[0] < w[2] and w[1] < w[3]):
+            raise self.fail(
+                f"{field} cannot contain a path: it needs xmin < xmax and ymin < ymax "
+                f"([xmin, ymin, xmax, ymax] in µm), got {list(w)}"
+            )
+        return w  # type: ignore[return-value]
+
+    def build(self, cls, kwargs: dict, section: str):
+        """cls(**kwargs), with its validation message renamed to the scenario field."""
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:
+            msg = re.sub(rf"\b{cls.__name__}\.", f"{section}.", str(exc))
+            raise self.fail(msg) from None
+
+    def layout(self, table: dict, where: str):
+        self.keys(table, _SECTIONS[where], where)
+        given = [k for k in ("positions", "random", "grid") if k in table]
+        if len(given) != 1:
+            raise self.fail(
+                f"[{where}] needs exactly one of positions, random or grid, got "
+                f"{', '.join(given) or 'none'}"
+            )
+        kind = given[0]
+        value = table[kind]
+        field = f"{where}.{kind}"
+        if kind == "positions":
+            if not isinstance(value, list) or not value:
+                raise self.fail(f"{field} must be a non-empty list of [x, y] pairs in µm")
+            pts = np.array([self.vector(p, f"{field}[{i}]", 2) for i, p in enumerate(value)])
+            return pts
+        if not isinstance(value, dict):
+            raise self.fail(f"{field} must be an inline table, got {value!r}")
+        self.keys(value, _LAYOUT_KEYS[kind], field)
+        if kind == "random":
+            for key in ("count", "window"):
+                if key not in value:
+                    raise self.fail(f"{field}.{key} is required")
+            return LayoutRandom(
+                count=self.integer(value["count"], f"{field}.count", lo=1),
+                window=self.window(value["window"], f"{field}.window"),
+                min_distance=self.number(value.get("min_distance", 0.0),
+                                         f"{field}.min_distance", lo=0.0),
+            )
+        for key in ("rows", "cols", "spacing"):
+            if key not in value:
+                raise self.fail(f"{field}.{key} is required")
+        return LayoutGrid(
+            rows=self.integer(value["rows"], f"{field}.rows", lo=1),
+            cols=self.integer(value["cols"], f"{field}.cols", lo=1),
+            spacing=self.number(value["spacing"], f"{field}.spacing", lo=0.0, lo_open=True),
+            centre=self.vector(value.get("centre", [0.0, 0.0]), f"{field}.centre", 2),
+        )
+
+
+def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | None = None
+                       ) -> Scenario:
+    """Validate a parsed scenario mapping (the TOML document as a dict)."""
+    r = _Reader(source)
+    if not isinstance(data, dict):
+        raise r.fail("a scenario must be a table")
+    r.keys(data, _TOP, "")
+    seed = r.integer(data.get("seed", 0), "seed", lo=0)
+    label = r.string(data.get("name", name or Path(source).stem), "name")
+    description = r.string(data.get("description", ""), "description")
+
+    flow_t = r.table(data, "flow")
+    r.keys(flow_t, _SECTIONS["flow"], "flow")
+    for key, value in flow_t.items():
+        if key != "amplitude":
+            r.number(value, f"flow.{key}")
+    flow = r.build(FlowParams, flow_t, "flow")
+
+    step_t = r.table(data, "step")
+    r.keys(step_t, _SECTIONS["step"], "step")
+    period = r.number(step_t.get("duration", 3.35), "step.duration", lo=0.0, lo_open=True)
+    if flow.scan_count(period) < 1:
+        raise r.fail(f"step.duration = {period:g} s holds no scan at f = {flow.scan_frequency:g} Hz")
+
+    obj_t = r.table(data, "objective")
+    r.keys(obj_t, _SECTIONS["objective"], "objective")
+    for key, value in obj_t.items():
+        r.number(value, f"objective.{key}")
+    objective = r.build(ObjectiveParams, obj_t, "objective")
+
+    ctl_t = dict(r.table(data, "controller"))
+    r.keys(ctl_t, _SECTIONS["controller"], "controller")
+    if "method" in ctl_t:
+        r.string(ctl_t["method"], "controller.method")
+    for key in ("required_improvement", "min_path_distance", "distance_cap_factor"):
+        if key in ctl_t:
+            r.number(ctl_t[key], f"controller.{key}")
+    for key in ("max_candidates", "batch"):
+        if key in ctl_t:
+            r.integer(ctl_t[key], f"controller.{key}", lo=1)
+    if "repulsion_frames" in ctl_t:
+        r.integer(ctl_t["repulsion_frames"], "controller.repulsion_frames", lo=0)
+    if "window" in ctl_t:
+        ctl_t["window"] = r.window(ctl_t["window"], "controller.window")
+    if "durations" in ctl_t:
+        durs = ctl_t["durations"]
+        if not isinstance(durs, list) or not durs:
+            raise r.fail(f"controller.durations must be a non-empty list of seconds, got {durs!r}")
+        ctl_t["durations"] = tuple(
+            r.number(d, f"controller.durations[{i}]", lo=0.0, hi=period, lo_open=True)
+            for i, d in enumerate(durs)
+        )
+        for i, d in enumerate(ctl_t["durations"]):
+            if flow.scan_count(d) < 1:
+                raise r.fail(f"controller.durations[{i}] = {d:g} s holds no scan")
+    if "distance_cap" in ctl_t and not isinstance(ctl_t["distance_cap"], bool):
+        raise r.fail(f"controller.distance_cap must be true or false, got {ctl_t['distance_cap']!r}")
+    controller = r.build(ControllerParams, ctl_t, "controller")
+
+    for where in ("particles", "targets"):
+        if where not in data:
+            raise r.fail(f"[{where}] is required")
+    particles = r.layout(r.table(data, "particles"), "particles")
+    targets = r.layout(r.table(data, "targets"), "targets")
+    n_p, n_t = layout_count(particles), layout_count(targets)
+    if n_p != n_t:
+        raise r.fail(f"particles and targets differ in count: {n_p} particles, {n_t} targets")
+
+    run_t = r.table(data, "run")
+    r.keys(run_t, _SECTIONS["run"], "run")
+    run_kw, plant_kw = {}, {}
+    for key in ("max_steps", "max_stalled_steps"):
+        if key in run_t:
+            run_kw[key] = r.integer(run_t[key], f"run.{key}", lo=0)
+    if "stop_rms" in run_t:
+        run_kw["stop_rms"] = r.number(run_t["stop_rms"], "run.stop_rms", lo=0.0)
+    if "record_every" in run_t:
+        run_kw["record_every"] = r.integer(run_t["record_every"], "run.record_every", lo=1)
+    if "decision_time" in run_t:
+        v = run_t["decision_time"]
+        run_kw["decision_time"] = v if v == MEASURED else r.number(
+            v, f"run.decision_time (seconds or {MEASURED!r})", lo=0.0
+        )
+    for key in ("diffusion", "detection_noise"):
+        if key in run_t:
+            plant_kw[key] = r.number(run_t[key], f"run.{key}", lo=0.0)
+    if "diffusion_substeps" in run_t:
+        plant_kw["diffusion_substeps"] = r.integer(
+            run_t["diffusion_substeps"], "run.diffusion_substeps", lo=1
+        )
+    if "frames_per_step" in run_t:
+        plant_kw["frames_per_step"] = r.integer(run_t["frames_per_step"], "run.frames_per_step")
+    run = r.build(RunParams, run_kw, "run")
+    plant = r.build(PlantParams, plant_kw, "run")
+    tv = run_t.get("true_velocity_factor")
+    if tv is not None:
+        tv = r.number(tv, "run.true_velocity_factor", lo=0.0, lo_open=True)
+    ta = run_t.get("true_amplitude")
+    if ta is not None:
+        ta = r.string(ta, "run.true_amplitude")
+    try:
+        true_flow = true_flow_params(flow, velocity_factor=tv, amplitude=ta)
+    except ValueError as exc:
+        raise r.fail(str(exc).replace("FlowParams.amplitude", "run.true_amplitude")) from None
+
+    model_t = r.table(data, "model")
+    r.keys(model_t, _SECTIONS["model"], "model")
+    mode = r.string(model_t.get("mode", DEFAULT_MODE), "model.mode")
+    if mode not in {m.value for m in Mode}:
+        choices = ", ".join(repr(m.value) for m in Mode)
+        raise r.fail(f"model.mode must be one of {choices}, got {mode!r}")
+
+    return Scenario(
+        name=label, description=description, seed=seed, flow=flow, true_flow=true_flow,
+        period=period, objective=objective, controller=controller, particles=particles,
+        targets=targets, run=run, plant=plant, mode=mode,
+    )
+
+
+def parse_scenario(text: str, *, source: str = "<string>", name: str | None = None) -> Scenario:
+    """Parse and validate scenario TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        # tomllib reports "(at line L, column C)".
+        raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
+    return scenario_from_dict(data, source=source, name=name)
+
+
+def builtin_scenarios() -> tuple[str, ...]:
+    """Names of the built-in scenarios."""
+    folder = resources.files("tvflow.engine") / "scenarios"
+    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+
+
+def load_scenario(source: str | Path) -> Scenario:
+    """A scenario from a TOML file path, or a built-in by name (e.g. "grid3x3-approach")."""
+    path = Path(source)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise FileNotFoundError(f"no scenario file {str(path)!r}")
+        return parse_scenario(path.read_text(encoding="utf-8"), source=str(path), name=path.stem)
+    names = builtin_scenarios()
+    if str(source) not in names:
+        raise ScenarioError(
+            f"{source!r} is neither a .toml file nor a built-in scenario "
+            f"(built-ins: {', '.join(names)})"
+        )
+    res = resources.files("tvflow.engine") / "scenarios" / f"{source}.toml"
+    return parse_scenario(res.read_text(encoding="utf-8"), source=f"{source}.toml", name=str(source))
