@@ -24,7 +24,7 @@ from ._errors import (
 from ._fake_nidaqmx import FakeNidaqmx
 from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
-from ._program import Amplitude, ScanProgram
+from ._program import ScanProgram
 from ._protocol import (
     MAX_MESSAGE_BYTES,
     ClientMessageType,
@@ -47,7 +47,6 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "Affine2D",
     "AffineFit",
-    "Amplitude",
     "BridgeServer",
     "Calibration",
     "CalibrationError",

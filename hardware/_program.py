@@ -2,23 +2,14 @@
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.kernels import Amplitude
 
 from ._errors import HardwareValueError
 from ._validate import finite, in_range, pair, positive
-
-
-class Amplitude(str, enum.Enum):
-    """Heating amplitude profile along one scan (same values as `tvflow.kernels.Amplitude`)."""
-
-    COS2 = "cos2"
-    """A = cos²(π τ / 2l) along the path, zero at both ends (paper eq. 4)."""
-    CONSTANT = "constant"
-    """A = 1 along the whole path."""
 
 
 @dataclass(frozen=True)

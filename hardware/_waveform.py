@@ -25,10 +25,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.kernels import Amplitude
 
 from ._calibration import Calibration
 from ._errors import HardwareValueError
-from ._program import Amplitude, ScanProgram
+from ._program import ScanProgram
 from ._validate import count, positive
 
 DEFAULT_SAMPLE_RATE = 500_000.0
