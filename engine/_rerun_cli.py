@@ -103,6 +103,30 @@ class RerunOutput:
 
         return [RerunSink(self.recording, **options)]
 
+    def rig_sinks(self, **options) -> list:
+        """``[RerunRigSink(recording, **options)]`` for the hardware `Runner`, or []."""
+        if self.recording is None:
+            return []
+        from ._rerun_sink import RerunRigSink
+
+        return [RerunRigSink(self.recording, **options)]
+
+    def proposer(self, controller, **options):
+        """`controller` wrapped to log every decision (`tvflow serve`); as is when off."""
+        if self.recording is None:
+            return controller
+        from ._rerun_sink import RerunProposer
+
+        return RerunProposer(controller, self.recording, **options)
+
+    def prepare(self, scenario, *, record_every: int = 100):
+        """`scenario` with `run.record_every` set while logging (predicted trajectories)."""
+        if self.recording is None or scenario.run.record_every is not None:
+            return scenario
+        from dataclasses import replace
+
+        return replace(scenario, run=replace(scenario.run, record_every=record_every))
+
     def close(self, *, interrupted: bool = False, failed: bool = False) -> None:
         """Flush and disconnect (writes the .rrd footer); say how to open the file.
 

@@ -13,6 +13,8 @@ camera image does):
                                     step (`RunParams.record_every`; else start → predicted end)
     scan/candidates      LineStrips2D  optional subsample of the candidate paths evaluated
     camera/image         EncodedImage  the frame the decision was made on, where frames exist
+    scan/window          Boxes2D    static, the square the path centres are drawn from
+    scale_bar            LineStrips2D  static, a labelled bar of round length (10, 20, 50 µm)
     metrics/rms, metrics/objective, metrics/path_distance, metrics/min_pair_distance,
     metrics/decision_ms, metrics/candidates   Scalars
 
@@ -49,6 +51,8 @@ PATH_COLOR = (230, 40, 200, 255)
 ARROW_COLOR = (0, 220, 255, 255)
 ASSIGNMENT_COLOR = (200, 200, 200, 110)
 CANDIDATE_COLOR = (255, 255, 255, 40)
+SCALE_COLOR = (230, 230, 230, 255)
+WINDOW_COLOR = (110, 110, 130, 120)
 
 # Okabe–Ito and Tableau hues, distinct on a dark background; golden-ratio hues beyond.
 _PALETTE = (
@@ -134,7 +138,14 @@ def default_blueprint(*, bounds=None, extra_views: Sequence = (), playback_speed
     spatial = rrb.Spatial2DView(
         name="sample (µm)",
         origin="/",
-        contents=["+ /camera/**", "+ /targets", "+ /assignment", "+ /scan/**", "+ /particles"],
+        contents=[
+            "+ /camera/**",
+            "+ /targets",
+            "+ /assignment",
+            "+ /scan/**",
+            "+ /particles",
+            "+ /scale_bar",
+        ],
         visual_bounds=None
         if bounds is None
         else rrb.VisualBounds2D(x_range=bounds[0], y_range=bounds[1]),
@@ -231,7 +242,9 @@ class RerunSink:
     # -- tvflow.engine Sink protocol ---------------------------------------------------
     def on_start(self, start) -> None:
         """Static styles and targets, and the default blueprint (from a `RunStart`)."""
-        self.log_start(start.targets, start.positions, half_length=start.half_length)
+        self.log_start(
+            start.targets, start.positions, half_length=start.half_length, window=start.window
+        )
 
     def on_step(self, record) -> None:
         """One row per per-step entity (from a `StepRecord`)."""
@@ -265,13 +278,15 @@ class RerunSink:
         )
 
     # -- logging primitives ------------------------------------------------------------
-    def log_start(self, targets, positions, *, half_length: float) -> None:
+    def log_start(self, targets, positions, *, half_length: float, window=None) -> None:
         """Static styles and `targets`, and the blueprint.
 
         Args:
             targets: target positions [µm], shape (N, 2).
             positions: initial positions [µm], shape (N, 2) (for the view bounds).
             half_length: l, half the scan path length [µm].
+            window: (xmin, ymin, xmax, ymax) [µm] where path centres are drawn from, or
+                None; drawn faintly at `scan/window`, and the view shows all of it.
         """
         import rerun as rr
 
@@ -281,9 +296,25 @@ class RerunSink:
         n = len(targets)
         colors = particle_colors(n)
         r = self.bead_radius
+        corners = []
+        if window is not None:
+            x0, y0, x1, y1 = (float(v) for v in window)
+            corners = [np.array([[x0, y0], [x1, y1]])]
+            rec.log(
+                "scan/window",
+                rr.Boxes2D(
+                    mins=[x0, y0],
+                    sizes=[x1 - x0, y1 - y0],
+                    radii=0.25,
+                    colors=WINDOW_COLOR,
+                    draw_order=1.0,
+                ),
+                static=True,
+            )
+        bounds = view_bounds(positions, targets, *corners, margin=8.0)
         if self.send_blueprint:
-            bounds = view_bounds(positions, targets)
             rec.send_blueprint(default_blueprint(bounds=bounds, extra_views=self.extra_views))
+        self._log_scale_bar(bounds)
         rec.log(
             "targets",
             rr.Points2D(targets, radii=r, colors=TARGET_COLOR, draw_order=10.0),
@@ -324,6 +355,24 @@ class RerunSink:
                 else rr.SeriesLines(names=name, colors=color, widths=2.0)
             )
             rec.log(f"metrics/{key}", style, static=True)
+
+    def _log_scale_bar(self, bounds) -> None:
+        """A static bar of a round length near the view's lower-left corner, labelled."""
+        import rerun as rr
+
+        (x0, x1), (_, y1) = bounds
+        span = x1 - x0
+        length = next((v for v in (50.0, 20.0, 10.0, 5.0, 2.0, 1.0) if v <= span / 5), span / 5)
+        # The 2-D view's +y points down: the lower-left corner is (x0, y1).
+        a = np.array([x0 + 0.09 * span, y1 - 0.09 * span])
+        b = a + np.array([length, 0.0])
+        self.recording.log(
+            "scale_bar",
+            rr.LineStrips2D(
+                [[a, b]], radii=0.5, colors=SCALE_COLOR, labels=f"{length:g} µm", show_labels=True
+            ),
+            static=True,
+        )
 
     def log_step(
         self,
@@ -415,10 +464,15 @@ class RerunSink:
             h, w = (img.shape[0] // b) * b, (img.shape[1] // b) * b
             img = img[:h, :w].reshape(h // b, b, w // b, b).mean(axis=(1, 3))
         if self._image_scale is None:  # fixed for the run, so brightness does not flicker
-            lo, hi = np.percentile(img, [1.0, 99.9])
-            self._image_scale = (float(lo), float(max(hi - lo, 1e-6)))
+            # Background 3 noise σ above black, so that the noise (and the beads under
+            # their markers) stay visible; a square-root stretch up to the brightest bead.
+            med = float(np.median(img))
+            noise = 1.4826 * float(np.median(np.abs(img - med))) or 1.0
+            lo = med - 3.0 * noise
+            hi = max(float(np.percentile(img, 99.99)), lo + 20.0 * noise)
+            self._image_scale = (lo, hi - lo)
         lo, span = self._image_scale
-        u8 = np.clip((img - lo) / span * 255.0, 0, 255).astype(np.uint8)
+        u8 = (np.sqrt(np.clip((img - lo) / span, 0.0, 1.0)) * 255.0).astype(np.uint8)
         if not self._image_placed:
             a = np.asarray(frame.pixel_to_sample, dtype=np.float64).reshape(2, 3)
             # Binned pixel j covers original pixels b·j … b·j + b − 1 (centre b·j + (b − 1)/2);
@@ -510,7 +564,8 @@ class RerunRigSink(RerunSink):
         self._t0 = float(runner.clock.now())
         self._affine = np.asarray(runner.detector.affine.array, dtype=np.float64)
         truth = runner.truth() if runner.truth is not None else runner.targets
-        self.log_start(runner.targets, truth, half_length=half)
+        window = getattr(getattr(runner.controller, "params", None), "window", None)
+        self.log_start(runner.targets, truth, half_length=half, window=window)
 
     def on_step(self, r) -> None:
         pos = np.asarray(r.positions, dtype=np.float64)
@@ -593,7 +648,8 @@ class RerunProposer:
                 "half_length",
                 7.77,
             )
-            self.sink.log_start(tgt, pos, half_length=half)
+            window = getattr(getattr(self.controller, "params", None), "window", None)
+            self.sink.log_start(tgt, pos, half_length=half, window=window)
             self._targets_logged = tgt.copy()
         goals = _goals(pos, tgt)
         self.sink.log_step(
