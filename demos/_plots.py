@@ -93,10 +93,10 @@ def log_loglog(rec, path: str, x, y, *, bound=None, x_label: str, y_label: str) 
     for e in dy:
         grid.append([[x0, -DECADE * e], [x1, -DECADE * e]])
         labels.append(f"{10.0**e:g}")
-        label_pos.append([x0 - 16.0, -DECADE * e])
+        label_pos.append([x0 - 22.0, -DECADE * e])
     labels += [x_label, y_label]
     # Axis titles: x centred below the axis, y above the axis' top-left corner.
-    label_pos += [[(x0 + x1) / 2, y0 + 26.0], [x0 + 0.25 * (x1 - x0), y1 - 12.0]]
+    label_pos += [[(x0 + x1) / 2, y0 + 26.0], [x0 + 0.5 * (x1 - x0), y1 - 28.0]]
     rec.log(f"{path}/grid", rr.LineStrips2D(grid, radii=0.4, colors=GRID_COLOR), static=True)
     rec.log(
         f"{path}/labels",

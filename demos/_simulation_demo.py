@@ -19,7 +19,7 @@ from ._args import demo_parser, kernel_mode, step_budget
 from ._progress import ProgressSink
 from ._report import Check, print_checks, print_summary
 
-TINY_CANDIDATES = 256
+TINY_CANDIDATES = 2048
 """--tiny: candidate paths per step (the scenarios allow thousands)."""
 
 RECORD_EVERY = 100
@@ -66,7 +66,7 @@ def _scenario(demo: SimulationDemo, args):
     ctl = sc.controller
     if args.tiny:
         ctl = dataclasses.replace(
-            ctl, max_candidates=min(ctl.max_candidates, TINY_CANDIDATES), batch=min(ctl.batch, 64)
+            ctl, max_candidates=min(ctl.max_candidates, TINY_CANDIDATES), batch=min(ctl.batch, 256)
         )
         run = dataclasses.replace(run, max_stalled_steps=min(run.max_stalled_steps or 3, 3))
     return dataclasses.replace(sc, run=run, controller=ctl)
