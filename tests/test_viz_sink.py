@@ -259,3 +259,34 @@ def test_particle_colors_are_distinct_and_stable():
     assert c.shape == (40, 3) and c.dtype == np.uint8
     assert len({tuple(x) for x in c[:12]}) == 12
     np.testing.assert_array_equal(particle_colors(9), c[:9])
+
+
+def test_proposer_logs_every_decision(tmp_path):
+    """`tvflow serve`: the wrapped controller's decisions become steps of the recording."""
+    from tvflow.engine._rerun_sink import RerunProposer
+
+    _, records, _ = _records()
+
+    class Controller:
+        period = 1.67
+
+        def __init__(self):
+            self.calls = 0
+
+        def propose(self, positions, targets):
+            d = records[self.calls].decision
+            self.calls += 1
+            return d
+
+    f = tmp_path / "serve.rrd"
+    rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
+    rec.save(str(f))
+    inner = Controller()
+    proposer = RerunProposer(inner, rec)
+    for r in records:
+        assert proposer.propose(r.observed, r.targets) is r.decision
+    assert proposer.period == 1.67  # attributes pass through to the controller
+    rec.flush()
+    rec.disconnect()
+    verify(f)
+    assert_contract(read_recording(f), steps=len(records))
