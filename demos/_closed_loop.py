@@ -97,7 +97,7 @@ class LoopTrace:
 
 
 def _errors(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    from tvflow.engine._assignment import assign
+    from tvflow.engine import assign
 
     return positions - targets[np.asarray(assign(positions, targets))]
 
@@ -115,7 +115,7 @@ def _centre_distance(path, positions: np.ndarray) -> float:
 
 def load_demo_scenario(demo: ClosedLoopDemo, args):
     """The demo's scenario with the command line's step budget (and --tiny search)."""
-    from tvflow.engine._scenario import parse_scenario
+    from tvflow.engine import parse_scenario
 
     sc = parse_scenario(demo.scenario, source=f"{demo.name}.toml", name=demo.name)
     run = dataclasses.replace(
@@ -129,9 +129,7 @@ def load_demo_scenario(demo: ClosedLoopDemo, args):
 
 def _parts(sc, *, seed: int | None, mode: str, arch: str):
     """(controller, initial positions, targets, plant seed), seeded as `tvflow simulate`."""
-    from tvflow.engine._controllers import make_controller
-    from tvflow.engine._models import make_models
-    from tvflow.engine._scenario import layout_positions
+    from tvflow.engine import layout_positions, make_controller, make_models
 
     seed = sc.seed if seed is None else int(seed)
     layout_ss, controller_ss, plant_ss = np.random.SeedSequence(seed).spawn(3)
@@ -152,8 +150,14 @@ def _parts(sc, *, seed: int | None, mode: str, arch: str):
 def _hardware():
     """(Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector) or None."""
     try:
-        from tvflow.hardware import Detector, SimCameraSettings, SimMicroscope
-        from tvflow.hardware._runner import MemorySink, Runner, RunnerSettings
+        from tvflow.hardware import (
+            Detector,
+            MemorySink,
+            Runner,
+            RunnerSettings,
+            SimCameraSettings,
+            SimMicroscope,
+        )
     except ImportError:
         return None
     return Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector
@@ -233,9 +237,7 @@ def run_closed_loop(demo: ClosedLoopDemo, args, sc, out) -> LoopTrace:
 
 
 def _run_fallback(sc, controller, positions, targets, plant_ss, out, views, progress) -> LoopTrace:
-    from tvflow.engine._loop import RunParams, run_loop
-    from tvflow.engine._objective import rms_distance
-    from tvflow.engine._simulation import SimulatedSample
+    from tvflow.engine import RunParams, SimulatedSample, rms_distance, run_loop
 
     print(
         "  note: tvflow.hardware's simulated microscope is unavailable; running on the "
@@ -276,7 +278,7 @@ def _run_fallback(sc, controller, positions, targets, plant_ss, out, views, prog
 
 
 def _true_model(sc, controller):
-    from tvflow.engine._models import flow_model
+    from tvflow.engine import flow_model
 
     return flow_model(sc.true_flow, mode=controller.model.mode, arch="cpu")
 

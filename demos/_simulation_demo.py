@@ -51,7 +51,7 @@ class SimulationDemo:
 
 
 def _scenario(demo: SimulationDemo, args):
-    from tvflow.engine._scenario import builtin_scenarios, load_scenario
+    from tvflow.engine import builtin_scenarios, load_scenario
 
     if demo.name not in builtin_scenarios():
         raise ValueError(
@@ -88,8 +88,8 @@ def png_folder(args, out) -> Path | None:
 
 def run_simulation_demo(demo: SimulationDemo, argv: list[str] | None) -> int:
     """Parse `argv`, run the demo, print its summary and checks; returns the exit code."""
+    from tvflow.engine import simulate_scenario
     from tvflow.engine._rerun_cli import rerun_from_args
-    from tvflow.engine._simulate import simulate_scenario
 
     args = demo_parser(demo.name, f"{demo.figure}: {demo.description}", steps=None).parse_args(argv)
     sc = _scenario(demo, args)

@@ -129,7 +129,7 @@ def upper_envelope_slope(L: np.ndarray, r: np.ndarray, *, bins: int = 6) -> tupl
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tvflow.engine._reach import path_distance_cap
+    from tvflow.engine import path_distance_cap
     from tvflow.engine._rerun_cli import rerun_from_args
 
     from ._plots import log_histogram, log_loglog, png_histogram, png_loglog, png_series

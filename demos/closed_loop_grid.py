@@ -96,7 +96,7 @@ DEMO = ClosedLoopDemo(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tvflow.engine._objective import min_pair_distance
+    from tvflow.engine import min_pair_distance
     from tvflow.engine._rerun_cli import rerun_from_args
 
     from ._plots import log_histogram, png_histogram, png_series

@@ -112,7 +112,10 @@ class RerunOutput:
         return [RerunRigSink(self.recording, **options)]
 
     def proposer(self, controller, **options):
-        """`controller` wrapped to log every decision (`tvflow serve`); as is when off."""
+        """`controller` wrapped to log every decision (`tvflow serve`); as is when off.
+
+        Options go to `RerunProposer` (e.g. ``skip=1`` for a warm-up decision).
+        """
         if self.recording is None:
             return controller
         from ._rerun_sink import RerunProposer

@@ -620,13 +620,16 @@ class RerunProposer:
     Args:
         controller: the engine controller.
         recording: where to log.
+        skip: the first `skip` calls are passed on but not logged (1 for the throw-away
+            warm-up decision `DecisionService.warm_up` makes when it has targets).
         options: `RerunSink` options.
     """
 
-    def __init__(self, controller, recording, **options) -> None:
+    def __init__(self, controller, recording, *, skip: int = 0, **options) -> None:
         import time
 
         self.controller = controller
+        self.skip = int(skip)
         self.sink = RerunSink(recording, **options)
         self._clock = time.perf_counter
         self._t0: float | None = None
@@ -637,6 +640,9 @@ class RerunProposer:
 
     def propose(self, positions, targets, **kwargs):
         decision = self.controller.propose(positions, targets, **kwargs)
+        if self.skip > 0:
+            self.skip -= 1
+            return decision
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
         tgt = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
         now = self._clock()
