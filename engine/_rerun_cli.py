@@ -23,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "tvflow"
@@ -87,7 +88,7 @@ class RerunOutput:
         web_url: the web viewer's address with ``--serve-web``.
     """
 
-    recording: object | None
+    recording: Any | None
     targets: tuple[RerunTarget, ...] = ()
     rrd_path: Path | None = None
     connect_url: str | None = None
@@ -216,7 +217,7 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
         raise ValueError("--spawn and --serve-web both listen on port 9876; pick one")
     rec = rr.RecordingStream(APPLICATION_ID, make_default=False, make_thread_default=False)
     out = RerunOutput(recording=rec, targets=tuple(targets), quiet=quiet)
-    sinks = []
+    sinks: list[Any] = []
     if RerunTarget.SPAWN in targets:
         rec.spawn(connect=False)
         out.connect_url = DEFAULT_CONNECT_URL

@@ -36,6 +36,7 @@ import colorsys
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -83,7 +84,7 @@ METRICS: dict[str, tuple[str, tuple[int, int, int]]] = {
 
 def particle_colors(count: int) -> np.ndarray:
     """A stable, distinct RGB colour per particle index, uint8 shape (count, 3)."""
-    out = []
+    out: list[tuple[int, ...]] = []
     for i in range(count):
         if i < len(_PALETTE):
             out.append(_PALETTE[i])
@@ -420,7 +421,7 @@ class RerunSink:
             vectors = (0.5 * (ends[1] - ends[0]))[None]
         rec.log(
             "scan/path",
-            rr.LineStrips2D.from_fields(strips=segment),
+            rr.LineStrips2D.from_fields(strips=list(segment)),
             rr.Arrows2D.from_fields(origins=origins, vectors=vectors),
         )
         rec.log(
@@ -549,7 +550,7 @@ class RerunRigSink(RerunSink):
     def __init__(self, recording, *, record_every: int | None = 100, **options) -> None:
         super().__init__(recording, **options)
         self.record_every = record_every
-        self._controller = None
+        self._controller: Any = None
         self._t0 = 0.0
         self._flow = None
 
