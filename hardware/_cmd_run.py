@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", default=None, help="write the run summary here")
     parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
+    from tvflow.engine._rerun_cli import add_rerun_args
+
+    add_rerun_args(parser)
 
 
 class _Printer:
@@ -86,12 +89,20 @@ def _run(args: argparse.Namespace) -> int:
     kind = HardwareKind(args.hardware)
     if args.record:
         hw = replace(hw, record=args.record)
+    from tvflow.engine._rerun_cli import rerun_from_args
+
     if kind is HardwareKind.LABVIEW:
         from ._cmd_serve import serve
 
-        return serve(
-            scenario, host=hw.labview.host, port=hw.labview.port, seed=args.seed, arch=args.arch
-        )
+        with rerun_from_args(args, scenario.name) as rerun:
+            return serve(
+                scenario,
+                host=hw.labview.host,
+                port=hw.labview.port,
+                seed=args.seed,
+                arch=args.arch,
+                wrap=rerun.proposer,
+            )
     parts = loop_parts(scenario, seed=args.seed, arch=args.arch)
     sim = None
     if kind is HardwareKind.SIM:
@@ -149,8 +160,11 @@ def _run(args: argparse.Namespace) -> int:
         truth=truth,
         sinks=sinks,
     )
+    rerun = rerun_from_args(args, scenario.name)
+    runner.sinks += rerun.rig_sinks(record_every=scenario.run.record_every or 100)
     try:
-        summary = runner.run()
+        with rerun:
+            summary = runner.run()
     finally:
         scanner.close()
         camera.close()

@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=60.0,
         help="drop a client silent this long [s] (heartbeats keep it)",
     )
+    from tvflow.engine._rerun_cli import add_rerun_args
+
+    add_rerun_args(parser)
 
 
 def serve(
@@ -39,14 +42,23 @@ def serve(
     arch: str = "cpu",
     client_timeout: float | None = 60.0,
     with_targets: bool = True,
+    wrap=None,
 ) -> int:
-    """Serve until Ctrl-C; prints the bound address first (port 0 picks one)."""
+    """Serve until Ctrl-C; prints the bound address first (port 0 picks one).
+
+    `wrap(controller, skip=k)`, if given, wraps the controller (e.g. to log every decision
+    to rerun); `skip` is the number of warm-up decisions it should not log.
+    """
     from ._bridge import BridgeServer, DecisionService
     from ._setup import loop_parts
 
     parts = loop_parts(scenario, seed=seed, arch=arch)
+    controller = parts.controller
+    if wrap is not None:
+        # warm_up makes one throw-away decision when the targets are known
+        controller = wrap(controller, skip=1 if with_targets else 0)
     service = DecisionService(
-        parts.controller,
+        controller,
         targets=parts.targets if with_targets else None,
         scan_length=scenario.flow.scan_length,
         default_duration=scenario.period,
@@ -89,12 +101,16 @@ def _run(args: argparse.Namespace) -> int:
     else:
         scenario, _ = read_config(args.scenario)
         with_targets = True
-    return serve(
-        scenario,
-        host=args.host,
-        port=args.port,
-        seed=args.seed,
-        arch=args.arch,
-        client_timeout=args.client_timeout,
-        with_targets=with_targets,
-    )
+    from tvflow.engine._rerun_cli import rerun_from_args
+
+    with rerun_from_args(args, scenario.name) as rerun:
+        return serve(
+            scenario,
+            host=args.host,
+            port=args.port,
+            seed=args.seed,
+            arch=args.arch,
+            client_timeout=args.client_timeout,
+            with_targets=with_targets,
+            wrap=rerun.proposer,
+        )

@@ -120,9 +120,12 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
             str(tmp_path / "run.jsonl"),
             "--json",
             str(tmp_path / "summary.json"),
+            "--rrd",
+            str(tmp_path / "run.rrd"),
         ]
     )
     assert _cmd_run.run(args) == 0
+    assert (tmp_path / "run.rrd").stat().st_size > 0
     out = capsys.readouterr().out
     assert "step    3" in out and "max_steps after 4 steps" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -148,7 +151,18 @@ def test_tvflow_serve_end_to_end(tmp_path):
     cfg.write_text(CONFIG)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with subprocess.Popen(
-        [sys.executable, "-m", "tvflow", "serve", "--port", "0", "--scenario", str(cfg)],
+        [
+            sys.executable,
+            "-m",
+            "tvflow",
+            "serve",
+            "--port",
+            "0",
+            "--scenario",
+            str(cfg),
+            "--rrd",
+            str(tmp_path / "serve.rrd"),
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -184,6 +198,7 @@ def test_tvflow_serve_end_to_end(tmp_path):
                 proc.kill()
                 proc.wait(timeout=10)
     assert proc.returncode == 0
+    assert (tmp_path / "serve.rrd").stat().st_size > 0
 
 
 def test_tvflow_run_nidaq_without_a_driver_fails_cleanly(tmp_path, capsys):
@@ -196,7 +211,7 @@ def test_tvflow_run_nidaq_without_a_driver_fails_cleanly(tmp_path, capsys):
     cfg.write_text(CONFIG.replace('calibration = "auto"', f'calibration = "{cal}"'))
     parser = argparse.ArgumentParser()
     _cmd_run.add_arguments(parser)
-    rc = _cmd_run.run(parser.parse_args([str(cfg), "--hardware", "nidaq"]))
+    rc = _cmd_run.run(parser.parse_args([str(cfg), "--hardware", "nidaq", "--no-rerun"]))
     assert rc == 1
     assert "NI-DAQmx" in capsys.readouterr().err
 
