@@ -54,7 +54,9 @@ def assign(positions, targets, *, solver: str = "auto") -> np.ndarray:
     p = np.asarray(positions, dtype=np.float64)
     t = np.asarray(targets, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or t.ndim != 2 or t.shape[1] != 2:
-        raise ValueError(f"positions and targets must have shape (N, 2), got {p.shape} and {t.shape}")
+        raise ValueError(
+            f"positions and targets must have shape (N, 2), got {p.shape} and {t.shape}"
+        )
     if len(p) != len(t):
         raise ValueError(f"need as many targets as particles, got {len(t)} targets for {len(p)}")
     if not (np.isfinite(p).all() and np.isfinite(t).all()):

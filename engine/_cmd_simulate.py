@@ -11,34 +11,51 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `tvflow simulate`."""
     parser.add_argument(
-        "scenario", nargs="?", metavar="SCENARIO",
+        "scenario",
+        nargs="?",
+        metavar="SCENARIO",
         help="a scenario .toml file, or the name of a built-in scenario (see --list)",
     )
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     parser.add_argument(
-        "--json", metavar="OUT", default=None,
+        "--json",
+        metavar="OUT",
+        default=None,
         help="write the run summary as JSON to OUT ('-' for standard output)",
     )
     parser.add_argument(
-        "--mode", choices=("exact", "table", "map"), default=None,
+        "--mode",
+        choices=("exact", "table", "map"),
+        default=None,
         help="override the scenario's [model] mode",
     )
-    parser.add_argument("--arch", choices=("cpu", "cuda"), default="cpu",
-                        help="where the kernels run (default: cpu)")
-    parser.add_argument("-v", "--verbose", action="store_true",
-                        help="print one line per step to standard error")
+    parser.add_argument(
+        "--arch",
+        choices=("cpu", "cuda"),
+        default="cpu",
+        help="where the kernels run (default: cpu)",
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", help="print one line per step to standard error"
+    )
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
 
 
 def _step_line(record) -> str:
     d = record.decision
-    what = "stalled" if d.stalled else (
-        f"path ({d.path[0]:7.2f}, {d.path[1]:7.2f}) µm {d.path[2]:5.2f} rad, {d.duration:g} s, "
-        f"{record.path_distance:6.2f} µm from nearest"
+    what = (
+        "stalled"
+        if d.stalled
+        else (
+            f"path ({d.path[0]:7.2f}, {d.path[1]:7.2f}) µm {d.path[2]:5.2f} rad, {d.duration:g} s, "
+            f"{record.path_distance:6.2f} µm from nearest"
+        )
     )
-    return (f"step {record.step:4d}  t {record.time:8.2f} s  rms {record.rms:8.3f} µm  "
-            f"σ {record.objective:9.4g}  {d.candidates_evaluated:6d} cand  "
-            f"{d.decision_ms:8.1f} ms  {what}")
+    return (
+        f"step {record.step:4d}  t {record.time:8.2f} s  rms {record.rms:8.3f} µm  "
+        f"σ {record.objective:9.4g}  {d.candidates_evaluated:6d} cand  "
+        f"{d.decision_ms:8.1f} ms  {what}"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,13 +77,14 @@ def run(args: argparse.Namespace) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     on_step = None
     if args.verbose:
+
         def on_step(record):
             print(_step_line(record), file=sys.stderr, flush=True)
 
-    result = simulate_scenario(scenario, seed=seed, arch=args.arch, mode=args.mode,
-                               on_step=on_step)
-    summary = run_summary(result, seed=seed, scenario=scenario.name,
-                          method=scenario.controller.method)
+    result = simulate_scenario(scenario, seed=seed, arch=args.arch, mode=args.mode, on_step=on_step)
+    summary = run_summary(
+        result, seed=seed, scenario=scenario.name, method=scenario.controller.method
+    )
     state = "converged" if result.converged else f"not converged ({result.stop_reason})"
     out = sys.stderr if args.json == "-" else sys.stdout
     print(

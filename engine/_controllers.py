@@ -22,7 +22,6 @@ from ._objective import ObjectiveParams, objective, repulsion_energy, rms_distan
 from ._reach import path_distance_cap
 from ._sampling import DRAW_LIMIT_FACTOR, CandidateSampler
 
-
 HISTORY_FRAMES_MAX = 64
 """Most recorded frames per trajectory for evaluating several durations in one pass."""
 
@@ -58,9 +57,13 @@ class Controller(abc.ABC):
         if not isinstance(params, ControllerParams):
             raise ValueError(f"params must be a ControllerParams, got {type(params).__name__}")
         if not isinstance(objective, ObjectiveParams):
-            raise ValueError(f"objective must be an ObjectiveParams, got {type(objective).__name__}")
-        if isinstance(period, bool) or not isinstance(period, (int, float)) or not (
-            math.isfinite(period) and period > 0
+            raise ValueError(
+                f"objective must be an ObjectiveParams, got {type(objective).__name__}"
+            )
+        if (
+            isinstance(period, bool)
+            or not isinstance(period, (int, float))
+            or not (math.isfinite(period) and period > 0)
         ):
             raise ValueError(f"period must be a positive number of seconds, got {period!r}")
         self.params = params
@@ -74,7 +77,8 @@ class Controller(abc.ABC):
         for i, d in enumerate(durations):
             if d > self.period * (1 + 1e-12):
                 raise ValueError(
-                    f"ControllerParams.durations[{i}] = {d:g} s exceeds the period {self.period:g} s"
+                    f"ControllerParams.durations[{i}] = {d:g} s exceeds the period "
+                    f"{self.period:g} s"
                 )
             n = flow.scan_count(d)
             if n < 1:
@@ -126,19 +130,33 @@ class Controller(abc.ABC):
         ms = 1e3 * (time.perf_counter() - start)
         if found is None:
             return Decision(
-                path=None, duration=0.0, scan_count=0, predicted_objective=sigma_now,
-                current_objective=sigma_now, candidates_evaluated=evaluated, decision_ms=ms,
+                path=None,
+                duration=0.0,
+                scan_count=0,
+                predicted_objective=sigma_now,
+                current_objective=sigma_now,
+                candidates_evaluated=evaluated,
+                decision_ms=ms,
                 predicted_positions=p,
             )
         path, duration, n, sigma, predicted, index = found
         dist = float(nearest_distance(path[None], p, self.model.params.half_length)[0])
         return Decision(
-            path=path, duration=duration, scan_count=n, predicted_objective=float(sigma),
-            current_objective=sigma_now, candidates_evaluated=evaluated, decision_ms=ms,
-            predicted_positions=predicted, path_distance=dist, accepted_index=index,
+            path=path,
+            duration=duration,
+            scan_count=n,
+            predicted_objective=float(sigma),
+            current_objective=sigma_now,
+            candidates_evaluated=evaluated,
+            decision_ms=ms,
+            predicted_positions=predicted,
+            path_distance=dist,
+            accepted_index=index,
         )
 
-    def predicted_trajectory(self, positions, decision: Decision, *, record_every: int) -> np.ndarray:
+    def predicted_trajectory(
+        self, positions, decision: Decision, *, record_every: int
+    ) -> np.ndarray:
         """The model's trajectory of the chosen path [µm], shape (N, n // k + 1, 2).
 
         Frame 0 is `positions`; frames are `record_every` scans apart. Stalled decisions give
@@ -162,11 +180,18 @@ class Controller(abc.ABC):
         if frames == 0 or self.objective.repulsion_weight == 0.0:
             final = self.model.trajectories(p, paths, scan_count=n)
             return objective(final, goal, self.objective), final
-        final, hist = self.model.trajectories(
-            p, paths, scan_count=n, record_every=max(1, n // frames)
-        )
+        k = max(1, n // frames)
+        if getattr(self.model, "mode", None) == "map":
+            # Frames as separate look-ups of Φ_{jk} from the same start: "map" mode would
+            # otherwise fall back to scan-by-scan for `record_every`.
+            final = self.model.trajectories(p, paths, scan_count=n)
+            at = [self.model.trajectories(p, paths, scan_count=j * k) for j in range(1, n // k + 1)]
+            hist = np.stack(at, axis=2)
+        else:
+            final, hist = self.model.trajectories(p, paths, scan_count=n, record_every=k)
+            hist = hist[:, :, 1:]
         o = self.objective
-        v = np.max(repulsion_energy(np.swapaxes(hist[:, :, 1:], 1, 2), o), axis=1)
+        v = np.max(repulsion_energy(np.swapaxes(hist, 1, 2), o), axis=1)
         v = np.maximum(v, repulsion_energy(final, o))
         return o.rms_weight * rms_distance(final, goal) + o.repulsion_weight * v, final
 
@@ -183,9 +208,7 @@ class Controller(abc.ABC):
             k = reduce(math.gcd, counts)
             frames = max(counts) // k + 1
             if frames <= HISTORY_FRAMES_MAX and len(paths) * len(p) * frames * 16 <= 1 << 28:
-                _, hist = self.model.trajectories(
-                    p, paths, scan_count=max(counts), record_every=k
-                )
+                _, hist = self.model.trajectories(p, paths, scan_count=max(counts), record_every=k)
                 finals = [np.ascontiguousarray(hist[:, :, n // k]) for n in counts]
                 return [(objective(f, goal, self.objective), f) for f in finals]
         return [self._evaluate(p, goal, paths, n) for n in counts]
@@ -246,7 +269,14 @@ class RandomSearch(Controller):
                 i = int(ok[0])
                 self.sampler.unread(i + 1)
                 duration, n = self.schedule[choice[i]]
-                return (paths[i].copy(), duration, n, sigma[i], pred[i].copy(), offset + i), evaluated
+                return (
+                    paths[i].copy(),
+                    duration,
+                    n,
+                    sigma[i],
+                    pred[i].copy(),
+                    offset + i,
+                ), evaluated
         return None, evaluated
 
 
@@ -267,7 +297,7 @@ class BestOfBatch(Controller):
         for cands, offset in self._batches(p, cap):
             paths = cands[:, :3]
             outcomes = self._evaluate_all(p, goal, paths)
-            for (duration, n), (sigma, pred) in zip(self.schedule, outcomes):
+            for (duration, n), (sigma, pred) in zip(self.schedule, outcomes, strict=True):
                 sigma = np.where(np.isnan(sigma), np.inf, sigma)
                 evaluated += len(paths)
                 i = int(np.argmin(sigma))

@@ -87,9 +87,13 @@ class ControllerParams:
             ) from None
         set_ = object.__setattr__
         set_(self, "method", method.value)
-        set_(self, "required_improvement",
-             _number("required_improvement", self.required_improvement, lo=0.0, hi=1.0,
-                     lo_open=True))
+        set_(
+            self,
+            "required_improvement",
+            _number(
+                "required_improvement", self.required_improvement, lo=0.0, hi=1.0, lo_open=True
+            ),
+        )
         if self.durations is not None:
             if isinstance(self.durations, (str, bytes)) or not hasattr(self.durations, "__len__"):
                 raise ValueError(
@@ -104,11 +108,10 @@ class ControllerParams:
             set_(self, "durations", durs)
         if isinstance(self.window, (str, bytes)) or len(self.window) != 4:
             raise ValueError(
-                f"ControllerParams.window must be [xmin, ymin, xmax, ymax] in µm, got {self.window!r}"
+                "ControllerParams.window must be [xmin, ymin, xmax, ymax] in µm, "
+                f"got {self.window!r}"
             )
-        win = tuple(
-            _number(f"window[{i}]", w, lo=-math.inf) for i, w in enumerate(self.window)
-        )
+        win = tuple(_number(f"window[{i}]", w, lo=-math.inf) for i, w in enumerate(self.window))
         if not (win[0] < win[2] and win[1] < win[3]):
             raise ValueError(
                 "ControllerParams.window cannot contain a path: it needs xmin < xmax and "
@@ -119,17 +122,23 @@ class ControllerParams:
         set_(self, "batch", _count("batch", self.batch))
         v = self.repulsion_frames
         if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
-            raise ValueError(f"ControllerParams.repulsion_frames must be an integer >= 0, got {v!r}")
+            raise ValueError(
+                f"ControllerParams.repulsion_frames must be an integer >= 0, got {v!r}"
+            )
         set_(self, "repulsion_frames", int(v))
-        set_(self, "min_path_distance",
-             _number("min_path_distance", self.min_path_distance, lo=0.0))
+        set_(
+            self, "min_path_distance", _number("min_path_distance", self.min_path_distance, lo=0.0)
+        )
         if not isinstance(self.distance_cap, (bool, np.bool_)):
             raise ValueError(
                 f"ControllerParams.distance_cap must be true or false, got {self.distance_cap!r}"
             )
         set_(self, "distance_cap", bool(self.distance_cap))
-        set_(self, "distance_cap_factor",
-             _number("distance_cap_factor", self.distance_cap_factor, lo=0.0, lo_open=True))
+        set_(
+            self,
+            "distance_cap_factor",
+            _number("distance_cap_factor", self.distance_cap_factor, lo=0.0, lo_open=True),
+        )
 
 
 def _frozen(a: np.ndarray | None) -> np.ndarray | None:

@@ -65,15 +65,19 @@ class RunParams:
                 raise ValueError(f"RunParams.{name} must be an integer >= {lo}, got {v!r}")
             object.__setattr__(self, name, int(v))
         v = self.stop_rms
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
-            math.isfinite(v) and v >= 0
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, numbers.Real)
+            or not (math.isfinite(v) and v >= 0)
         ):
             raise ValueError(f"RunParams.stop_rms must be a finite number >= 0 µm, got {v!r}")
         object.__setattr__(self, "stop_rms", float(v))
         v = self.decision_time
         if v != MEASURED:
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
-                math.isfinite(v) and v >= 0
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, numbers.Real)
+                or not (math.isfinite(v) and v >= 0)
             ):
                 raise ValueError(
                     f"RunParams.decision_time must be a number >= 0 s or {MEASURED!r}, got {v!r}"
@@ -177,8 +181,14 @@ class StepRecord:
     predicted_trajectory: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name in ("positions", "observed", "targets", "assignment", "trajectory",
-                     "predicted_trajectory"):
+        for name in (
+            "positions",
+            "observed",
+            "targets",
+            "assignment",
+            "trajectory",
+            "predicted_trajectory",
+        ):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
 
     @property
@@ -274,12 +284,22 @@ def run_loop(
 
     observed, positions, assignment = look()
     if len(observed) != len(tgt):
-        raise ValueError(f"the sample has {len(observed)} particles but there are {len(tgt)} targets")
-    _notify(sinks, "on_start", RunStart(
-        targets=tgt, positions=positions, observed=observed, period=controller.period,
-        half_length=half_length, window=controller.params.window,
-        method=controller.params.method,
-    ))
+        raise ValueError(
+            f"the sample has {len(observed)} particles but there are {len(tgt)} targets"
+        )
+    _notify(
+        sinks,
+        "on_start",
+        RunStart(
+            targets=tgt,
+            positions=positions,
+            observed=observed,
+            period=controller.period,
+            half_length=half_length,
+            window=controller.params.window,
+            method=controller.params.method,
+        ),
+    )
     rms_history = [float(rms_distance(positions, tgt[assignment]))]
     closest = float(min_pair_distance(positions))
     records: list[StepRecord] = []
@@ -301,7 +321,9 @@ def run_loop(
             predicted = controller.predicted_trajectory(
                 observed, decision, record_every=params.record_every
             )
-        wait = decision.decision_ms / 1e3 if params.decision_time == MEASURED else params.decision_time
+        wait = (
+            decision.decision_ms / 1e3 if params.decision_time == MEASURED else params.decision_time
+        )
         if decision.stalled:
             stalled_run += 1
             stalled_total += 1
@@ -310,7 +332,9 @@ def run_loop(
             stalled_run = 0
             dist = float(nearest_distance(decision.path[None], positions, half_length)[0])
         outcome = sample.advance(
-            decision.path, scan_count=decision.scan_count, duration=decision.duration,
+            decision.path,
+            scan_count=decision.scan_count,
+            duration=decision.duration,
             decision_time=wait,
         )
         step_closest = outcome.min_pair_distance
@@ -318,11 +342,20 @@ def run_loop(
             step_closest = float(min_pair_distance(positions))
         closest = min(closest, step_closest)
         record = StepRecord(
-            step=len(records), time=t_obs, positions=positions, observed=observed,
-            targets=tgt[assignment], assignment=assignment,
-            rms=rms_history[-1], objective=decision.current_objective, decision=decision,
-            path_distance=dist, min_pair_distance=step_closest, elapsed=outcome.elapsed,
-            stalled_run=stalled_run, trajectory=outcome.trajectory,
+            step=len(records),
+            time=t_obs,
+            positions=positions,
+            observed=observed,
+            targets=tgt[assignment],
+            assignment=assignment,
+            rms=rms_history[-1],
+            objective=decision.current_objective,
+            decision=decision,
+            path_distance=dist,
+            min_pair_distance=step_closest,
+            elapsed=outcome.elapsed,
+            stalled_run=stalled_run,
+            trajectory=outcome.trajectory,
             predicted_trajectory=predicted,
         )
         records.append(record)

@@ -14,19 +14,25 @@ tabulated whole step) is the intended default once it lands in `tvflow.kernels`.
 """
 
 
-def true_flow_params(flow: FlowParams, *, velocity_factor: float | None = None,
-                     amplitude: str | None = None) -> FlowParams:
+def true_flow_params(
+    flow: FlowParams, *, velocity_factor: float | None = None, amplitude: str | None = None
+) -> FlowParams:
     """The plant's flow parameters: the model's, with another v or amplitude if given."""
-    changes = {}
+    changes: dict[str, object] = {}
     if velocity_factor is not None:
         changes["velocity_factor"] = velocity_factor
     if amplitude is not None:
         changes["amplitude"] = amplitude
-    return replace(flow, **changes) if changes else flow
+    return replace(flow, **changes) if changes else flow  # type: ignore[arg-type]
 
 
-def make_models(flow: FlowParams, true_flow: FlowParams | None = None, *, mode: str | None = None,
-                arch: str = "cpu"):
+def make_models(
+    flow: FlowParams,
+    true_flow: FlowParams | None = None,
+    *,
+    mode: str | None = None,
+    arch: str = "cpu",
+):
     """(controller model, plant model); one shared instance when the parameters agree.
 
     Args:

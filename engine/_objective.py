@@ -33,7 +33,9 @@ class ObjectiveParams:
                 raise ValueError(f"ObjectiveParams.{f.name} must be a number, got {value!r}")
             if not math.isfinite(value) or value < 0 or (f.name in positive and value == 0):
                 rule = "> 0" if f.name in positive else ">= 0"
-                raise ValueError(f"ObjectiveParams.{f.name} must be finite and {rule}, got {value!r}")
+                raise ValueError(
+                    f"ObjectiveParams.{f.name} must be finite and {rule}, got {value!r}"
+                )
             object.__setattr__(self, f.name, float(value))
 
 

@@ -21,7 +21,8 @@ def action_prefactor(params: FlowParams) -> float:
     t0 = params.half_period
     amplitude_integral = 0.75 * t0 if params.amplitude == Amplitude.COS2.value else 2.0 * t0
     return (
-        1.5 / (8.0 * t0)
+        1.5
+        / (8.0 * t0)
         * params.thermal_expansion
         * params.thermal_viscosity
         * params.peak_temperature_rise**2
@@ -31,7 +32,9 @@ def action_prefactor(params: FlowParams) -> float:
     )
 
 
-def path_distance_cap(params: FlowParams, *, duration: float, improvement: float, rms: float) -> float:
+def path_distance_cap(
+    params: FlowParams, *, duration: float, improvement: float, rms: float
+) -> float:
     """r = (v B Δt / p)^{1/2} L^{−1/2} [µm] (paper eq. 9 with the velocity factor v).
 
     Args:

@@ -56,8 +56,7 @@ class CandidateSampler:
         x0, y0, x1, y1 = self.window
         u = self.rng.random((count, 4))
         return np.column_stack(
-            [x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1], 2.0 * math.pi * u[:, 2],
-             u[:, 3]]
+            [x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1], 2.0 * math.pi * u[:, 2], u[:, 3]]
         )
 
     def _take(self, count: int) -> np.ndarray:
@@ -69,7 +68,11 @@ class CandidateSampler:
         return rows
 
     def draw(
-        self, count: int, particles: np.ndarray, *, max_distance: float = math.inf,
+        self,
+        count: int,
+        particles: np.ndarray,
+        *,
+        max_distance: float = math.inf,
         draw_budget: int,
     ) -> tuple[np.ndarray, int]:
         """The next `count` candidates of the stream that satisfy the constraints.
@@ -86,10 +89,13 @@ class CandidateSampler:
         constrained = len(particles) > 0 and (
             self.min_distance > 0.0 or math.isfinite(max_distance)
         )
-        rows_all, index_all, used, have = [], [], 0, 0
+        rows_all: list[np.ndarray] = []
+        index_all: list[np.ndarray] = []
+        used = have = 0
         while have < count and used < draw_budget:
-            k = min(count - have if not constrained else max(count - have, _CHUNK),
-                    draw_budget - used)
+            k = min(
+                count - have if not constrained else max(count - have, _CHUNK), draw_budget - used
+            )
             rows = self._take(k)
             if constrained:
                 near = nearest_distance(rows[:, :3], particles, self.half_length)
@@ -99,9 +105,9 @@ class CandidateSampler:
             ok = ok[: count - have]
             if len(ok) == count - have:
                 # Rows after the last one needed go back, unread.
-                self._pending = np.concatenate([rows[ok[-1] + 1:], self._pending])
+                self._pending = np.concatenate([rows[ok[-1] + 1 :], self._pending])
                 rows = rows[: ok[-1] + 1]
-            index_all.append(ok + sum(len(r) for r in rows_all))
+            index_all.append(ok + int(sum(len(r) for r in rows_all)))
             rows_all.append(rows)
             used += len(rows)
             have += len(ok)

@@ -17,7 +17,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-
 from tvflow.kernels import FlowParams, Mode
 
 from ._decision import ControllerParams
@@ -140,9 +139,19 @@ _SECTIONS = {
     "controller": {f.name for f in fields(ControllerParams)},
     "particles": {"positions", "random", "grid"},
     "targets": {"positions", "random", "grid"},
-    "run": {"max_steps", "stop_rms", "max_stalled_steps", "diffusion", "true_velocity_factor",
-            "true_amplitude", "detection_noise", "decision_time", "diffusion_substeps",
-            "frames_per_step", "record_every"},
+    "run": {
+        "max_steps",
+        "stop_rms",
+        "max_stalled_steps",
+        "diffusion",
+        "true_velocity_factor",
+        "true_amplitude",
+        "detection_noise",
+        "decision_time",
+        "diffusion_substeps",
+        "frames_per_step",
+        "record_every",
+    },
     "model": {"mode"},
 }
 _TOP = {"seed", "name", "description", *_SECTIONS}
@@ -248,22 +257,25 @@ class _Reader:
             return LayoutRandom(
                 count=self.integer(value["count"], f"{field}.count", lo=1),
                 window=self.window(value["window"], f"{field}.window"),
-                min_distance=self.number(value.get("min_distance", 0.0),
-                                         f"{field}.min_distance", lo=0.0),
+                min_distance=self.number(
+                    value.get("min_distance", 0.0), f"{field}.min_distance", lo=0.0
+                ),
             )
         for key in ("rows", "cols", "spacing"):
             if key not in value:
                 raise self.fail(f"{field}.{key} is required")
+        cx, cy = self.vector(value.get("centre", [0.0, 0.0]), f"{field}.centre", 2)
         return LayoutGrid(
             rows=self.integer(value["rows"], f"{field}.rows", lo=1),
             cols=self.integer(value["cols"], f"{field}.cols", lo=1),
             spacing=self.number(value["spacing"], f"{field}.spacing", lo=0.0, lo_open=True),
-            centre=self.vector(value.get("centre", [0.0, 0.0]), f"{field}.centre", 2),
+            centre=(cx, cy),
         )
 
 
-def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | None = None
-                       ) -> Scenario:
+def scenario_from_dict(
+    data: dict, *, source: str = "<scenario>", name: str | None = None
+) -> Scenario:
     """Validate a parsed scenario mapping (the TOML document as a dict)."""
     r = _Reader(source)
     if not isinstance(data, dict):
@@ -284,7 +296,9 @@ def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | No
     r.keys(step_t, _SECTIONS["step"], "step")
     period = r.number(step_t.get("duration", 3.35), "step.duration", lo=0.0, lo_open=True)
     if flow.scan_count(period) < 1:
-        raise r.fail(f"step.duration = {period:g} s holds no scan at f = {flow.scan_frequency:g} Hz")
+        raise r.fail(
+            f"step.duration = {period:g} s holds no scan at f = {flow.scan_frequency:g} Hz"
+        )
 
     obj_t = r.table(data, "objective")
     r.keys(obj_t, _SECTIONS["objective"], "objective")
@@ -318,7 +332,9 @@ def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | No
             if flow.scan_count(d) < 1:
                 raise r.fail(f"controller.durations[{i}] = {d:g} s holds no scan")
     if "distance_cap" in ctl_t and not isinstance(ctl_t["distance_cap"], bool):
-        raise r.fail(f"controller.distance_cap must be true or false, got {ctl_t['distance_cap']!r}")
+        raise r.fail(
+            f"controller.distance_cap must be true or false, got {ctl_t['distance_cap']!r}"
+        )
     controller = r.build(ControllerParams, ctl_t, "controller")
 
     for where in ("particles", "targets"):
@@ -332,7 +348,8 @@ def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | No
 
     run_t = r.table(data, "run")
     r.keys(run_t, _SECTIONS["run"], "run")
-    run_kw, plant_kw = {}, {}
+    run_kw: dict[str, object] = {}
+    plant_kw: dict[str, object] = {}
     for key in ("max_steps", "max_stalled_steps"):
         if key in run_t:
             run_kw[key] = r.integer(run_t[key], f"run.{key}", lo=0)
@@ -342,8 +359,10 @@ def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | No
         run_kw["record_every"] = r.integer(run_t["record_every"], "run.record_every", lo=1)
     if "decision_time" in run_t:
         v = run_t["decision_time"]
-        run_kw["decision_time"] = v if v == MEASURED else r.number(
-            v, f"run.decision_time (seconds or {MEASURED!r})", lo=0.0
+        run_kw["decision_time"] = (
+            v
+            if v == MEASURED
+            else r.number(v, f"run.decision_time (seconds or {MEASURED!r})", lo=0.0)
         )
     for key in ("diffusion", "detection_noise"):
         if key in run_t:
@@ -375,9 +394,19 @@ def scenario_from_dict(data: dict, *, source: str = "<scenario>", name: str | No
         raise r.fail(f"model.mode must be one of {choices}, got {mode!r}")
 
     return Scenario(
-        name=label, description=description, seed=seed, flow=flow, true_flow=true_flow,
-        period=period, objective=objective, controller=controller, particles=particles,
-        targets=targets, run=run, plant=plant, mode=mode,
+        name=label,
+        description=description,
+        seed=seed,
+        flow=flow,
+        true_flow=true_flow,
+        period=period,
+        objective=objective,
+        controller=controller,
+        particles=particles,
+        targets=targets,
+        run=run,
+        plant=plant,
+        mode=mode,
     )
 
 
@@ -411,4 +440,6 @@ def load_scenario(source: str | Path) -> Scenario:
             f"(built-ins: {', '.join(names)})"
         )
     res = resources.files("tvflow.engine") / "scenarios" / f"{source}.toml"
-    return parse_scenario(res.read_text(encoding="utf-8"), source=f"{source}.toml", name=str(source))
+    return parse_scenario(
+        res.read_text(encoding="utf-8"), source=f"{source}.toml", name=str(source)
+    )

@@ -43,12 +43,17 @@ def simulate_scenario(
         scenario.flow, scenario.true_flow, mode=mode or scenario.mode, arch=arch
     )
     controller = make_controller(
-        scenario.controller, model=model, objective=scenario.objective,
-        period=scenario.period, rng=np.random.default_rng(controller_ss),
+        scenario.controller,
+        model=model,
+        objective=scenario.objective,
+        period=scenario.period,
+        rng=np.random.default_rng(controller_ss),
     )
     sample = SimulatedSample(
-        plant_model, positions, period=scenario.period, params=scenario.plant,
+        plant_model,
+        positions,
+        period=scenario.period,
+        params=scenario.plant,
         rng=np.random.default_rng(plant_ss),
     )
-    return run_loop(sample, controller, targets, params=scenario.run, sinks=sinks,
-                    on_step=on_step)
+    return run_loop(sample, controller, targets, params=scenario.run, sinks=sinks, on_step=on_step)

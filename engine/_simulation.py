@@ -46,8 +46,10 @@ class PlantParams:
     def __post_init__(self) -> None:
         for name in ("diffusion", "detection_noise"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
-                math.isfinite(v) and v >= 0
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, numbers.Real)
+                or not (math.isfinite(float(v)) and float(v) >= 0)
             ):
                 raise ValueError(f"PlantParams.{name} must be a finite number >= 0, got {v!r}")
             object.__setattr__(self, name, float(v))
@@ -85,8 +87,9 @@ class SimulatedSample:
         rng: a numpy Generator (or seed) for diffusion and detection noise.
     """
 
-    def __init__(self, model, positions, *, period: float, params: PlantParams | None = None,
-                 rng=None) -> None:
+    def __init__(
+        self, model, positions, *, period: float, params: PlantParams | None = None, rng=None
+    ) -> None:
         p = np.array(positions, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 2 or not np.isfinite(p).all():
             raise ValueError(f"positions must be finite, shape (N, 2), got shape {p.shape}")
@@ -127,17 +130,16 @@ class SimulatedSample:
             frames = np.stack([start, end], axis=1)
         else:
             k = max(1, count // want)
-            end, hist = self.model.trajectories(
-                start, path[None], scan_count=count, record_every=k
-            )
+            end, hist = self.model.trajectories(start, path[None], scan_count=count, record_every=k)
             end, frames = end[0], hist[0]
             if count % k:
                 frames = np.concatenate([frames, end[:, None, :]], axis=1)
         self._positions = end
         return frames
 
-    def advance(self, path, *, scan_count: int, duration: float, decision_time: float = 0.0
-                ) -> StepOutcome:
+    def advance(
+        self, path, *, scan_count: int, duration: float, decision_time: float = 0.0
+    ) -> StepOutcome:
         """Run one step: wait for the decision, scan `path`, rest until the next frame.
 
         Args:

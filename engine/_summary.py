@@ -13,8 +13,9 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def run_summary(result: RunResult, *, seed: int, scenario: str | None = None,
-                method: str | None = None) -> dict:
+def run_summary(
+    result: RunResult, *, seed: int, scenario: str | None = None, method: str | None = None
+) -> dict:
     """A JSON-ready dict of the run.
 
     Contract keys: converged, steps, stalled_steps, final_rms_um, rms_history_um (initial
@@ -40,10 +41,12 @@ def run_summary(result: RunResult, *, seed: int, scenario: str | None = None,
         "rms_history_um": [float(x) for x in result.rms_history],
         "objective_history": [float(r.objective) for r in recs],
         "min_pair_distance_um": _finite(result.min_pair_distance),
-        "min_pair_distance_observed_um": _finite(min(
-            [float(min_pair_distance(r.positions)) for r in recs]
-            + [float(min_pair_distance(result.final_positions))]
-        )),
+        "min_pair_distance_observed_um": _finite(
+            min(
+                [float(min_pair_distance(r.positions)) for r in recs]
+                + [float(min_pair_distance(result.final_positions))]
+            )
+        ),
         "path_distance_history_um": [_finite(r.path_distance) for r in recs],
         "duration_history_s": [float(r.decision.duration) for r in recs],
         "decision_ms_history": decision_ms,

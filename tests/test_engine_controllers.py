@@ -6,13 +6,12 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.engine import (
     ControllerParams,
     ObjectiveParams,
     RandomSearch,
-    make_controller,
     flow_model,
+    make_controller,
     objective,
     repulsion_energy,
     rms_distance,
@@ -36,8 +35,9 @@ def _stream(seed: int, count: int) -> np.ndarray:
     """The documented candidate stream: four uniforms per candidate, in order."""
     u = np.random.default_rng(seed).random((count, 4))
     x0, y0, x1, y1 = WINDOW
-    return np.column_stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1],
-                            2 * math.pi * u[:, 2], u[:, 3]])
+    return np.column_stack(
+        [x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1], 2 * math.pi * u[:, 2], u[:, 3]]
+    )
 
 
 def _sigma(pos, tgt, o: ObjectiveParams) -> float:
@@ -62,9 +62,17 @@ def test_random_search_accepts_the_first_qualifying_candidate_in_sampling_order(
     o = ObjectiveParams(repulsion_weight=repulsion, critical_distance=12.0)
     p = 0.05
     ctl = make_controller(
-        ControllerParams(method="random-search", required_improvement=p, window=WINDOW,
-                         max_candidates=300, batch=32),
-        model=model, objective=o, period=PERIOD, rng=np.random.default_rng(11),
+        ControllerParams(
+            method="random-search",
+            required_improvement=p,
+            window=WINDOW,
+            max_candidates=300,
+            batch=32,
+        ),
+        model=model,
+        objective=o,
+        period=PERIOD,
+        rng=np.random.default_rng(11),
     )
     d = ctl.propose(START, TARGETS, assignment=np.arange(4))
     assert not d.stalled
@@ -88,9 +96,17 @@ def test_batch_size_does_not_change_the_random_search(model):
     runs = []
     for batch in (5, 64):
         ctl = make_controller(
-            ControllerParams(required_improvement=0.05, window=WINDOW, max_candidates=400,
-                             batch=batch, durations=(0.5, 0.1)),
-            model=model, objective=ObjectiveParams(), period=PERIOD, rng=3,
+            ControllerParams(
+                required_improvement=0.05,
+                window=WINDOW,
+                max_candidates=400,
+                batch=batch,
+                durations=(0.5, 0.1),
+            ),
+            model=model,
+            objective=ObjectiveParams(),
+            period=PERIOD,
+            rng=3,
         )
         pos, paths = START, []
         for _ in range(4):
@@ -106,7 +122,10 @@ def test_batch_size_does_not_change_the_random_search(model):
 def test_random_search_stalls_honestly_when_nothing_qualifies(model):
     ctl = make_controller(
         ControllerParams(required_improvement=1.0, window=WINDOW, max_candidates=70, batch=32),
-        model=model, objective=ObjectiveParams(), period=PERIOD, rng=0,
+        model=model,
+        objective=ObjectiveParams(),
+        period=PERIOD,
+        rng=0,
     )
     d = ctl.propose(START, TARGETS)
     assert d.stalled and d.path is None and d.scan_count == 0 and d.duration == 0.0
@@ -119,9 +138,13 @@ def test_random_search_stalls_honestly_when_nothing_qualifies(model):
 def test_best_of_batch_picks_the_best_path_and_duration(model):
     durations = (0.5, 0.2, 0.05)
     ctl = make_controller(
-        ControllerParams(method="best-of-batch", durations=durations, window=WINDOW,
-                         max_candidates=60, batch=16),
-        model=model, objective=ObjectiveParams(), period=PERIOD, rng=7,
+        ControllerParams(
+            method="best-of-batch", durations=durations, window=WINDOW, max_candidates=60, batch=16
+        ),
+        model=model,
+        objective=ObjectiveParams(),
+        period=PERIOD,
+        rng=7,
     )
     d = ctl.propose(START, TARGETS, assignment=np.arange(4))
     best = (math.inf, None, None)
@@ -139,8 +162,13 @@ def test_best_of_batch_picks_the_best_path_and_duration(model):
 
 def test_best_of_batch_stalls_when_no_candidate_lowers_sigma(model):
     at_target = TARGETS.copy()  # σ = 0: nothing can lower it
-    ctl = make_controller(ControllerParams(method="best-of-batch", max_candidates=20),
-                          model=model, objective=ObjectiveParams(), period=PERIOD, rng=0)
+    ctl = make_controller(
+        ControllerParams(method="best-of-batch", max_candidates=20),
+        model=model,
+        objective=ObjectiveParams(),
+        period=PERIOD,
+        rng=0,
+    )
     assert ctl.propose(at_target, TARGETS).stalled
 
 
@@ -149,9 +177,19 @@ def test_constraints_window_min_distance_and_distance_cap(model):
 
     win = (-20.0, 5.0, 30.0, 40.0)
     ctl = make_controller(
-        ControllerParams(required_improvement=0.02, window=win, max_candidates=400, batch=64,
-                         min_path_distance=4.0, distance_cap=True, distance_cap_factor=0.8),
-        model=model, objective=ObjectiveParams(), period=PERIOD, rng=5,
+        ControllerParams(
+            required_improvement=0.02,
+            window=win,
+            max_candidates=400,
+            batch=64,
+            min_path_distance=4.0,
+            distance_cap=True,
+            distance_cap_factor=0.8,
+        ),
+        model=model,
+        objective=ObjectiveParams(),
+        period=PERIOD,
+        rng=5,
     )
     pos = START
     for _ in range(5):
@@ -162,8 +200,9 @@ def test_constraints_window_min_distance_and_distance_cap(model):
         assert win[0] <= x <= win[2] and win[1] <= y <= win[3]
         dist = segment_distances(d.path[None], pos, FLOW.half_length)[0]
         assert dist.min() >= 4.0
-        cap = 0.8 * path_distance_cap(FLOW, duration=PERIOD, improvement=0.02,
-                                      rms=float(rms_distance(pos, TARGETS)))
+        cap = 0.8 * path_distance_cap(
+            FLOW, duration=PERIOD, improvement=0.02, rms=float(rms_distance(pos, TARGETS))
+        )
         assert dist.min() <= cap
         assert d.path_distance == pytest.approx(dist.min(), rel=1e-12)
         pos = d.predicted_positions
@@ -175,9 +214,13 @@ def test_constraints_window_min_distance_and_distance_cap(model):
 def test_repulsion_frames_score_the_worst_moment_of_the_trajectory(model):
     o = ObjectiveParams(repulsion_weight=1.0, critical_distance=15.0)
     ctl = make_controller(
-        ControllerParams(method="best-of-batch", window=WINDOW, max_candidates=40,
-                         repulsion_frames=5),
-        model=model, objective=o, period=PERIOD, rng=2,
+        ControllerParams(
+            method="best-of-batch", window=WINDOW, max_candidates=40, repulsion_frames=5
+        ),
+        model=model,
+        objective=o,
+        period=PERIOD,
+        rng=2,
     )
     d = ctl.propose(START, TARGETS, assignment=np.arange(4))
     n = FLOW.scan_count(PERIOD)
@@ -190,21 +233,24 @@ def test_repulsion_frames_score_the_worst_moment_of_the_trajectory(model):
     assert d.predicted_objective >= float(objective(final, TARGETS, o))
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"method": "gradient"}, "method"),
-    ({"required_improvement": 0.0}, "required_improvement"),
-    ({"required_improvement": 1.5}, "required_improvement"),
-    ({"durations": ()}, "durations"),
-    ({"durations": (0.1, -1.0)}, r"durations\[1\]"),
-    ({"window": (0, 0, 0, 10)}, "window"),
-    ({"window": (10, 0, -10, 10)}, "window"),
-    ({"window": (0, 0, 1)}, "window"),
-    ({"max_candidates": 0}, "max_candidates"),
-    ({"batch": 2.5}, "batch"),
-    ({"min_path_distance": -1.0}, "min_path_distance"),
-    ({"distance_cap": "yes"}, "distance_cap"),
-    ({"repulsion_frames": -1}, "repulsion_frames"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"method": "gradient"}, "method"),
+        ({"required_improvement": 0.0}, "required_improvement"),
+        ({"required_improvement": 1.5}, "required_improvement"),
+        ({"durations": ()}, "durations"),
+        ({"durations": (0.1, -1.0)}, r"durations\[1\]"),
+        ({"window": (0, 0, 0, 10)}, "window"),
+        ({"window": (10, 0, -10, 10)}, "window"),
+        ({"window": (0, 0, 1)}, "window"),
+        ({"max_candidates": 0}, "max_candidates"),
+        ({"batch": 2.5}, "batch"),
+        ({"min_path_distance": -1.0}, "min_path_distance"),
+        ({"distance_cap": "yes"}, "distance_cap"),
+        ({"repulsion_frames": -1}, "repulsion_frames"),
+    ],
+)
 def test_controller_params_validation_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         ControllerParams(**kwargs)
@@ -212,8 +258,16 @@ def test_controller_params_validation_names_the_field(kwargs, field):
 
 def test_durations_longer_than_the_period_are_rejected(model):
     with pytest.raises(ValueError, match="exceeds the period"):
-        RandomSearch(ControllerParams(durations=(0.6,)), model=model,
-                     objective=ObjectiveParams(), period=PERIOD)
+        RandomSearch(
+            ControllerParams(durations=(0.6,)),
+            model=model,
+            objective=ObjectiveParams(),
+            period=PERIOD,
+        )
     with pytest.raises(ValueError, match="holds no scan"):
-        RandomSearch(ControllerParams(durations=(1e-5,)), model=model,
-                     objective=ObjectiveParams(), period=PERIOD)
+        RandomSearch(
+            ControllerParams(durations=(1e-5,)),
+            model=model,
+            objective=ObjectiveParams(),
+            period=PERIOD,
+        )

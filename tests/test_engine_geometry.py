@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.engine import action_prefactor, nearest_distance, path_distance_cap, segment_distances
 from tvflow.kernels import FlowParams
 
@@ -54,8 +53,7 @@ def test_action_prefactor_is_the_far_field_of_the_flow_model():
         r = 400.0
         pts = np.array([[r, 0.0], [0.0, r], [r / math.sqrt(2), r / math.sqrt(2)]])
         speed = np.hypot(*model.scan_displacement(pts).T) * p.scan_frequency  # µm/s
-        np.testing.assert_allclose(speed * r**2, p.velocity_factor * action_prefactor(p),
-                                   rtol=2e-3)
+        np.testing.assert_allclose(speed * r**2, p.velocity_factor * action_prefactor(p), rtol=2e-3)
 
 
 def test_path_distance_cap_reproduces_physics_md():

@@ -7,7 +7,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 from tvflow.engine import (
     ObjectiveParams,
     RunParams,
@@ -48,18 +47,43 @@ detection_noise = {noise}
 """
 
 
-def small(method="random-search", p=0.05, durations="[0.5]", delta=0.0, steps=8, stop=0.5,
-          stalled=20, D=0.0, noise=0.0, extra=""):
-    text = SMALL.format(method=method, p=p, durations=durations, delta=delta, steps=steps,
-                        stop=stop, stalled=stalled, D=D, noise=noise) + extra
+def small(
+    method="random-search",
+    p=0.05,
+    durations="[0.5]",
+    delta=0.0,
+    steps=8,
+    stop=0.5,
+    stalled=20,
+    D=0.0,
+    noise=0.0,
+    extra="",
+):
+    text = (
+        SMALL.format(
+            method=method,
+            p=p,
+            durations=durations,
+            delta=delta,
+            steps=steps,
+            stop=stop,
+            stalled=stalled,
+            D=D,
+            noise=noise,
+        )
+        + extra
+    )
     return parse_scenario(text, source="small.toml")
 
 
-@pytest.mark.parametrize("method, delta, durations", [
-    ("random-search", 0.0, "[0.5]"),
-    ("random-search", 1.0, "[0.5, 0.1]"),
-    ("best-of-batch", 0.0, "[0.5, 0.25, 0.05]"),
-])
+@pytest.mark.parametrize(
+    "method, delta, durations",
+    [
+        ("random-search", 0.0, "[0.5]"),
+        ("random-search", 1.0, "[0.5, 0.1]"),
+        ("best-of-batch", 0.0, "[0.5, 0.25, 0.05]"),
+    ],
+)
 def test_predicted_equals_actual_and_every_applied_step_lowers_sigma(method, delta, durations):
     p = 0.05
     sc = small(method=method, p=p, durations=durations, delta=delta, steps=6)
@@ -83,7 +107,10 @@ def test_predicted_equals_actual_and_every_applied_step_lowers_sigma(method, del
             assert s_after < rec.objective
         # re-assigning afterwards can only help the RMS part
         a = assign(after, sc.targets.positions())
-        assert rms_distance(after, sc.targets.positions()[a]) <= rms_distance(after, rec.targets) + 1e-12
+        assert (
+            rms_distance(after, sc.targets.positions()[a])
+            <= rms_distance(after, rec.targets) + 1e-12
+        )
 
 
 def test_mismatched_plant_moves_differently_from_the_prediction():
@@ -135,15 +162,19 @@ def test_history_records_and_sinks():
             n = rec.decision.scan_count
             assert rec.predicted_trajectory.shape == (4, n // 100 + 1, 2)
             np.testing.assert_array_equal(rec.predicted_trajectory[:, 0], rec.observed)
-            np.testing.assert_allclose(rec.predicted_trajectory[:, -1],
-                                       rec.decision.predicted_positions, atol=1e-12)
+            np.testing.assert_allclose(
+                rec.predicted_trajectory[:, -1], rec.decision.predicted_positions, atol=1e-12
+            )
             seg = rec.decision.path
             c, s = math.cos(seg[2]), math.sin(seg[2])
-            ends = np.array([[seg[0] - 7.77 * c, seg[1] - 7.77 * s],
-                             [seg[0] + 7.77 * c, seg[1] + 7.77 * s]])
+            ends = np.array(
+                [[seg[0] - 7.77 * c, seg[1] - 7.77 * s], [seg[0] + 7.77 * c, seg[1] + 7.77 * s]]
+            )
             assert rec.path_distance <= np.hypot(*(rec.positions[:, None] - ends).T).min() + 1e-9
-            closest = min(np.hypot(*(f[:, None] - f[None]).T)[np.triu_indices(4, 1)].min()
-                          for f in np.swapaxes(rec.trajectory, 0, 1))
+            closest = min(
+                np.hypot(*(f[:, None] - f[None]).T)[np.triu_indices(4, 1)].min()
+                for f in np.swapaxes(rec.trajectory, 0, 1)
+            )
             assert rec.min_pair_distance == pytest.approx(closest)
     assert len(result.rms_history) == result.steps + 1
     assert result.sim_time == pytest.approx(t)
@@ -169,7 +200,7 @@ def test_seeded_runs_are_reproducible_with_diffusion_and_noise():
     c = simulate_scenario(sc, seed=4)
     np.testing.assert_array_equal(a.rms_history, b.rms_history)
     np.testing.assert_array_equal(a.final_positions, b.final_positions)
-    for ra, rb in zip(a.records, b.records):
+    for ra, rb in zip(a.records, b.records, strict=True):
         np.testing.assert_array_equal(ra.decision.path, rb.decision.path)
         np.testing.assert_array_equal(ra.observed, rb.observed)
     assert not np.array_equal(a.final_positions, c.final_positions)
@@ -180,17 +211,24 @@ def test_measured_decision_time_lengthens_slow_steps():
     sc = replace(sc, run=replace(sc.run, decision_time="measured"))
     r = simulate_scenario(sc)
     for rec in r.records:
-        assert rec.elapsed == pytest.approx(max(0.5, rec.decision.decision_ms / 1e3 + rec.decision.duration))
+        assert rec.elapsed == pytest.approx(
+            max(0.5, rec.decision.decision_ms / 1e3 + rec.decision.duration)
+        )
     slow = replace(sc, run=replace(sc.run, decision_time=2.0))
     r = simulate_scenario(slow)
     assert all(rec.elapsed == pytest.approx(2.0 + rec.decision.duration) for rec in r.records)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"max_steps": -1}, "max_steps"), ({"stop_rms": -0.1}, "stop_rms"),
-    ({"max_stalled_steps": 1.5}, "max_stalled_steps"), ({"decision_time": "slow"}, "decision_time"),
-    ({"record_every": 0}, "record_every"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"max_steps": -1}, "max_steps"),
+        ({"stop_rms": -0.1}, "stop_rms"),
+        ({"max_stalled_steps": 1.5}, "max_stalled_steps"),
+        ({"decision_time": "slow"}, "decision_time"),
+        ({"record_every": 0}, "record_every"),
+    ],
+)
 def test_run_params_validation_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         RunParams(**kwargs)

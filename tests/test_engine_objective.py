@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.engine import (
     MUNKRES_MAX_COUNT,
     ObjectiveParams,
@@ -23,8 +22,9 @@ from tvflow.engine import (
 def _sigma_loops(pos, tgt, gamma, delta, two_d, eps):
     """Paper eqs. (5)–(7) written out with plain loops."""
     n = len(pos)
-    L = math.sqrt(sum((pos[i][0] - tgt[i][0]) ** 2 + (pos[i][1] - tgt[i][1]) ** 2
-                      for i in range(n)) / n)
+    L = math.sqrt(
+        sum((pos[i][0] - tgt[i][0]) ** 2 + (pos[i][1] - tgt[i][1]) ** 2 for i in range(n)) / n
+    )
     V = 0.0
     for i in range(n):
         for j in range(i + 1, n):
@@ -36,8 +36,9 @@ def _sigma_loops(pos, tgt, gamma, delta, two_d, eps):
 
 def test_sigma_matches_the_paper_equations_for_every_candidate():
     rng = np.random.default_rng(0)
-    params = ObjectiveParams(rms_weight=0.023, repulsion_weight=1.0, critical_distance=8.8,
-                             well_depth=0.7)
+    params = ObjectiveParams(
+        rms_weight=0.023, repulsion_weight=1.0, critical_distance=8.8, well_depth=0.7
+    )
     tgt = rng.uniform(-10, 10, (6, 2))
     cands = rng.uniform(-12, 12, (40, 6, 2))  # crowded: many pairs below 2d
     got = objective(cands, tgt, params)
@@ -56,10 +57,12 @@ def test_rms_only_objective_is_gamma_times_rms():
 
 def test_repulsion_is_purely_repulsive_below_two_d():
     p = ObjectiveParams(repulsion_weight=1.0)
+
     def pair(r):
         return float(repulsion_energy(np.array([[0.0, 0.0], [r, 0.0]]), p))
-    assert pair(8.8) == 0.0          # zero at 2d
-    assert pair(9.5) == 0.0          # and beyond
+
+    assert pair(8.8) == 0.0  # zero at 2d
+    assert pair(9.5) == 0.0  # and beyond
     # 4ε[(2d/r)^12 − (2d/r)^6] at r = 2d / 2^(1/6) · 0.9 (inside the LJ minimum)
     r = 8.8 / 2 ** (1 / 6) * 0.9
     x = 8.8 / r
@@ -77,10 +80,17 @@ def test_min_pair_distance_brute_force():
     np.testing.assert_allclose(min_pair_distance(pts), want, rtol=1e-14)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("rms_weight", 0.0), ("rms_weight", -1.0), ("repulsion_weight", -0.1),
-    ("critical_distance", 0.0), ("well_depth", math.nan), ("rms_weight", "1"),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("rms_weight", 0.0),
+        ("rms_weight", -1.0),
+        ("repulsion_weight", -0.1),
+        ("critical_distance", 0.0),
+        ("well_depth", math.nan),
+        ("rms_weight", "1"),
+    ],
+)
 def test_objective_params_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         ObjectiveParams(**{field: value})
@@ -104,8 +114,7 @@ def test_assignment_is_optimal_against_all_permutations(n, solver):
         tgt = rng.uniform(-20, 20, (n, 2))
         a = assign(pos, tgt, solver=solver)
         assert sorted(a.tolist()) == list(range(n))  # a permutation
-        assert assignment_cost(pos, tgt, a) == pytest.approx(_brute_force_cost(pos, tgt),
-                                                             rel=1e-12)
+        assert assignment_cost(pos, tgt, a) == pytest.approx(_brute_force_cost(pos, tgt), rel=1e-12)
 
 
 @pytest.mark.parametrize("n", [9, MUNKRES_MAX_COUNT + 1, 25])

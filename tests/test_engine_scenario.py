@@ -1,5 +1,7 @@
 """Scenario files (the issue-3 schema) and `tvflow simulate`: valid input and clear errors."""
 
+# ruff: noqa: E501  (ISSUE_EXAMPLE is the issue's schema block, verbatim, comments included)
+
 from __future__ import annotations
 
 import json
@@ -7,7 +9,6 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.engine import (
     LayoutGrid,
     LayoutRandom,
@@ -69,7 +70,8 @@ def test_the_issue_example_parses_to_the_documented_values():
 
 
 def test_defaults_and_layouts():
-    sc = parse_scenario("""
+    sc = parse_scenario(
+        """
 [particles]
 random = { count = 9, window = [-66.6, -66.6, 66.6, 66.6], min_distance = 8.8 }
 [targets]
@@ -79,7 +81,9 @@ true_velocity_factor = 4.0
 true_amplitude = "constant"
 [model]
 mode = "exact"
-""", source="d.toml")
+""",
+        source="d.toml",
+    )
     assert sc.controller.durations is None and sc.controller.method == "random-search"
     assert sc.true_flow.velocity_factor == 4.0 and sc.true_flow.amplitude == "constant"
     assert sc.flow.velocity_factor == 1.0 and sc.mode == "exact"
@@ -102,27 +106,39 @@ positions = [[5.0, 5.0], [15.0, 5.0]]
 """
 
 
-@pytest.mark.parametrize("text, expect", [
-    ("seed = 1\n[controller]\nmax_candidate = 10\n", r"unknown key 'max_candidate' in \[controller\].*max_candidates"),
-    ("sed = 1\n", "unknown key 'sed'"),
-    ("[flow]\nvelocity = 2.0\n", r"unknown key 'velocity' in \[flow\]"),
-    ("[run]\nmax_step = 2\n", r"'max_step'.*\[run\]"),
-    ("[controller]\nmax_candidates = 'many'\n", "controller.max_candidates"),
-    ("[controller]\nmax_candidates = 0\n", "controller.max_candidates"),
-    ("[controller]\nrequired_improvement = 1.5\n", "controller.required_improvement"),
-    ("[controller]\nmethod = 'greedy'\n", "controller.method"),
-    ("[controller]\nwindow = [10.0, 0.0, -10.0, 5.0]\n", "controller.window.*cannot contain a path"),
-    ("[controller]\nwindow = [0.0, 0.0, 0.0, 0.0]\n", "controller.window.*cannot contain a path"),
-    ("[controller]\ndurations = [5.0]\n", r"controller.durations\[0\]"),
-    ("[step]\nduration = -1.0\n", "step.duration"),
-    ("[flow]\nvelocity_factor = -2.0\n", "flow.velocity_factor"),
-    ("[flow]\nscan_length = 'long'\n", "flow.scan_length"),
-    ("[objective]\ncritical_distance = 0.0\n", "objective.critical_distance"),
-    ("[run]\ndiffusion = -0.1\n", "run.diffusion"),
-    ("[run]\nstop_rms = true\n", "run.stop_rms"),
-    ("[run]\ntrue_amplitude = 'square'\n", "run.true_amplitude"),
-    ("[model]\nmode = 'fast'\n", "model.mode"),
-])
+@pytest.mark.parametrize(
+    "text, expect",
+    [
+        (
+            "seed = 1\n[controller]\nmax_candidate = 10\n",
+            r"unknown key 'max_candidate' in \[controller\].*max_candidates",
+        ),
+        ("sed = 1\n", "unknown key 'sed'"),
+        ("[flow]\nvelocity = 2.0\n", r"unknown key 'velocity' in \[flow\]"),
+        ("[run]\nmax_step = 2\n", r"'max_step'.*\[run\]"),
+        ("[controller]\nmax_candidates = 'many'\n", "controller.max_candidates"),
+        ("[controller]\nmax_candidates = 0\n", "controller.max_candidates"),
+        ("[controller]\nrequired_improvement = 1.5\n", "controller.required_improvement"),
+        ("[controller]\nmethod = 'greedy'\n", "controller.method"),
+        (
+            "[controller]\nwindow = [10.0, 0.0, -10.0, 5.0]\n",
+            "controller.window.*cannot contain a path",
+        ),
+        (
+            "[controller]\nwindow = [0.0, 0.0, 0.0, 0.0]\n",
+            "controller.window.*cannot contain a path",
+        ),
+        ("[controller]\ndurations = [5.0]\n", r"controller.durations\[0\]"),
+        ("[step]\nduration = -1.0\n", "step.duration"),
+        ("[flow]\nvelocity_factor = -2.0\n", "flow.velocity_factor"),
+        ("[flow]\nscan_length = 'long'\n", "flow.scan_length"),
+        ("[objective]\ncritical_distance = 0.0\n", "objective.critical_distance"),
+        ("[run]\ndiffusion = -0.1\n", "run.diffusion"),
+        ("[run]\nstop_rms = true\n", "run.stop_rms"),
+        ("[run]\ntrue_amplitude = 'square'\n", "run.true_amplitude"),
+        ("[model]\nmode = 'fast'\n", "model.mode"),
+    ],
+)
 def test_bad_values_and_unknown_keys_name_the_field(text, expect):
     with pytest.raises(ScenarioError, match=expect):
         parse_scenario(text + BASE, source="bad.toml")
@@ -134,25 +150,51 @@ def test_syntax_error_reports_the_line():
         parse_scenario(text, source="bad.toml")
 
 
-@pytest.mark.parametrize("layout, expect", [
-    ("[particles]\npositions = [[0.0, 0.0], [1.0, 2.0], [3.0, 3.0]]\n"
-     "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n", "differ in count: 3 particles, 2 targets"),
-    ("[particles]\nrandom = { count = 4, window = [0.0, 0.0, 10.0, 10.0] }\n"
-     "[targets]\ngrid = { rows = 3, cols = 3, spacing = 10.0 }\n", "4 particles, 9 targets"),
-    ("[particles]\npositions = [[0.0, nan], [1.0, 2.0]]\n"
-     "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n", r"particles.positions\[0\]\[1\] must be finite"),
-    ("[particles]\npositions = [[0.0, 0.0], [1.0, 2.0]]\n"
-     "[targets]\npositions = [[0.0, 0.0], [inf, 0.0]]\n", r"targets.positions\[1\]\[0\] must be finite"),
-    ("[particles]\npositions = [[0.0, 0.0, 1.0]]\n[targets]\npositions = [[0.0, 0.0]]\n",
-     r"particles.positions\[0\] must be a list of 2"),
-    ("[particles]\nrandom = { count = 2, window = [5.0, 0.0, 5.0, 10.0] }\n"
-     "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n", "particles.random.window"),
-    ("[particles]\nrandom = { count = 2, windows = [0.0, 0.0, 5.0, 10.0] }\n"
-     "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n", "unknown key 'windows'"),
-    ("[particles]\npositions = [[0.0, 0.0]]\ngrid = { rows = 1, cols = 1, spacing = 1.0 }\n"
-     "[targets]\npositions = [[0.0, 0.0]]\n", "exactly one of"),
-    ("[targets]\npositions = [[0.0, 0.0]]\n", r"\[particles\] is required"),
-])
+@pytest.mark.parametrize(
+    "layout, expect",
+    [
+        (
+            "[particles]\npositions = [[0.0, 0.0], [1.0, 2.0], [3.0, 3.0]]\n"
+            "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n",
+            "differ in count: 3 particles, 2 targets",
+        ),
+        (
+            "[particles]\nrandom = { count = 4, window = [0.0, 0.0, 10.0, 10.0] }\n"
+            "[targets]\ngrid = { rows = 3, cols = 3, spacing = 10.0 }\n",
+            "4 particles, 9 targets",
+        ),
+        (
+            "[particles]\npositions = [[0.0, nan], [1.0, 2.0]]\n"
+            "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n",
+            r"particles.positions\[0\]\[1\] must be finite",
+        ),
+        (
+            "[particles]\npositions = [[0.0, 0.0], [1.0, 2.0]]\n"
+            "[targets]\npositions = [[0.0, 0.0], [inf, 0.0]]\n",
+            r"targets.positions\[1\]\[0\] must be finite",
+        ),
+        (
+            "[particles]\npositions = [[0.0, 0.0, 1.0]]\n[targets]\npositions = [[0.0, 0.0]]\n",
+            r"particles.positions\[0\] must be a list of 2",
+        ),
+        (
+            "[particles]\nrandom = { count = 2, window = [5.0, 0.0, 5.0, 10.0] }\n"
+            "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n",
+            "particles.random.window",
+        ),
+        (
+            "[particles]\nrandom = { count = 2, windows = [0.0, 0.0, 5.0, 10.0] }\n"
+            "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n",
+            "unknown key 'windows'",
+        ),
+        (
+            "[particles]\npositions = [[0.0, 0.0]]\ngrid = { rows = 1, cols = 1, spacing = 1.0 }\n"
+            "[targets]\npositions = [[0.0, 0.0]]\n",
+            "exactly one of",
+        ),
+        ("[targets]\npositions = [[0.0, 0.0]]\n", r"\[particles\] is required"),
+    ],
+)
 def test_bad_layouts(layout, expect):
     with pytest.raises(ScenarioError, match=expect):
         parse_scenario(layout, source="bad.toml")
@@ -181,7 +223,7 @@ def test_builtin_scenarios_load_by_name_and_match_the_paper_setting():
 
 
 def test_unknown_scenario_name_and_missing_file(tmp_path):
-    with pytest.raises(ScenarioError, match="neither a .toml file nor a built-in"):
+    with pytest.raises(ScenarioError, match=r"neither a \.toml file nor a built-in"):
         load_scenario("grid9x9")
     with pytest.raises(FileNotFoundError):
         load_scenario(tmp_path / "missing.toml")
@@ -209,9 +251,17 @@ stop_rms = 0.5
 """
 
 SUMMARY_KEYS = {
-    "converged", "steps", "stalled_steps", "final_rms_um", "rms_history_um",
-    "min_pair_distance_um", "path_distance_history_um", "duration_history_s",
-    "decision_ms_median", "candidates_median", "seed",
+    "converged",
+    "steps",
+    "stalled_steps",
+    "final_rms_um",
+    "rms_history_um",
+    "min_pair_distance_um",
+    "path_distance_history_um",
+    "duration_history_s",
+    "decision_ms_median",
+    "candidates_median",
+    "seed",
 }
 
 
@@ -256,9 +306,11 @@ def test_cli_lists_builtins(capsys):
 
 def test_json_has_no_nan(tmp_path):
     f = tmp_path / "stall.toml"
-    f.write_text(CLI_SCENARIO.replace('method = "best-of-batch"', 'method = "random-search"\n'
-                                      "required_improvement = 1.0").replace(
-        "durations = [0.5, 0.1]", ""))
+    f.write_text(
+        CLI_SCENARIO.replace(
+            'method = "best-of-batch"', 'method = "random-search"\nrequired_improvement = 1.0'
+        ).replace("durations = [0.5, 0.1]", "")
+    )
     out = tmp_path / "o.json"
     assert _main(["simulate", str(f), "--json", str(out)]) == 0
     text = out.read_text()

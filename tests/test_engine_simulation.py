@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from tvflow.engine import PlantParams, SimulatedSample, flow_model
 from tvflow.kernels import FlowParams
 
@@ -35,24 +34,33 @@ def test_deterministic_plant_follows_the_model_trajectory(model):
     assert out.min_pair_distance <= d.min() + 1e-12
 
 
-@pytest.mark.parametrize("period, decision, scan, want_elapsed", [
-    (0.5, 0.0, None, 0.5),      # stalled step: laser off the whole period
-    (0.5, 0.2, 0.25, 0.5),      # decision + scan fit in the period
-    (0.5, 0.3, 0.4, 0.7),       # they do not: the step runs late
-    (0.5, 2.0, None, 2.0),      # a slow decision longer than the period
-])
+@pytest.mark.parametrize(
+    "period, decision, scan, want_elapsed",
+    [
+        (0.5, 0.0, None, 0.5),  # stalled step: laser off the whole period
+        (0.5, 0.2, 0.25, 0.5),  # decision + scan fit in the period
+        (0.5, 0.3, 0.4, 0.7),  # they do not: the step runs late
+        (0.5, 2.0, None, 2.0),  # a slow decision longer than the period
+    ],
+)
 def test_diffusion_acts_over_the_whole_step(model, period, decision, scan, want_elapsed):
     D = 0.05
     moves = []
     for seed in range(8):  # 8 samples of 500 particles: 4000 displacements per axis
         start = np.random.default_rng(seed).uniform(-50, 50, (500, 2))
-        sample = SimulatedSample(model, start, period=period, rng=100 + seed,
-                                 params=PlantParams(diffusion=D, frames_per_step=2))
+        sample = SimulatedSample(
+            model,
+            start,
+            period=period,
+            rng=100 + seed,
+            params=PlantParams(diffusion=D, frames_per_step=2),
+        )
         if scan is None:
             out = sample.advance(None, scan_count=0, duration=0.0, decision_time=decision)
         else:
-            out = sample.advance(FAR, scan_count=round(2000 * scan), duration=scan,
-                                 decision_time=decision)
+            out = sample.advance(
+                FAR, scan_count=round(2000 * scan), duration=scan, decision_time=decision
+            )
         assert out.elapsed == pytest.approx(want_elapsed)
         assert sample.time == pytest.approx(want_elapsed)
         moves.append(sample.true_positions() - start)
@@ -66,8 +74,9 @@ def test_diffusion_acts_during_the_scan_too(model):
     pos = np.array([[0.0, 2.0], [5.0, -3.0]])
     path = np.array([0.0, 0.0, 0.0])
     D, n, chunks, scan, wait, period = 0.5, 2000, 8, 1.0, 0.1, 1.5
-    s = SimulatedSample(model, pos, period=period, rng=9,
-                        params=PlantParams(diffusion=D, diffusion_substeps=chunks))
+    s = SimulatedSample(
+        model, pos, period=period, rng=9, params=PlantParams(diffusion=D, diffusion_substeps=chunks)
+    )
     s.advance(path, scan_count=n, duration=scan, decision_time=wait)
 
     rng = np.random.default_rng(9)
@@ -92,22 +101,31 @@ def test_detection_noise_has_the_requested_spread(model):
 
 def test_same_seed_same_plant(model):
     def run(seed):
-        s = SimulatedSample(model, np.zeros((5, 2)), period=0.3, rng=seed,
-                            params=PlantParams(diffusion=0.1, detection_noise=0.05))
+        s = SimulatedSample(
+            model,
+            np.zeros((5, 2)),
+            period=0.3,
+            rng=seed,
+            params=PlantParams(diffusion=0.1, detection_noise=0.05),
+        )
         s.advance(np.array([3.0, 0.0, 1.0]), scan_count=300, duration=0.15)
         return s.true_positions(), s.observe()
+
     a, b, c = run(4), run(4), run(5)
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert not np.array_equal(a[0], c[0])
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"diffusion": -1.0}, "diffusion"),
-    ({"detection_noise": math.inf}, "detection_noise"),
-    ({"diffusion_substeps": 0}, "diffusion_substeps"),
-    ({"frames_per_step": -1}, "frames_per_step"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"diffusion": -1.0}, "diffusion"),
+        ({"detection_noise": math.inf}, "detection_noise"),
+        ({"diffusion_substeps": 0}, "diffusion_substeps"),
+        ({"frames_per_step": -1}, "frames_per_step"),
+    ],
+)
 def test_plant_params_validation_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         PlantParams(**kwargs)
