@@ -3,6 +3,17 @@ loop and scenario files: the paper's algorithm (Methods, Fig. 1c) as a library.
 
 Nothing heavy is imported here: Taichi starts when a flow model is built, scipy and munkres
 when an assignment is computed.
+
+Typical use::
+
+    from tvflow.engine import load_scenario, simulate_scenario, run_summary
+
+    scenario = load_scenario("grid3x3-approach")        # or a path to a .toml file
+    result = simulate_scenario(scenario, seed=3, sinks=[my_logger])
+    summary = run_summary(result, seed=3)              # what `tvflow simulate --json` writes
+
+or, piece by piece: `make_models` → `make_controller` → `SimulatedSample` → `run_loop`.
+The kernels' mode defaults to `DEFAULT_MODE` (one constant, in `_models.py`).
 """
 
 from ._assignment import MUNKRES_MAX_COUNT, AssignmentSolver, assign, assignment_cost

@@ -116,7 +116,10 @@ class Controller(abc.ABC):
             raise ValueError("positions and targets must be finite")
         if assignment is None:
             assignment = assign(p, t)
-        goal = t[np.asarray(assignment)]
+        assignment = np.asarray(assignment)
+        if assignment.shape != (len(p),) or sorted(assignment.tolist()) != list(range(len(p))):
+            raise ValueError(f"assignment must be a permutation of range({len(p)})")
+        goal = t[assignment]
         sigma_now = float(objective(p, goal, self.objective))
         cap = math.inf
         if self.params.distance_cap:

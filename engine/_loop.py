@@ -238,6 +238,13 @@ class Sink(Protocol):
     def on_end(self, result: RunResult) -> None: ...
 
 
+class _StepCallback:
+    """A plain `on_step` function as a sink."""
+
+    def __init__(self, fn: Callable[[StepRecord], None]) -> None:
+        self.on_step = fn
+
+
 def _notify(sinks, method: str, arg) -> None:
     for sink in sinks:
         fn = getattr(sink, method, None)
@@ -271,7 +278,7 @@ def run_loop(
     tgt = np.asarray(targets, dtype=np.float64)
     sinks = [*sinks]
     if on_step is not None:
-        sinks.append(type("_Callback", (), {"on_step": staticmethod(on_step)})())
+        sinks.append(_StepCallback(on_step))
     wall0 = time.perf_counter()
     half_length = controller.model.params.half_length
 
