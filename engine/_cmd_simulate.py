@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "-v", "--verbose", action="store_true", help="print one line per step to standard error"
     )
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
+    from ._rerun_cli import add_rerun_args
+
+    add_rerun_args(parser)
 
 
 def _step_line(record) -> str:
@@ -81,7 +84,17 @@ def run(args: argparse.Namespace) -> int:
         def on_step(record):
             print(_step_line(record), file=sys.stderr, flush=True)
 
-    result = simulate_scenario(scenario, seed=seed, arch=args.arch, mode=args.mode, on_step=on_step)
+    from ._rerun_cli import rerun_from_args
+
+    with rerun_from_args(args, scenario.name) as rerun:
+        result = simulate_scenario(
+            rerun.prepare(scenario),
+            seed=seed,
+            arch=args.arch,
+            mode=args.mode,
+            on_step=on_step,
+            sinks=rerun.sinks(),
+        )
     summary = run_summary(
         result, seed=seed, scenario=scenario.name, method=scenario.controller.method
     )

@@ -6,11 +6,11 @@ from dataclasses import replace
 
 from tvflow.kernels import FlowParams, Mode
 
-DEFAULT_MODE = Mode.TABLE.value
+DEFAULT_MODE = Mode.MAP.value
 """How engine models evaluate trajectories unless told otherwise ("exact", "table", "map").
 
-"table" (cubic B-spline per-scan field, scan by scan) is the default for now; "map" (the
-tabulated whole step) is the intended default once it lands in `tvflow.kernels`.
+"map" (the whole step tabulated once per scan count, ≤ 1 nm from scan by scan) makes a
+decision over 10⁵ candidates take milliseconds; the plant always moves scan by scan.
 """
 
 
@@ -33,7 +33,10 @@ def make_models(
     mode: str | None = None,
     arch: str = "cpu",
 ):
-    """(controller model, plant model); one shared instance when the parameters agree.
+    """(controller model, plant model); one shared instance when mode and parameters agree.
+
+    The plant always moves particles scan by scan: where the controller predicts with the
+    tabulated step map ("map"), the plant uses the per-scan table ("table") instead.
 
     Args:
         flow: the controller's flow parameters.
@@ -43,9 +46,11 @@ def make_models(
     """
     mode = DEFAULT_MODE if mode is None else mode
     model = flow_model(flow, mode=mode, arch=arch)
-    if true_flow is None or true_flow == flow:
+    plant_mode = Mode.TABLE.value if mode == Mode.MAP.value else mode
+    true_flow = flow if true_flow is None else true_flow
+    if true_flow == flow and plant_mode == mode:
         return model, model
-    return model, flow_model(true_flow, mode=mode, arch=arch)
+    return model, flow_model(true_flow, mode=plant_mode, arch=arch)
 
 
 _MODELS: dict[tuple, object] = {}

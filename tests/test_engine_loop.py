@@ -87,7 +87,10 @@ def small(
 def test_predicted_equals_actual_and_every_applied_step_lowers_sigma(method, delta, durations):
     p = 0.05
     sc = small(method=method, p=p, durations=durations, delta=delta, steps=6)
-    result = simulate_scenario(sc)
+    # One table-mode model is both the controller's and the plant's, so the prediction is
+    # exactly what happens. (With the default "map" mode the plant still moves scan by scan
+    # and the two agree to the map's < 1 nm.)
+    result = simulate_scenario(sc, mode="table")
     applied = [r for r in result.records if not r.stalled]
     assert len(applied) >= 3
     recs = result.records
@@ -162,8 +165,9 @@ def test_history_records_and_sinks():
             n = rec.decision.scan_count
             assert rec.predicted_trajectory.shape == (4, n // 100 + 1, 2)
             np.testing.assert_array_equal(rec.predicted_trajectory[:, 0], rec.observed)
+            # drawn scan by scan, decided with the step map: they agree far below 1 nm
             np.testing.assert_allclose(
-                rec.predicted_trajectory[:, -1], rec.decision.predicted_positions, atol=1e-12
+                rec.predicted_trajectory[:, -1], rec.decision.predicted_positions, atol=1e-6
             )
             seg = rec.decision.path
             c, s = math.cos(seg[2]), math.sin(seg[2])

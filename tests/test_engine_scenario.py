@@ -275,7 +275,9 @@ def test_cli_simulate_writes_the_json_summary(tmp_path, capsys):
     f = tmp_path / "s.toml"
     f.write_text(CLI_SCENARIO)
     out = tmp_path / "out.json"
-    assert _main(["simulate", str(f), "--seed", "5", "--json", str(out)]) == 0
+    rrd = tmp_path / "s.rrd"
+    assert _main(["simulate", str(f), "--seed", "5", "--json", str(out), "--rrd", str(rrd)]) == 0
+    assert rrd.stat().st_size > 0  # the rerun recording of the run
     summary = json.loads(out.read_text())
     assert SUMMARY_KEYS <= set(summary)
     assert summary["seed"] == 5 and summary["steps"] == 3
@@ -312,7 +314,7 @@ def test_json_has_no_nan(tmp_path):
         ).replace("durations = [0.5, 0.1]", "")
     )
     out = tmp_path / "o.json"
-    assert _main(["simulate", str(f), "--json", str(out)]) == 0
+    assert _main(["simulate", str(f), "--json", str(out), "--no-rerun"]) == 0
     text = out.read_text()
     assert "NaN" not in text
     s = json.loads(text)
