@@ -11,7 +11,10 @@ How Φ is stored (path frame, µm):
   coefficients on nodes of spacing `coarse_spacing`, plus a nested patch of spacing
   `fine_spacing` where the coarse spline misses `tolerance_nm` (the patch is the bounding
   box of the coarse cells that fail, found by testing every cell centre against the
-  scan-by-scan map). Only y >= 0 is stored: Φ(x, −y) is Φ(x, y) mirrored, exactly.
+  scan-by-scan map). Where that patch in turn misses the tolerance (tested at every other
+  patch cell centre; this happens at large n·v, e.g. n = 6700 at v = 9), a finest patch
+  of spacing `fine_spacing / 4` covers those cells. Only y >= 0 is stored: Φ(x, −y) is
+  Φ(x, y) mirrored, exactly.
 * An outer ring up to `outer_half_width`, where Φ is smooth on the scale of the distance
   to the path, on nodes of spacing `outer_spacing`.
 * Beyond it, one RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over n scans
@@ -38,7 +41,7 @@ import numpy as np
 
 from . import _quadrature as quad
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 _PAD = 12  # prefilter padding nodes: boundary influence 0.268^12 ≈ 1e-7 of a node value
 
 
@@ -119,12 +122,13 @@ class StepMap:
     coarse: np.ndarray  # (ny, nx, 2) B-spline coefficients of D
     fine: np.ndarray  # (ny, nx, 2), or (4, 4, 2) zeros when no patch is needed
     outer: np.ndarray  # (ny, nx, 2), the outer ring's coefficients
+    inner: np.ndarray  # (ny, nx, 2), the finest patch, or (4, 4, 2) zeros
     geo: np.ndarray  # see the layout in _ti_flow (map_level)
     info: dict = field(default_factory=dict)
 
     @property
     def nbytes(self) -> int:
-        return self.coarse.nbytes + self.fine.nbytes + self.outer.nbytes
+        return self.coarse.nbytes + self.fine.nbytes + self.outer.nbytes + self.inner.nbytes
 
 
 class StepMapCache:
@@ -173,7 +177,9 @@ class StepMapCache:
         try:
             with np.load(f, allow_pickle=False) as z:
                 info = json.loads(str(z["info"]))
-                return StepMap(scan_count, z["coarse"], z["fine"], z["outer"], z["geo"], info)
+                return StepMap(
+                    scan_count, z["coarse"], z["fine"], z["outer"], z["inner"], z["geo"], info
+                )
         except (OSError, ValueError, KeyError):
             return None  # a damaged cache file is rebuilt
 
@@ -184,7 +190,13 @@ class StepMapCache:
         f.parent.mkdir(parents=True, exist_ok=True)
         tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(
-            tmp, coarse=m.coarse, fine=m.fine, outer=m.outer, geo=m.geo, info=json.dumps(m.info)
+            tmp,
+            coarse=m.coarse,
+            fine=m.fine,
+            outer=m.outer,
+            inner=m.inner,
+            geo=m.geo,
+            info=json.dumps(m.info),
         )
         os.replace(tmp, f)
 
@@ -271,10 +283,16 @@ class StepMapCache:
                 ox0,
                 oy0,
                 1.0 / ho,
+                1.0,  # inner patch: empty until needed
+                -1.0,
+                -1.0,
+                0.0,
+                0.0,
+                1.0,
             ],
             dtype=np.float64,
         )
-        trial = StepMap(n, coarse, no_patch, outer, geo)
+        trial = StepMap(n, coarse, no_patch, outer, no_patch, geo)
         # Test every coarse cell centre against the scan-by-scan map.
         cxs = -half + (np.arange(math.ceil(2 * half / hc)) + 0.5) * hc
         cys = (np.arange(math.ceil(half / hc)) + 0.5) * hc
@@ -282,7 +300,9 @@ class StepMapCache:
         truth = self._phi(centres, n, "check", progress)
         err = np.linalg.norm(self._lookup(trial, centres) - truth, axis=1)
         bad = centres[err > o.tolerance_nm * 1e-3]
-        n_fine = 0
+        n_fine = n_inner = 0
+        fine = inner = no_patch
+        worst_patch_nm = None
         if len(bad):
             margin = 2 * hc
             fx_lo = max(-half, bad[:, 0].min() - margin)
@@ -290,8 +310,26 @@ class StepMapCache:
             fy_hi = min(half, bad[:, 1].max() + margin)
             fine, fx0, fy0, n_fine = self._grid(fx_lo, fx_hi, fy_hi, hf, n, "patch", progress)
             geo[5:11] = [fx_lo, fx_hi, fy_hi, fx0, fy0, 1.0 / hf]
-        else:
-            fine = no_patch
+            # Test every other patch cell centre; a finest patch covers the misses.
+            pxs = np.arange(fx_lo + 0.5 * hf, fx_hi, 2 * hf)
+            pys = np.arange(0.5 * hf, fy_hi, 2 * hf)
+            pc = np.stack(np.meshgrid(pxs, pys, indexing="xy"), axis=-1).reshape(-1, 2)
+            trial = StepMap(n, coarse, fine, outer, no_patch, geo)
+            perr = np.linalg.norm(
+                self._lookup(trial, pc) - self._phi(pc, n, "check", progress), axis=1
+            )
+            worst_patch_nm = float(perr.max() * 1e3)
+            bad2 = pc[perr > o.tolerance_nm * 1e-3]
+            if len(bad2):
+                hi_ = hf / 4
+                m2 = 2 * hf
+                ix_lo = max(fx_lo, bad2[:, 0].min() - m2)
+                ix_hi = min(fx_hi, bad2[:, 0].max() + m2)
+                iy_hi = min(fy_hi, bad2[:, 1].max() + m2)
+                inner, ix0, iy0, n_inner = self._grid(
+                    ix_lo, ix_hi, iy_hi, hi_, n, "inner", progress
+                )
+                geo[17:23] = [ix_lo, ix_hi, iy_hi, ix0, iy0, 1.0 / hi_]
         elapsed = time.perf_counter() - t_start
         progress.done(elapsed)
         info = {
@@ -303,13 +341,18 @@ class StepMapCache:
             "coarse_nodes": n_coarse,
             "fine_nodes": n_fine,
             "patch": [float(v) for v in geo[5:8]] if len(bad) else None,
+            "inner_patch": [float(v) for v in geo[17:20]] if n_inner else None,
+            "inner_nodes": n_inner,
+            "worst_patch_error_nm": worst_patch_nm,
             "coarse_cells_over_tolerance": len(bad),
             "worst_coarse_error_nm": float(err.max() * 1e3),
             "build_s": elapsed,
-            "particle_scan_updates": int((n_outer + n_coarse + len(centres) + n_fine) * n),
+            "particle_scan_updates": int(
+                (n_outer + n_coarse + len(centres) + n_fine + n_inner) * n
+            ),
             "arch": self.model.arch,
         }
-        return StepMap(n, coarse, fine, outer, geo, info)
+        return StepMap(n, coarse, fine, outer, inner, geo, info)
 
     # -- evaluation --------------------------------------------------------------------
     def _device_arrays(self, m: StepMap):
@@ -321,13 +364,14 @@ class StepMapCache:
                 nd(m.coarse, np.float64),
                 nd(m.fine, np.float64),
                 nd(m.outer, np.float64),
+                nd(m.inner, np.float64),
                 nd(m.geo, np.float64),
             )
         return self._device[key][1:]
 
     def _run(self, m: StepMap, particles, paths, repeats=1):
         model = self.model
-        coarse, fine, outer, geo = self._device_arrays(m)
+        coarse, fine, outer, inner, geo = self._device_arrays(m)
         out = np.empty((len(paths), len(particles), 2))
         if len(paths) and len(particles):
             model._k.map_trajectories(
@@ -337,6 +381,7 @@ class StepMapCache:
                 coarse,
                 fine,
                 outer,
+                inner,
                 geo,
                 model._mp[model._real],
                 model._a2,
@@ -355,7 +400,7 @@ class StepMapCache:
     def jacobian(self, particles, paths, n: int) -> np.ndarray:
         m = self.get(n)
         model = self.model
-        coarse, fine, outer, geo = self._device_arrays(m)
+        coarse, fine, outer, inner, geo = self._device_arrays(m)
         out = np.zeros((len(paths), len(particles), 2, 2))
         if len(paths) and len(particles):
             model._k.map_jacobian(
@@ -364,6 +409,7 @@ class StepMapCache:
                 coarse,
                 fine,
                 outer,
+                inner,
                 geo,
                 model._mp[model._real],
                 model._a2,

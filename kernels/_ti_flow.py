@@ -424,7 +424,7 @@ def make(real_name: str):
     # -- the step map Φ (mode "map"): always f64, since Φ's displacement reaches tens of µm
 
     # geo = [X, Y, coarse x0, y0, 1/h, patch x_lo, x_hi, y_hi, patch x0, y0, 1/h, n,
-    #        outer X, Y, outer x0, y0, 1/h]
+    #        outer X, Y, outer x0, y0, 1/h, inner x_lo, x_hi, y_hi, inner x0, y0, 1/h]
 
     @ti.func
     def map_inside(qx, qy, geo: ti.template()):
@@ -433,7 +433,9 @@ def make(real_name: str):
     @ti.func
     def map_level(qx, ay, geo: ti.template()):
         level = 2  # outer ring
-        if geo[5] <= qx and qx <= geo[6] and ay <= geo[7]:
+        if geo[17] <= qx and qx <= geo[18] and ay <= geo[19]:
+            level = -1  # the finest patch, inside the fine one
+        elif geo[5] <= qx and qx <= geo[6] and ay <= geo[7]:
             level = 0  # fine patch
         elif ti.abs(qx) < geo[0] and ay < geo[1]:
             level = 1  # coarse box
@@ -441,13 +443,21 @@ def make(real_name: str):
 
     @ti.func
     def map_displacement(
-        qx, qy, coarse: ti.template(), fine: ti.template(), outer: ti.template(), geo: ti.template()
+        qx,
+        qy,
+        coarse: ti.template(),
+        fine: ti.template(),
+        outer: ti.template(),
+        inner: ti.template(),
+        geo: ti.template(),
     ):
         ay = ti.abs(qy)
         dx = 0.0
         dy = 0.0
         level = map_level(qx, ay, geo)
-        if level == 0:
+        if level == -1:
+            dx, dy = bspline_sample(inner, qx, ay, geo[20], geo[21], geo[22], f64)
+        elif level == 0:
             dx, dy = bspline_sample(fine, qx, ay, geo[8], geo[9], geo[10], f64)
         elif level == 1:
             dx, dy = bspline_sample(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
@@ -459,12 +469,20 @@ def make(real_name: str):
 
     @ti.func
     def map_gradient(
-        qx, qy, coarse: ti.template(), fine: ti.template(), outer: ti.template(), geo: ti.template()
+        qx,
+        qy,
+        coarse: ti.template(),
+        fine: ti.template(),
+        outer: ti.template(),
+        inner: ti.template(),
+        geo: ti.template(),
     ):
         ay = ti.abs(qy)
         g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
         level = map_level(qx, ay, geo)
-        if level == 0:
+        if level == -1:
+            g = bspline_gradient(inner, qx, ay, geo[20], geo[21], geo[22], f64)
+        elif level == 0:
             g = bspline_gradient(fine, qx, ay, geo[8], geo[9], geo[10], f64)
         elif level == 1:
             g = bspline_gradient(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
@@ -496,6 +514,7 @@ def make(real_name: str):
         coarse: ti.template(),
         fine: ti.template(),
         outer: ti.template(),
+        inner: ti.template(),
         geo: ti.template(),
         mp: ti.template(),
         a2,
@@ -505,7 +524,7 @@ def make(real_name: str):
         rx = qx
         ry = qy
         if map_inside(qx, qy, geo):
-            dx, dy = map_displacement(qx, qy, coarse, fine, outer, geo)
+            dx, dy = map_displacement(qx, qy, coarse, fine, outer, inner, geo)
             rx += dx
             ry += dy
         else:
@@ -520,6 +539,7 @@ def make(real_name: str):
         coarse: pos3,
         fine: pos3,
         outer: pos3,
+        inner: pos3,
         geo: ti.types.ndarray(dtype=f64, ndim=1),
         mp: nd1,
         a2: real,
@@ -539,7 +559,9 @@ def make(real_name: str):
                 qx = co * dx + sn * dy
                 qy = -sn * dx + co * dy
                 for _ in range(repeats):
-                    qx, qy = map_apply(qx, qy, coarse, fine, outer, geo, mp, a2, y_half, scale)
+                    qx, qy = map_apply(
+                        qx, qy, coarse, fine, outer, inner, geo, mp, a2, y_half, scale
+                    )
                 out[c, i, 0] = cx + co * qx - sn * qy
                 out[c, i, 1] = cy + sn * qx + co * qy
 
@@ -550,6 +572,7 @@ def make(real_name: str):
         coarse: pos3,
         fine: pos3,
         outer: pos3,
+        inner: pos3,
         geo: ti.types.ndarray(dtype=f64, ndim=1),
         mp: nd1,
         a2: real,
@@ -563,7 +586,7 @@ def make(real_name: str):
             qx, qy = to_path_frame(paths, c, particles[i, 0], particles[i, 1])
             j = ti.Matrix([[1.0, 0.0], [0.0, 1.0]], dt=f64)
             if map_inside(qx, qy, geo):
-                g = map_gradient(qx, qy, coarse, fine, outer, geo)
+                g = map_gradient(qx, qy, coarse, fine, outer, inner, geo)
                 sy = 1.0
                 if qy < 0:
                     sy = -1.0
