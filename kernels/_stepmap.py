@@ -355,40 +355,26 @@ class StepMapCache:
         return StepMap(n, coarse, fine, outer, inner, geo, info)
 
     # -- evaluation --------------------------------------------------------------------
-    def _device_arrays(self, m: StepMap):
+    def _kernel_args(self, m: StepMap) -> tuple:
+        """The map's device arrays and the far-field constants, as the kernels take them."""
         key = m.scan_count
         if key not in self._device or self._device[key][0] is not m:
             nd = self.model._nd
-            self._device[key] = (
-                m,
-                nd(m.coarse, np.float64),
-                nd(m.fine, np.float64),
-                nd(m.outer, np.float64),
-                nd(m.inner, np.float64),
-                nd(m.geo, np.float64),
-            )
-        return self._device[key][1:]
+            tables = tuple(nd(a, np.float64) for a in (m.coarse, m.fine, m.outer, m.inner, m.geo))
+            self._device[key] = (m, tables)
+        model = self.model
+        return (
+            *self._device[key][1],
+            model._mp[model._real],
+            model._a2,
+            model._box[1],
+            model._scale,
+        )
 
     def _run(self, m: StepMap, particles, paths, repeats=1):
-        model = self.model
-        coarse, fine, outer, inner, geo = self._device_arrays(m)
         out = np.empty((len(paths), len(particles), 2))
         if len(paths) and len(particles):
-            model._k.map_trajectories(
-                particles,
-                paths,
-                repeats,
-                coarse,
-                fine,
-                outer,
-                inner,
-                geo,
-                model._mp[model._real],
-                model._a2,
-                model._box[1],
-                model._scale,
-                out,
-            )
+            self.model._k.map_trajectories(particles, paths, repeats, *self._kernel_args(m), out)
         return out
 
     def _lookup(self, m: StepMap, q: np.ndarray) -> np.ndarray:
@@ -399,24 +385,9 @@ class StepMapCache:
 
     def jacobian(self, particles, paths, n: int) -> np.ndarray:
         m = self.get(n)
-        model = self.model
-        coarse, fine, outer, inner, geo = self._device_arrays(m)
         out = np.zeros((len(paths), len(particles), 2, 2))
         if len(paths) and len(particles):
-            model._k.map_jacobian(
-                particles,
-                paths,
-                coarse,
-                fine,
-                outer,
-                inner,
-                geo,
-                model._mp[model._real],
-                model._a2,
-                model._box[1],
-                model._scale,
-                out,
-            )
+            self.model._k.map_jacobian(particles, paths, *self._kernel_args(m), out)
         return out
 
     def describe(self) -> dict:
