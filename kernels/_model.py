@@ -172,9 +172,28 @@ class FlowModel:
 
     def _field_f64_quadrature(self, points: np.ndarray) -> np.ndarray:
         """∫A²F at path-frame points by f64 quadrature everywhere (table nodes)."""
+        _, _, tau, w = self._coef[np.float64]
+        return self._nodes_f64(points, tau, w, 1.0)
+
+    def _nodes_f64(self, points: np.ndarray, tau, w, scale: float) -> np.ndarray:
+        """scale · Σ_j w_j F(x − τ_j, y) at path-frame points (M, 2), f64, no far-field
+        shortcut (an unbounded box makes the quadrature apply everywhere)."""
         out = np.zeros_like(points)
-        ch, cq, tau, w = self._coef[np.float64]
-        self._k64.field_at_nodes(points, tau, w, self._inv_a2, ch, cq, 1.0, out)
+        if len(points):
+            ch, cq, _, _ = self._coef[np.float64]
+            self._k64.field_exact_points(
+                points,
+                tau,
+                w,
+                self._inv_a2,
+                ch,
+                cq,
+                self._mp[np.float64],
+                math.inf,
+                math.inf,
+                scale,
+                out,
+            )
         return out
 
     def field_table(self) -> _FieldTable:
@@ -201,20 +220,7 @@ class FlowModel:
         U = self.params.scan_speed
         tau = np.array([U * t])
         a2 = quad.amplitude_squared(self.params, tau)
-        ch, cq, _, _ = self._coef[np.float64]
-        out = np.zeros_like(pts)
-        if len(pts):
-            self._k64.field_at_nodes(
-                pts,
-                self._nd(tau, np.float64),
-                self._nd(a2, np.float64),
-                self._inv_a2,
-                ch,
-                cq,
-                -0.25 * U,
-                out,
-            )
-        return out
+        return self._nodes_f64(pts, self._nd(tau, np.float64), self._nd(a2, np.float64), -0.25 * U)
 
     def scan_displacement(self, points) -> np.ndarray:
         """Net displacement of ONE scan times the velocity factor [µm], shape (M, 2).

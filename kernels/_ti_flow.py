@@ -217,31 +217,6 @@ def make(real_name: str):
         return fr, fi
 
     @ti.kernel
-    def field_at_nodes(
-        points: pos2,
-        tau: nd1,
-        w: nd1,
-        inv_a2: real,
-        coef_h: nd2,
-        coef_q: nd2,
-        scale: f64,
-        out: pos2,
-    ):
-        """out = scale · Σ_j w_j F(x − τ_j, y) for each point (path frame)."""
-        for m in range(points.shape[0]):
-            sr, si = field_exact(
-                ti.cast(points[m, 0], real),
-                ti.cast(points[m, 1], real),
-                tau,
-                w,
-                inv_a2,
-                coef_h,
-                coef_q,
-            )
-            out[m, 0] = scale * ti.cast(sr, f64)
-            out[m, 1] = scale * ti.cast(si, f64)
-
-    @ti.kernel
     def field_from_table(
         points: pos2,
         tab: nd3,
@@ -620,7 +595,6 @@ def make(real_name: str):
         map_trajectories=map_trajectories,
         map_jacobian=map_jacobian,
         field_exact_points=field_exact_points,
-        field_at_nodes=field_at_nodes,
         field_from_table=field_from_table,
         trajectories_exact=trajectories_exact,
         trajectories_table=trajectories_table,
