@@ -297,6 +297,42 @@ def describe(demo: ClosedLoopDemo, sc, args) -> None:
     sys.stdout.flush()
 
 
+def held_checks(
+    trace: LoopTrace,
+    k,
+    err,
+    sigma: float,
+    *,
+    tiny: bool,
+    converged_rms: float,
+    precision_max: float,
+) -> list:
+    """The checks both closed-loop demos end with: in CI (`tiny`) only that the RMS fell;
+    else converged below `converged_rms` [µm] and held with σ <= `precision_max` [µm]."""
+    from ._report import Check
+
+    if tiny:
+        return [
+            Check(
+                "the RMS distance fell",
+                trace.rms[-1] < trace.rms[0],
+                f"{trace.rms[0]:.2f} → {trace.rms[-1]:.2f} µm",
+            )
+        ]
+    return [
+        Check(
+            f"converged (true RMS ≤ {converged_rms:g} µm)",
+            k is not None,
+            "never" if k is None else f"step {k}",
+        ),
+        Check(
+            f"held at the targets (σ ≤ {precision_max:g} µm per axis after convergence)",
+            len(err) > 0 and sigma <= precision_max,
+            f"σ = {sigma:.3f} µm",
+        ),
+    ]
+
+
 def converged_at(rms: np.ndarray, threshold: float) -> int | None:
     """The first step whose true RMS is at most `threshold` [µm], or None."""
     hit = np.flatnonzero(np.asarray(rms) <= threshold)

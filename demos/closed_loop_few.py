@@ -25,6 +25,7 @@ from ._closed_loop import (
     ClosedLoopDemo,
     converged_at,
     describe,
+    held_checks,
     load_demo_scenario,
     parser,
     run_closed_loop,
@@ -221,32 +222,23 @@ def main(argv: list[str] | None = None) -> int:
             *[("plot", str(f)) for f in pngs],
         ],
     )
-    if args.tiny:
-        checks = [
-            Check(
-                "the RMS distance fell",
-                trace.rms[-1] < trace.rms[0],
-                f"{trace.rms[0]:.2f} → {trace.rms[-1]:.2f} µm",
-            )
-        ]
-    else:
-        checks = [
-            Check(
-                f"converged (true RMS ≤ {CONVERGED_RMS:g} µm)",
-                k is not None,
-                "never" if k is None else f"step {k}",
-            ),
-            Check(
-                f"held at the targets (σ ≤ {PRECISION_MAX:g} µm per axis after convergence)",
-                len(err) > 0 and sigma <= PRECISION_MAX,
-                f"σ = {sigma:.3f} µm",
-            ),
+    checks = held_checks(
+        trace,
+        k,
+        err,
+        sigma,
+        tiny=args.tiny,
+        converged_rms=CONVERGED_RMS,
+        precision_max=PRECISION_MAX,
+    )
+    if not args.tiny:
+        checks.append(
             Check(
                 "action at a distance: the farthest useful path scales as L^(−1/2)",
                 SLOPE_RANGE[0] <= slope <= SLOPE_RANGE[1],
                 f"slope {slope:.2f}, accepted {SLOPE_RANGE[0]}…{SLOPE_RANGE[1]}",
-            ),
-        ]
+            )
+        )
     code = print_checks(checks)
     print(f"\n{out.describe()}")
     return code

@@ -20,11 +20,12 @@ from ._closed_loop import (
     ClosedLoopDemo,
     converged_at,
     describe,
+    held_checks,
     load_demo_scenario,
     parser,
     run_closed_loop,
 )
-from ._report import Check, print_checks, print_summary
+from ._report import print_checks, print_summary
 
 SCENARIO = """
 name = "closed-loop-grid"
@@ -161,27 +162,15 @@ def main(argv: list[str] | None = None) -> int:
             *[("plot", str(f)) for f in pngs],
         ],
     )
-    if args.tiny:
-        checks = [
-            Check(
-                "the RMS distance fell",
-                trace.rms[-1] < trace.rms[0],
-                f"{trace.rms[0]:.2f} → {trace.rms[-1]:.2f} µm",
-            )
-        ]
-    else:
-        checks = [
-            Check(
-                f"converged (true RMS ≤ {CONVERGED_RMS:g} µm)",
-                k is not None,
-                "never" if k is None else f"step {k}",
-            ),
-            Check(
-                f"held at the targets (σ ≤ {PRECISION_MAX:g} µm per axis after convergence)",
-                len(err) > 0 and sigma <= PRECISION_MAX,
-                f"σ = {sigma:.3f} µm",
-            ),
-        ]
+    checks = held_checks(
+        trace,
+        k,
+        err,
+        sigma,
+        tiny=args.tiny,
+        converged_rms=CONVERGED_RMS,
+        precision_max=PRECISION_MAX,
+    )
     code = print_checks(checks)
     print(f"\n{out.describe()}")
     return code
