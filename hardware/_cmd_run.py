@@ -68,15 +68,9 @@ class _Printer:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ._errors import HardwareError
+    from ._errors import exit_code_of
 
-    try:
-        return _run(args)
-    except HardwareError as exc:
-        if isinstance(exc, ValueError):
-            raise  # the command line reports it as a usage error
-        print(f"tvflow run: error: {exc}", file=sys.stderr)
-        return 1
+    return exit_code_of("run", _run, args)
 
 
 def _run(args: argparse.Namespace) -> int:
