@@ -16,7 +16,7 @@ from functools import reduce
 import numpy as np
 
 from ._assignment import assign
-from ._decision import ControllerMethod, ControllerParams, Decision
+from ._decision import CANDIDATE_SAMPLE, ControllerMethod, ControllerParams, Decision
 from ._geometry import nearest_distance
 from ._objective import ObjectiveParams, objective, repulsion_energy, rms_distance
 from ._reach import path_distance_cap
@@ -129,6 +129,7 @@ class Controller(abc.ABC):
                 improvement=self.params.required_improvement,
                 rms=float(rms_distance(p, goal)),
             )
+        self._candidate_sample = None
         found, evaluated = self._search(p, goal, sigma_now, cap)
         ms = 1e3 * (time.perf_counter() - start)
         if found is None:
@@ -141,6 +142,7 @@ class Controller(abc.ABC):
                 candidates_evaluated=evaluated,
                 decision_ms=ms,
                 predicted_positions=p,
+                candidate_paths=self._candidate_sample,
             )
         path, duration, n, sigma, predicted, index = found
         dist = float(nearest_distance(path[None], p, self.model.params.half_length)[0])
@@ -155,6 +157,7 @@ class Controller(abc.ABC):
             predicted_positions=predicted,
             path_distance=dist,
             accepted_index=index,
+            candidate_paths=self._candidate_sample,
         )
 
     def predicted_trajectory(
@@ -232,6 +235,8 @@ class Controller(abc.ABC):
             draw_budget -= used
             if len(paths) == 0:
                 return
+            if done == 0:
+                self._candidate_sample = paths[:CANDIDATE_SAMPLE, :3].copy()
             yield paths, done
             done += len(paths)
 

@@ -149,6 +149,10 @@ def _frozen(a: np.ndarray | None) -> np.ndarray | None:
     return a
 
 
+CANDIDATE_SAMPLE = 256
+"""How many evaluated candidate paths a `Decision` keeps for drawing."""
+
+
 @dataclass(frozen=True, eq=False)
 class Decision:
     """What a controller proposes for one step.
@@ -168,6 +172,8 @@ class Decision:
             (NaN when stalled).
         accepted_index: position of the chosen candidate in sampling order (None when
             stalled).
+        candidate_paths: a sample of the evaluated candidate paths, the first ones in
+            sampling order (at most `CANDIDATE_SAMPLE`), shape (k, 3); for viewers.
     """
 
     path: np.ndarray | None
@@ -180,9 +186,11 @@ class Decision:
     predicted_positions: np.ndarray
     path_distance: float = math.nan
     accepted_index: int | None = None
+    candidate_paths: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", _frozen(self.path))
+        object.__setattr__(self, "candidate_paths", _frozen(self.candidate_paths))
         object.__setattr__(self, "predicted_positions", _frozen(self.predicted_positions))
 
     @property

@@ -61,6 +61,13 @@ def add_rerun_args(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--rrd", metavar="FILE", default=None, help="save the recording to FILE")
     g.add_argument("--no-rerun", action="store_true", help="log nothing to rerun")
+    g.add_argument(
+        "--log-candidates",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also draw K of each step's evaluated candidate paths at scan/candidates",
+    )
 
 
 def display_available() -> bool:
@@ -94,6 +101,7 @@ class RerunOutput:
     connect_url: str | None = None
     web_url: str | None = None
     quiet: bool = False
+    log_candidates: int = 0
     _closed: bool = field(default=False, repr=False)
 
     def sinks(self, **options) -> list:
@@ -102,6 +110,7 @@ class RerunOutput:
             return []
         from ._rerun_sink import RerunSink
 
+        options.setdefault("log_candidates", self.log_candidates)
         return [RerunSink(self.recording, **options)]
 
     def rig_sinks(self, **options) -> list:
@@ -110,6 +119,7 @@ class RerunOutput:
             return []
         from ._rerun_sink import RerunRigSink
 
+        options.setdefault("log_candidates", self.log_candidates)
         return [RerunRigSink(self.recording, **options)]
 
     def proposer(self, controller, **options):
@@ -216,7 +226,12 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
     if RerunTarget.SPAWN in targets and RerunTarget.SERVE_WEB in targets:
         raise ValueError("--spawn and --serve-web both listen on port 9876; pick one")
     rec = rr.RecordingStream(APPLICATION_ID, make_default=False, make_thread_default=False)
-    out = RerunOutput(recording=rec, targets=tuple(targets), quiet=quiet)
+    out = RerunOutput(
+        recording=rec,
+        targets=tuple(targets),
+        quiet=quiet,
+        log_candidates=getattr(args, "log_candidates", 0) or 0,
+    )
     sinks: list[Any] = []
     if RerunTarget.SPAWN in targets:
         rec.spawn(connect=False)

@@ -271,3 +271,25 @@ def test_durations_longer_than_the_period_are_rejected(model):
             objective=ObjectiveParams(),
             period=PERIOD,
         )
+
+
+@pytest.mark.parametrize("method", ["random-search", "best-of-batch"])
+def test_decision_carries_a_sample_of_the_candidates(model, method):
+    """The first candidates in sampling order, for `scan/candidates` in the viewer."""
+    params = ControllerParams(
+        method=method, window=WINDOW, max_candidates=600, batch=400, required_improvement=0.01
+    )
+    ctl = make_controller(
+        params,
+        model=model,
+        objective=ObjectiveParams(),
+        period=PERIOD,
+        rng=np.random.default_rng(3),
+    )
+    d = ctl.propose(START, TARGETS)
+    c = d.candidate_paths
+    assert c is not None and c.shape == (256, 3)
+    assert np.all((c[:, 0] >= WINDOW[0]) & (c[:, 0] <= WINDOW[2]))
+    assert np.all((c[:, 1] >= WINDOW[1]) & (c[:, 1] <= WINDOW[3]))
+    if method == "best-of-batch" and d.accepted_index is not None and d.accepted_index < 256:
+        np.testing.assert_array_equal(c[d.accepted_index], d.path)
