@@ -133,6 +133,25 @@ class FlowModel:
         nd.from_numpy(a)
         return nd
 
+    def _exact_args(self) -> tuple:
+        """The quadrature kernels' constant arguments, in their order."""
+        ch, cq, tau, w = self._coef[self._real]
+        return (tau, w, self._inv_a2, ch, cq, self._mp[self._real], *self._box)
+
+    def _table_args(self) -> tuple:
+        """The table kernels' constant arguments, in their order."""
+        t = self.field_table()
+        return (
+            t.coefficients,
+            t.multipole,
+            t.x_half,
+            t.y_half,
+            t.x_origin,
+            t.y_origin,
+            1.0 / t.spacing,
+            self._a2,
+        )
+
     def _field(self, points: np.ndarray, scale: float, *, exact: bool | None = None) -> np.ndarray:
         """scale · ∫A²F at path-frame points (M, 2), by quadrature or the table."""
         out = np.zeros_like(points)
@@ -140,34 +159,9 @@ class FlowModel:
             return out
         use_exact = self.mode == Mode.EXACT.value if exact is None else exact
         if use_exact:
-            ch, cq, tau, w = self._coef[self._real]
-            self._k.field_exact_points(
-                points,
-                tau,
-                w,
-                self._inv_a2,
-                ch,
-                cq,
-                self._mp[self._real],
-                *self._box,
-                scale,
-                out,
-            )
+            self._k.field_exact_points(points, *self._exact_args(), scale, out)
         else:
-            t = self.field_table()
-            self._k.field_from_table(
-                points,
-                t.coefficients,
-                t.multipole,
-                t.x_half,
-                t.y_half,
-                t.x_origin,
-                t.y_origin,
-                1.0 / t.spacing,
-                self._a2,
-                scale,
-                out,
-            )
+            self._k.field_from_table(points, *self._table_args(), scale, out)
         return out
 
     def _field_f64_quadrature(self, points: np.ndarray) -> np.ndarray:
@@ -264,41 +258,12 @@ class FlowModel:
         if C and N:
             use_exact = self.mode == Mode.EXACT.value if exact is None else exact
             if use_exact:
-                ch, cq, tau, w = self._coef[self._real]
                 self._k.trajectories_exact(
-                    pts,
-                    pth,
-                    n,
-                    k,
-                    tau,
-                    w,
-                    self._inv_a2,
-                    ch,
-                    cq,
-                    self._mp[self._real],
-                    *self._box,
-                    self._scale,
-                    out,
-                    rec,
+                    pts, pth, n, k, *self._exact_args(), self._scale, out, rec
                 )
             else:
-                t = self.field_table()
                 self._k.trajectories_table(
-                    pts,
-                    pth,
-                    n,
-                    k,
-                    t.coefficients,
-                    t.multipole,
-                    t.x_half,
-                    t.y_half,
-                    t.x_origin,
-                    t.y_origin,
-                    1.0 / t.spacing,
-                    self._a2,
-                    self._scale,
-                    out,
-                    rec,
+                    pts, pth, n, k, *self._table_args(), self._scale, out, rec
                 )
         if k:
             if (C and N == 0) or C == 0:
