@@ -39,14 +39,14 @@ def _problem(C: int, seed: int = 0):
     return particles, paths
 
 
-def _time(fn, *args, repeats: int = 3, **kwargs) -> float:
-    """Best wall time of `repeats` calls of fn(*args, **kwargs) [s]."""
-    best = float("inf")
+def _time(fn, *args, repeats: int = 3, **kwargs):
+    """(best wall time [s], result) of `repeats` calls of fn(*args, **kwargs)."""
+    best, result = float("inf"), None
     for _ in range(repeats):
         t = time.perf_counter()
-        fn(*args, **kwargs)
+        result = fn(*args, **kwargs)
         best = min(best, time.perf_counter() - t)
-    return best
+    return best, result
 
 
 def paper_euler_numpy(params, particles, paths, scan_count: int, segments: int = 3):
@@ -119,7 +119,7 @@ def run(arch: str, quick: bool) -> dict:
             for C in sizes:
                 particles, paths = _problem(C)
                 scans = SCANS if mode == "table" else (SCANS // 20 if C > 256 else SCANS // 5)
-                el = _time(
+                el, final = _time(
                     model.trajectories,
                     particles,
                     paths,
@@ -141,12 +141,11 @@ def run(arch: str, quick: bool) -> dict:
                 )
                 warm = 0.0
                 if mode == "table" and precision == "f64":
-                    reference[C] = model.trajectories(particles, paths, scan_count=SCANS)
+                    reference[C] = final  # table mode runs all SCANS scans
     # The paper's method, for comparison: same problems, numpy.
     for C in sizes:
         particles, paths = _problem(C)
-        el = _time(paper_euler_numpy, params, particles, paths, SCANS, repeats=1)
-        got = paper_euler_numpy(params, particles, paths, SCANS)
+        el, got = _time(paper_euler_numpy, params, particles, paths, SCANS, repeats=1)
         err = float(np.linalg.norm(got - reference[C], axis=-1).max())
         record(
             method="paper: Euler 3 seg (numpy)",
@@ -180,7 +179,7 @@ def run(arch: str, quick: bool) -> dict:
         model.trajectories(*_problem(8), scan_count=SCANS)
         for C in [1024, 10**4] if quick else [256, 1024, 4096, 10**4, 10**5, 10**6]:
             particles, paths = _problem(C)
-            el = _time(
+            el, final = _time(
                 model.trajectories,
                 particles,
                 paths,
@@ -189,9 +188,7 @@ def run(arch: str, quick: bool) -> dict:
             )
             note = ""
             if C in reference:
-                err = np.abs(
-                    model.trajectories(particles, paths, scan_count=SCANS) - reference[C]
-                ).max()
+                err = np.abs(final - reference[C]).max()
                 note = f"max diff vs table scan-by-scan {err * 1e3:.3g} nm"
             record(
                 method="map (Taichi)",
