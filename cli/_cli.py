@@ -1,7 +1,9 @@
-"""The `tvflow` command line: one subcommand per job, each implemented where it belongs.
+"""The `tvflow` command line: one subcommand per job, each in `cli/_cmd_<name>.py`.
 
-Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> int``. They are
-imported only when their subcommand runs, so ``tvflow --help`` stays fast.
+The libraries (`tvflow.kernels`, `tvflow.engine`, `tvflow.hardware`) parse no arguments and
+print nothing; the commands here parse, wire the pieces and print. Each subcommand module
+exposes ``add_arguments(parser)`` and ``run(args) -> int``. They are imported only when
+their subcommand runs, so ``tvflow --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -12,11 +14,11 @@ import sys
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("tvflow.engine._cmd_simulate", "run a scenario on the simulated sample"),
-    "run": ("tvflow.hardware._cmd_run", "closed loop against a microscope (sim, labview, nidaq)"),
-    "serve": ("tvflow.hardware._cmd_serve", "serve decisions to LabVIEW over TCP"),
-    "demo": ("tvflow.demos._cmd_demo", "run a demo scenario with the live rerun view"),
-    "bench": ("tvflow.kernels._cmd_bench", "measure kernel performance on this machine"),
+    "simulate": ("tvflow._cmd_simulate", "run a scenario on the simulated sample"),
+    "run": ("tvflow._cmd_run", "closed loop against a microscope (sim, labview, nidaq)"),
+    "serve": ("tvflow._cmd_serve", "serve decisions to LabVIEW over TCP"),
+    "demo": ("tvflow._cmd_demo", "run a demo scenario with the live rerun view"),
+    "bench": ("tvflow._cmd_bench", "measure kernel performance on this machine"),
 }
 
 
@@ -53,6 +55,22 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"tvflow {name}: error: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if _is_hardware_fault(exc):
+            # A device fault (timeout, driver, calibration, device state): runtime, exit 1.
+            print(f"tvflow {name}: error: {exc}", file=sys.stderr)
+            return 1
+        if isinstance(exc, (ValueError, FileNotFoundError)):
+            print(f"tvflow {name}: error: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+def _is_hardware_fault(exc: BaseException) -> bool:
+    """A `HardwareError` that is not a bad value (`HardwareValueError` is a usage error)."""
+    errors = sys.modules.get("tvflow.hardware._errors")
+    return (
+        errors is not None
+        and isinstance(exc, errors.HardwareError)
+        and not isinstance(exc, ValueError)
+    )

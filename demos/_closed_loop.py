@@ -18,9 +18,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.viz import ProgressSink
 
 from ._args import demo_parser, kernel_mode, step_budget
-from ._progress import ProgressSink
 
 TINY_CANDIDATES = 1024
 """--tiny: candidate paths per step."""
@@ -174,7 +174,7 @@ def run_closed_loop(demo: ClosedLoopDemo, args, sc, out) -> LoopTrace:
         return _run_fallback(sc, controller, positions, targets, plant_ss, out, views, progress)
     Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector = hw
     cam = demo.tiny_camera if args.tiny else demo.camera
-    from tvflow.engine._rerun_sink import RerunRigSink
+    from tvflow.viz import RerunRigSink
 
     sim = SimMicroscope(
         positions,

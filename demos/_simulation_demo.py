@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tvflow.viz import ProgressSink
 
 from ._args import demo_parser, kernel_mode, step_budget
-from ._progress import ProgressSink
 from ._report import Check, print_checks, print_summary
 
 TINY_CANDIDATES = 2048
@@ -89,7 +89,7 @@ def png_folder(args, out) -> Path | None:
 def run_simulation_demo(demo: SimulationDemo, argv: list[str] | None) -> int:
     """Parse `argv`, run the demo, print its summary and checks; returns the exit code."""
     from tvflow.engine import simulate_scenario
-    from tvflow.engine._rerun_cli import rerun_from_args
+    from tvflow.viz import rerun_from_args
 
     args = demo_parser(demo.name, f"{demo.figure}: {demo.description}", steps=None).parse_args(argv)
     sc = _scenario(demo, args)

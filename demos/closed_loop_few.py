@@ -86,7 +86,7 @@ REACH_PATH = "plots/action_at_distance"
 
 
 def _views():
-    from ._plots import histogram_view, loglog_view
+    from tvflow.viz import histogram_view, loglog_view
 
     return (
         loglog_view(REACH_PATH, "Fig. 3e: path distance vs RMS (log-log)"),
@@ -131,9 +131,15 @@ def upper_envelope_slope(L: np.ndarray, r: np.ndarray, *, bins: int = 6) -> tupl
 
 def main(argv: list[str] | None = None) -> int:
     from tvflow.engine import path_distance_cap
-    from tvflow.engine._rerun_cli import rerun_from_args
+    from tvflow.viz import (
+        log_histogram,
+        log_loglog,
+        png_histogram,
+        png_loglog,
+        png_series,
+        rerun_from_args,
+    )
 
-    from ._plots import log_histogram, log_loglog, png_histogram, png_loglog, png_series
     from ._simulation_demo import png_folder
 
     args = parser(DEMO).parse_args(argv)

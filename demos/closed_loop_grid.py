@@ -79,7 +79,7 @@ ERROR_PATH = "plots/position_error"
 
 
 def _views():
-    from ._plots import histogram_view
+    from tvflow.viz import histogram_view
 
     return (histogram_view(ERROR_PATH, "Fig. 4c: position error after convergence [µm]"),)
 
@@ -98,9 +98,8 @@ DEMO = ClosedLoopDemo(
 
 def main(argv: list[str] | None = None) -> int:
     from tvflow.engine import min_pair_distance
-    from tvflow.engine._rerun_cli import rerun_from_args
+    from tvflow.viz import log_histogram, png_histogram, png_series, rerun_from_args
 
-    from ._plots import log_histogram, png_histogram, png_series
     from ._simulation_demo import png_folder
 
     args = parser(DEMO).parse_args(argv)

@@ -42,13 +42,13 @@ def _checks(result, initial, tiny):
 
 
 def _views():
-    from ._plots import histogram_view
+    from tvflow.viz import histogram_view
 
     return (histogram_view(HISTOGRAM_PATH, "Fig. 2f: pair distances, last 5 steps [µm]"),)
 
 
 def _plots(rec, result, folder):
-    from ._plots import log_histogram, png_histogram
+    from tvflow.viz import log_histogram, png_histogram
 
     recs = result.records[-5:]
     if not recs:

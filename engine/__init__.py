@@ -41,8 +41,6 @@ from ._objective import (
     rms_distance,
 )
 from ._reach import action_prefactor, path_distance_cap
-from ._rerun_cli import RerunOutput, add_rerun_args, rerun_from_args
-from ._rerun_sink import RerunProposer, RerunRigSink, RerunSink, default_blueprint
 from ._sampling import CandidateSampler
 from ._scenario import (
     LayoutGrid,
@@ -75,10 +73,6 @@ __all__ = [
     "ObjectiveParams",
     "PlantParams",
     "RandomSearch",
-    "RerunOutput",
-    "RerunProposer",
-    "RerunRigSink",
-    "RerunSink",
     "RunParams",
     "RunResult",
     "RunStart",
@@ -91,11 +85,9 @@ __all__ = [
     "StepRecord",
     "StopReason",
     "action_prefactor",
-    "add_rerun_args",
     "assign",
     "assignment_cost",
     "builtin_scenarios",
-    "default_blueprint",
     "flow_model",
     "layout_positions",
     "load_scenario",
@@ -108,7 +100,6 @@ __all__ = [
     "parse_scenario",
     "path_distance_cap",
     "repulsion_energy",
-    "rerun_from_args",
     "rms_distance",
     "run_loop",
     "run_summary",

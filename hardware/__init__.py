@@ -2,6 +2,8 @@
 calibration, the waveform compiler, the LabVIEW TCP bridge and the closed-loop runner.
 
 Vendor SDKs (nidaqmx, pypylon, pymmcore-plus) and OpenCV are imported only when used.
+Test doubles (the wire-level NI-DAQmx fake, `FakeNidaqmx`) live in `tvflow.hardware.testing`,
+outside these exports.
 """
 
 from ._bridge import BridgeServer, DecisionService, Proposer
@@ -21,7 +23,6 @@ from ._errors import (
     HardwareValueError,
     ProtocolError,
 )
-from ._fake_nidaqmx import FakeNidaqmx
 from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
 from ._program import ScanProgram
@@ -60,7 +61,6 @@ __all__ = [
     "Detector",
     "DeviceStateError",
     "DriverError",
-    "FakeNidaqmx",
     "FieldError",
     "Frame",
     "HardwareError",

@@ -40,20 +40,3 @@ class HardwareGlitch(HardwareError):
 
 class ProtocolError(HardwareValueError):
     """A TCP bridge message that breaks the protocol (framing, JSON, types, fields)."""
-
-
-def exit_code_of(command: str, body, args) -> int:
-    """Run a subcommand's `body(args)`; a hardware fault ends with a message and exit 1.
-
-    Bad values (`HardwareValueError` is also a `ValueError`) propagate, so the command line
-    reports them as usage errors (exit 2).
-    """
-    import sys
-
-    try:
-        return body(args)
-    except HardwareError as exc:
-        if isinstance(exc, ValueError):
-            raise
-        print(f"tvflow {command}: error: {exc}", file=sys.stderr)
-        return 1

@@ -9,7 +9,7 @@ is blanked that way at construction, after every program, on `blank()`, `stop()`
 `close()`, and after any error.
 
 `nidaqmx` is imported only when a scanner is built; tests pass a fake module
-(`FakeNidaqmx`) with the same Task API.
+(`tvflow.hardware.testing.FakeNidaqmx`) with the same Task API.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("rerun")
 
 from test_viz_sink import PER_STEP, assert_contract, read_recording, verify
-from tvflow.demos._cmd_demo import DEMOS
+from tvflow._cmd_demo import DEMOS
 
 PLOTS = {
     "grid3x3-repulsion": ["/plots/pair_distances"],

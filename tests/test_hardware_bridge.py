@@ -16,12 +16,12 @@ import time
 import numpy as np
 import pytest
 from hardware_fakes import FakeController, FakeLabVIEW
+from tvflow import _cmd_serve
 from tvflow.hardware import (
     MAX_MESSAGE_BYTES,
     BridgeServer,
     DecisionService,
     ProtocolError,
-    _cmd_serve,
 )
 
 TARGETS = [[0.0, 0.0], [10.0, 0.0]]

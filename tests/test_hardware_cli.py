@@ -16,7 +16,8 @@ import time
 
 import pytest
 from hardware_fakes import FakeLabVIEW
-from tvflow.hardware import HardwareError, HardwareValueError, _cmd_run
+from tvflow import _cmd_run
+from tvflow.hardware import HardwareError, HardwareValueError
 from tvflow.hardware._config import hardware_config
 
 
@@ -209,9 +210,9 @@ def test_tvflow_run_nidaq_without_a_driver_fails_cleanly(tmp_path, capsys):
     Calibration(Affine2D.similarity(0.162), Affine2D.similarity(0.1), (-5, -5), (5, 5)).save(cal)
     cfg = tmp_path / "nidaq.toml"
     cfg.write_text(CONFIG.replace('calibration = "auto"', f'calibration = "{cal}"'))
-    parser = argparse.ArgumentParser()
-    _cmd_run.add_arguments(parser)
-    rc = _cmd_run.run(parser.parse_args([str(cfg), "--hardware", "nidaq", "--no-rerun"]))
+    from tvflow._cli import main
+
+    rc = main(["run", str(cfg), "--hardware", "nidaq", "--no-rerun"])
     assert rc == 1
     assert "NI-DAQmx" in capsys.readouterr().err
 

@@ -16,7 +16,6 @@ import pytest
 from tvflow.hardware import (
     DeviceStateError,
     DriverError,
-    FakeNidaqmx,
     FieldError,
     Frame,
     HardwareError,
@@ -26,6 +25,7 @@ from tvflow.hardware import (
     SimCameraSettings,
     SimMicroscope,
 )
+from tvflow.hardware.testing import FakeNidaqmx
 
 SMALL = SimCameraSettings(shape=(128, 160))
 

@@ -12,13 +12,13 @@ from tvflow.hardware import (
     Affine2D,
     Calibration,
     DriverError,
-    FakeNidaqmx,
     NidaqChannels,
     NidaqScanner,
     ScanProgram,
     compile_waveform,
 )
-from tvflow.hardware import _fake_nidaqmx as fake_mod
+from tvflow.hardware import testing as fake_mod
+from tvflow.hardware.testing import FakeNidaqmx
 
 CAL = Calibration(
     Affine2D.similarity(0.162),

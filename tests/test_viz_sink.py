@@ -171,7 +171,7 @@ def _records(n_steps: int = 4, *, stall_last: bool = True):
 
 
 def _log(path: Path, **options) -> None:
-    from tvflow.engine._rerun_sink import RerunSink
+    from tvflow.viz._rerun_sink import RerunSink
 
     start, records, result = _records()
     rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
@@ -233,7 +233,7 @@ def test_candidates_logged_when_asked(tmp_path):
 
 
 def test_sink_validates_options():
-    from tvflow.engine._rerun_sink import RerunSink
+    from tvflow.viz._rerun_sink import RerunSink
 
     rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
     with pytest.raises(ValueError, match="bead_radius"):
@@ -246,14 +246,14 @@ def test_sink_validates_options():
 
 def test_engine_import_does_not_import_rerun():
     code = (
-        "import sys, tvflow.engine, tvflow.engine._rerun_sink, tvflow.engine._rerun_cli; "
+        "import sys, tvflow.engine, tvflow.viz, tvflow.viz._rerun_sink, tvflow.viz._rerun_cli; "
         "assert 'rerun' not in sys.modules, 'rerun imported eagerly'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_particle_colors_are_distinct_and_stable():
-    from tvflow.engine._rerun_sink import particle_colors
+    from tvflow.viz._rerun_sink import particle_colors
 
     c = particle_colors(40)
     assert c.shape == (40, 3) and c.dtype == np.uint8
@@ -263,7 +263,7 @@ def test_particle_colors_are_distinct_and_stable():
 
 def test_proposer_logs_every_decision(tmp_path):
     """`tvflow serve`: the wrapped controller's decisions become steps of the recording."""
-    from tvflow.engine._rerun_sink import RerunProposer
+    from tvflow.viz._rerun_sink import RerunProposer
 
     _, records, _ = _records()
 

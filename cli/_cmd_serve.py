@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=60.0,
         help="drop a client silent this long [s] (heartbeats keep it)",
     )
-    from tvflow.engine._rerun_cli import add_rerun_args
+    from tvflow.viz import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -49,8 +49,8 @@ def serve(
     `wrap(controller, skip=k)`, if given, wraps the controller (e.g. to log every decision
     to rerun); `skip` is the number of warm-up decisions it should not log.
     """
-    from ._bridge import BridgeServer, DecisionService
-    from ._setup import loop_parts
+    from tvflow.hardware import BridgeServer, DecisionService
+    from tvflow.hardware._setup import loop_parts
 
     parts = loop_parts(scenario, seed=seed, arch=arch)
     controller = parts.controller
@@ -82,20 +82,14 @@ def serve(
 
 
 def run(args: argparse.Namespace) -> int:
-    from ._errors import exit_code_of
-
-    return exit_code_of("serve", _run, args)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from ._setup import default_scenario, read_config
+    from tvflow.hardware._setup import default_scenario, read_config
 
     if args.scenario is None:
         scenario, with_targets = default_scenario(), False
     else:
         scenario, _ = read_config(args.scenario)
         with_targets = True
-    from tvflow.engine._rerun_cli import rerun_from_args
+    from tvflow.viz import rerun_from_args
 
     with rerun_from_args(args, scenario.name) as rerun:
         return serve(

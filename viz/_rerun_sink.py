@@ -525,7 +525,7 @@ def _predicted_strips(trajectory, start, decision):
 
 def _goals(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Each particle's target under the optimal assignment [µm], shape (N, 2)."""
-    from ._assignment import assign
+    from tvflow.engine import assign
 
     if len(positions) != len(targets) or len(positions) == 0:
         return positions
@@ -533,7 +533,7 @@ def _goals(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
 
 
 def _min_pair(positions: np.ndarray) -> float:
-    from ._objective import min_pair_distance
+    from tvflow.engine import min_pair_distance
 
     return float(min_pair_distance(positions))
 

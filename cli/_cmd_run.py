@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", default=None, help="write the run summary here")
     parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
-    from tvflow.engine._rerun_cli import add_rerun_args
+    from tvflow.viz import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -68,25 +68,24 @@ class _Printer:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ._errors import exit_code_of
-
-    return exit_code_of("run", _run, args)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from ._config import HardwareKind
-    from ._detect import Detector
-    from ._runner import JsonlSink, Runner, RunnerSettings
-    from ._setup import loop_parts, read_config, real_camera, rig_calibration, sim_rig
+    from tvflow.hardware import Detector, JsonlSink, Runner, RunnerSettings
+    from tvflow.hardware._config import HardwareKind
+    from tvflow.hardware._setup import (
+        loop_parts,
+        read_config,
+        real_camera,
+        rig_calibration,
+        sim_rig,
+    )
 
     scenario, hw = read_config(args.config)
     kind = HardwareKind(args.hardware)
     if args.record:
         hw = replace(hw, record=args.record)
-    from tvflow.engine._rerun_cli import rerun_from_args
+    from tvflow.viz import rerun_from_args
 
     if kind is HardwareKind.LABVIEW:
-        from ._cmd_serve import serve
+        from tvflow._cmd_serve import serve
 
         with rerun_from_args(args, scenario.name) as rerun:
             return serve(
@@ -102,7 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     if kind is HardwareKind.SIM:
         sim = sim_rig(scenario, hw, parts, arch=args.arch)
         if hw.camera == "pylon-emulator":
-            from ._pylon import PylonEmulatorCamera
+            from tvflow.hardware import PylonEmulatorCamera
 
             camera = PylonEmulatorCamera(sim.camera)
         elif hw.camera in (None, "sim"):
@@ -114,7 +113,7 @@ def _run(args: argparse.Namespace) -> int:
         scanner.calibration = calibration
         clock, truth = sim.clock, (lambda: sim.positions)
     else:
-        from ._nidaq import NidaqChannels, NidaqScanner
+        from tvflow.hardware import NidaqChannels, NidaqScanner
 
         calibration = rig_calibration(hw)
         scanner = NidaqScanner(

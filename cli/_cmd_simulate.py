@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "-v", "--verbose", action="store_true", help="print one line per step to standard error"
     )
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
-    from ._rerun_cli import add_rerun_args
+    from tvflow.viz import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -63,9 +63,7 @@ def _step_line(record) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; print a summary; optionally write the JSON summary."""
-    from ._scenario import builtin_scenarios, load_scenario
-    from ._simulate import simulate_scenario
-    from ._summary import run_summary
+    from tvflow.engine import builtin_scenarios, load_scenario, run_summary, simulate_scenario
 
     if args.list:
         for name in builtin_scenarios():
@@ -84,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         def on_step(record):
             print(_step_line(record), file=sys.stderr, flush=True)
 
-    from ._rerun_cli import rerun_from_args
+    from tvflow.viz import rerun_from_args
 
     with rerun_from_args(args, scenario.name) as rerun:
         result = simulate_scenario(

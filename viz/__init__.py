@@ -1,0 +1,49 @@
+"""Visualisation: the rerun sinks and their command-line flags, the progress display and the
+plots. It reads the records the engine and the hardware produce; nothing below it imports
+rerun.
+
+rerun and matplotlib are imported only when a recording or a figure is made: importing
+`tvflow.viz` imports neither.
+
+Typical use, in a command::
+
+    from tvflow.viz import add_rerun_args, rerun_from_args
+
+    add_rerun_args(parser)                    # --spawn, --connect, --serve-web, --rrd, --no-rerun
+    with rerun_from_args(args, scenario.name) as out:
+        result = simulate_scenario(out.prepare(scenario), sinks=out.sinks())
+"""
+
+from ._plots import (
+    histogram_view,
+    log_histogram,
+    log_loglog,
+    loglog_view,
+    png_available,
+    png_histogram,
+    png_loglog,
+    png_series,
+)
+from ._progress import ProgressSink
+from ._rerun_cli import RerunOutput, RerunTarget, add_rerun_args, rerun_from_args
+from ._rerun_sink import RerunProposer, RerunRigSink, RerunSink, default_blueprint
+
+__all__ = [
+    "ProgressSink",
+    "RerunOutput",
+    "RerunProposer",
+    "RerunRigSink",
+    "RerunSink",
+    "RerunTarget",
+    "add_rerun_args",
+    "default_blueprint",
+    "histogram_view",
+    "log_histogram",
+    "log_loglog",
+    "loglog_view",
+    "png_available",
+    "png_histogram",
+    "png_loglog",
+    "png_series",
+    "rerun_from_args",
+]
