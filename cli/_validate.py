@@ -1,0 +1,192 @@
+"""Input checks shared by every layer: finite reals in a range, counts and point arrays.
+
+A leaf module (numpy only, no tvflow imports), so that `tvflow.kernels`, `tvflow.engine`,
+`tvflow.hardware` and the command line can all use it without breaking the import
+directions. Every error is a `ValueError` subclass (`ValidationError` by default; pass
+`error=` to raise a package's own subclass, e.g. `HardwareValueError`) whose message names
+the field and shows the bad value as plain text: ``nan``, not ``np.float64(nan)``.
+
+    finite_real("period", 1.67, lo=0, lo_open=True)    -> 1.67
+    count("max_candidates", 10**12, lo=1, hi=10**7)    -> ValidationError: max_candidates
+        must be an integer in [1, 10000000], got 1000000000000
+    points("targets", [[0, 0], [10, 0]])               -> float64 array, shape (2, 2)
+
+`COORDINATE_LIMIT_UM` is the documented physical range of any coordinate in the sample
+plane: a few millimetres, far beyond any camera field, so a value past it is a unit or
+sign mistake, not a position.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import reprlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "COORDINATE_LIMIT_UM",
+    "ValidationError",
+    "count",
+    "finite_real",
+    "plain",
+    "points",
+]
+
+COORDINATE_LIMIT_UM = 5000.0
+"""|x|, |y| [µm] of any position, target or path centre: 5 mm, past every field of view."""
+
+
+class ValidationError(ValueError):
+    """A value outside its documented domain: wrong type, not finite, out of range, bad shape."""
+
+
+_repr = reprlib.Repr()
+_repr.maxlist = _repr.maxtuple = 6
+_repr.maxstring = 60
+_repr.maxother = 60
+
+
+def plain(value: Any) -> str:
+    """`value` as a user reads it: ``nan``, ``1.5``, ``True``, ``'abc'``, ``[1, 2, ...]``.
+
+    numpy scalars print as the Python number they hold (``np.float64(nan)`` → ``nan``),
+    numpy arrays as a short list, long containers and strings are shortened.
+    """
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        if value.size > 12:
+            return f"an array of shape {value.shape}"
+        value = value.tolist()
+    if isinstance(value, float):
+        return repr(value)  # 'nan', 'inf', '-0.5', '1e+300'
+    return _repr.repr(value)
+
+
+def _bound(x: float) -> str:
+    return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
+
+
+def _range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    if lo == -math.inf and hi == math.inf:
+        return "finite"
+    if hi == math.inf:
+        return f"{'>' if lo_open else '>='} {_bound(lo)}"
+    if lo == -math.inf:
+        return f"{'<' if hi_open else '<='} {_bound(hi)}"
+    return f"in {'(' if lo_open else '['}{_bound(lo)}, {_bound(hi)}{')' if hi_open else ']'}"
+
+
+def _not_a(kind: str, value: Any) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return f"must be {kind}, got {plain(value)} (a boolean)"
+    if isinstance(value, (str, bytes)):
+        return f"must be {kind}, got the text {plain(value)}"
+    return f"must be {kind}, got {plain(value)}"
+
+
+def finite_real(
+    name: str,
+    value: Any,
+    *,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    unit: str = "",
+    error: type[ValueError] = ValidationError,
+) -> float:
+    """`value` as a finite float in the range [lo, hi] (bounds exclusive where `*_open`).
+
+    Booleans are refused (``True`` is not a number of seconds); numpy scalars are accepted.
+    `unit` (e.g. ``"s"``, ``"µm"``) is appended to the bounds in the message.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise error(f"{name} {_not_a('a number', value)}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise error(f"{name} must be finite, got {plain(v)}")
+    if (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
+        suffix = f" {unit}" if unit else ""
+        raise error(
+            f"{name} must be {_range_text(lo, hi, lo_open, hi_open)}{suffix}, got {plain(v)}"
+        )
+    return v
+
+
+def count(
+    name: str,
+    value: Any,
+    *,
+    lo: int = 0,
+    hi: int | None = None,
+    error: type[ValueError] = ValidationError,
+) -> int:
+    """`value` as an int in [lo, hi] (`hi=None`: no upper bound). Booleans and floats refused."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise error(f"{name} {_not_a('an integer', value)}")
+    v = int(value)
+    if v < lo or (hi is not None and v > hi):
+        want = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+        raise error(f"{name} must be {want}, got {v}")
+    return v
+
+
+def _shape_text(shape: Sequence[int | None]) -> str:
+    letters = iter("MNKL")
+    dims = [next(letters) if d is None else str(d) for d in shape]
+    return "(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")"
+
+
+def points(
+    name: str,
+    value: Any,
+    *,
+    shape: Sequence[int | None] = (None, 2),
+    max_abs: float | None = COORDINATE_LIMIT_UM,
+    min_rows: int = 0,
+    what: str = "",
+    error: type[ValueError] = ValidationError,
+) -> np.ndarray:
+    """A C-contiguous float64 copy of `value`, checked for shape, finiteness and magnitude.
+
+    Args:
+        shape: the wanted shape; ``None`` for a free dimension. Default (M, 2): [x, y] rows
+            in µm. An empty 1-D input (``[]``) is read as zero rows.
+        max_abs: every entry must satisfy |v| <= max_abs (default `COORDINATE_LIMIT_UM`;
+            ``None`` for no bound).
+        min_rows: the fewest rows (first dimension) accepted.
+        what: a few words for the message, e.g. ``"[x, y] positions in µm"``.
+    """
+    about = f" ({what})" if what else ""
+    want = _shape_text(shape)
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be a numeric array of shape {want}{about}: {exc}") from None
+    if arr.ndim == 1 and arr.size == 0 and len(shape) > 1 and shape[0] is None:
+        tail = tuple(0 if d is None else d for d in shape[1:])
+        arr = arr.reshape((0, *tail))
+    fits = arr.ndim == len(shape) and all(
+        d is None or d == n for d, n in zip(shape, arr.shape, strict=True)
+    )
+    if not fits:
+        raise error(f"{name} must have shape {want}{about}, got shape {arr.shape}")
+    if arr.ndim and arr.shape[0] < min_rows:
+        raise error(f"{name} must have at least {min_rows} row(s), got {arr.shape[0]}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise error(f"{name} must be finite, got {plain(arr[idx])} at {list(idx)}")
+    if max_abs is not None and arr.size:
+        big = np.abs(arr) > max_abs
+        if big.any():
+            idx = tuple(int(i) for i in np.argwhere(big)[0])
+            limit = " µm (the coordinate limit)" if max_abs == COORDINATE_LIMIT_UM else ""
+            raise error(
+                f"{name} must lie within ±{max_abs:g}{limit}, got {plain(arr[idx])} at {list(idx)}"
+            )
+    return np.ascontiguousarray(arr)
