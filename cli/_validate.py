@@ -112,7 +112,7 @@ def finite_real(
     if (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
         suffix = f" {unit}" if unit else ""
         raise error(
-            f"{name} must be {_range_text(lo, hi, lo_open, hi_open)}{suffix}, got {plain(v)}"
+            f"{name} must be {_range_text(lo, hi, lo_open, hi_open)}{suffix}, got {plain(value)}"
         )
     return v
 

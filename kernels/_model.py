@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow._validate import finite_real
 
 from . import _quadrature as quad
 from ._params import FlowParams
@@ -209,8 +210,8 @@ class FlowModel:
         """
         pts = as_points(points, "points")
         t0 = self.params.half_period
-        if not (isinstance(t, (int, float)) and math.isfinite(t)) or abs(t) > t0 * (1 + 1e-12):
-            raise ValueError(f"t must be a finite time in [-t0, t0] = ±{t0:g} s, got {t!r}")
+        tol = t0 * (1 + 1e-12)
+        t = finite_real("t (the time within the scan, ±t0)", t, lo=-tol, hi=tol, unit="s")
         U = self.params.scan_speed
         tau = np.array([U * t])
         a2 = quad.amplitude_squared(self.params, tau)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass, fields
+
+from tvflow._validate import finite_real
 
 
 class Amplitude(str, enum.Enum):
@@ -46,12 +47,8 @@ class FlowParams:
         for f in fields(self):
             if f.name == "amplitude":
                 continue
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"FlowParams.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f"FlowParams.{f.name} must be finite and positive, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            value = finite_real(f"FlowParams.{f.name}", getattr(self, f.name), lo=0, lo_open=True)
+            object.__setattr__(self, f.name, value)
         try:
             amp = Amplitude(self.amplitude)
         except ValueError:
@@ -83,9 +80,7 @@ class FlowParams:
 
     def scan_count(self, duration: float) -> int:
         """Number of scans n = round(f · Δt) in a step of `duration` seconds."""
-        if not math.isfinite(duration) or duration < 0:
-            raise ValueError(f"duration must be finite and >= 0 s, got {duration!r}")
-        return round(self.scan_frequency * duration)
+        return round(self.scan_frequency * finite_real("duration", duration, lo=0, unit="s"))
 
     def field_key(self) -> tuple[float, float, str]:
         """What the per-scan field's shape depends on: (l, a, amplitude).

@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tvflow._validate import finite_real
 
 from . import _quadrature as quad
 
@@ -100,13 +101,7 @@ class StepMapOptions:
             "outer_half_width",
             "tolerance_nm",
         ):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not (math.isfinite(v) and v > 0)
-            ):
-                raise ValueError(f"StepMapOptions.{name} must be finite and positive, got {v!r}")
+            finite_real(f"StepMapOptions.{name}", getattr(self, name), lo=0, lo_open=True)
         if self.fine_spacing > self.coarse_spacing:
             raise ValueError(
                 f"StepMapOptions.fine_spacing ({self.fine_spacing}) must not exceed "

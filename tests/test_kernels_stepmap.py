@@ -180,7 +180,7 @@ def test_disk_cache_round_trip(tmp_path):
 def test_map_mode_contract():
     model = _map(9.0)
     assert model.trajectories(np.zeros((0, 2)), ORIGIN, scan_count=N).shape == (1, 0, 2)
-    with pytest.raises(ValueError, match="scan_count must be >= 1"):
+    with pytest.raises(ValueError, match="scan_count must be an integer >= 1"):
         model.trajectories([[0.0, 0.0]], ORIGIN, scan_count=0)
     with pytest.raises(ValueError, match="needs mode='map'"):
         _exact(1.0).step_jacobian([[0.0, 0.0]], ORIGIN, scan_count=N)

@@ -111,10 +111,10 @@ def test_empty_inputs_return_empty_arrays():
         ({"particles": [[0, 1, 2]]}, r"particles must have shape \(M, 2\)"),
         ({"paths": [[0, 0]]}, r"paths must have shape \(M, 3\)"),
         ({"paths": [[0, 0, np.inf]]}, "paths must be finite"),
-        ({"scan_count": 0}, "scan_count must be >= 1, got 0"),
-        ({"scan_count": -3}, "scan_count must be >= 1, got -3"),
-        ({"scan_count": 2.5}, "scan_count must be a positive integer, got 2.5"),
-        ({"record_every": 0}, "record_every must be >= 1, got 0"),
+        ({"scan_count": 0}, "scan_count must be an integer >= 1, got 0"),
+        ({"scan_count": -3}, "scan_count must be an integer >= 1, got -3"),
+        ({"scan_count": 2.5}, "scan_count must be an integer, got 2.5"),
+        ({"record_every": 0}, "record_every must be an integer >= 1, got 0"),
     ],
 )
 def test_bad_input_names_the_argument(kwargs, match):
@@ -133,13 +133,13 @@ def test_bad_model_options():
         FlowModel(PAPER, precision="f16")
     with pytest.raises(ValueError, match="arch must be 'cpu' or 'cuda', got 'tpu'"):
         FlowModel(PAPER, arch="tpu")
-    with pytest.raises(ValueError, match="heat_spot_radius must be finite and positive, got -1"):
+    with pytest.raises(ValueError, match="heat_spot_radius must be > 0, got -1"):
         FlowParams(heat_spot_radius=-1)
-    with pytest.raises(ValueError, match="scan_frequency must be finite and positive, got nan"):
+    with pytest.raises(ValueError, match="scan_frequency must be finite, got nan"):
         FlowParams(scan_frequency=float("nan"))
     with pytest.raises(ValueError, match="amplitude must be one of"):
         FlowParams(amplitude="gauss")
-    with pytest.raises(ValueError, match="t must be a finite time"):
+    with pytest.raises(ValueError, match=r"t \(the time within the scan, ±t0\) must be in \[-0.00025, 0.00025\] s, got 1"):
         FlowModel(PAPER).velocity([[0, 0]], 1.0)
 
 
