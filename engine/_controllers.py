@@ -14,6 +14,7 @@ import time
 from functools import reduce
 
 import numpy as np
+from tvflow._validate import finite_real
 
 from ._assignment import assign
 from ._decision import CANDIDATE_SAMPLE, ControllerMethod, ControllerParams, Decision
@@ -60,16 +61,10 @@ class Controller(abc.ABC):
             raise ValueError(
                 f"objective must be an ObjectiveParams, got {type(objective).__name__}"
             )
-        if (
-            isinstance(period, bool)
-            or not isinstance(period, (int, float))
-            or not (math.isfinite(period) and period > 0)
-        ):
-            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
         self.params = params
         self.model = model
         self.objective = objective
-        self.period = float(period)
+        self.period = finite_real("period", period, lo=0, lo_open=True, unit="s")
         flow = model.params
         durations = params.durations if params.durations is not None else (self.period,)
         # One entry per distinct scan count, in the order given.

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import enum
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow._validate import count, finite_real, plain
 
 
 class ControllerMethod(str, enum.Enum):
@@ -19,21 +19,18 @@ class ControllerMethod(str, enum.Enum):
     """Greedy MPC: evaluate `max_candidates` (× every duration), apply the best if σ drops."""
 
 
+MAX_CANDIDATES = 10_000_000
+"""The largest per-step candidate budget (`max_candidates`, and `batch`): at about 0.2 µs
+per candidate in "map" mode (2 CPU cores) 10⁷ candidates take seconds per step, so a larger
+budget is a typo, not a search."""
+
+
 def _number(name: str, value, *, lo: float, hi: float = math.inf, lo_open=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"ControllerParams.{name} must be a number, got {value!r}")
-    value = float(value)
-    bad_lo = value <= lo if lo_open else value < lo
-    if not math.isfinite(value) or bad_lo or value > hi:
-        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-        raise ValueError(f"ControllerParams.{name} must be in {rng}, got {value!r}")
-    return value
+    return finite_real(f"ControllerParams.{name}", value, lo=lo, hi=hi, lo_open=lo_open)
 
 
-def _count(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"ControllerParams.{name} must be an integer >= 1, got {value!r}")
-    return int(value)
+def _count(name: str, value, *, lo: int = 1, hi: int | None = MAX_CANDIDATES) -> int:
+    return count(f"ControllerParams.{name}", value, lo=lo, hi=hi)
 
 
 @dataclass(frozen=True)
@@ -97,7 +94,8 @@ class ControllerParams:
         if self.durations is not None:
             if isinstance(self.durations, (str, bytes)) or not hasattr(self.durations, "__len__"):
                 raise ValueError(
-                    f"ControllerParams.durations must be a list of seconds, got {self.durations!r}"
+                    "ControllerParams.durations must be a list of seconds, "
+                    f"got {plain(self.durations)}"
                 )
             if len(self.durations) == 0:
                 raise ValueError("ControllerParams.durations must not be empty")
@@ -109,7 +107,7 @@ class ControllerParams:
         if isinstance(self.window, (str, bytes)) or len(self.window) != 4:
             raise ValueError(
                 "ControllerParams.window must be [xmin, ymin, xmax, ymax] in µm, "
-                f"got {self.window!r}"
+                f"got {plain(self.window)}"
             )
         win = tuple(_number(f"window[{i}]", w, lo=-math.inf) for i, w in enumerate(self.window))
         if not (win[0] < win[2] and win[1] < win[3]):
@@ -120,18 +118,18 @@ class ControllerParams:
         set_(self, "window", win)
         set_(self, "max_candidates", _count("max_candidates", self.max_candidates))
         set_(self, "batch", _count("batch", self.batch))
-        v = self.repulsion_frames
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
-            raise ValueError(
-                f"ControllerParams.repulsion_frames must be an integer >= 0, got {v!r}"
-            )
-        set_(self, "repulsion_frames", int(v))
+        set_(
+            self,
+            "repulsion_frames",
+            _count("repulsion_frames", self.repulsion_frames, lo=0, hi=None),
+        )
         set_(
             self, "min_path_distance", _number("min_path_distance", self.min_path_distance, lo=0.0)
         )
         if not isinstance(self.distance_cap, (bool, np.bool_)):
             raise ValueError(
-                f"ControllerParams.distance_cap must be true or false, got {self.distance_cap!r}"
+                "ControllerParams.distance_cap must be true or false, "
+                f"got {plain(self.distance_cap)}"
             )
         set_(self, "distance_cap", bool(self.distance_cap))
         set_(

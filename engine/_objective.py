@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+from tvflow._validate import finite_real
 
 
 @dataclass(frozen=True)
@@ -28,15 +28,10 @@ class ObjectiveParams:
     def __post_init__(self) -> None:
         positive = {"rms_weight", "critical_distance"}
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"ObjectiveParams.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value) or value < 0 or (f.name in positive and value == 0):
-                rule = "> 0" if f.name in positive else ">= 0"
-                raise ValueError(
-                    f"ObjectiveParams.{f.name} must be finite and {rule}, got {value!r}"
-                )
-            object.__setattr__(self, f.name, float(value))
+            value = finite_real(
+                f"ObjectiveParams.{f.name}", getattr(self, f.name), lo=0, lo_open=f.name in positive
+            )
+            object.__setattr__(self, f.name, value)
 
 
 def rms_distance(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:

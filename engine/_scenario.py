@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import numbers
 import re
 import sys
 from dataclasses import dataclass, fields
@@ -17,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from tvflow._validate import ValidationError, count, finite_real
 from tvflow.kernels import FlowParams, Mode
 
 from ._decision import ControllerParams
@@ -187,22 +187,16 @@ class _Reader:
         return value
 
     def number(self, value, field: str, *, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise self.fail(f"{field} must be a number, got {value!r}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise self.fail(f"{field} must be finite, got {value!r}")
-        if (v <= lo if lo_open else v < lo) or v > hi:
-            lo_s = "(" if lo_open else "["
-            raise self.fail(f"{field} must be in {lo_s}{lo:g}, {hi:g}], got {value!r}")
-        return v
+        try:
+            return finite_real(field, value, lo=lo, hi=hi, lo_open=lo_open)
+        except ValidationError as exc:
+            raise self.fail(str(exc)) from None
 
-    def integer(self, value, field: str, *, lo: int = 0) -> int:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise self.fail(f"{field} must be an integer, got {value!r}")
-        if value < lo:
-            raise self.fail(f"{field} must be an integer >= {lo}, got {value!r}")
-        return int(value)
+    def integer(self, value, field: str, *, lo: int = 0, hi: int | None = None) -> int:
+        try:
+            return count(field, value, lo=lo, hi=hi)
+        except ValidationError as exc:
+            raise self.fail(str(exc)) from None
 
     def string(self, value, field: str) -> str:
         if not isinstance(value, str):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from tvflow._validate import count
 
 from ._controllers import make_controller
 from ._loop import RunResult, Sink, StepRecord, run_loop
@@ -33,8 +34,7 @@ def simulate_scenario(
         sinks, on_step: see `run_loop`.
     """
     seed = scenario.seed if seed is None else seed
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    seed = count("seed", seed, lo=0)
     layout_ss, controller_ss, plant_ss = np.random.SeedSequence(int(seed)).spawn(3)
     layout_rng = np.random.default_rng(layout_ss)
     positions = layout_positions(scenario.particles, layout_rng)

@@ -245,6 +245,17 @@ def test_repulsion_frames_score_the_worst_moment_of_the_trajectory(model):
         ({"window": (10, 0, -10, 10)}, "window"),
         ({"window": (0, 0, 1)}, "window"),
         ({"max_candidates": 0}, "max_candidates"),
+        # a typo'd budget would hang the first step: refused with the bound and the value
+        (
+            {"max_candidates": 10**12},
+            r"ControllerParams\.max_candidates must be an integer in \[1, 10000000\], "
+            "got 1000000000000",
+        ),
+        ({"batch": True}, r"batch must be an integer, got True \(a boolean\)"),
+        (
+            {"required_improvement": np.float64("nan")},
+            "required_improvement must be finite, got nan$",
+        ),
         ({"batch": 2.5}, "batch"),
         ({"min_path_distance": -1.0}, "min_path_distance"),
         ({"distance_cap": "yes"}, "distance_cap"),

@@ -118,6 +118,10 @@ positions = [[5.0, 5.0], [15.0, 5.0]]
         ("[run]\nmax_step = 2\n", r"'max_step'.*\[run\]"),
         ("[controller]\nmax_candidates = 'many'\n", "controller.max_candidates"),
         ("[controller]\nmax_candidates = 0\n", "controller.max_candidates"),
+        (
+            "[controller]\nmax_candidates = 1000000000000\n",
+            r"controller\.max_candidates must be an integer in \[1, 10000000\]",
+        ),
         ("[controller]\nrequired_improvement = 1.5\n", "controller.required_improvement"),
         ("[controller]\nmethod = 'greedy'\n", "controller.method"),
         (

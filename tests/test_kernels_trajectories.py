@@ -139,7 +139,8 @@ def test_bad_model_options():
         FlowParams(scan_frequency=float("nan"))
     with pytest.raises(ValueError, match="amplitude must be one of"):
         FlowParams(amplitude="gauss")
-    with pytest.raises(ValueError, match=r"t \(the time within the scan, ±t0\) must be in \[-0.00025, 0.00025\] s, got 1"):
+    bad_t = r"t \(the time within the scan, ±t0\) must be in \[-0.00025, 0.00025\] s, got 1"
+    with pytest.raises(ValueError, match=bad_t):
         FlowModel(PAPER).velocity([[0, 0]], 1.0)
 
 
