@@ -21,6 +21,8 @@ import time
 from typing import Protocol
 
 import numpy as np
+from tvflow._validate import finite_real
+from tvflow._validate import points as _points
 
 from ._errors import HardwareValueError, ProtocolError
 from ._protocol import (
@@ -110,10 +112,12 @@ class DecisionService:
         path = getattr(decision, "path", None)
         if path is None:
             return idle_reply(frame)
-        cx, cy, angle = (float(v) for v in np.asarray(path, dtype=np.float64).reshape(3))
         duration = getattr(decision, "duration", None) or self.default_duration
-        if not all(map(math.isfinite, (cx, cy, angle, duration))) or duration <= 0:
-            return error_reply(f"controller returned an invalid path {path!r} / {duration!r}")
+        try:
+            cx, cy, angle = (float(v) for v in _points("path", path, shape=(3,), max_abs=None))
+            duration = finite_real("duration", duration, lo=0, lo_open=True, unit="s")
+        except ValueError as exc:
+            return error_reply(f"controller returned an invalid path: {exc}")
         return scan_reply(frame, (cx, cy), angle % (2 * math.pi), self.scan_length, duration)
 
 

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from ._errors import CalibrationError, FieldError, HardwareValueError
+from ._validate import in_range, pair, positive
 from ._validate import points as as_points
-from ._validate import positive
 
 FORMAT = "tvflow-calibration"
 VERSION = 1
@@ -187,20 +187,14 @@ class Calibration:
         for name in ("camera_to_sample", "sample_to_drive"):
             if not isinstance(getattr(self, name), Affine2D):
                 raise HardwareValueError(f"Calibration.{name} must be an Affine2D")
-        lo = tuple(float(v) for v in self.drive_low)
-        hi = tuple(float(v) for v in self.drive_high)
-        if len(lo) != 2 or len(hi) != 2 or not all(map(math.isfinite, lo + hi)):
-            raise HardwareValueError(
-                f"Calibration.drive_low/high must be finite pairs, got {lo}, {hi}"
-            )
+        lo = pair(self.drive_low, "Calibration.drive_low")
+        hi = pair(self.drive_high, "Calibration.drive_high")
         if not (lo[0] < hi[0] and lo[1] < hi[1]):
             raise HardwareValueError(f"Calibration safe field is empty: low {lo} V, high {hi} V")
         object.__setattr__(self, "drive_low", lo)
         object.__setattr__(self, "drive_high", hi)
         for name in ("camera_residual_um", "drive_residual_um"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v >= 0):
-                raise HardwareValueError(f"Calibration.{name} must be finite and >= 0, got {v!r}")
+            v = in_range(getattr(self, name), f"Calibration.{name}", 0.0, math.inf)
             object.__setattr__(self, name, v)
 
     # -- maps ------------------------------------------------------------------------

@@ -44,9 +44,12 @@ Unknown keys are errors naming the key.
 
 from __future__ import annotations
 
+import difflib
 import enum
 import math
 from dataclasses import dataclass, field, fields
+
+from tvflow._validate import count, finite_real, plain
 
 from ._errors import HardwareValueError
 
@@ -129,19 +132,25 @@ _NESTED = {
     "pylon": PylonConfig,
     "micromanager": MicromanagerConfig,
 }
-_NUMBERS = {
-    "period",
-    "timeout",
-    "power",
-    "exposure",
-    "stop_rms",
-    "diffusion",
-    "pixel_size",
-    "substep",
-    "sample_rate",
-    "amplitude_full_scale",
+# key -> (lo, hi, lo_open, unit): every number is finite and in its range
+_NUMBERS: dict[str, tuple[float, float, bool, str]] = {
+    "period": (0.0, math.inf, True, "s"),
+    "timeout": (0.0, math.inf, True, "s"),
+    "power": (0.0, 1.0, False, ""),
+    "exposure": (0.0, math.inf, True, "s"),
+    "stop_rms": (0.0, math.inf, False, "µm"),
+    "diffusion": (0.0, math.inf, False, "µm²/s"),
+    "pixel_size": (0.0, math.inf, True, "µm"),
+    "substep": (0.0, math.inf, True, "s"),
+    "sample_rate": (0.0, math.inf, True, "Hz"),
+    "amplitude_full_scale": (0.0, math.inf, True, "V"),
 }
-_INTS = {"max_steps", "seed", "port"}
+# key -> (lo, hi)
+_INTS: dict[str, tuple[int, int | None]] = {
+    "max_steps": (1, None),
+    "seed": (0, None),
+    "port": (0, 65535),
+}
 _STRINGS = {
     "camera",
     "calibration",
@@ -160,20 +169,16 @@ _STRINGS = {
 def _value(where: str, key: str, value):
     name = f"{where}.{key}"
     if key in _NUMBERS:
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, (int, float))
-            or not math.isfinite(value)
-        ):
-            raise HardwareValueError(f"{name} must be a number, got {value!r}")
-        return float(value)
+        lo, hi, lo_open, unit = _NUMBERS[key]
+        return finite_real(
+            name, value, lo=lo, hi=hi, lo_open=lo_open, unit=unit, error=HardwareValueError
+        )
     if key in _INTS:
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise HardwareValueError(f"{name} must be an integer >= 0, got {value!r}")
-        return value
+        lo_i, hi_i = _INTS[key]
+        return count(name, value, lo=lo_i, hi=hi_i, error=HardwareValueError)
     if key in _STRINGS:
         if not isinstance(value, str):
-            raise HardwareValueError(f"{name} must be a string, got {value!r}")
+            raise HardwareValueError(f"{name} must be a string, got {plain(value)}")
         return value
     if key == "shape":
         if (
@@ -181,25 +186,31 @@ def _value(where: str, key: str, value):
             or len(value) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in value)
         ):
-            raise HardwareValueError(f"{name} must be [height, width] in px (>= 8), got {value!r}")
+            raise HardwareValueError(
+                f"{name} must be [height, width] in px (>= 8), got {plain(value)}"
+            )
         return tuple(value)
     if key == "decision_latency":
         if value == "measured":
             return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
-            raise HardwareValueError(f"{name} must be seconds >= 0 or 'measured', got {value!r}")
-        return float(value)
+        if isinstance(value, str):
+            raise HardwareValueError(
+                f"{name} must be seconds >= 0 or 'measured', got {plain(value)}"
+            )
+        return finite_real(name, value, lo=0.0, unit="s (or 'measured')", error=HardwareValueError)
     raise AssertionError(key)
 
 
 def _build(cls, table: dict, where: str):
     if not isinstance(table, dict):
-        raise HardwareValueError(f"[{where}] must be a table, got {table!r}")
-    allowed = {f.name for f in fields(cls)}
-    unknown = sorted(set(table) - allowed)
+        raise HardwareValueError(f"[{where}] must be a table, got {plain(table)}")
+    allowed = sorted(f.name for f in fields(cls))
+    unknown = sorted(set(table) - set(allowed))
     if unknown:
+        near = difflib.get_close_matches(unknown[0], allowed, n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
         raise HardwareValueError(
-            f"unknown key {where}.{unknown[0]} (allowed: {', '.join(sorted(allowed))})"
+            f"unknown key {where}.{unknown[0]}{hint}; allowed: {', '.join(allowed)}"
         )
     kwargs = {}
     for key, value in table.items():
@@ -210,8 +221,22 @@ def _build(cls, table: dict, where: str):
     return cls(**kwargs)
 
 
-def hardware_config(table: dict | None) -> HardwareConfig:
-    """Validate the `[hardware]` table (None: all defaults)."""
+def hardware_config(table: dict | None, *, source: str | None = None) -> HardwareConfig:
+    """Validate the `[hardware]` table (None: all defaults).
+
+    Errors (`HardwareValueError`) name the field, the bad value and, for a misspelt key,
+    the nearest allowed one; with `source` (the config file) they start with it, as
+    scenario errors do.
+    """
+    try:
+        return _checked(table)
+    except HardwareValueError as exc:
+        if source is None:
+            raise
+        raise HardwareValueError(f"{source}: {exc}") from None
+
+
+def _checked(table: dict | None) -> HardwareConfig:
     cfg = _build(HardwareConfig, table or {}, "hardware")
     if cfg.camera is not None:
         try:
@@ -219,8 +244,10 @@ def hardware_config(table: dict | None) -> HardwareConfig:
         except ValueError:
             choices = ", ".join(repr(c.value) for c in CameraKind)
             raise HardwareValueError(
-                f"hardware.camera must be one of {choices}, got {cfg.camera!r}"
+                f"hardware.camera must be one of {choices}, got {plain(cfg.camera)}"
             ) from None
     if cfg.clock not in ("virtual", "real"):
-        raise HardwareValueError(f"hardware.clock must be 'virtual' or 'real', got {cfg.clock!r}")
+        raise HardwareValueError(
+            f"hardware.clock must be 'virtual' or 'real', got {plain(cfg.clock)}"
+        )
     return cfg

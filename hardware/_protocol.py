@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import enum
 import json
-import math
-import numbers
 import socket
 import struct
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow._validate import finite_real, plain
 
 from ._errors import ProtocolError
 
@@ -129,12 +128,7 @@ def decode_json(body: bytes) -> dict:
 
 
 def _number(value, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ProtocolError(f"{field} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ProtocolError(f"{field} must be finite, got {value!r}")
-    return value
+    return finite_real(field, value, error=ProtocolError)
 
 
 def _points(value, field: str, *, allow_empty: bool) -> np.ndarray:
@@ -145,7 +139,7 @@ def _points(value, field: str, *, allow_empty: bool) -> np.ndarray:
     out = np.empty((len(value), 2))
     for i, p in enumerate(value):
         if not isinstance(p, list) or len(p) != 2:
-            raise ProtocolError(f"{field}[{i}] must be an [x, y] pair, got {p!r}")
+            raise ProtocolError(f"{field}[{i}] must be an [x, y] pair, got {plain(p)}")
         out[i, 0] = _number(p[0], f"{field}[{i}][0]")
         out[i, 1] = _number(p[1], f"{field}[{i}][1]")
     return out
@@ -175,7 +169,7 @@ def parse_client_message(obj: dict) -> TargetsMessage | PositionsMessage | Heart
         raise ProtocolError("positions message has no 'frame'")
     frame = obj["frame"]
     if isinstance(frame, bool) or not isinstance(frame, int):
-        raise ProtocolError(f"frame must be an integer, got {frame!r}")
+        raise ProtocolError(f"frame must be an integer, got {plain(frame)}")
     t = obj.get("time")
     time = None if t is None else _number(t, "time")
     return PositionsMessage(frame, time, _points(obj["positions"], "positions", allow_empty=True))

@@ -69,7 +69,7 @@ def read_config(source: str | Path) -> tuple[Any, HardwareConfig]:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise HardwareValueError(f"{path}: TOML syntax error: {exc}") from None
-    hw = hardware_config(data.pop("hardware", None))
+    hw = hardware_config(data.pop("hardware", None), source=str(path))
     return e.scenario_from_dict(data, source=str(path), name=path.stem), hw
 
 

@@ -57,6 +57,17 @@ def test_hardware_table_defaults_and_values():
         ({"sim": {"shape": [4, 4]}}, "hardware.sim.shape"),
         ({"sim": 3}, r"\[hardware.sim\] must be a table"),
         ({"decision_latency": -1}, "decision_latency"),
+        ({"period": -1}, r"^hardware\.period must be > 0 s, got -1$"),
+        ({"period": 0}, r"^hardware\.period must be > 0 s, got 0$"),
+        ({"period": float("nan")}, r"^hardware\.period must be finite, got nan$"),
+        ({"power": 1.5}, r"^hardware\.power must be in \[0, 1\], got 1\.5$"),
+        ({"timeout": True}, r"hardware\.timeout must be a number, got True \(a boolean\)"),
+        (
+            {"labview": {"port": 99999}},
+            r"hardware\.labview\.port must be an integer in \[0, 65535\]",
+        ),
+        ({"perod": 1.0}, r"unknown key hardware\.perod \(did you mean 'period'\?\)"),
+        ({"sim": {"pixelsize": 0.1}}, r"did you mean 'pixel_size'\?"),
     ],
 )
 def test_hardware_table_errors_name_the_field(table, match):
