@@ -25,6 +25,7 @@ import json
 import math
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -246,7 +247,7 @@ def main(argv=None) -> int:
         args.seeds, args.candidates, args.steps, args.warmup = 2, 2000, 10, 3
         args.periods, args.counts, args.converge_steps = [0.5], [9], 60
     cache: dict = {}
-    out = {"settings": {k: v for k, v in vars(args).items() if k != "json"}}
+    out: dict[str, Any] = {"settings": {k: v for k, v in vars(args).items() if k != "json"}}
     if not args.skip_converge:
         out["convergence"] = converge(args, cache)
         ok = sum(r["converged"] for r in out["convergence"])

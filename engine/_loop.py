@@ -244,6 +244,12 @@ class _StepCallback:
     def __init__(self, fn: Callable[[StepRecord], None]) -> None:
         self.on_step = fn
 
+    def on_start(self, start: RunStart) -> None:
+        """Nothing: only steps are passed on."""
+
+    def on_end(self, result: RunResult) -> None:
+        """Nothing: only steps are passed on."""
+
 
 def _notify(sinks, method: str, arg) -> None:
     for sink in sinks:

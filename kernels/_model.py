@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tvflow._validate import finite_real
@@ -13,6 +14,9 @@ from . import _quadrature as quad
 from ._params import FlowParams
 from ._runtime import init
 from ._validate import as_paths, as_points, as_positive_int
+
+if TYPE_CHECKING:
+    from ._stepmap import StepMapCache
 
 
 class Precision(str, enum.Enum):
@@ -248,7 +252,7 @@ class FlowModel:
         n = as_positive_int(scan_count, "scan_count")
         k = 0 if record_every is None else as_positive_int(record_every, "record_every")
         if self.mode == Mode.MAP.value and k == 0:
-            return self._maps.trajectories(pts, pth, n)
+            return self._require_map("trajectories").trajectories(pts, pth, n)
         return self.trajectories_scan_by_scan(pts, pth, n, k)
 
     def trajectories_scan_by_scan(self, pts, pth, n: int, k: int = 0, *, exact: bool | None = None):
@@ -274,30 +278,30 @@ class FlowModel:
 
     def step_map(self, scan_count: int):
         """The tabulated step Φ for `scan_count` (mode "map"), built or loaded on first use."""
-        self._require_map("step_map")
-        return self._maps.get(as_positive_int(scan_count, "scan_count"))
+        return self._require_map("step_map").get(as_positive_int(scan_count, "scan_count"))
 
     def step_jacobian(self, particles, paths, *, scan_count: int) -> np.ndarray:
         """∂X_final/∂X_0 of one step, from the step map's spline, shape (C, N, 2, 2)."""
-        self._require_map("step_jacobian")
+        maps = self._require_map("step_jacobian")
         pts = as_points(particles, "particles")
         pth = as_paths(paths, "paths")
-        return self._maps.jacobian(pts, pth, as_positive_int(scan_count, "scan_count"))
+        return maps.jacobian(pts, pth, as_positive_int(scan_count, "scan_count"))
 
     def compose(self, particles, paths, *, scan_count: int, repeats: int) -> np.ndarray:
         """Positions after `repeats` × `scan_count` scans by applying Φ repeatedly, (C, N, 2).
 
         For durations that are multiples of one step; each repeat is one look-up.
         """
-        self._require_map("compose")
+        maps = self._require_map("compose")
         pts = as_points(particles, "particles")
         pth = as_paths(paths, "paths")
         n = as_positive_int(scan_count, "scan_count")
-        return self._maps.trajectories(pts, pth, n, as_positive_int(repeats, "repeats"))
+        return maps.trajectories(pts, pth, n, as_positive_int(repeats, "repeats"))
 
-    def _require_map(self, what: str) -> None:
+    def _require_map(self, what: str) -> StepMapCache:
         if self._maps is None:
             raise ValueError(f"{what} needs mode='map', this model has mode={self.mode!r}")
+        return self._maps
 
     def to_path_frame(self, points, path) -> np.ndarray:
         """q = R(−θ)(p − c) for one path [cx, cy, θ]; points (M, 2) -> (M, 2) [µm]."""
