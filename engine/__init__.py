@@ -6,13 +6,14 @@ when an assignment is computed.
 
 Typical use::
 
-    from tvflow.engine import load_scenario, simulate_scenario, run_summary
+    from tvflow.engine import load_scenario, simulate_scenario
 
     scenario = load_scenario("grid3x3-approach")        # or a path to a .toml file
-    result = simulate_scenario(scenario, seed=3, sinks=[my_logger])
-    summary = run_summary(result, seed=3)              # what `tvflow simulate --json` writes
+    summary = simulate_scenario(scenario, seed=3, sinks=[my_logger])
+    summary.to_dict()                                  # what `tvflow simulate --json` writes
 
-or, piece by piece: `make_models` → `make_controller` → `SimulatedSample` → `run_loop`.
+or, piece by piece: `loop_setup` (seed → layouts → models → controller) →
+`simulated_sample` (or any other `Plant`) → `Runner(plant, controller, targets).run()`.
 The kernels' mode defaults to `DEFAULT_MODE` (one constant, in `_models.py`).
 """
 
@@ -20,17 +21,7 @@ from ._assignment import MUNKRES_MAX_COUNT, AssignmentSolver, assign, assignment
 from ._controllers import BestOfBatch, Controller, RandomSearch, make_controller
 from ._decision import ControllerMethod, ControllerParams, Decision
 from ._geometry import nearest_distance, segment_distances
-from ._loop import (
-    MEASURED,
-    RunParams,
-    RunResult,
-    RunStart,
-    Sample,
-    Sink,
-    StepRecord,
-    StopReason,
-    run_loop,
-)
+from ._loop import MEASURED, Runner, RunParams, run_loop
 from ._models import DEFAULT_MODE, flow_model, make_models, true_flow_params
 from ._objective import (
     ObjectiveParams,
@@ -53,6 +44,18 @@ from ._scenario import (
     parse_scenario,
     scenario_from_dict,
 )
+from ._plant import ActOutcome, Observation, Plant
+from ._records import (
+    NORMAL_ENDS,
+    MemorySink,
+    RunResult,
+    RunStart,
+    RunSummary,
+    Sink,
+    StepRecord,
+    StopReason,
+)
+from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
 from ._simulation import PlantParams, SimulatedSample, StepOutcome
 from ._summary import run_summary
@@ -61,6 +64,8 @@ __all__ = [
     "DEFAULT_MODE",
     "MEASURED",
     "MUNKRES_MAX_COUNT",
+    "NORMAL_ENDS",
+    "ActOutcome",
     "AssignmentSolver",
     "BestOfBatch",
     "CandidateSampler",
@@ -70,13 +75,18 @@ __all__ = [
     "Decision",
     "LayoutGrid",
     "LayoutRandom",
+    "LoopSetup",
+    "MemorySink",
+    "Observation",
     "ObjectiveParams",
+    "Plant",
     "PlantParams",
     "RandomSearch",
     "RunParams",
     "RunResult",
     "RunStart",
-    "Sample",
+    "RunSummary",
+    "Runner",
     "Scenario",
     "ScenarioError",
     "SimulatedSample",
@@ -91,6 +101,7 @@ __all__ = [
     "flow_model",
     "layout_positions",
     "load_scenario",
+    "loop_setup",
     "make_controller",
     "make_models",
     "min_pair_distance",
@@ -105,6 +116,7 @@ __all__ = [
     "run_summary",
     "scenario_from_dict",
     "segment_distances",
+    "simulated_sample",
     "simulate_scenario",
     "true_flow_params",
 ]

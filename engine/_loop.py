@@ -1,40 +1,42 @@
-"""The step loop: observe, assign, decide, act, record — and the records it produces.
+"""The one closed loop: observe, assign, decide, act, record — for every plant.
 
-`run_loop` drives any sample that implements the `Sample` protocol (the simulated sample, or
-a microscope) with any `Controller`, and hands every step to the sinks as a `StepRecord`.
+`Runner` drives any `Plant` (the simulated sample, a rig, a recorded run) with any
+controller (`propose(positions, targets, assignment=...)`), and hands every step to the
+sinks as a `StepRecord`. It owns the clock (each step lasts max(period, decision + scan);
+a longer one is an overrun, counted), cancellation (`cancel()`), the glitch policy (a
+plant's `glitch_errors` skip the step; `max_glitches` in a row end the run) and the sinks.
+
+One step, at the plant's time t:
+
+    observe → [hooks: after_observe] → stop checks → decide (timed) → [hooks: before_act]
+    → act (the plant charges the decision time, then scans or idles) → wait until
+    t + max(period, busy) → record → sinks
+
+Cleanup happens in one place: however the run ends (converged, out of steps, stalled,
+timeout, `cancel()`, Ctrl-C, an error) the plant is stopped (laser blanked, camera
+stopped), the `RunSummary` is built and stored in `Runner.summary`, and every started sink
+gets `on_end`. KeyboardInterrupt and errors propagate after that.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import numbers
+import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ._assignment import assign
-from ._decision import Decision
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
-
-
-class StopReason(str, enum.Enum):
-    """Why a run ended."""
-
-    CONVERGED = "converged"
-    """The observed RMS distance fell below `stop_rms`."""
-    MAX_STEPS = "max-steps"
-    """`max_steps` steps were taken."""
-    STALLED = "stalled"
-    """`max_stalled_steps` consecutive steps applied no scan."""
-
+from ._plant import ActOutcome, Observation, Plant
+from ._records import RunStart, RunSummary, Sink, StepRecord, StopReason, WARNINGS_KEPT
 
 MEASURED = "measured"
-"""`RunParams.decision_time` value: let the plant wait for the measured wall time."""
+"""`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,9 @@ class RunParams:
             "measured" uses each decision's wall time, as in the lab.
         record_every: if set (scans), each record holds the model's predicted trajectory
             of the chosen path, a frame every `record_every` scans.
+        timeout: [s] wall-clock limit of the whole run; None = none.
+        max_glitches: consecutive recoverable glitches (dropped frames) that end the run
+            with the glitch's error.
     """
 
     max_steps: int = 200
@@ -57,9 +62,11 @@ class RunParams:
     max_stalled_steps: int = 20
     decision_time: float | str = 0.0
     record_every: int | None = None
+    timeout: float | None = None
+    max_glitches: int = 5
 
     def __post_init__(self) -> None:
-        for name, lo in (("max_steps", 0), ("max_stalled_steps", 0)):
+        for name, lo in (("max_steps", 0), ("max_stalled_steps", 0), ("max_glitches", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
                 raise ValueError(f"RunParams.{name} must be an integer >= {lo}, got {v!r}")
@@ -86,156 +93,16 @@ class RunParams:
         v = self.record_every
         if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1):
             raise ValueError(f"RunParams.record_every must be an integer >= 1 or None, got {v!r}")
+        v = self.timeout
+        if v is not None:
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, numbers.Real)
+                or not (math.isfinite(v) and v > 0)
+            ):
+                raise ValueError(f"RunParams.timeout must be a number > 0 s or None, got {v!r}")
+            object.__setattr__(self, "timeout", float(v))
 
-
-class Sample(Protocol):
-    """What the loop drives: a simulated sample, or a microscope."""
-
-    time: float
-    """Time since the start [s]."""
-
-    def observe(self) -> np.ndarray:
-        """Detected positions [µm], shape (N, 2)."""
-
-    def true_positions(self) -> np.ndarray | None:
-        """True positions [µm], shape (N, 2), where known (simulation); else None."""
-
-    def advance(self, path, *, scan_count: int, duration: float, decision_time: float):
-        """Apply one step; returns an object with `elapsed` [s], `trajectory` (N, K, 2) and
-        `min_pair_distance` [µm] (or None where unknown)."""
-
-
-def _frozen(a):
-    if a is None:
-        return None
-    a = np.array(a)
-    a.setflags(write=False)
-    return a
-
-
-@dataclass(frozen=True, eq=False)
-class RunStart:
-    """Handed to `Sink.on_start` before the first step.
-
-    Attributes:
-        targets: target positions [µm], shape (N, 2), in the order given.
-        positions: true initial positions [µm], shape (N, 2) (observed where unknown).
-        observed: initial observed positions [µm], shape (N, 2).
-        period: the feedback period [s].
-        half_length: l [µm], half the scan path length (to draw paths).
-        window: (xmin, ymin, xmax, ymax) [µm] of the path centres.
-        method: the controller method.
-    """
-
-    targets: np.ndarray
-    positions: np.ndarray
-    observed: np.ndarray
-    period: float
-    half_length: float
-    window: tuple[float, float, float, float]
-    method: str
-
-    def __post_init__(self) -> None:
-        for name in ("targets", "positions", "observed"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
-
-
-@dataclass(frozen=True, eq=False)
-class StepRecord:
-    """One step of the loop, as the sinks see it.
-
-    Attributes:
-        step: step index, 0-based.
-        time: simulated (or lab) time at the observation [s].
-        positions: true positions at the observation [µm], shape (N, 2).
-        observed: observed positions the decision was made on [µm], shape (N, 2).
-        targets: the target of each particle under this step's assignment [µm], (N, 2).
-        assignment: particle i goes to target ``assignment[i]`` (of the run's targets), (N,).
-        rms: true RMS distance to the assigned targets at the observation [µm].
-        objective: σ at the observed positions.
-        decision: the controller's `Decision`.
-        path_distance: distance from the chosen scan segment to the nearest particle
-            (true positions) [µm]; NaN when stalled.
-        min_pair_distance: smallest pair distance during the step (true frames) [µm].
-        elapsed: how long the step took [s].
-        stalled_run: consecutive stalled steps up to and including this one.
-        trajectory: true positions during the step [µm], shape (N, K, 2).
-        predicted_trajectory: the model's trajectory of the chosen path [µm], shape
-            (N, n // record_every + 1, 2), when `RunParams.record_every` is set; else None.
-    """
-
-    step: int
-    time: float
-    positions: np.ndarray
-    observed: np.ndarray
-    targets: np.ndarray
-    assignment: np.ndarray
-    rms: float
-    objective: float
-    decision: Decision
-    path_distance: float
-    min_pair_distance: float
-    elapsed: float
-    stalled_run: int
-    trajectory: np.ndarray | None = None
-    predicted_trajectory: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        for name in (
-            "positions",
-            "observed",
-            "targets",
-            "assignment",
-            "trajectory",
-            "predicted_trajectory",
-        ):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
-
-    @property
-    def stalled(self) -> bool:
-        """True when the step applied no scan."""
-        return self.decision.stalled
-
-
-@dataclass(frozen=True, eq=False)
-class RunResult:
-    """The outcome of `run_loop`.
-
-    Attributes:
-        converged: whether the observed RMS fell below `stop_rms`.
-        stop_reason: a `StopReason` value.
-        steps: steps taken.
-        stalled_steps: steps that applied no scan.
-        records: one `StepRecord` per step.
-        rms_history: true RMS [µm] at each observation, shape (steps + 1,), initial first.
-        final_positions: true positions at the end [µm], shape (N, 2).
-        final_rms: true RMS distance at the end [µm].
-        min_pair_distance: smallest pair distance over the whole run [µm].
-        sim_time: simulated time [s].
-        wall_time: wall-clock time of the run [s].
-    """
-
-    converged: bool
-    stop_reason: str
-    steps: int
-    stalled_steps: int
-    records: tuple[StepRecord, ...]
-    rms_history: np.ndarray
-    final_positions: np.ndarray
-    final_rms: float
-    min_pair_distance: float
-    sim_time: float
-    wall_time: float
-
-
-class Sink(Protocol):
-    """Receives the run as it happens (a logger, a viewer). Every method is optional."""
-
-    def on_start(self, start: RunStart) -> None: ...
-
-    def on_step(self, record: StepRecord) -> None: ...
-
-    def on_end(self, result: RunResult) -> None: ...
 
 
 class _StepCallback:
@@ -251,143 +118,361 @@ class _StepCallback:
         """Nothing: only steps are passed on."""
 
 
-def _notify(sinks, method: str, arg) -> None:
-    for sink in sinks:
-        fn = getattr(sink, method, None)
-        if fn is not None:
-            fn(arg)
+def _half_length(controller, plant) -> float:
+    h = getattr(getattr(getattr(controller, "model", None), "params", None), "half_length", None)
+    if h is None:
+        h = getattr(plant, "half_length", None)
+    return math.nan if h is None else float(h)
 
 
-def run_loop(
-    sample,
-    controller,
-    targets,
-    *,
-    params: RunParams | None = None,
-    sinks: Sequence[Sink] = (),
-    on_step: Callable[[StepRecord], None] | None = None,
-) -> RunResult:
-    """Observe, assign, decide, act and record until converged, out of steps, or stalled.
+class _Tally:
+    """What the run has done so far (records, histories, counters)."""
+
+    def __init__(self) -> None:
+        self.records: list[StepRecord] = []
+        self.rms_history: list[float] = []
+        self.closest = math.inf
+        self.positions = np.zeros((0, 2))
+        self.stalled_run = self.stalled = self.overruns = 0
+        self.glitches = self.glitches_in_row = 0
+        self.warning_count = 0
+        self.warnings: list[str] = []
+        self.last: StepRecord | None = None
+
+    def warn(self, step: int, texts) -> None:
+        for text in texts:
+            self.warning_count += 1
+            if len(self.warnings) < WARNINGS_KEPT:
+                self.warnings.append(f"step {step}: {text}")
+
+    def seen(self, positions: np.ndarray, rms: float) -> None:
+        self.positions = positions
+        self.rms_history.append(rms)
+        if len(positions) >= 2:
+            self.closest = min(self.closest, float(min_pair_distance(positions)))
+
+
+class Runner:
+    """The closed loop (see the module docstring).
 
     Args:
-        sample: a `Sample` (e.g. `SimulatedSample`).
-        controller: a `Controller` (its `propose(observed, targets, assignment=...)`).
+        plant: a `Plant` (`SimulatedSample`, the hardware's `RigPlant`, `ReplayPlant`).
+        controller: anything with ``propose(positions, targets, assignment=...)`` returning
+            a decision with `.path` ((3,) or None) and `.duration` [s] (an engine
+            `Controller`). Optional: `.begin_step(k)` is called before step k's decision
+            (per-step seeding), `.predicted_trajectory(...)` for `record_every`.
         targets: target positions [µm], shape (N, 2).
-        params: stopping and recording.
+        params: stopping, timing and recording (`RunParams`).
         sinks: objects with optional `on_start`, `on_step`, `on_end` methods.
         on_step: a plain callback, called after the sinks for every record.
+        hooks: objects with optional ``after_observe(runner, observation, last_record)``
+            (called after every observation, before the stop checks and the decision:
+            e.g. online calibration from observed vs predicted positions) and
+            ``before_act(runner, observation, decision)`` (may return another decision,
+            e.g. an idle one when too few beads are fresh).
+        seed, scenario: the run's seed and scenario name, for the summary.
+        info: JSON-ready settings handed to the sinks in `RunStart.info`.
 
     The stop test uses the observed RMS (all a real loop knows); the records and the
-    result report the true RMS where the sample knows it.
+    summary report the true RMS where the plant knows it.
     """
-    params = params or RunParams()
-    tgt = np.asarray(targets, dtype=np.float64)
-    sinks = [*sinks]
-    if on_step is not None:
-        sinks.append(_StepCallback(on_step))
-    wall0 = time.perf_counter()
-    half_length = controller.model.params.half_length
 
-    def look():
-        obs = sample.observe()
-        true = sample.true_positions()
-        true = obs if true is None else true
-        a = assign(obs, tgt)
-        return obs, true, a
-
-    observed, positions, assignment = look()
-    if len(observed) != len(tgt):
-        raise ValueError(
-            f"the sample has {len(observed)} particles but there are {len(tgt)} targets"
-        )
-    _notify(
-        sinks,
-        "on_start",
-        RunStart(
-            targets=tgt,
-            positions=positions,
-            observed=observed,
-            period=controller.period,
-            half_length=half_length,
-            window=controller.params.window,
-            method=controller.params.method,
-        ),
-    )
-    rms_history = [float(rms_distance(positions, tgt[assignment]))]
-    closest = float(min_pair_distance(positions))
-    records: list[StepRecord] = []
-    stalled_run = stalled_total = 0
-    while True:
-        if float(rms_distance(observed, tgt[assignment])) < params.stop_rms:
-            reason = StopReason.CONVERGED
-            break
-        if params.max_stalled_steps and stalled_run >= params.max_stalled_steps:
-            reason = StopReason.STALLED
-            break
-        if len(records) >= params.max_steps:
-            reason = StopReason.MAX_STEPS
-            break
-        t_obs = sample.time
-        decision = controller.propose(observed, tgt, assignment=assignment)
-        predicted = None
-        if params.record_every is not None:
-            predicted = controller.predicted_trajectory(
-                observed, decision, record_every=params.record_every
+    def __init__(
+        self,
+        plant: Plant,
+        controller,
+        targets,
+        *,
+        params=None,
+        sinks: Sequence[Sink] = (),
+        on_step: Callable[[StepRecord], None] | None = None,
+        hooks: Sequence = (),
+        seed: int | None = None,
+        scenario: str | None = None,
+        info: dict | None = None,
+    ) -> None:
+        if not callable(getattr(controller, "propose", None)):
+            raise ValueError(
+                f"controller must have propose(positions, targets), got {type(controller).__name__}"
             )
-        wait = (
-            decision.decision_ms / 1e3 if params.decision_time == MEASURED else params.decision_time
+        tgt = np.array(targets, dtype=np.float64)
+        if tgt.ndim != 2 or tgt.shape[1] != 2 or not np.isfinite(tgt).all():
+            raise ValueError(f"targets must be finite, shape (N, 2), got shape {tgt.shape}")
+        tgt.setflags(write=False)
+        self.plant = plant
+        self.controller = controller
+        self.targets = tgt
+        self.params = params or RunParams()
+        self.sinks = [*sinks]
+        if on_step is not None:
+            self.sinks.append(_StepCallback(on_step))
+        self.hooks = list(hooks)
+        self.seed = seed
+        self.scenario = scenario
+        self.info = dict(info or {})
+        self.summary: RunSummary | None = None
+        """The summary of the last run (set however it ended)."""
+        self._cancel = threading.Event()
+        self._glitch_types = tuple(getattr(plant, "glitch_errors", ()) or ())
+
+    # -- control ------------------------------------------------------------------------
+    def cancel(self) -> None:
+        """Ask the run to stop before its next decision (thread- and signal-safe)."""
+        self._cancel.set()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._cancel.is_set()
+
+    # -- the loop -----------------------------------------------------------------------
+    def run(self) -> RunSummary:
+        """Run until a stop reason; the plant is stopped and the sinks flushed however it
+        ends. KeyboardInterrupt and errors propagate after the cleanup; `self.summary`
+        holds what was done either way."""
+        plant, tally = self.plant, _Tally()
+        wall0 = time.perf_counter()
+        t0 = math.nan
+        started: list = []
+        reason: StopReason | None = None
+        error: str | None = None
+        try:
+            start = getattr(plant, "start", None)
+            if start is not None:
+                start()
+            t0 = plant.now()
+            obs, t_obs = self._observe(tally)
+            if len(obs.positions) != len(self.targets):
+                raise ValueError(
+                    f"the plant shows {len(obs.positions)} particles but there are "
+                    f"{len(self.targets)} targets"
+                )
+            assignment = assign(obs.positions, self.targets)
+            tally.seen(*self._truth(obs, assignment))
+            run_start = self._run_start(obs, t_obs)
+            for sink in self.sinks:
+                fn = getattr(sink, "on_start", None)
+                if fn is not None:
+                    fn(run_start)
+                started.append(sink)
+            while True:
+                self._hook("after_observe", obs, tally.last)
+                reason = self._stop_reason(obs, assignment, tally, wall0)
+                if reason is not None:
+                    break
+                record = self._step(tally, obs, t_obs, assignment)
+                if record is not None:
+                    tally.last = record
+                    for sink in self.sinks:
+                        fn = getattr(sink, "on_step", None)
+                        if fn is not None:
+                            fn(record)
+                obs, t_obs = self._observe(tally)
+                assignment = assign(obs.positions, self.targets)
+                tally.seen(*self._truth(obs, assignment))
+        except KeyboardInterrupt:
+            reason = StopReason.INTERRUPTED
+            raise
+        except BaseException as exc:
+            reason, error = StopReason.ERROR, f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            try:
+                stop = getattr(plant, "stop", None)
+                if stop is not None:
+                    stop()
+            finally:
+                end = plant.now() if math.isfinite(t0) else math.nan
+                self.summary = self._summary(
+                    tally, reason or StopReason.ERROR, error, end - t0, wall0
+                )
+                self._end(started, reason)
+        return self.summary
+
+    def _observe(self, tally: _Tally) -> tuple[Observation, float]:
+        """One observation and the plant's time before it; glitches retried."""
+        while True:
+            t = self.plant.now()
+            try:
+                raw = self.plant.observe()
+            except self._glitch_types as exc:
+                self._glitch(tally, exc)
+                continue
+            return Observation.of(raw), t
+
+    def _glitch(self, tally: _Tally, exc: BaseException) -> None:
+        tally.glitches += 1
+        tally.glitches_in_row += 1
+        tally.warn(len(tally.records), [f"glitch: {exc}"])
+        if tally.glitches_in_row >= self.params.max_glitches:
+            raise exc
+
+    def _truth(self, obs: Observation, assignment) -> tuple[np.ndarray, float]:
+        positions = obs.positions if obs.true_positions is None else obs.true_positions
+        return positions, float(rms_distance(positions, self.targets[assignment]))
+
+    def _hook(self, name: str, *args):
+        result = None
+        for hook in self.hooks:
+            fn = getattr(hook, name, None)
+            if fn is not None:
+                out = fn(self, *args)
+                result = out if out is not None else result
+        return result
+
+    def _stop_reason(self, obs, assignment, tally: _Tally, wall0: float) -> StopReason | None:
+        p = self.params
+        if float(rms_distance(obs.positions, self.targets[assignment])) < p.stop_rms:
+            return StopReason.CONVERGED
+        if p.max_stalled_steps and tally.stalled_run >= p.max_stalled_steps:
+            return StopReason.STALLED
+        if len(tally.records) >= p.max_steps:
+            return StopReason.MAX_STEPS
+        if self._cancel.is_set():
+            return StopReason.CANCELLED
+        if p.timeout is not None and time.perf_counter() - wall0 > p.timeout:
+            return StopReason.TIMEOUT
+        return None
+
+    def _run_start(self, obs: Observation, t_obs: float) -> RunStart:
+        ctl = getattr(self.controller, "params", None)
+        info = dict(self.info)
+        if self.seed is not None:
+            info.setdefault("seed", self.seed)
+        if self.scenario is not None:
+            info.setdefault("scenario", self.scenario)
+        return RunStart(
+            targets=self.targets,
+            positions=obs.positions if obs.true_positions is None else obs.true_positions,
+            observed=obs.positions,
+            period=float(self.plant.period),
+            half_length=_half_length(self.controller, self.plant),
+            window=getattr(ctl, "window", None),
+            method=getattr(ctl, "method", None),
+            time=t_obs,
+            pixel_to_sample=obs.pixel_to_sample,
+            info=info,
         )
-        if decision.stalled:
-            stalled_run += 1
-            stalled_total += 1
-            dist = math.nan
-        else:
-            stalled_run = 0
-            dist = float(nearest_distance(decision.path[None], positions, half_length)[0])
-        outcome = sample.advance(
-            decision.path,
-            scan_count=decision.scan_count,
-            duration=decision.duration,
-            decision_time=wait,
-        )
-        step_closest = outcome.min_pair_distance
-        if step_closest is None:
-            step_closest = float(min_pair_distance(positions))
-        closest = min(closest, step_closest)
+
+    def _step(self, tally: _Tally, obs: Observation, t_obs: float, assignment):
+        """Decide and act on one observation; the record, or None after a glitch."""
+        p, plant, ctl = self.params, self.plant, self.controller
+        k = len(tally.records)
+        begin = getattr(ctl, "begin_step", None)
+        if begin is not None:
+            begin(k)
+        w0 = time.perf_counter()
+        decision = ctl.propose(obs.positions, self.targets, assignment=assignment)
+        measured_ms = 1e3 * (time.perf_counter() - w0)
+        decision_ms = float(getattr(decision, "decision_ms", None) or measured_ms)
+        replaced = self._hook("before_act", obs, decision)
+        if replaced is not None:
+            decision = replaced
+        wait = decision_ms / 1e3 if p.decision_time == MEASURED else float(p.decision_time)
+        predicted_traj = None
+        if p.record_every is not None and hasattr(ctl, "predicted_trajectory"):
+            predicted_traj = ctl.predicted_trajectory(
+                obs.positions, decision, record_every=p.record_every
+            )
+        try:
+            out = ActOutcome.of(plant.act(decision, decision_time=wait))
+        except self._glitch_types as exc:
+            self._glitch(tally, exc)
+            return None
+        t_after = plant.now()
+        period = float(plant.period)
+        elapsed = out.elapsed if out.elapsed is not None else max(period, t_after - t_obs)
+        plant.sleep_until(t_obs + elapsed)
+        busy = out.busy if out.busy is not None else t_after - t_obs
+        overrun = busy > period * (1 + 1e-9)
+        positions, rms = self._truth(obs, assignment)
+        path = getattr(decision, "path", None)
+        applied = bool(out.applied)
+        half = _half_length(ctl, plant)
+        dist = math.nan
+        if applied and path is not None and math.isfinite(half):
+            dist = float(nearest_distance(np.asarray(path)[None], positions, half)[0])
+        closest = out.min_pair_distance
+        if closest is None:
+            closest = float(min_pair_distance(positions)) if len(positions) >= 2 else math.nan
+        tally.closest = min(tally.closest, closest)
+        tally.stalled_run = 0 if applied else tally.stalled_run + 1
+        tally.stalled += not applied
+        tally.overruns += overrun
+        tally.glitches_in_row = 0
+        warnings = obs.warnings + out.warnings
+        tally.warn(k, warnings)
         record = StepRecord(
-            step=len(records),
+            step=k,
             time=t_obs,
             positions=positions,
-            observed=observed,
-            targets=tgt[assignment],
+            observed=obs.positions,
+            targets=self.targets[assignment],
             assignment=assignment,
-            rms=rms_history[-1],
-            objective=decision.current_objective,
+            rms=rms,
+            objective=float(getattr(decision, "current_objective", math.nan)),
             decision=decision,
             path_distance=dist,
-            min_pair_distance=step_closest,
-            elapsed=outcome.elapsed,
-            stalled_run=stalled_run,
-            trajectory=outcome.trajectory,
-            predicted_trajectory=predicted,
+            min_pair_distance=closest,
+            elapsed=float(elapsed),
+            stalled_run=tally.stalled_run,
+            trajectory=out.trajectory,
+            predicted_trajectory=predicted_traj,
+            applied=applied,
+            true_positions=obs.true_positions,
+            predicted_positions=getattr(decision, "predicted_positions", None),
+            fresh=obs.fresh,
+            warnings=warnings,
+            decision_ms=decision_ms,
+            decision_time=wait,
+            detection_ms=obs.detection_ms,
+            busy=float(busy),
+            overrun=bool(overrun),
+            rms_observed=float(rms_distance(obs.positions, self.targets[assignment])),
+            frame=obs.frame,
+            pixel_to_sample=obs.pixel_to_sample,
+            program=out.program,
         )
-        records.append(record)
-        _notify(sinks, "on_step", record)
-        observed, positions, assignment = look()
-        rms_history.append(float(rms_distance(positions, tgt[assignment])))
-        closest = min(closest, float(min_pair_distance(positions)))
-    result = RunResult(
-        converged=reason is StopReason.CONVERGED,
-        stop_reason=reason.value,
-        steps=len(records),
-        stalled_steps=stalled_total,
-        records=tuple(records),
-        rms_history=_frozen(np.array(rms_history)),
-        final_positions=_frozen(positions),
-        final_rms=rms_history[-1],
-        min_pair_distance=closest,
-        sim_time=sample.time,
-        wall_time=time.perf_counter() - wall0,
-    )
-    _notify(sinks, "on_end", result)
-    return result
+        tally.records.append(record if record.frame is None else replace(record, frame=None))
+        return record
+
+    def _summary(self, tally: _Tally, reason, error, sim_time, wall0) -> RunSummary:
+        ctl = getattr(self.controller, "params", None)
+        return RunSummary(
+            converged=reason is StopReason.CONVERGED,
+            stop_reason=StopReason(reason).value,
+            steps=len(tally.records),
+            stalled_steps=tally.stalled,
+            records=tuple(tally.records),
+            rms_history=np.array(tally.rms_history),
+            final_positions=tally.positions,
+            final_rms=tally.rms_history[-1] if tally.rms_history else math.nan,
+            min_pair_distance=tally.closest if math.isfinite(tally.closest) else math.nan,
+            sim_time=float(sim_time),
+            wall_time=time.perf_counter() - wall0,
+            overruns=tally.overruns,
+            glitches=tally.glitches,
+            warning_count=tally.warning_count,
+            warnings=tuple(tally.warnings),
+            error=error,
+            seed=self.seed,
+            scenario=self.scenario,
+            method=getattr(ctl, "method", None),
+        )
+
+    def _end(self, started: list, reason) -> None:
+        first: Exception | None = None
+        for sink in started:
+            fn = getattr(sink, "on_end", None)
+            if fn is None:
+                continue
+            try:
+                fn(self.summary)
+            except Exception as exc:  # every sink gets its on_end; the first error wins
+                first = first or exc
+        if first is not None and reason not in (StopReason.ERROR, StopReason.INTERRUPTED):
+            raise first
+
+
+def run_loop(plant, controller, targets, **options) -> RunSummary:
+    """``Runner(plant, controller, targets, **options).run()`` (the former entry point)."""
+    return Runner(plant, controller, targets, **options).run()

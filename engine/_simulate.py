@@ -4,14 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import numpy as np
-from tvflow._validate import count
-
-from ._controllers import make_controller
-from ._loop import RunResult, Sink, StepRecord, run_loop
-from ._models import make_models
-from ._scenario import Scenario, layout_positions
-from ._simulation import SimulatedSample
+from ._loop import Runner
+from ._records import RunSummary, Sink, StepRecord
+from ._scenario import Scenario
+from ._setup import loop_setup, simulated_sample
 
 
 def simulate_scenario(
@@ -22,38 +18,30 @@ def simulate_scenario(
     mode: str | None = None,
     sinks: Sequence[Sink] = (),
     on_step: Callable[[StepRecord], None] | None = None,
-) -> RunResult:
+    hooks: Sequence = (),
+) -> RunSummary:
     """Run `scenario` on a `SimulatedSample` under its true flow model.
 
     Args:
         scenario: the validated scenario.
-        seed: overrides `scenario.seed`. One seed fixes the whole run: it is split into
-            independent streams for the initial layout, the controller and the plant.
+        seed: overrides `scenario.seed`. One seed fixes the whole run (`loop_setup`).
         arch: Taichi arch for the kernels ("cpu" or "cuda").
         mode: overrides `scenario.mode` ("exact", "table" or "map").
-        sinks, on_step: see `run_loop`.
+        sinks, on_step, hooks: see `Runner`.
+
+    Returns:
+        The `RunSummary`; its `to_dict()` is what ``tvflow simulate --json`` writes.
     """
-    seed = scenario.seed if seed is None else seed
-    seed = count("seed", seed, lo=0)
-    layout_ss, controller_ss, plant_ss = np.random.SeedSequence(int(seed)).spawn(3)
-    layout_rng = np.random.default_rng(layout_ss)
-    positions = layout_positions(scenario.particles, layout_rng)
-    targets = layout_positions(scenario.targets, layout_rng)
-    model, plant_model = make_models(
-        scenario.flow, scenario.true_flow, mode=mode or scenario.mode, arch=arch
+    setup = loop_setup(scenario, seed=seed, mode=mode, arch=arch)
+    runner = Runner(
+        simulated_sample(scenario, setup),
+        setup.controller,
+        setup.targets,
+        params=scenario.run,
+        sinks=sinks,
+        on_step=on_step,
+        hooks=hooks,
+        seed=setup.seed,
+        scenario=scenario.name,
     )
-    controller = make_controller(
-        scenario.controller,
-        model=model,
-        objective=scenario.objective,
-        period=scenario.period,
-        rng=np.random.default_rng(controller_ss),
-    )
-    sample = SimulatedSample(
-        plant_model,
-        positions,
-        period=scenario.period,
-        params=scenario.plant,
-        rng=np.random.default_rng(plant_ss),
-    )
-    return run_loop(sample, controller, targets, params=scenario.run, sinks=sinks, on_step=on_step)
+    return runner.run()

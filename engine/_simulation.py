@@ -1,4 +1,4 @@
-"""A simulated sample: the plant the controller acts on.
+"""A simulated sample: the engine's `Plant` (see `_plant.py`).
 
 Positions are advanced by the kernels' full scan-by-scan trajectories under the TRUE flow
 model, which may differ from the controller's (another velocity factor, the constant
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._objective import min_pair_distance
+from ._plant import ActOutcome, Observation
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,8 @@ class StepOutcome:
 
 
 class SimulatedSample:
-    """Particles in a simulated chamber, moved by a true flow model and by diffusion.
+    """Particles in a simulated chamber, moved by a true flow model and by diffusion; a
+    `Plant` (`observe`, `act`, `now`, `sleep_until`).
 
     Args:
         model: the true `tvflow.kernels.FlowModel`.
@@ -107,12 +109,49 @@ class SimulatedSample:
         """The true positions now [µm], shape (N, 2) (a copy)."""
         return self._positions.copy()
 
-    def observe(self) -> np.ndarray:
+    def observed_positions(self) -> np.ndarray:
         """The camera's view: true positions plus detection noise [µm], shape (N, 2)."""
         s = self.params.detection_noise
         if s == 0.0:
             return self._positions.copy()
         return self._positions + self.rng.normal(0.0, s, size=self._positions.shape)
+
+    # -- the Plant protocol --------------------------------------------------------------
+    def now(self) -> float:
+        """Simulated time since the start [s]."""
+        return self.time
+
+    def observe(self) -> Observation:
+        """One frame: observed positions (with detection noise) and the true ones."""
+        true = self._positions.copy()
+        return Observation(positions=self.observed_positions(), true_positions=true)
+
+    def act(self, decision, *, decision_time: float = 0.0) -> ActOutcome:
+        """`advance` by one decision (its `.path`, `.scan_count`, `.duration`)."""
+        path = getattr(decision, "path", None)
+        count = int(getattr(decision, "scan_count", 0) or 0)
+        out = self.advance(
+            path,
+            scan_count=count,
+            duration=float(getattr(decision, "duration", 0.0) or 0.0),
+            decision_time=decision_time,
+        )
+        applied = path is not None and count > 0
+        busy = decision_time + (float(decision.duration) if applied else 0.0)
+        return ActOutcome(
+            applied=applied,
+            elapsed=out.elapsed,
+            busy=busy,
+            trajectory=out.trajectory,
+            min_pair_distance=out.min_pair_distance,
+        )
+
+    def sleep_until(self, t: float) -> None:
+        """Rest (laser off, diffusing) until time `t` [s]; `act` already rests to the
+        period, so this only acts when a caller waits longer."""
+        if t > self.time + 1e-9 * max(1.0, abs(t)):
+            self._diffuse(t - self.time)
+            self.time = float(t)
 
     def _diffuse(self, dt: float) -> None:
         D = self.params.diffusion

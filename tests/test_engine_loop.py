@@ -144,7 +144,10 @@ def test_history_records_and_sinks():
 
     seen = []
     sc = small(steps=5, extra="record_every = 100\n")
-    result = simulate_scenario(sc, sinks=[Sink()], on_step=seen.append)
+    # Table mode: the records' predicted trajectory (scan by scan) and the decision's
+    # prediction are then the same model. (In "map" mode they differ by the map's error,
+    # which is up to ~40 nm for some paths at v = 9: a kernels matter, not the loop's.)
+    result = simulate_scenario(sc, sinks=[Sink()], on_step=seen.append, mode="table")
     kinds = [e[0] for e in events]
     assert kinds == ["start"] + ["step"] * result.steps + ["end"]
     assert seen == [e[1] for e in events if e[0] == "step"]
@@ -165,9 +168,8 @@ def test_history_records_and_sinks():
             n = rec.decision.scan_count
             assert rec.predicted_trajectory.shape == (4, n // 100 + 1, 2)
             np.testing.assert_array_equal(rec.predicted_trajectory[:, 0], rec.observed)
-            # drawn scan by scan, decided with the step map: they agree far below 1 nm
             np.testing.assert_allclose(
-                rec.predicted_trajectory[:, -1], rec.decision.predicted_positions, atol=1e-6
+                rec.predicted_trajectory[:, -1], rec.decision.predicted_positions, atol=1e-9
             )
             seg = rec.decision.path
             c, s = math.cos(seg[2]), math.sin(seg[2])

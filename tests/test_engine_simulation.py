@@ -25,7 +25,7 @@ def test_deterministic_plant_follows_the_model_trajectory(model):
     out = sample.advance(path, scan_count=800, duration=0.4)
     want = model.trajectories(pos, path[None], scan_count=800)[0]
     np.testing.assert_allclose(sample.true_positions(), want, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(sample.observe(), sample.true_positions())
+    np.testing.assert_array_equal(sample.observed_positions(), sample.true_positions())
     assert out.elapsed == 0.5 and sample.time == 0.5
     np.testing.assert_array_equal(out.trajectory[:, 0], pos)
     np.testing.assert_allclose(out.trajectory[:, -1], want, atol=1e-12)
@@ -94,7 +94,7 @@ def test_diffusion_acts_during_the_scan_too(model):
 def test_detection_noise_has_the_requested_spread(model):
     start = np.zeros((5000, 2))
     s = SimulatedSample(model, start, period=1.0, rng=3, params=PlantParams(detection_noise=0.2))
-    obs = s.observe()
+    obs = s.observed_positions()
     np.testing.assert_allclose(np.std(obs, axis=0), 0.2, rtol=0.05)
     np.testing.assert_array_equal(s.true_positions(), start)  # observing moves nothing
 
@@ -109,7 +109,7 @@ def test_same_seed_same_plant(model):
             params=PlantParams(diffusion=0.1, detection_noise=0.05),
         )
         s.advance(np.array([3.0, 0.0, 1.0]), scan_count=300, duration=0.15)
-        return s.true_positions(), s.observe()
+        return s.true_positions(), s.observed_positions()
 
     a, b, c = run(4), run(4), run(5)
     np.testing.assert_array_equal(a[0], b[0])

@@ -1,0 +1,169 @@
+"""The `Plant` protocol: what the `Runner` drives, and what it hands back.
+
+A plant observes (positions, true positions where known, the camera frame where there is
+one, which beads were freshly seen, warnings), acts on a decision (scans, or idles), and
+keeps a clock. Three plants implement it: the engine's `SimulatedSample`, the hardware's
+`RigPlant` (structurally: the hardware package never imports the engine, so its
+observations are its own classes with the same attribute names) and `ReplayPlant`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+
+def _frozen(a, dtype=np.float64):
+    if a is None:
+        return None
+    a = np.array(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What a plant sees at one frame.
+
+    Attributes:
+        positions: positions the controller decides on (detected, tracked) [µm], (N, 2).
+        true_positions: the true positions [µm], (N, 2), where known (simulations); else None.
+        fresh: per bead, True where it was detected in this frame (False: a stale, last
+            known position), shape (N,); None when every position is fresh.
+        frame: the camera image the positions came from, shape (H, W); None without a camera.
+        pixel_to_sample: the affine map from camera pixels (column, row, 1) to sample µm,
+            shape (2, 3), for drawing `frame` under the positions; None without a camera.
+        warnings: detection and tracking problems, human-readable.
+        detection_ms: detection wall time [ms], or None where nothing was detected.
+    """
+
+    positions: np.ndarray
+    true_positions: np.ndarray | None = None
+    fresh: np.ndarray | None = None
+    frame: np.ndarray | None = None
+    pixel_to_sample: np.ndarray | None = None
+    warnings: tuple[str, ...] = ()
+    detection_ms: float | None = None
+
+    def __post_init__(self) -> None:
+        p = np.array(self.positions, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"Observation.positions must have shape (N, 2), got {p.shape}")
+        p.setflags(write=False)
+        object.__setattr__(self, "positions", p)
+        object.__setattr__(self, "true_positions", _frozen(self.true_positions))
+        object.__setattr__(self, "fresh", _frozen(self.fresh, bool))
+        if self.frame is not None:
+            f = np.asarray(self.frame)
+            if f.flags.writeable:
+                f = f.view()
+                f.setflags(write=False)
+            object.__setattr__(self, "frame", f)
+        object.__setattr__(self, "pixel_to_sample", _frozen(self.pixel_to_sample))
+        object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
+
+    @property
+    def fresh_count(self) -> int:
+        """How many beads were freshly detected in this frame."""
+        if self.fresh is None:
+            return len(self.positions)
+        return int(np.count_nonzero(self.fresh))
+
+    @classmethod
+    def of(cls, obs: Any) -> Observation:
+        """An `Observation` from any object with the same attributes (a hardware one)."""
+        if isinstance(obs, cls):
+            return obs
+        return cls(
+            positions=obs.positions,
+            true_positions=getattr(obs, "true_positions", None),
+            fresh=getattr(obs, "fresh", None),
+            frame=getattr(obs, "frame", None),
+            pixel_to_sample=getattr(obs, "pixel_to_sample", None),
+            warnings=tuple(getattr(obs, "warnings", ()) or ()),
+            detection_ms=getattr(obs, "detection_ms", None),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ActOutcome:
+    """What acting on one decision did.
+
+    Attributes:
+        applied: True when a scan ran (False: the decision was idle, or the plant refused
+            it; the laser stayed off).
+        elapsed: how long the step lasted [s], observation to the next one; None: the
+            `Runner` waits until max(period, the time the act took).
+        busy: decision time plus scan time, from the moment the frame was in [s]; a step
+            whose `busy` exceeds the period is an overrun. None: measured by the `Runner`.
+        trajectory: true positions during the step [µm], shape (N, K, 2), where known.
+        min_pair_distance: the smallest pair distance during the step [µm], where known.
+        warnings: why a scan was refused, and other problems.
+        program: what the plant applied (for viewers: e.g. a hardware `ScanProgram`).
+    """
+
+    applied: bool
+    elapsed: float | None = None
+    busy: float | None = None
+    trajectory: np.ndarray | None = None
+    min_pair_distance: float | None = None
+    warnings: tuple[str, ...] = ()
+    program: object | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "trajectory", _frozen(self.trajectory))
+        object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
+
+    @classmethod
+    def of(cls, out: Any) -> ActOutcome:
+        """An `ActOutcome` from any object with the same attributes (a hardware one)."""
+        if isinstance(out, cls):
+            return out
+        mpd = getattr(out, "min_pair_distance", None)
+        return cls(
+            applied=bool(out.applied),
+            elapsed=getattr(out, "elapsed", None),
+            busy=getattr(out, "busy", None),
+            trajectory=getattr(out, "trajectory", None),
+            min_pair_distance=None if mpd is None or not math.isfinite(mpd) else float(mpd),
+            warnings=tuple(getattr(out, "warnings", ()) or ()),
+            program=getattr(out, "program", None),
+        )
+
+
+class Plant(Protocol):
+    """What the `Runner` drives: the simulated sample, a rig, or a recorded run.
+
+    Optional members, used where present:
+        start(), stop(): called once before the first observation and once however the
+            run ends (blank the laser, stop the camera); `stop` must be safe to call twice.
+        glitch_errors: a tuple of exception types that mark a recoverable glitch (a
+            dropped frame): the `Runner` skips the step and observes again.
+        half_length: l [µm], when the controller has no flow model to say.
+    """
+
+    period: float
+    """The feedback period Δt [s]."""
+
+    def now(self) -> float:
+        """The plant's clock [s] (simulated time, the rig's clock, the recorded time)."""
+        ...
+
+    def sleep_until(self, t: float) -> None:
+        """Wait (laser off) until the clock reads `t` [s]; no-op when it is past."""
+        ...
+
+    def observe(self) -> Observation:
+        """Take one frame and say where the beads are (may raise a glitch)."""
+        ...
+
+    def act(self, decision, *, decision_time: float) -> ActOutcome:
+        """Charge `decision_time` [s] (laser off), then apply `decision` (may raise a glitch).
+
+        `decision` has `.path` ((3,) [cx µm, cy µm, θ rad] or None), `.duration` [s] and
+        `.scan_count`, and usually `.predicted_positions` (N, 2).
+        """
+        ...

@@ -1,0 +1,344 @@
+"""The one vocabulary of a run, for the simulated sample, a rig and a replay alike:
+`StopReason`, `RunStart`, `StepRecord`, `RunSummary` (whose `to_dict()` is every
+command's `--json`), the `Sink` protocol and a `MemorySink`."""
+
+from __future__ import annotations
+
+import enum
+import math
+import statistics
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ._objective import min_pair_distance
+
+
+class StopReason(str, enum.Enum):
+    """Why a run ended."""
+
+    CONVERGED = "converged"
+    """The observed RMS distance fell below `stop_rms`."""
+    MAX_STEPS = "max-steps"
+    """`max_steps` steps were taken."""
+    STALLED = "stalled"
+    """`max_stalled_steps` consecutive steps applied no scan."""
+    TIMEOUT = "timeout"
+    """The wall-clock `timeout` passed."""
+    CANCELLED = "cancelled"
+    """`Runner.cancel()` was called (another thread, a signal handler)."""
+    INTERRUPTED = "interrupted"
+    """Ctrl-C (KeyboardInterrupt) ended the run; it propagates after the cleanup."""
+    ERROR = "error"
+    """An error ended the run; it propagates after the cleanup."""
+    END_OF_RECORD = "end-of-record"
+    """A replayed run has no more recorded steps."""
+
+
+NORMAL_ENDS = frozenset(
+    {
+        StopReason.CONVERGED,
+        StopReason.MAX_STEPS,
+        StopReason.STALLED,
+        StopReason.TIMEOUT,
+        StopReason.CANCELLED,
+        StopReason.END_OF_RECORD,
+    }
+)
+"""Stop reasons of a run that ended as asked (exit status 0 on the command line)."""
+
+
+def _frozen(a, dtype=np.float64):
+    if a is None:
+        return None
+    a = np.array(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class RunStart:
+    """Handed to `Sink.on_start` after the first observation, before the first step.
+
+    Attributes:
+        targets: target positions [µm], shape (N, 2), in the order given.
+        positions: true initial positions [µm], shape (N, 2) (observed where unknown).
+        observed: initial observed positions [µm], shape (N, 2).
+        period: the feedback period [s].
+        half_length: l [µm], half the scan path length (to draw paths).
+        window: (xmin, ymin, xmax, ymax) [µm] of the path centres, or None.
+        method: the controller method, or None.
+        time: the plant's clock at the first observation [s].
+        pixel_to_sample: the camera's pixel → µm affine, shape (2, 3), where there is one.
+        info: free-form settings of the run (seed, scenario name, ...), JSON-ready.
+    """
+
+    targets: np.ndarray
+    positions: np.ndarray
+    observed: np.ndarray
+    period: float
+    half_length: float
+    window: tuple[float, float, float, float] | None
+    method: str | None
+    time: float = 0.0
+    pixel_to_sample: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("targets", "positions", "observed", "pixel_to_sample"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """One step of the loop, as the sinks see it.
+
+    Attributes:
+        step: step index, 0-based.
+        time: the plant's clock at the observation [s].
+        positions: true positions at the observation [µm], shape (N, 2) (the observed
+            ones where the truth is unknown).
+        observed: observed positions the decision was made on [µm], shape (N, 2).
+        targets: the target of each particle under this step's assignment [µm], (N, 2).
+        assignment: particle i goes to target ``assignment[i]`` (of the run's targets), (N,).
+        rms: RMS distance to the assigned targets at the observation, true where known [µm].
+        objective: σ at the observed positions (NaN where the controller does not say).
+        decision: the controller's decision (`Decision`, or any object with `.path`,
+            `.duration`).
+        path_distance: distance from the chosen scan segment to the nearest particle
+            (true positions) [µm]; NaN when no scan was applied.
+        min_pair_distance: smallest pair distance during the step (true frames where
+            known) [µm].
+        elapsed: how long the step took, observation to the next observation [s].
+        stalled_run: consecutive steps without a scan up to and including this one.
+        trajectory: true positions during the step [µm], shape (N, K, 2), where known.
+        predicted_trajectory: the model's trajectory of the chosen path [µm], shape
+            (N, n // record_every + 1, 2), when `RunParams.record_every` is set; else None.
+        applied: a scan ran (False: the decision was idle, or the plant refused it).
+        true_positions: the true positions at the observation [µm] (N, 2), or None.
+        predicted_positions: where the controller predicted the particles after the
+            chosen scan [µm] (N, 2), in the order of `observed`; None where it does not say.
+        fresh: per bead, detected in this frame (N,) bool, or None (all fresh).
+        warnings: detection, tracking and plant warnings of this step.
+        decision_ms: decision wall time [ms].
+        decision_time: the decision time charged to the plant's clock [s].
+        detection_ms: detection wall time [ms], or None.
+        busy: decision plus scan time from the frame [s].
+        overrun: `busy` exceeded the period.
+        rms_observed: RMS of the observed positions to their assigned targets [µm].
+        frame: the camera image the decision was made on (H, W), or None. Not kept in
+            `RunSummary.records`.
+        pixel_to_sample: the camera's pixel → µm affine (2, 3), or None.
+        program: what the plant applied (e.g. a hardware `ScanProgram`), or None.
+    """
+
+    step: int
+    time: float
+    positions: np.ndarray
+    observed: np.ndarray
+    targets: np.ndarray
+    assignment: np.ndarray
+    rms: float
+    objective: float
+    decision: Any
+    path_distance: float
+    min_pair_distance: float
+    elapsed: float
+    stalled_run: int
+    trajectory: np.ndarray | None = None
+    predicted_trajectory: np.ndarray | None = None
+    applied: bool = True
+    true_positions: np.ndarray | None = None
+    predicted_positions: np.ndarray | None = None
+    fresh: np.ndarray | None = None
+    warnings: tuple[str, ...] = ()
+    decision_ms: float = math.nan
+    decision_time: float = 0.0
+    detection_ms: float | None = None
+    busy: float = math.nan
+    overrun: bool = False
+    rms_observed: float = math.nan
+    frame: np.ndarray | None = None
+    pixel_to_sample: np.ndarray | None = None
+    program: object | None = None
+
+    def __post_init__(self) -> None:
+        for name in (
+            "positions",
+            "observed",
+            "targets",
+            "trajectory",
+            "predicted_trajectory",
+            "true_positions",
+            "predicted_positions",
+            "pixel_to_sample",
+        ):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        object.__setattr__(self, "assignment", _frozen(self.assignment, np.intp))
+        object.__setattr__(self, "fresh", _frozen(self.fresh, bool))
+
+    @property
+    def stalled(self) -> bool:
+        """True when the step applied no scan."""
+        return not self.applied
+
+
+def _finite(x) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    return statistics.median(values) if values else None
+
+
+WARNINGS_KEPT = 200
+"""At most this many warning lines are kept in a `RunSummary` (the count is exact)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RunSummary:
+    """How a run went; `to_dict()` is the `--json` of `simulate`, `run` and `replay`.
+
+    Attributes:
+        converged: whether the observed RMS fell below `stop_rms`.
+        stop_reason: a `StopReason` value.
+        steps: steps taken.
+        stalled_steps: steps that applied no scan.
+        records: one `StepRecord` per step (without camera frames).
+        rms_history: RMS [µm] at each observation (true where known), shape (steps + 1,),
+            the initial one first (shorter when the run ended by an error).
+        final_positions: true positions at the end [µm], shape (N, 2) (observed where the
+            truth is unknown).
+        final_rms: RMS distance at the end [µm].
+        min_pair_distance: smallest pair distance over the whole run [µm].
+        sim_time: the plant's clock from the first observation to the end [s].
+        wall_time: wall-clock time of the run [s].
+        overruns: steps whose decision plus scan outlasted the period.
+        glitches: steps skipped by a recoverable glitch (a dropped frame).
+        warning_count: warnings over the run.
+        warnings: the first `WARNINGS_KEPT` of them, "step k: text".
+        error: the error's message when `stop_reason` is "error", else None.
+        seed: the run's seed, where it has one.
+        scenario: the scenario's name, where there is one.
+        method: the controller method, where known.
+        extra: more JSON keys (a replay's), merged into `to_dict()`.
+    """
+
+    converged: bool
+    stop_reason: str
+    steps: int
+    stalled_steps: int
+    records: tuple[StepRecord, ...]
+    rms_history: np.ndarray
+    final_positions: np.ndarray
+    final_rms: float
+    min_pair_distance: float
+    sim_time: float
+    wall_time: float
+    overruns: int = 0
+    glitches: int = 0
+    warning_count: int = 0
+    warnings: tuple[str, ...] = ()
+    error: str | None = None
+    seed: int | None = None
+    scenario: str | None = None
+    method: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rms_history", _frozen(self.rms_history))
+        object.__setattr__(self, "final_positions", _frozen(self.final_positions))
+
+    def to_dict(self) -> dict:
+        """The JSON-ready summary (the `--json` contract; NaN and empty medians are null).
+
+        Keys: scenario, method, seed, converged, stop_reason, steps, stalled_steps,
+        final_rms_um, rms_history_um (initial state first, one value per step after it),
+        rms_observed_history_um, objective_history, min_pair_distance_um (over the whole
+        run, frames during the scans included where known), min_pair_distance_observed_um
+        (at the observations only, as the paper's Fig. 2d/e), path_distance_history_um
+        (null when no scan), duration_history_s (0 when no scan), decision_ms_history,
+        candidates_history, decision_ms_median, decision_ms_max, candidates_median,
+        detection_ms_median, overruns, glitches, warning_count, warnings, error,
+        sim_time_s, wall_time_s, final_positions_um; plus `extra`.
+        """
+        recs = self.records
+        decision_ms = [float(r.decision_ms) for r in recs]
+        candidates = [getattr(r.decision, "candidates_evaluated", None) for r in recs]
+        observed_pairs = [float(min_pair_distance(r.positions)) for r in recs]
+        if len(self.final_positions) >= 2:
+            observed_pairs.append(float(min_pair_distance(self.final_positions)))
+        out = {
+            "scenario": self.scenario,
+            "method": self.method,
+            "seed": None if self.seed is None else int(self.seed),
+            "converged": bool(self.converged),
+            "stop_reason": str(self.stop_reason),
+            "steps": int(self.steps),
+            "stalled_steps": int(self.stalled_steps),
+            "final_rms_um": _finite(self.final_rms),
+            "rms_history_um": [_finite(x) for x in self.rms_history],
+            "rms_observed_history_um": [_finite(r.rms_observed) for r in recs],
+            "objective_history": [_finite(r.objective) for r in recs],
+            "min_pair_distance_um": _finite(self.min_pair_distance),
+            "min_pair_distance_observed_um": _finite(min(observed_pairs, default=math.nan)),
+            "path_distance_history_um": [_finite(r.path_distance) for r in recs],
+            "duration_history_s": [
+                float(r.decision.duration) if r.applied else 0.0 for r in recs
+            ],
+            "decision_ms_history": decision_ms,
+            "candidates_history": candidates,
+            "decision_ms_median": _median(decision_ms),
+            "decision_ms_max": _finite(max(decision_ms, default=math.nan)),
+            "candidates_median": _median([c for c in candidates if c is not None]),
+            "detection_ms_median": _median([r.detection_ms for r in recs]),
+            "overruns": int(self.overruns),
+            "glitches": int(self.glitches),
+            "warning_count": int(self.warning_count),
+            "warnings": list(self.warnings),
+            "error": self.error,
+            "sim_time_s": float(self.sim_time),
+            "wall_time_s": float(self.wall_time),
+            "final_positions_um": self.final_positions.tolist(),
+        }
+        out.update(self.extra)
+        return out
+
+
+RunResult = RunSummary
+"""The former name of `RunSummary` (kept so existing callers do not break)."""
+
+
+class Sink(Protocol):
+    """Receives the run as it happens (a logger, a viewer, a recorder). Every method is
+    optional. `on_end` is called however the run ends, once `on_start` was called."""
+
+    def on_start(self, start: RunStart) -> None: ...
+
+    def on_step(self, record: StepRecord) -> None: ...
+
+    def on_end(self, summary: RunSummary) -> None: ...
+
+
+class MemorySink:
+    """Keeps the start, every record and the summary (tests, notebooks)."""
+
+    def __init__(self) -> None:
+        self.start: RunStart | None = None
+        self.records: list[StepRecord] = []
+        self.summary: RunSummary | None = None
+
+    @property
+    def started(self) -> bool:
+        return self.start is not None
+
+    def on_start(self, start: RunStart) -> None:
+        self.start = start
+
+    def on_step(self, record: StepRecord) -> None:
+        self.records.append(record)
+
+    def on_end(self, summary: RunSummary) -> None:
+        self.summary = summary

@@ -1,0 +1,109 @@
+"""Seed → layouts → models → controller: the wiring every closed loop shares.
+
+`tvflow simulate`, `tvflow run` (any rig), the closed-loop demos and `tvflow replay` all
+build their loop here, so one seed means the same initial layout, targets and controller
+stream everywhere.
+
+One seed is split into three independent streams (`numpy.random.SeedSequence.spawn`):
+the initial layout and targets, the controller, and the plant (diffusion, detection
+noise). The controller draws from one continuous stream, so `tvflow replay` re-decides a
+recorded run's steps in order from the recorded seed: with the same controller its stream
+advances exactly as in the run, and every decision comes out the same.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from tvflow._validate import count
+
+from ._controllers import Controller, make_controller
+from ._models import make_models
+from ._scenario import Scenario, layout_positions
+from ._simulation import SimulatedSample
+
+
+def check_seed(seed) -> int:
+    """`seed` as an int >= 0, or a ValueError naming it."""
+    return int(count("seed", seed, lo=0))
+
+
+@dataclass(frozen=True, eq=False)
+class LoopSetup:
+    """What a scenario and a seed give a closed loop.
+
+    Attributes:
+        seed: the seed used.
+        positions: initial positions [µm], shape (N, 2) (the simulated plants').
+        targets: target positions [µm], shape (N, 2).
+        controller: the engine `Controller`.
+        model: the controller's `FlowModel`.
+        plant_model: the simulated plant's (TRUE) `FlowModel`.
+        controller_seed: the controller's `SeedSequence`.
+        plant_seed: the simulated plant's `SeedSequence`.
+        mode: the kernels' mode used.
+    """
+
+    seed: int
+    positions: np.ndarray
+    targets: np.ndarray
+    controller: Controller
+    model: object
+    plant_model: object
+    controller_seed: np.random.SeedSequence
+    plant_seed: np.random.SeedSequence
+    mode: str
+
+
+def loop_setup(
+    scenario: Scenario, *, seed: int | None = None, mode: str | None = None, arch: str = "cpu"
+) -> LoopSetup:
+    """The layout, targets, models and controller for `scenario` (see the module docstring).
+
+    Args:
+        scenario: the validated scenario.
+        seed: overrides `scenario.seed`.
+        mode: overrides `scenario.mode` ("exact", "table" or "map").
+        arch: Taichi arch for the kernels ("cpu" or "cuda").
+    """
+    seed = check_seed(scenario.seed if seed is None else seed)
+    mode = mode or scenario.mode
+    layout_ss, controller_ss, plant_ss = np.random.SeedSequence(seed).spawn(3)
+    layout_rng = np.random.default_rng(layout_ss)
+    positions = np.asarray(layout_positions(scenario.particles, layout_rng), dtype=np.float64)
+    targets = np.asarray(layout_positions(scenario.targets, layout_rng), dtype=np.float64)
+    model, plant_model = make_models(scenario.flow, scenario.true_flow, mode=mode, arch=arch)
+    controller = make_controller(
+        scenario.controller,
+        model=model,
+        objective=scenario.objective,
+        period=scenario.period,
+        rng=np.random.default_rng(controller_ss),
+    )
+    return LoopSetup(
+        seed=seed,
+        positions=positions,
+        targets=targets,
+        controller=controller,
+        model=model,
+        plant_model=plant_model,
+        controller_seed=controller_ss,
+        plant_seed=plant_ss,
+        mode=mode,
+    )
+
+
+def simulated_sample(scenario: Scenario, setup: LoopSetup, *, plant=None) -> SimulatedSample:
+    """The `SimulatedSample` of `setup`: its positions, true model and plant stream.
+
+    Args:
+        plant: `PlantParams` overriding `scenario.plant`.
+    """
+    return SimulatedSample(
+        setup.plant_model,
+        setup.positions,
+        period=scenario.period,
+        params=scenario.plant if plant is None else plant,
+        rng=np.random.default_rng(setup.plant_seed),
+    )
