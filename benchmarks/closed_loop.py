@@ -84,15 +84,17 @@ def scenario_dict(
 
 
 def run_rig(data, *, latency, shape, calibration_cache):
-    from tvflow.hardware import Detector
+    from dataclasses import replace
+
+    from tvflow._rig_setup import sim_rig
+    from tvflow.engine import MemorySink, Runner, loop_setup, scenario_from_dict
+    from tvflow.hardware import Detector, RigPlant, RigSettings
     from tvflow.hardware._calibrate import calibrate_sim
     from tvflow.hardware._config import hardware_config
-    from tvflow.hardware._runner import MemorySink, Runner, RunnerSettings
-    from tvflow.hardware._setup import engine, loop_parts, sim_rig
 
-    scenario = engine().scenario_from_dict(data, source="<closed_loop>", name="closed_loop")
+    scenario = scenario_from_dict(data, source="<closed_loop>", name="closed_loop")
     hw = hardware_config({"sim": {"shape": list(shape)}})
-    parts = loop_parts(scenario)
+    parts = loop_setup(scenario)
     scope = sim_rig(scenario, hw, parts)
     key = tuple(shape)
     if key not in calibration_cache:
@@ -102,25 +104,29 @@ def run_rig(data, *, latency, shape, calibration_cache):
     cal = calibration_cache[key]
     scope.scanner.calibration = cal
     sink = MemorySink()
-    runner = Runner(
+    plant = RigPlant(
         scope.camera,
         scope.scanner,
-        parts.controller,
-        parts.targets,
+        bead_count=len(parts.targets),
+        settings=RigSettings(period=scenario.period),
         detector=Detector(cal),
         flow=scenario.flow,
+        clock=scope.clock,
         truth=lambda: scope.positions,
-        sinks=[sink],
-        settings=RunnerSettings(
-            period=scenario.period,
-            max_steps=scenario.run.max_steps,
-            stop_rms=scenario.run.stop_rms,
-            decision_latency=latency,
-        ),
     )
+    params = replace(scenario.run, decision_time="measured" if latency is None else latency)
+    runner = Runner(plant, parts.controller, parts.targets, params=params, sinks=[sink])
     summary = runner.run()
     scope.close()
     return summary, sink.records
+
+
+def _rms_to_targets(positions, data) -> float:
+    """RMS of `positions` to the scenario's targets, optimally assigned [µm]."""
+    from tvflow.engine import assign, layout_positions, rms_distance, scenario_from_dict
+
+    targets = layout_positions(scenario_from_dict(data).targets, np.random.default_rng(0))
+    return float(rms_distance(positions, targets[assign(positions, targets)]))
 
 
 def converge(args, cache):
@@ -139,14 +145,15 @@ def converge(args, cache):
         )
         t0 = time.perf_counter()
         s, _ = run_rig(data, latency=args.latency, shape=args.shape, calibration_cache=cache)
+        summary = s.to_dict()
         rows.append(
             {
                 "seed": seed,
-                "converged": s.reason == "stop_rms",
+                "converged": s.converged,
                 "steps": s.steps,
-                "final_rms_um": s.rms_history_um[-1],
-                "final_true_rms_um": s.rms_true_history_um[-1],
-                "decision_ms_median": s.decision_ms_median,
+                "final_rms_um": _rms_to_targets(s.final_observed, data),
+                "final_true_rms_um": s.final_rms,
+                "decision_ms_median": summary["decision_ms_median"],
                 "wall_s": time.perf_counter() - t0,
             }
         )

@@ -35,48 +35,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class _Printer:
-    def __init__(self, stream) -> None:
-        self.stream = stream
+    """One console line per step (a `Sink`)."""
 
-    def on_start(self, runner) -> None:
+    def __init__(self, stream, *, max_steps: int) -> None:
+        self.stream = stream
+        self.max_steps = max_steps
+
+    def on_start(self, start) -> None:
         print(
-            f"tvflow run: {len(runner.targets)} beads, period {runner.settings.period:g} s, "
-            f"{runner.settings.max_steps} steps",
+            f"tvflow run: {len(start.targets)} beads, period {start.period:g} s, "
+            f"{self.max_steps} steps",
             file=self.stream,
             flush=True,
         )
 
     def on_step(self, r) -> None:
-        scan = "no scan" if r.program is None else f"scan {r.program.duration:.3g} s"
-        true = "" if math.isnan(r.rms_true) else f" (true {r.rms_true:.3f})"
+        scan = f"scan {r.decision.duration:.3g} s" if r.applied else "no scan"
+        seen = r.rms_observed
+        true = "" if r.true_positions is None else f" (true {r.rms:.3f})"
         flag = " OVERRUN" if r.overrun else ""
         warn = f" [{len(r.warnings)} warning(s)]" if r.warnings else ""
         print(
-            f"step {r.step:4d}  t {r.time:8.2f} s  rms {r.rms:7.3f} µm{true}  "
+            f"step {r.step:4d}  t {r.time:8.2f} s  rms {seen:7.3f} µm{true}  "
             f"decision {r.decision_ms:7.1f} ms  {scan}{flag}{warn}",
             file=self.stream,
             flush=True,
         )
 
     def on_end(self, s) -> None:
+        median = s.to_dict()["decision_ms_median"]
         print(
-            f"tvflow run: {s.reason} after {s.steps} steps, {s.overruns} overrun(s), "
-            f"decision median {s.decision_ms_median:.1f} ms",
+            f"tvflow run: {s.stop_reason} after {s.steps} steps, {s.overruns} overrun(s), "
+            f"decision median {math.nan if median is None else median:.1f} ms",
             file=self.stream,
             flush=True,
         )
 
 
 def run(args: argparse.Namespace) -> int:
-    from tvflow.hardware import Detector, JsonlSink, Runner, RunnerSettings
+    from tvflow._rig_setup import read_config, sim_rig
+    from tvflow.engine import NORMAL_ENDS, Runner, StopReason, loop_setup
+    from tvflow.engine._record import RunRecorder, recording_header
+    from tvflow.hardware import Detector, RigPlant, RigSettings
     from tvflow.hardware._config import HardwareKind
-    from tvflow.hardware._setup import (
-        loop_parts,
-        read_config,
-        real_camera,
-        rig_calibration,
-        sim_rig,
-    )
+    from tvflow.hardware._setup import real_camera, rig_calibration
 
     scenario, hw = read_config(args.config)
     kind = HardwareKind(args.hardware)
@@ -96,10 +98,10 @@ def run(args: argparse.Namespace) -> int:
                 arch=args.arch,
                 wrap=rerun.proposer,
             )
-    parts = loop_parts(scenario, seed=args.seed, arch=args.arch)
+    setup = loop_setup(scenario, seed=args.seed, arch=args.arch)
     sim = None
     if kind is HardwareKind.SIM:
-        sim = sim_rig(scenario, hw, parts, arch=args.arch)
+        sim = sim_rig(scenario, hw, setup, arch=args.arch)
         if hw.camera == "pylon-emulator":
             from tvflow.hardware import PylonEmulatorCamera
 
@@ -127,34 +129,44 @@ def run(args: argparse.Namespace) -> int:
     if hw.save_calibration:
         calibration.save(hw.save_calibration)
     run_p = scenario.run
-    latency = hw.decision_latency
-    if latency is None and run_p.decision_time != "measured":
-        latency = float(run_p.decision_time)
-    settings = RunnerSettings(
-        period=hw.period or scenario.period,
+    # [hardware] decision_latency (seconds) wins; else the scenario's decision_time.
+    params = replace(
+        run_p,
         max_steps=args.max_steps or hw.max_steps or run_p.max_steps,
         stop_rms=run_p.stop_rms if hw.stop_rms is None else hw.stop_rms,
         timeout=hw.timeout,
-        power=hw.power,
-        decision_latency=latency,
+        decision_time=run_p.decision_time if hw.decision_latency is None else hw.decision_latency,
     )
-    sinks: list = [] if args.quiet else [_Printer(sys.stdout)]
-    if hw.record:
-        sinks.append(JsonlSink(hw.record))
-    runner = Runner(
+    period = hw.period or scenario.period
+    plant = RigPlant(
         camera,
         scanner,
-        parts.controller,
-        parts.targets,
+        bead_count=len(setup.targets),
+        settings=RigSettings(period=period, power=hw.power),
         detector=Detector(calibration),
-        settings=settings,
         flow=scenario.flow,
         clock=clock,
         truth=truth,
-        sinks=sinks,
     )
+    sinks: list = [] if args.quiet else [_Printer(sys.stdout, max_steps=params.max_steps)]
+    if hw.record:
+        header = recording_header(
+            scenario, seed=setup.seed, mode=setup.mode, command="run", hardware=kind.value
+        )
+        sinks.append(RunRecorder(hw.record, header=header))
     rerun = rerun_from_args(args, scenario.name)
-    runner.sinks += rerun.rig_sinks(record_every=scenario.run.record_every or 100)
+    sinks += rerun.rig_sinks()
+    # While logging, records carry the model's predicted trajectory (every 100 scans).
+    params = replace(params, record_every=rerun.prepare(scenario).run.record_every)
+    runner = Runner(
+        plant,
+        setup.controller,
+        setup.targets,
+        params=params,
+        sinks=sinks,
+        seed=setup.seed,
+        scenario=scenario.name,
+    )
     try:
         with rerun:
             summary = runner.run()
@@ -163,5 +175,5 @@ def run(args: argparse.Namespace) -> int:
         camera.close()
         if args.json and runner.summary is not None:
             with open(args.json, "w", encoding="utf-8") as fh:
-                json.dump(runner.summary.to_dict(), fh, indent=2)
-    return 0 if summary.reason in ("max_steps", "stop_rms", "timeout") else 1
+                json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
+    return 0 if StopReason(summary.stop_reason) in NORMAL_ENDS else 1

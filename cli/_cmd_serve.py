@@ -49,10 +49,10 @@ def serve(
     `wrap(controller, skip=k)`, if given, wraps the controller (e.g. to log every decision
     to rerun); `skip` is the number of warm-up decisions it should not log.
     """
+    from tvflow.engine import loop_setup
     from tvflow.hardware import BridgeServer, DecisionService
-    from tvflow.hardware._setup import loop_parts
 
-    parts = loop_parts(scenario, seed=seed, arch=arch)
+    parts = loop_setup(scenario, seed=seed, arch=arch)
     controller = parts.controller
     if wrap is not None:
         # warm_up makes one throw-away decision when the targets are known
@@ -82,7 +82,7 @@ def serve(
 
 
 def run(args: argparse.Namespace) -> int:
-    from tvflow.hardware._setup import default_scenario, read_config
+    from tvflow._rig_setup import default_scenario, read_config
 
     if args.scenario is None:
         scenario, with_targets = default_scenario(), False

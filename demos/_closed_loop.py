@@ -2,8 +2,8 @@
 
 The plant is `tvflow.hardware.SimMicroscope`: beads diffusing (D = 0.01 µm²/s), moved by a
 TRUE flow 20 % slower than the controller's model, imaged by a simulated camera and found
-again by the detector. The hardware `Runner` closes the loop (frame → detection →
-tracking → decision → scan) on a virtual clock, charging a fixed decision time.
+again by the detector. The engine's `Runner` drives it as a `RigPlant` (frame → detection
+→ tracking → decision → scan) on a virtual clock, charging a fixed decision time.
 
 Where the hardware layer cannot be imported, the demo falls back to the engine's
 `SimulatedSample` (diffusion plus Gaussian detection noise, no camera) and says so.
@@ -127,117 +127,113 @@ def load_demo_scenario(demo: ClosedLoopDemo, args):
     return dataclasses.replace(sc, run=run, controller=ctl)
 
 
-def _parts(sc, *, seed: int | None, mode: str, arch: str):
-    """(controller, initial positions, targets, plant seed), seeded as `tvflow simulate`."""
-    from tvflow.engine import layout_positions, make_controller, make_models
-
-    seed = sc.seed if seed is None else int(seed)
-    layout_ss, controller_ss, plant_ss = np.random.SeedSequence(seed).spawn(3)
-    rng = np.random.default_rng(layout_ss)
-    positions = layout_positions(sc.particles, rng)
-    targets = layout_positions(sc.targets, rng)
-    model, _ = make_models(sc.flow, sc.true_flow, mode=mode, arch=arch)
-    controller = make_controller(
-        sc.controller,
-        model=model,
-        objective=sc.objective,
-        period=sc.period,
-        rng=np.random.default_rng(controller_ss),
-    )
-    return controller, positions, targets, plant_ss
-
-
 def _hardware():
-    """(Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector) or None."""
+    """(RigPlant, RigSettings, SimMicroscope, SimCameraSettings, Detector) or None."""
     try:
         from tvflow.hardware import (
             Detector,
-            MemorySink,
-            Runner,
-            RunnerSettings,
+            RigPlant,
+            RigSettings,
             SimCameraSettings,
             SimMicroscope,
         )
     except ImportError:
         return None
-    return Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector
+    return RigPlant, RigSettings, SimMicroscope, SimCameraSettings, Detector
+
+
+def _run_params(sc, *, predict: bool = True):
+    """The demos' loop: the whole step budget, no early stop, a fixed decision time;
+    predicted trajectories (`record_every`) only where `predict`."""
+    from tvflow.engine import RunParams
+
+    return RunParams(
+        max_steps=sc.run.max_steps,
+        stop_rms=0.0,
+        max_stalled_steps=0,
+        decision_time=DECISION_TIME,
+        record_every=sc.run.record_every if predict else None,
+    )
 
 
 def run_closed_loop(demo: ClosedLoopDemo, args, sc, out) -> LoopTrace:
     """Run `sc` on the simulated microscope (or the fallback), logging to `out`."""
-    mode = kernel_mode(args)
-    controller, positions, targets, plant_ss = _parts(sc, seed=args.seed, mode=mode, arch=args.arch)
+    from tvflow.engine import MemorySink, Runner, loop_setup
+
+    setup = loop_setup(sc, seed=args.seed, mode=kernel_mode(args), arch=args.arch)
     progress = ProgressSink(sc.run.max_steps, label=demo.name)
     views = demo.views() if (demo.views and out.recording is not None) else ()
     hw = _hardware()
     if hw is None:
-        return _run_fallback(sc, controller, positions, targets, plant_ss, out, views, progress)
-    Runner, RunnerSettings, MemorySink, SimMicroscope, SimCameraSettings, Detector = hw
+        return _run_fallback(sc, setup, out, views, progress)
+    RigPlant, RigSettings, SimMicroscope, SimCameraSettings, Detector = hw
     cam = demo.tiny_camera if args.tiny else demo.camera
     from tvflow.viz import RerunRigSink
 
     sim = SimMicroscope(
-        positions,
+        setup.positions,
         params=sc.true_flow,
         diffusion=sc.plant.diffusion,
-        seed=int(plant_ss.generate_state(1)[0]),
+        seed=int(setup.plant_seed.generate_state(1)[0]),
         clock="virtual",
         camera=SimCameraSettings(shape=cam.shape, pixel_size=cam.pixel_size),
         arch=args.arch,
     )
     memory = MemorySink()
-    sinks = [memory, progress]
+    sinks: list = [memory, progress]
     if out.recording is not None:
-        sinks.insert(
-            0, RerunRigSink(out.recording, record_every=sc.run.record_every, extra_views=views)
-        )
-    runner = Runner(
+        sinks.insert(0, RerunRigSink(out.recording, extra_views=views))
+    plant = RigPlant(
         sim.camera,
         sim.scanner,
-        controller,
-        targets,
+        bead_count=len(setup.targets),
+        settings=RigSettings(period=sc.period),
         detector=Detector(sim.true_calibration),
-        settings=RunnerSettings(
-            period=sc.period,
-            max_steps=sc.run.max_steps,
-            stop_rms=0.0,
-            decision_latency=DECISION_TIME,
-        ),
         flow=sc.flow,
         clock=sim.clock,
         truth=lambda: sim.positions,
+    )
+    runner = Runner(
+        plant,
+        setup.controller,
+        setup.targets,
+        params=_run_params(sc, predict=out.recording is not None),
         sinks=sinks,
+        seed=setup.seed,
     )
     try:
         summary = runner.run()
     finally:
         sim.close()
-    recs = memory.records
-    errors = np.array([_errors(r.true_positions, r.targets) for r in recs]).reshape(
-        len(recs), len(targets), 2
+    return _trace(
+        f"simulated microscope ({cam.shape[1]} × {cam.shape[0]} px camera, detection, tracking)",
+        memory.records,
+        setup.targets,
+        summary,
     )
+
+
+def _trace(plant: str, recs, targets, summary) -> LoopTrace:
+    truth = [r.positions for r in recs]
+    errors = np.array([_errors(p, targets) for p in truth]).reshape(len(recs), len(targets), 2)
     return LoopTrace(
-        plant=f"simulated microscope ({cam.shape[1]} × {cam.shape[0]} px camera, detection, "
-        "tracking)",
+        plant=plant,
         time=np.array([r.time for r in recs]),
         rms=np.array([_rms(e) for e in errors]),
-        rms_seen=np.array([r.rms for r in recs]),
+        rms_seen=np.array([r.rms_observed for r in recs]),
         path_distance=np.array(
-            [
-                _centre_distance(None if r.program is None else r.program.path, r.true_positions)
-                for r in recs
-            ]
+            [_centre_distance(r.decision.path if r.applied else None, r.positions) for r in recs]
         ),
-        positions=np.array([r.true_positions for r in recs]).reshape(errors.shape),
+        positions=np.array(truth).reshape(errors.shape),
         errors=errors,
-        duration=np.array([0.0 if r.program is None else r.program.duration for r in recs]),
+        duration=np.array([r.decision.duration if r.applied else 0.0 for r in recs]),
         stalled=summary.stalled_steps,
-        wall_time=summary.wall_time_s,
+        wall_time=summary.wall_time,
     )
 
 
-def _run_fallback(sc, controller, positions, targets, plant_ss, out, views, progress) -> LoopTrace:
-    from tvflow.engine import RunParams, SimulatedSample, rms_distance, run_loop
+def _run_fallback(sc, setup, out, views, progress) -> LoopTrace:
+    from tvflow.engine import Runner, simulated_sample
 
     print(
         "  note: tvflow.hardware's simulated microscope is unavailable; running on the "
@@ -245,42 +241,23 @@ def _run_fallback(sc, controller, positions, targets, plant_ss, out, views, prog
         file=sys.stderr,
     )
     plant = dataclasses.replace(sc.plant, detection_noise=FALLBACK_DETECTION_NOISE)
-    sample = SimulatedSample(
-        controller.model if sc.true_flow == sc.flow else _true_model(sc, controller),
-        positions,
-        period=sc.period,
-        params=plant,
-        rng=np.random.default_rng(plant_ss),
-    )
-    params = RunParams(
-        max_steps=sc.run.max_steps,
-        stop_rms=0.0,
-        max_stalled_steps=0,
-        decision_time=DECISION_TIME,
-        record_every=sc.run.record_every,
-    )
+    sample = simulated_sample(sc, setup, plant=plant)
     sinks = [*out.sinks(extra_views=views), progress]
-    result = run_loop(sample, controller, targets, params=params, sinks=sinks)
-    recs = result.records
-    errors = np.array([r.positions - r.targets for r in recs]).reshape(len(recs), -1, 2)
-    return LoopTrace(
-        plant=f"engine SimulatedSample (fallback; detection noise {FALLBACK_DETECTION_NOISE} µm)",
-        time=np.array([r.time for r in recs]),
-        rms=np.array([r.rms for r in recs]),
-        rms_seen=np.array([float(rms_distance(r.observed, r.targets)) for r in recs]),
-        path_distance=np.array([_centre_distance(r.decision.path, r.positions) for r in recs]),
-        positions=np.array([r.positions for r in recs]).reshape(errors.shape),
-        errors=errors,
-        duration=np.array([r.decision.duration for r in recs]),
-        stalled=result.stalled_steps,
-        wall_time=result.wall_time,
+    runner = Runner(
+        sample,
+        setup.controller,
+        setup.targets,
+        params=_run_params(sc),
+        sinks=sinks,
+        seed=setup.seed,
     )
-
-
-def _true_model(sc, controller):
-    from tvflow.engine import flow_model
-
-    return flow_model(sc.true_flow, mode=controller.model.mode, arch="cpu")
+    summary = runner.run()
+    return _trace(
+        f"engine SimulatedSample (fallback; detection noise {FALLBACK_DETECTION_NOISE} µm)",
+        summary.records,
+        setup.targets,
+        summary,
+    )
 
 
 def describe(demo: ClosedLoopDemo, sc, args) -> None:

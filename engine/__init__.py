@@ -31,7 +31,18 @@ from ._objective import (
     repulsion_energy,
     rms_distance,
 )
+from ._plant import ActOutcome, Observation, Plant
 from ._reach import action_prefactor, path_distance_cap
+from ._records import (
+    NORMAL_ENDS,
+    MemorySink,
+    RunResult,
+    RunStart,
+    RunSummary,
+    Sink,
+    StepRecord,
+    StopReason,
+)
 from ._sampling import CandidateSampler
 from ._scenario import (
     LayoutGrid,
@@ -43,17 +54,6 @@ from ._scenario import (
     load_scenario,
     parse_scenario,
     scenario_from_dict,
-)
-from ._plant import ActOutcome, Observation, Plant
-from ._records import (
-    NORMAL_ENDS,
-    MemorySink,
-    RunResult,
-    RunStart,
-    RunSummary,
-    Sink,
-    StepRecord,
-    StopReason,
 )
 from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
@@ -77,8 +77,8 @@ __all__ = [
     "LayoutRandom",
     "LoopSetup",
     "MemorySink",
-    "Observation",
     "ObjectiveParams",
+    "Observation",
     "Plant",
     "PlantParams",
     "RandomSearch",
@@ -116,7 +116,7 @@ __all__ = [
     "run_summary",
     "scenario_from_dict",
     "segment_distances",
-    "simulated_sample",
     "simulate_scenario",
+    "simulated_sample",
     "true_flow_params",
 ]

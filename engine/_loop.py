@@ -33,7 +33,7 @@ from ._assignment import assign
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
 from ._plant import ActOutcome, Observation, Plant
-from ._records import RunStart, RunSummary, Sink, StepRecord, StopReason, WARNINGS_KEPT
+from ._records import WARNINGS_KEPT, RunStart, RunSummary, Sink, StepRecord, StopReason
 
 MEASURED = "measured"
 """`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
@@ -104,7 +104,6 @@ class RunParams:
             object.__setattr__(self, "timeout", float(v))
 
 
-
 class _StepCallback:
     """A plain `on_step` function as a sink."""
 
@@ -133,6 +132,7 @@ class _Tally:
         self.rms_history: list[float] = []
         self.closest = math.inf
         self.positions = np.zeros((0, 2))
+        self.observed: np.ndarray | None = None
         self.stalled_run = self.stalled = self.overruns = 0
         self.glitches = self.glitches_in_row = 0
         self.warning_count = 0
@@ -203,7 +203,7 @@ class Runner:
         self.controller = controller
         self.targets = tgt
         self.params = params or RunParams()
-        self.sinks = [*sinks]
+        self.sinks: list = [*sinks]
         if on_step is not None:
             self.sinks.append(_StepCallback(on_step))
         self.hooks = list(hooks)
@@ -241,6 +241,7 @@ class Runner:
                 start()
             t0 = plant.now()
             obs, t_obs = self._observe(tally)
+            tally.observed = obs.positions
             if len(obs.positions) != len(self.targets):
                 raise ValueError(
                     f"the plant shows {len(obs.positions)} particles but there are "
@@ -267,6 +268,7 @@ class Runner:
                         if fn is not None:
                             fn(record)
                 obs, t_obs = self._observe(tally)
+                tally.observed = obs.positions
                 assignment = assign(obs.positions, self.targets)
                 tally.seen(*self._truth(obs, assignment))
         except KeyboardInterrupt:
@@ -457,6 +459,7 @@ class Runner:
             seed=self.seed,
             scenario=self.scenario,
             method=getattr(ctl, "method", None),
+            final_observed=tally.observed,
         )
 
     def _end(self, started: list, reason) -> None:

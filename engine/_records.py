@@ -115,7 +115,8 @@ class StepRecord:
         trajectory: true positions during the step [µm], shape (N, K, 2), where known.
         predicted_trajectory: the model's trajectory of the chosen path [µm], shape
             (N, n // record_every + 1, 2), when `RunParams.record_every` is set; else None.
-        applied: a scan ran (False: the decision was idle, or the plant refused it).
+        applied: a scan ran (False: the decision was idle, or the plant refused it);
+            None: whether the decision has a path.
         true_positions: the true positions at the observation [µm] (N, 2), or None.
         predicted_positions: where the controller predicted the particles after the
             chosen scan [µm] (N, 2), in the order of `observed`; None where it does not say.
@@ -148,7 +149,7 @@ class StepRecord:
     stalled_run: int
     trajectory: np.ndarray | None = None
     predicted_trajectory: np.ndarray | None = None
-    applied: bool = True
+    applied: bool | None = None
     true_positions: np.ndarray | None = None
     predicted_positions: np.ndarray | None = None
     fresh: np.ndarray | None = None
@@ -177,6 +178,8 @@ class StepRecord:
             object.__setattr__(self, name, _frozen(getattr(self, name)))
         object.__setattr__(self, "assignment", _frozen(self.assignment, np.intp))
         object.__setattr__(self, "fresh", _frozen(self.fresh, bool))
+        if self.applied is None:
+            object.__setattr__(self, "applied", getattr(self.decision, "path", None) is not None)
 
     @property
     def stalled(self) -> bool:
@@ -224,6 +227,7 @@ class RunSummary:
         scenario: the scenario's name, where there is one.
         method: the controller method, where known.
         extra: more JSON keys (a replay's), merged into `to_dict()`.
+        final_observed: the last observed positions [µm] (N, 2), or None.
     """
 
     converged: bool
@@ -246,10 +250,12 @@ class RunSummary:
     scenario: str | None = None
     method: str | None = None
     extra: dict = field(default_factory=dict)
+    final_observed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rms_history", _frozen(self.rms_history))
         object.__setattr__(self, "final_positions", _frozen(self.final_positions))
+        object.__setattr__(self, "final_observed", _frozen(self.final_observed))
 
     def to_dict(self) -> dict:
         """The JSON-ready summary (the `--json` contract; NaN and empty medians are null).
@@ -285,9 +291,7 @@ class RunSummary:
             "min_pair_distance_um": _finite(self.min_pair_distance),
             "min_pair_distance_observed_um": _finite(min(observed_pairs, default=math.nan)),
             "path_distance_history_um": [_finite(r.path_distance) for r in recs],
-            "duration_history_s": [
-                float(r.decision.duration) if r.applied else 0.0 for r in recs
-            ],
+            "duration_history_s": [float(r.decision.duration) if r.applied else 0.0 for r in recs],
             "decision_ms_history": decision_ms,
             "candidates_history": candidates,
             "decision_ms_median": _median(decision_ms),

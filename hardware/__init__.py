@@ -1,5 +1,6 @@
 """Hardware: camera and scanner interfaces, drivers, the simulated microscope, detection,
-calibration, the waveform compiler, the LabVIEW TCP bridge and the closed-loop runner.
+calibration, the waveform compiler, the LabVIEW TCP bridge and `RigPlant`, the rig as a
+closed-loop plant (the engine's `Runner` drives it; this package never imports the engine).
 
 Vendor SDKs (nidaqmx, pypylon, pymmcore-plus) and OpenCV are imported only when used.
 Test doubles (the wire-level NI-DAQmx fake, `FakeNidaqmx`) live in `tvflow.hardware.testing`,
@@ -36,7 +37,7 @@ from ._protocol import (
 )
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._render import SimCameraSettings
-from ._runner import CycleRecord, JsonlSink, MemorySink, Runner, RunnerSettings, RunSummary, Sink
+from ._rig import RigObservation, RigOutcome, RigPlant, RigSettings
 from ._scanner import Scanner
 from ._sim import SimCamera, SimMicroscope, SimSample, SimScanner
 from ._tracking import Tracker
@@ -54,7 +55,6 @@ __all__ = [
     "Camera",
     "ClientMessageType",
     "ClockMode",
-    "CycleRecord",
     "DecisionService",
     "Detection",
     "DetectionSettings",
@@ -67,8 +67,6 @@ __all__ = [
     "HardwareGlitch",
     "HardwareTimeout",
     "HardwareValueError",
-    "JsonlSink",
-    "MemorySink",
     "MicroManagerCamera",
     "NidaqChannels",
     "NidaqScanner",
@@ -77,9 +75,10 @@ __all__ = [
     "PylonCamera",
     "PylonEmulatorCamera",
     "RealClock",
-    "RunSummary",
-    "Runner",
-    "RunnerSettings",
+    "RigObservation",
+    "RigOutcome",
+    "RigPlant",
+    "RigSettings",
     "ScanProgram",
     "Scanner",
     "ServerMessageType",
@@ -88,7 +87,6 @@ __all__ = [
     "SimMicroscope",
     "SimSample",
     "SimScanner",
-    "Sink",
     "Tracker",
     "VirtualClock",
     "Waveform",

@@ -34,7 +34,7 @@ class FakeController:
         self.delay = delay
         self.calls = 0
 
-    def propose(self, positions, targets):
+    def propose(self, positions, targets, *, assignment=None):
         self.calls += 1
         p = np.asarray(positions, dtype=float)
         t = np.asarray(targets, dtype=float)

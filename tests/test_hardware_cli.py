@@ -1,8 +1,4 @@
-"""`tvflow run` and `tvflow serve`: the [hardware] table, and end to end on the sim rig.
-
-The end-to-end tests need `tvflow.engine` (scenarios, controllers); they skip, saying so,
-until it exports what the hardware layer uses.
-"""
+"""`tvflow run` and `tvflow serve`: the [hardware] table, and end to end on the sim rig."""
 
 from __future__ import annotations
 
@@ -17,17 +13,8 @@ import time
 import pytest
 from hardware_fakes import FakeLabVIEW
 from tvflow import _cmd_run
-from tvflow.hardware import HardwareError, HardwareValueError
+from tvflow.hardware import HardwareValueError
 from tvflow.hardware._config import hardware_config
-
-
-def _engine_or_skip():
-    from tvflow.hardware._setup import engine
-
-    try:
-        return engine()
-    except HardwareError as exc:
-        pytest.skip(str(exc))
 
 
 def test_hardware_table_defaults_and_values():
@@ -115,7 +102,6 @@ shape = [320, 320]
 
 
 def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
-    _engine_or_skip()
     cfg = tmp_path / "rig.toml"
     cfg.write_text(
         CONFIG.replace(
@@ -139,16 +125,15 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
     assert _cmd_run.run(args) == 0
     assert (tmp_path / "run.rrd").stat().st_size > 0
     out = capsys.readouterr().out
-    assert "step    3" in out and "max_steps after 4 steps" in out
+    assert "step    3" in out and "max-steps after 4 steps" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["steps"] == 4 and len(summary["rms_true_history_um"]) == 4
+    assert summary["steps"] == 4 and len(summary["rms_history_um"]) == 5
     lines = (tmp_path / "run.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["type"] == "end"
     assert (tmp_path / "cal.json").exists()
 
 
 def test_tvflow_run_rejects_unknown_hardware_keys(tmp_path):
-    _engine_or_skip()
     cfg = tmp_path / "bad.toml"
     cfg.write_text(CONFIG.replace("[hardware]", "[hardware]\nlaser = 3"))
     parser = argparse.ArgumentParser()
@@ -158,7 +143,6 @@ def test_tvflow_run_rejects_unknown_hardware_keys(tmp_path):
 
 
 def test_tvflow_serve_end_to_end(tmp_path):
-    _engine_or_skip()
     cfg = tmp_path / "serve.toml"
     cfg.write_text(CONFIG)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -214,7 +198,6 @@ def test_tvflow_serve_end_to_end(tmp_path):
 
 
 def test_tvflow_run_nidaq_without_a_driver_fails_cleanly(tmp_path, capsys):
-    _engine_or_skip()
     from tvflow.hardware import Affine2D, Calibration
 
     cal = tmp_path / "cal.json"
@@ -229,7 +212,6 @@ def test_tvflow_run_nidaq_without_a_driver_fails_cleanly(tmp_path, capsys):
 
 
 def test_tvflow_run_nidaq_needs_a_calibration_file(tmp_path):
-    _engine_or_skip()
     cfg = tmp_path / "nidaq.toml"
     cfg.write_text(CONFIG)
     parser = argparse.ArgumentParser()

@@ -1,5 +1,6 @@
-"""The closed-loop runner on the simulated microscope with an analytic fake controller:
-timing, overruns, sinks, and that every way a run can end leaves the laser off."""
+"""The engine's one `Runner` driving a `RigPlant` on the simulated microscope, with an
+analytic fake controller: timing, overruns, sinks, glitches, and that every way a run can
+end leaves the laser off."""
 
 from __future__ import annotations
 
@@ -9,15 +10,18 @@ import time
 import numpy as np
 import pytest
 from hardware_fakes import FakeController, FakeDecision
+from tvflow.engine import MemorySink, Runner, RunParams
+from tvflow.engine._record import RunRecorder
 from tvflow.hardware import (
     Detector,
     HardwareError,
     HardwareGlitch,
     HardwareTimeout,
+    RigPlant,
+    RigSettings,
     SimCameraSettings,
     SimMicroscope,
 )
-from tvflow.hardware._runner import JsonlSink, MemorySink, Runner, RunnerSettings
 from tvflow.kernels import FlowParams
 
 TARGETS = np.array([[0.0, 0.0], [12.0, 0.0]])
@@ -35,18 +39,24 @@ def _rig(**kw):
     )
 
 
-def _runner(scope, controller=None, *, sinks=(), **settings):
-    settings.setdefault("period", 0.5)
-    settings.setdefault("max_steps", 6)
-    settings.setdefault("decision_latency", 0.01)
-    return Runner(
+def _runner(scope, controller=None, *, sinks=(), period=0.5, **params):
+    params.setdefault("max_steps", 6)
+    params.setdefault("decision_time", 0.01)
+    params.setdefault("stop_rms", 0.0)
+    params.setdefault("max_stalled_steps", 0)
+    plant = RigPlant(
         scope.camera,
         scope.scanner,
+        bead_count=len(TARGETS),
+        settings=RigSettings(period=period),
+        detector=Detector(scope.true_calibration),
+        truth=lambda: scope.positions,
+    )
+    return Runner(
+        plant,
         controller or FakeController(duration=0.3),
         TARGETS,
-        detector=Detector(scope.true_calibration),
-        settings=RunnerSettings(**settings),
-        truth=lambda: scope.positions,
+        params=RunParams(**params),
         sinks=sinks,
     )
 
@@ -56,16 +66,21 @@ def test_a_run_records_every_cycle_on_the_period():
     sink = MemorySink()
     summary = _runner(scope, sinks=[sink]).run()
     assert sink.started and sink.summary is summary
-    assert summary.reason == "max_steps" and summary.steps == len(sink.records) == 6
+    assert summary.stop_reason == "max-steps" and summary.steps == len(sink.records) == 6
     assert summary.overruns == 0 and summary.stalled_steps == 0 and summary.glitches == 0
     times = [r.time for r in sink.records]
     np.testing.assert_allclose(np.diff(times), 0.5, atol=1e-9)  # one frame per period
     for r in sink.records:
-        assert r.positions.shape == (2, 2) and r.program is not None
+        assert r.observed.shape == (2, 2) and r.program is not None and r.applied
         assert r.program.duration == 0.3 and r.decision_ms >= 0
+        assert r.frame is not None and r.pixel_to_sample.shape == (2, 3)
         # detection matches the truth at the frame, and so do the RMS values
-        assert r.rms == pytest.approx(r.rms_true, abs=0.02)
-    assert summary.rms_history_um == tuple(r.rms for r in sink.records)
+        np.testing.assert_allclose(r.observed, r.true_positions, atol=0.03)
+        assert r.rms_observed == pytest.approx(r.rms, abs=0.02)
+    # one RMS per observation: each step's, and the one after the last step
+    np.testing.assert_array_equal(summary.rms_history[:-1], [r.rms for r in sink.records])
+    assert len(summary.rms_history) == 7
+    assert all(r.frame is None for r in summary.records)  # frames are not kept
     assert scope.scanner.idle and not scope.camera.running
     assert scope.sample.scans_applied == 6 * 600
 
@@ -74,11 +89,11 @@ def test_overruns_are_counted_and_the_next_frame_waits():
     scope = _rig()
     sink = MemorySink()
     summary = _runner(
-        scope, FakeController(duration=0.45), sinks=[sink], decision_latency=0.1, max_steps=3
+        scope, FakeController(duration=0.45), sinks=[sink], decision_time=0.1, max_steps=3
     ).run()
     assert summary.overruns == 3
     # decision 100 ms + scan 450 ms > 500 ms
-    assert all(r.overrun and r.cycle_s == pytest.approx(0.55) for r in sink.records)
+    assert all(r.overrun and r.elapsed == pytest.approx(0.55) for r in sink.records)
     np.testing.assert_allclose(np.diff([r.time for r in sink.records]), 0.55, atol=1e-9)
 
 
@@ -89,30 +104,34 @@ def test_measured_decision_time_is_charged_on_a_virtual_clock():
         scope,
         FakeController(duration=0.1, delay=0.05),
         sinks=[sink],
-        decision_latency=None,
+        decision_time="measured",
         max_steps=2,
     ).run()
     r = sink.records[0]
-    assert r.decision_ms >= 50
-    # The scan began after the decision: cycle = period, busy = decision + scan.
-    assert r.cycle_s == 0.5
+    assert r.decision_ms >= 50 and r.decision_time == pytest.approx(r.decision_ms / 1e3)
+    # The scan began after the decision: step = period, busy = decision + scan.
+    assert r.elapsed == 0.5 and r.busy == pytest.approx(r.decision_time + 0.1)
 
 
-def test_stop_rms_ends_the_run():
+def test_stop_rms_ends_the_run_before_a_decision():
     scope = _rig()
-    summary = _runner(scope, FakeController(tolerance=100.0), stop_rms=50.0).run()
-    assert summary.reason == "stop_rms" and summary.steps == 1 and summary.stalled_steps == 1
+    controller = FakeController(tolerance=100.0)
+    summary = _runner(scope, controller, stop_rms=50.0).run()
+    assert summary.stop_reason == "converged" and summary.converged and summary.steps == 0
+    assert controller.calls == 0 and scope.sample.scans_applied == 0
 
 
 def test_jsonl_recording_is_flushed_line_by_line(tmp_path):
     path = tmp_path / "run.jsonl"
     scope = _rig()
-    summary = _runner(scope, sinks=[JsonlSink(path)], max_steps=3).run()
+    summary = _runner(scope, sinks=[RunRecorder(path)], max_steps=3).run()
     lines = [json.loads(x) for x in path.read_text().splitlines()]
-    assert [x["type"] for x in lines] == ["start", "step", "step", "step", "end"]
-    assert lines[1]["path"] is not None and lines[1]["duration_s"] == 0.3
+    assert [x["type"] for x in lines] == ["header", "step", "step", "step", "end"]
+    (segment,) = lines[1]["decision"]["segments"]
+    assert segment["duration"] == 0.3 and segment["scan_count"] == 600
+    assert segment["length"] == pytest.approx(FlowParams().scan_length)
     assert lines[-1]["steps"] == summary.steps == 3
-    assert len(lines[2]["true_positions_um"]) == 2
+    assert len(lines[2]["true_positions_um"]) == 2 and len(lines[2]["fresh"]) == 2
 
 
 class _Exploding(FakeController):
@@ -120,7 +139,7 @@ class _Exploding(FakeController):
         super().__init__(duration=0.3)
         self.exc, self.at = exc, at
 
-    def propose(self, positions, targets):
+    def propose(self, positions, targets, *, assignment=None):
         if self.calls == self.at:
             raise self.exc
         return super().propose(positions, targets)
@@ -133,16 +152,34 @@ def test_ctrl_c_and_errors_blank_the_laser_and_flush(tmp_path, exc):
     path = tmp_path / "run.jsonl"
     scope = _rig()
     memory = MemorySink()
-    runner = _runner(scope, _Exploding(exc, at=2), sinks=[memory, JsonlSink(path)])
+    runner = _runner(scope, _Exploding(exc, at=2), sinks=[memory, RunRecorder(path)])
     with pytest.raises(type(exc)):
         runner.run()
     assert scope.scanner.idle and not scope.camera.running
     assert scope.sample._scan is None and scope.sample.spot is None
     expected = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
-    assert runner.summary.reason == memory.summary.reason == expected
+    assert runner.summary.stop_reason == memory.summary.stop_reason == expected
     assert runner.summary.steps == 2
     last = json.loads(path.read_text().splitlines()[-1])
-    assert last["type"] == "end" and last["reason"] == expected
+    assert last["type"] == "end" and last["stop_reason"] == expected
+    if expected == "error":
+        assert last["error"] == "RuntimeError: controller crashed"
+
+
+def test_cancel_ends_the_run_cleanly():
+    scope = _rig()
+
+    class _Cancelling(FakeController):
+        def propose(self, positions, targets, *, assignment=None):
+            if self.calls == 2:
+                runner.cancel()  # e.g. from a signal handler or another thread
+            return super().propose(positions, targets)
+
+    memory = MemorySink()
+    runner = _runner(scope, _Cancelling(duration=0.3), sinks=[memory], max_steps=10)
+    summary = runner.run()
+    assert summary.stop_reason == "cancelled" and summary.steps == 3
+    assert memory.summary is summary and scope.scanner.idle and not scope.camera.running
 
 
 def test_ctrl_c_during_a_scan_blanks_the_laser():
@@ -156,15 +193,15 @@ def test_ctrl_c_during_a_scan_blanks_the_laser():
         def __getattr__(self, name):
             return getattr(scope.scanner, name)
 
-    runner = Runner(
+    plant = RigPlant(
         scope.camera,
         _Interrupting(),
-        FakeController(duration=5.0),
-        TARGETS,
+        bead_count=2,
+        settings=RigSettings(period=5.0),
         detector=Detector(scope.true_calibration),
-        settings=RunnerSettings(period=5.0, max_steps=2),
         clock=scope.clock,
     )
+    runner = Runner(plant, FakeController(duration=5.0), TARGETS, params=RunParams(max_steps=2))
     t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
         runner.run()
@@ -177,7 +214,7 @@ def test_wall_clock_timeout_ends_the_run_cleanly():
     summary = _runner(
         scope, FakeController(duration=0.3, delay=0.15), timeout=0.4, max_steps=50
     ).run()
-    assert summary.reason == "timeout" and 1 <= summary.steps < 50
+    assert summary.stop_reason == "timeout" and 1 <= summary.steps < 50
     assert scope.scanner.idle
 
 
@@ -187,7 +224,7 @@ def test_a_hung_scan_is_a_timeout_and_the_laser_goes_off():
     runner = _runner(scope)
     with pytest.raises(HardwareTimeout, match="did not finish"):
         runner.run()
-    assert runner.summary.reason == "error"
+    assert runner.summary.stop_reason == "error"
     assert scope.scanner.idle
 
 
@@ -205,6 +242,7 @@ def test_glitches_skip_cycles_until_too_many():
     scope.camera.snap = flaky
     summary = _runner(scope, max_steps=4).run()
     assert summary.steps == 4 and summary.glitches == 2
+    assert sum("glitch: frame dropped" in w for w in summary.warnings) == 2
 
     scope2 = _rig()
 
@@ -223,12 +261,14 @@ def test_a_path_outside_the_safe_field_is_refused_and_the_loop_goes_on():
     sink = MemorySink()
 
     class _Wild:
-        def propose(self, positions, targets):
+        def propose(self, positions, targets, *, assignment=None):
             return FakeDecision(np.array([500.0, 0.0, 0.0]), 0.3)
 
     summary = _runner(scope, _Wild(), sinks=[sink], max_steps=2).run()
     assert summary.steps == 2 and summary.stalled_steps == 2
     assert all(any("scan refused" in w for w in r.warnings) for r in sink.records)
+    assert all(not r.applied and r.stalled for r in sink.records)
+    assert summary.to_dict()["duration_history_s"] == [0.0, 0.0]
     assert scope.sample.scans_applied == 0
 
 
@@ -238,7 +278,7 @@ def test_a_bead_lost_from_view_keeps_its_last_position():
     calls = {"n": 0}
 
     class _Watcher(FakeController):
-        def propose(self, positions, targets):
+        def propose(self, positions, targets, *, assignment=None):
             calls["n"] += 1
             if calls["n"] == 2:  # between cycles, one bead drifts out of view
                 scope.sample._pos[1] = [200.0, 0.0]
@@ -246,11 +286,11 @@ def test_a_bead_lost_from_view_keeps_its_last_position():
 
     _runner(scope, _Watcher(), sinks=[sink], max_steps=4).run()
     # Identities follow the first frame's detection order.
-    lost = int(np.argmin(np.linalg.norm(sink.records[0].positions - START[1], axis=1)))
+    lost = int(np.argmin(np.linalg.norm(sink.records[0].observed - START[1], axis=1)))
     late = sink.records[-1]
-    assert late.positions.shape == (2, 2)
-    assert late.stale.tolist() == [i == lost for i in range(2)]
-    np.testing.assert_allclose(late.positions[lost], START[1], atol=0.02)
+    assert late.observed.shape == (2, 2)
+    assert late.fresh.tolist() == [i != lost for i in range(2)]
+    np.testing.assert_allclose(late.observed[lost], START[1], atol=0.02)
     assert any("not seen" in w for w in late.warnings)
     assert any("missing beads" in w for w in late.warnings)
 
@@ -266,13 +306,17 @@ def test_the_first_frame_must_show_every_bead():
 
 def test_settings_are_validated():
     with pytest.raises(HardwareError, match="period"):
-        RunnerSettings(period=0)
-    with pytest.raises(ValueError, match="max_steps"):
-        RunnerSettings(period=1.0, max_steps=0)
+        RigSettings(period=0)
     with pytest.raises(ValueError, match="power"):
-        RunnerSettings(period=1.0, power=2.0)
+        RigSettings(period=1.0, power=2.0)
+    with pytest.raises(ValueError, match="max_steps"):
+        RunParams(max_steps=-1)
     with pytest.raises(ValueError, match="stop_rms"):
-        RunnerSettings(period=1.0, stop_rms=-1.0)
+        RunParams(stop_rms=-1.0)
+    with pytest.raises(ValueError, match="timeout"):
+        RunParams(timeout=0.0)
+    with pytest.raises(ValueError, match="max_glitches"):
+        RunParams(max_glitches=0)
 
 
 def test_tracking_follows_the_prediction_across_long_jumps():

@@ -99,8 +99,8 @@ def assert_contract(ents: dict[str, Entity], steps: int) -> None:
 # ------------------------------------------------------------------ a fake run
 def _records(n_steps: int = 4, *, stall_last: bool = True):
     """RunStart, StepRecords and RunResult of a made-up 3-particle run."""
+    from tvflow.engine import RunResult, RunStart, StepRecord
     from tvflow.engine._decision import Decision
-    from tvflow.engine._loop import RunResult, RunStart, StepRecord
 
     targets = np.array([[-10.0, 0.0], [0.0, 0.0], [10.0, 0.0]])
     pos = np.array([[-30.0, 20.0], [5.0, -25.0], [40.0, 10.0]])

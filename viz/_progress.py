@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -30,9 +29,7 @@ class ProgressSink:
     def on_step(self, record) -> None:
         if not self.enabled:
             return
-        rms = getattr(record, "rms_true", math.nan)
-        if not math.isfinite(rms):
-            rms = record.rms
+        rms = record.rms  # true where the plant knows it
         k = record.step + 1
         width = 28
         fill = min(width, round(width * k / self.total))

@@ -23,8 +23,9 @@ the `sim_time` duration timeline [s] (the sample's clock: simulated, or the rig'
 Styles (radii, colours, series names) are logged once, static.
 
 Three front ends share the logging primitives of `RerunSink`:
-- `RerunSink` itself is a `tvflow.engine` `Sink` (`run_loop`, `tvflow simulate`);
-- `RerunRigSink` is a sink of the hardware `Runner` (`tvflow run`), with camera frames;
+- `RerunSink` itself is a `tvflow.engine` `Sink` (the `Runner`: `tvflow simulate`,
+  `tvflow replay`), with camera frames where the records carry them;
+- `RerunRigSink` is the same for a rig (`tvflow run`): particles are the tracked positions;
 - `RerunProposer` wraps a controller and logs every decision it makes (`tvflow serve`).
 
 rerun is imported lazily: importing `tvflow.engine` never imports it.
@@ -36,12 +37,17 @@ import colorsys
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 BEAD_RADIUS = 1.5
 """Radius of the paper's 3 µm polystyrene beads [µm]."""
+
+DEFAULT_HALF_LENGTH = 7.77
+"""l [µm] drawn when a run does not say (the paper's 15.54 µm scan path)."""
+
+_NORMAL_ENDS = ("converged", "max-steps", "stalled", "timeout", "cancelled", "end-of-record")
+"""Stop reasons that are not a warning (the engine's `NORMAL_ENDS`, as strings)."""
 
 STEP_TIMELINE = "step"
 TIME_TIMELINE = "sim_time"
@@ -237,45 +243,67 @@ class RerunSink:
         self.max_image_side = int(max_image_side)
         self.half_length = 0.0
         self.steps_logged = 0
+        self._t0 = 0.0
         self._image_scale: tuple[float, float] | None = None
         self._image_placed = False
 
     # -- tvflow.engine Sink protocol ---------------------------------------------------
     def on_start(self, start) -> None:
         """Static styles and targets, and the default blueprint (from a `RunStart`)."""
+        half = start.half_length
+        self._t0 = float(getattr(start, "time", 0.0) or 0.0)
         self.log_start(
-            start.targets, start.positions, half_length=start.half_length, window=start.window
+            start.targets,
+            start.positions,
+            half_length=half if math.isfinite(half) else DEFAULT_HALF_LENGTH,
+            window=start.window,
         )
+
+    def _particles(self, record) -> np.ndarray:
+        """What `particles` shows: the true positions (where known)."""
+        return record.positions
 
     def on_step(self, record) -> None:
         """One row per per-step entity (from a `StepRecord`)."""
         d = record.decision
+        frame = None
+        if record.frame is not None and record.pixel_to_sample is not None:
+            frame = CameraFrame(record.frame, record.pixel_to_sample)
+        elif self.frame_source is not None:
+            frame = self.frame_source()
+        path = d.path if record.applied else None
         self.log_step(
             step=record.step,
-            time=record.time,
-            positions=record.positions,
+            time=record.time - self._t0,
+            positions=self._particles(record),
             goals=record.targets,
-            path=d.path,
-            predicted=_predicted_strips(record.predicted_trajectory, record.observed, d),
+            path=path,
+            predicted=_predicted_strips(record.predicted_trajectory, record.observed, d)
+            if path is not None
+            else [],
             candidates=getattr(d, "candidate_paths", None),
-            frame=None if self.frame_source is None else self.frame_source(),
+            frame=frame,
             metrics={
                 "rms": record.rms,
                 "objective": record.objective,
                 "path_distance": record.path_distance,
                 "min_pair_distance": record.min_pair_distance,
-                "decision_ms": d.decision_ms,
-                "candidates": d.candidates_evaluated,
+                "decision_ms": record.decision_ms,
+                "candidates": getattr(d, "candidates_evaluated", None),
             },
         )
 
-    def on_end(self, result) -> None:
-        """A text summary at `log` (from a `RunResult`), then flush."""
+    def on_end(self, summary) -> None:
+        """A text summary at `log` (from a `RunSummary`), then flush."""
+        overruns = getattr(summary, "overruns", 0)
+        error = getattr(summary, "error", None)
         self.log_text(
-            f"{result.stop_reason}: {result.steps} steps, final RMS {result.final_rms:.3g} µm, "
-            f"closest pair {result.min_pair_distance:.3g} µm, "
-            f"{result.sim_time:.1f} s simulated, {result.wall_time:.1f} s wall",
-            warn=not result.converged,
+            f"{summary.stop_reason}: {summary.steps} steps, "
+            f"{summary.stalled_steps} without a scan, final RMS {summary.final_rms:.3g} µm, "
+            f"closest pair {summary.min_pair_distance:.3g} µm, {overruns} overrun(s), "
+            f"{summary.sim_time:.1f} s on the plant's clock, {summary.wall_time:.1f} s wall"
+            + (f" ({error})" if error else ""),
+            warn=summary.stop_reason not in _NORMAL_ENDS,
         )
 
     # -- logging primitives ------------------------------------------------------------
@@ -539,76 +567,19 @@ def _min_pair(positions: np.ndarray) -> float:
 
 
 class RerunRigSink(RerunSink):
-    """`RerunSink` for the hardware `Runner` (`tvflow run`): its `CycleRecord`s and frames.
-
-    `particles` are the tracked positions the controller saw (stable bead identities);
-    `metrics/rms` is the true RMS where the rig knows it (simulated microscopes), else the
-    tracked one. Predicted trajectories come from the runner's controller, every
-    `record_every` scans. Takes the same options as `RerunSink`.
+    """`RerunSink` for a rig (`tvflow run`): `particles` are the tracked positions the
+    controller saw (stable bead identities), `camera/image` the frame of each record
+    (`StepRecord.frame`, placed by `StepRecord.pixel_to_sample`), `metrics/rms` the true
+    RMS where the rig knows it (simulated microscopes), else the tracked one. Predicted
+    trajectories are the records' (`RunParams.record_every`). Same options as `RerunSink`.
     """
 
-    def __init__(self, recording, *, record_every: int | None = 100, **options) -> None:
+    def __init__(self, recording, *, record_every: int | None = None, **options) -> None:
         super().__init__(recording, **options)
         self.record_every = record_every
-        self._controller: Any = None
-        self._t0 = 0.0
-        self._flow = None
 
-    def on_start(self, runner) -> None:
-        self._controller = runner.controller
-        self._flow = (
-            runner.flow
-            if runner.flow is not None
-            else getattr(getattr(runner.controller, "model", None), "params", None)
-        )
-        half = 0.5 * self._flow.scan_length if self._flow is not None else 7.77
-        self._t0 = float(runner.clock.now())
-        self._affine = np.asarray(runner.detector.affine.array, dtype=np.float64)
-        truth = runner.truth() if runner.truth is not None else runner.targets
-        window = getattr(getattr(runner.controller, "params", None), "window", None)
-        self.log_start(runner.targets, truth, half_length=half, window=window)
-
-    def on_step(self, r) -> None:
-        pos = np.asarray(r.positions, dtype=np.float64)
-        targets = np.asarray(r.targets, dtype=np.float64)
-        d = r.decision
-        path = None if r.program is None else r.program.path
-        if r.program is not None:
-            self.half_length = 0.5 * r.program.length
-        predicted = []
-        if path is not None:
-            traj = None
-            if self.record_every and hasattr(self._controller, "predicted_trajectory"):
-                traj = self._controller.predicted_trajectory(pos, d, record_every=self.record_every)
-            predicted = _predicted_strips(traj, pos, d)
-        truth = r.true_positions
-        rms = r.rms if truth is None or not math.isfinite(r.rms_true) else r.rms_true
-        self.log_step(
-            step=r.step,
-            time=r.time - self._t0,
-            positions=pos,
-            goals=_goals(pos, targets),
-            path=path,
-            predicted=predicted,
-            candidates=getattr(d, "candidate_paths", None),
-            frame=CameraFrame(r.frame.image, self._affine),
-            metrics={
-                "rms": rms,
-                "objective": getattr(d, "current_objective", None),
-                "path_distance": getattr(d, "path_distance", None) if path is not None else None,
-                "min_pair_distance": _min_pair(pos if truth is None else truth),
-                "decision_ms": r.decision_ms,
-                "candidates": getattr(d, "candidates_evaluated", None),
-            },
-        )
-
-    def on_end(self, summary) -> None:
-        self.log_text(
-            f"{summary.reason}: {summary.steps} steps, {summary.stalled_steps} stalled, "
-            f"{summary.overruns} overrun(s), rig time {summary.rig_time_s:.1f} s"
-            + (f" ({summary.error})" if summary.error else ""),
-            warn=summary.reason not in ("max_steps", "stop_rms"),
-        )
+    def _particles(self, record) -> np.ndarray:
+        return record.observed
 
 
 class RerunProposer:

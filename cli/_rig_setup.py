@@ -1,0 +1,85 @@
+"""Config files of `tvflow run` and `tvflow serve`: a scenario plus a `[hardware]` table,
+and the simulated rig a scenario describes.
+
+This is command-line wiring: it joins the engine (scenarios, `loop_setup`) and the
+hardware (config, `SimMicroscope`), which know nothing of each other.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_SCENARIO = """
+[step]
+duration = 1.67
+[particles]
+positions = [[0.0, 0.0]]
+[targets]
+positions = [[0.0, 0.0]]
+"""
+"""`tvflow serve` without --scenario: paper flow defaults, 1.67 s, targets from the client."""
+
+
+def _toml():
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    return tomllib
+
+
+def read_config(source: str | Path) -> tuple[Any, Any]:
+    """(scenario, `HardwareConfig`) from a TOML file: a scenario plus a `[hardware]` table.
+
+    A built-in scenario name works too (all hardware defaults).
+    """
+    from tvflow.engine import load_scenario, scenario_from_dict
+    from tvflow.hardware import HardwareValueError
+    from tvflow.hardware._config import hardware_config
+
+    path = Path(source)
+    if not (path.suffix == ".toml" or path.exists()):
+        return load_scenario(str(source)), hardware_config(None)
+    if not path.is_file():
+        raise FileNotFoundError(f"no config file {str(path)!r}")
+    tomllib = _toml()
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise HardwareValueError(f"{path}: TOML syntax error: {exc}") from None
+    hw = hardware_config(data.pop("hardware", None), source=str(path))
+    return scenario_from_dict(data, source=str(path), name=path.stem), hw
+
+
+def default_scenario():
+    """The scenario `tvflow serve` uses without --scenario."""
+    from tvflow.engine import scenario_from_dict
+
+    return scenario_from_dict(_toml().loads(DEFAULT_SCENARIO), source="<default>", name="default")
+
+
+def sim_rig(scenario, hw, setup, *, arch: str = "cpu"):
+    """A `SimMicroscope` for the scenario: its particles, its TRUE flow, its diffusion.
+
+    Args:
+        scenario: the scenario.
+        hw: the `HardwareConfig` (`[hardware.sim]`, clock, exposure).
+        setup: the engine's `LoopSetup` (initial positions, the plant's seed).
+    """
+    from tvflow.hardware import SimCameraSettings, SimMicroscope
+
+    seed = hw.sim.seed if hw.sim.seed is not None else int(setup.plant_seed.generate_state(1)[0])
+    diffusion = hw.sim.diffusion if hw.sim.diffusion is not None else scenario.plant.diffusion
+    return SimMicroscope(
+        setup.positions,
+        params=scenario.true_flow,
+        diffusion=diffusion,
+        seed=seed,
+        clock=hw.clock,
+        camera=SimCameraSettings(shape=hw.sim.shape, pixel_size=hw.sim.pixel_size),
+        substep=hw.sim.substep,
+        arch=arch,
+        exposure=hw.exposure,
+    )

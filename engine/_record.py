@@ -1,0 +1,382 @@
+"""Recording a run as JSONL, and reading it back (`tvflow simulate|run --record`, `replay`).
+
+File layout, one JSON object per line, each flushed as written (a crash or Ctrl-C loses
+nothing already done):
+
+- ``{"type": "header", "format": "tvflow-run", "version": 1, ...}``: everything a replay
+  needs: ``scenario`` (the scenario as a dict, `scenario_from_dict` reads it back),
+  ``seed``, ``mode``, ``flow`` and ``true_flow`` (the model's and the plant's flow
+  parameters, velocity factor included), ``velocity_factor``, ``controller``,
+  ``objective``, ``period_s``, ``run``, ``targets_um``, ``initial_positions_um``,
+  ``initial_observed_um``, ``half_length_um``, ``window_um``, ``method``, ``command``,
+  ``rng`` (how the controller's stream is seeded) and ``info``.
+- one ``{"type": "step", ...}`` per step: ``step``, ``time_s``, ``observed_um`` (what the
+  decision was made on), ``true_positions_um`` (null where unknown), ``fresh`` (null: all
+  fresh), ``assignment``, ``decision`` (``segments``: a list of {``centre``, ``angle``,
+  ``length``, ``duration``, ``scan_count``}, one element today, empty when idle; and
+  ``applied``, ``predicted_objective``, ``current_objective``,
+  ``candidates_evaluated``, ``accepted_index``), ``predicted_positions_um`` (where the
+  chosen path should take the particles, in the order of ``observed_um``), ``rms_um``,
+  ``rms_observed_um``, ``objective``, ``path_distance_um``, ``min_pair_distance_um``,
+  ``elapsed_s``, ``decision_ms``, ``decision_time_s``, ``detection_ms``, ``busy_s``,
+  ``overrun``, ``warnings``.
+- ``{"type": "end", ...}``: the `RunSummary.to_dict()` keys, plus ``final_observed_um``.
+
+Non-finite numbers are written as null.
+
+The controller's random stream is NOT stored per step: it is one continuous stream seeded
+from the header's seed, so a replay re-decides the steps in order and, with the same
+controller, consumes it exactly as the run did (``rng``: "sequential").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass
+from typing import IO
+
+import numpy as np
+
+from ._records import RunStart, RunSummary, StepRecord
+
+FORMAT = "tvflow-run"
+VERSION = 1
+
+
+def _clean(x):
+    """JSON-ready: arrays to lists, non-finite floats to None, tuples to lists."""
+    if isinstance(x, np.ndarray):
+        return _clean(x.tolist())
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def _fields(obj) -> dict:
+    """A dataclass's fields as a dict, None values left out (TOML has no null)."""
+    return {k: _clean(v) for k, v in dataclasses.asdict(obj).items() if v is not None}
+
+
+def _layout(layout) -> dict:
+    from ._scenario import LayoutGrid, LayoutRandom
+
+    if isinstance(layout, LayoutGrid):
+        return {"grid": _fields(layout)}
+    if isinstance(layout, LayoutRandom):
+        return {"random": _fields(layout)}
+    return {"positions": _clean(np.asarray(layout, dtype=np.float64))}
+
+
+def scenario_to_dict(scenario) -> dict:
+    """The scenario as the dict `scenario_from_dict` validates (a TOML document's shape).
+
+    ``scenario_from_dict(scenario_to_dict(s))`` gives a scenario equal to `s` field by field.
+    """
+    run = {
+        k: v
+        for k, v in _fields(scenario.run).items()
+        if k in ("max_steps", "stop_rms", "max_stalled_steps", "decision_time", "record_every")
+    }
+    run.update(_fields(scenario.plant))
+    if scenario.true_flow.velocity_factor != scenario.flow.velocity_factor:
+        run["true_velocity_factor"] = scenario.true_flow.velocity_factor
+    if scenario.true_flow.amplitude != scenario.flow.amplitude:
+        run["true_amplitude"] = scenario.true_flow.amplitude
+    return {
+        "name": scenario.name,
+        "description": scenario.description,
+        "seed": int(scenario.seed),
+        "flow": _fields(scenario.flow),
+        "step": {"duration": float(scenario.period)},
+        "objective": _fields(scenario.objective),
+        "controller": _fields(scenario.controller),
+        "particles": _layout(scenario.particles),
+        "targets": _layout(scenario.targets),
+        "run": run,
+        "model": {"mode": scenario.mode},
+    }
+
+
+def recording_header(
+    scenario, *, seed: int, mode: str | None = None, command: str = "simulate", **info
+) -> dict:
+    """The settings part of a recording's header (what `RunRecorder` writes first)."""
+    return {
+        "command": command,
+        "scenario": scenario_to_dict(scenario),
+        "seed": int(seed),
+        "mode": mode or scenario.mode,
+        "flow": _fields(scenario.flow),
+        "true_flow": _fields(scenario.true_flow),
+        "velocity_factor": float(scenario.flow.velocity_factor),
+        "controller": _fields(scenario.controller),
+        "objective": _fields(scenario.objective),
+        "run": _fields(scenario.run),
+        "rng": "sequential",
+        "info": _clean(info),
+    }
+
+
+def segments(decision, *, length: float) -> list[dict]:
+    """A decision as its list of scan segments (empty when idle).
+
+    Each is {centre [µm, µm], angle [rad], length [µm], duration [s], scan_count}.
+    """
+    path = getattr(decision, "path", None)
+    if path is None:
+        return []
+    p = np.asarray(path, dtype=np.float64).reshape(3)
+    return [
+        {
+            "centre": [float(p[0]), float(p[1])],
+            "angle": float(p[2]),
+            "length": float(length),
+            "duration": float(getattr(decision, "duration", 0.0) or 0.0),
+            "scan_count": int(getattr(decision, "scan_count", 0) or 0),
+        }
+    ]
+
+
+def step_line(record: StepRecord, *, length: float) -> dict:
+    """One step of a recording (see the module docstring)."""
+    d = record.decision
+    return _clean(
+        {
+            "type": "step",
+            "step": record.step,
+            "time_s": record.time,
+            "observed_um": record.observed,
+            "true_positions_um": record.true_positions,
+            "fresh": record.fresh,
+            "assignment": record.assignment,
+            "decision": {
+                "segments": segments(d, length=length),
+                "applied": record.applied,
+                "predicted_objective": getattr(d, "predicted_objective", None),
+                "current_objective": getattr(d, "current_objective", None),
+                "candidates_evaluated": getattr(d, "candidates_evaluated", None),
+                "accepted_index": getattr(d, "accepted_index", None),
+            },
+            "predicted_positions_um": record.predicted_positions,
+            "rms_um": record.rms,
+            "rms_observed_um": record.rms_observed,
+            "objective": record.objective,
+            "path_distance_um": record.path_distance,
+            "min_pair_distance_um": record.min_pair_distance,
+            "elapsed_s": record.elapsed,
+            "decision_ms": record.decision_ms,
+            "decision_time_s": record.decision_time,
+            "detection_ms": record.detection_ms,
+            "busy_s": record.busy,
+            "overrun": record.overrun,
+            "warnings": list(record.warnings),
+        }
+    )
+
+
+class RunRecorder:
+    """A sink writing the run as JSONL (see the module docstring), each line flushed.
+
+    Args:
+        path: the file to write (truncated).
+        header: settings for the header line (`recording_header`).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, header: dict | None = None) -> None:
+        self.path = os.fspath(path)
+        self.header = dict(header or {})
+        self._fh: IO[str] | None = None
+        self._length = math.nan
+
+    def on_start(self, start: RunStart) -> None:
+        self._fh = open(self.path, "w", encoding="utf-8")
+        self._length = 2.0 * start.half_length
+        line = {
+            "type": "header",
+            "format": FORMAT,
+            "version": VERSION,
+            **self.header,
+            "period_s": start.period,
+            "targets_um": start.targets,
+            "initial_positions_um": start.positions,
+            "initial_observed_um": start.observed,
+            "half_length_um": start.half_length,
+            "window_um": start.window,
+            "method": start.method,
+            "time_s": start.time,
+        }
+        line.setdefault("info", {})
+        line["info"] = {**_clean(start.info), **line["info"]}
+        self._write(line)
+
+    def on_step(self, record: StepRecord) -> None:
+        self._write(step_line(record, length=self._length))
+
+    def on_end(self, summary: RunSummary) -> None:
+        if self._fh is None:
+            return
+        self._write(
+            {"type": "end", **summary.to_dict(), "final_observed_um": summary.final_observed}
+        )
+        self._fh.close()
+        self._fh = None
+
+    def _write(self, obj: dict) -> None:
+        assert self._fh is not None
+        self._fh.write(json.dumps(_clean(obj), allow_nan=False) + "\n")
+        self._fh.flush()
+
+
+class RecordError(ValueError):
+    """A recording cannot be read; the message names the file and the line."""
+
+
+def _array(x, shape_tail=(2,)) -> np.ndarray:
+    if x is None:
+        return np.full((0, *shape_tail), np.nan)
+    return np.array([[np.nan if v is None else v for v in row] for row in x], dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedRun:
+    """A recording, read back as arrays (K recorded steps, N particles).
+
+    Attributes:
+        path: the file.
+        header: the header line (settings) as a dict.
+        steps: the step lines as dicts, in order.
+        end: the end line, or None (a run that was killed).
+        targets: [µm] (N, 2).
+        time: [s] (K,), at each observation.
+        observed: observed positions each decision was made on [µm] (K, N, 2).
+        true_positions: [µm] (K, N, 2), NaN where unknown.
+        predicted: predicted positions after each step's chosen scan [µm] (K, N, 2), in the
+            order of `observed`; NaN where not recorded.
+        applied: a scan ran (K,) bool.
+        paths: [cx, cy, θ] of each step's first segment (K, 3), NaN when idle.
+        durations: [s] (K,), 0 when idle.
+        scan_counts: (K,) int, 0 when idle.
+        next_observed: the observation after each step [µm] (K, N, 2): step k+1's, and for
+            the last step the end line's `final_observed_um` (NaN if missing).
+    """
+
+    path: str
+    header: dict
+    steps: tuple[dict, ...]
+    end: dict | None
+    targets: np.ndarray
+    time: np.ndarray
+    observed: np.ndarray
+    true_positions: np.ndarray
+    predicted: np.ndarray
+    applied: np.ndarray
+    paths: np.ndarray
+    durations: np.ndarray
+    scan_counts: np.ndarray
+    next_observed: np.ndarray
+
+    @property
+    def step_count(self) -> int:
+        return len(self.steps)
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> RecordedRun:
+        """Read and check a recording (`RecordError` naming the file and line if bad)."""
+        path = os.fspath(path)
+        try:
+            text = open(path, encoding="utf-8").read()
+        except OSError as exc:
+            raise RecordError(f"cannot read the recording {path!r}: {exc.strerror}") from None
+        header: dict | None = None
+        steps: list[dict] = []
+        end = None
+        for i, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError as exc:
+                if i == len(text.splitlines()):  # a torn last line of a killed run
+                    break
+                raise RecordError(f"{path}:{i}: not JSON ({exc.msg})") from None
+            kind = obj.get("type") if isinstance(obj, dict) else None
+            if kind == "header":
+                header = obj
+            elif kind == "step":
+                steps.append(obj)
+            elif kind == "end":
+                end = obj
+            else:
+                raise RecordError(f"{path}:{i}: unknown line type {kind!r}")
+        if header is None or header.get("format") != FORMAT:
+            raise RecordError(f"{path}: not a tvflow run recording (no {FORMAT!r} header line)")
+        if header.get("version") != VERSION:
+            raise RecordError(
+                f"{path}: recording version {header.get('version')!r}, this tvflow reads {VERSION}"
+            )
+        targets = _array(header["targets_um"])
+        n = len(targets)
+        k = len(steps)
+
+        def stack(key):
+            return np.array(
+                [
+                    _array(s.get(key)) if s.get(key) is not None else np.full((n, 2), np.nan)
+                    for s in steps
+                ]
+            ).reshape(k, n, 2)
+
+        observed = stack("observed_um")
+        paths = np.full((k, 3), np.nan)
+        durations = np.zeros(k)
+        counts = np.zeros(k, dtype=np.int64)
+        for j, s in enumerate(steps):
+            segs = s["decision"]["segments"]
+            if segs:
+                g = segs[0]
+                paths[j] = [g["centre"][0], g["centre"][1], g["angle"]]
+                durations[j] = g["duration"]
+                counts[j] = g["scan_count"]
+        final = None if end is None else end.get("final_observed_um")
+        last = _array(final) if final is not None else np.full((n, 2), np.nan)
+        nxt = np.concatenate([observed[1:], last.reshape(1, n, 2)]) if k else observed
+        return cls(
+            path=path,
+            header=header,
+            steps=tuple(steps),
+            end=end,
+            targets=targets,
+            time=np.array([s["time_s"] for s in steps], dtype=np.float64),
+            observed=observed,
+            true_positions=stack("true_positions_um"),
+            predicted=stack("predicted_positions_um"),
+            applied=np.array([bool(s["decision"]["applied"]) for s in steps], dtype=bool),
+            paths=paths,
+            durations=durations,
+            scan_counts=counts,
+            next_observed=nxt,
+        )
+
+    def scenario(self):
+        """The recorded scenario (validated again)."""
+        from ._scenario import scenario_from_dict
+
+        return scenario_from_dict(
+            self.header["scenario"],
+            source=f"{self.path} (header)",
+            name=self.header["scenario"].get("name"),
+        )
+
+    def __repr__(self) -> str:
+        return f"RecordedRun({self.path!r}, {self.step_count} steps, {len(self.targets)} particles)"

@@ -1,0 +1,251 @@
+"""`RigPlant`: a rig (camera, detector, tracker, scanner) as a closed-loop plant.
+
+It has the shape of the engine's `Plant` protocol (`observe`, `act`, `now`,
+`sleep_until`, `period`, optional `start`, `stop`, `glitch_errors`) without importing the
+engine: devices know no controller. The engine's `Runner` drives it and owns the timing,
+the glitch and overrun policy, cancellation and the sinks.
+
+One step on the rig's clock:
+
+1. `observe`: snap a frame, detect the beads, track N identities (a bead not found
+   keeps its last position and is marked stale);
+2. the `Runner` asks the controller;
+3. `act`: charge the decision time to the clock (a virtual clock advances; real time has
+   already passed), compile the decision's path into a `ScanProgram`, scan it and wait
+   for it (no path: the laser stays off). A path outside the safe field is refused with
+   a warning, laser off, and the loop goes on;
+4. the `Runner` waits until max(period, decision + scan) after the frame.
+
+`HardwareGlitch` (a dropped frame, a first frame with the wrong bead count) is a
+recoverable glitch; a scan that does not finish is a `HardwareTimeout` and ends the run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._camera import Camera
+from ._detect import Detection, Detector
+from ._errors import FieldError, HardwareGlitch, HardwareTimeout
+from ._program import ScanProgram
+from ._scanner import Scanner
+from ._tracking import Tracker
+from ._validate import count, in_range, positive
+
+
+@dataclass(frozen=True)
+class RigSettings:
+    """How a rig acts on decisions.
+
+    Attributes:
+        period: the feedback period Δt [s].
+        power: laser power fraction for every scan.
+        max_jump: tracking gate [µm] (largest move between frames).
+        scan_slack: extra wait beyond a scan's duration before it counts as hung [s].
+    """
+
+    period: float
+    power: float = 1.0
+    max_jump: float = 6.0
+    scan_slack: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "period", positive(self.period, "period"))
+        object.__setattr__(self, "power", in_range(self.power, "power", 0.0, 1.0))
+        object.__setattr__(self, "max_jump", positive(self.max_jump, "max_jump"))
+        object.__setattr__(self, "scan_slack", positive(self.scan_slack, "scan_slack"))
+
+
+@dataclass(frozen=True, eq=False)
+class RigObservation:
+    """One frame of the rig (the engine's `Observation` attributes, and the detection).
+
+    Attributes:
+        positions: tracked positions [µm] (N, 2).
+        true_positions: the sample's true positions (simulated rigs) [µm] (N, 2), or None;
+            row i is the true bead paired with tracked bead i (optimal assignment).
+        fresh: per bead, found in this frame (N,) bool.
+        frame: the camera image (H, W) uint16.
+        pixel_to_sample: the detector's pixel → µm affine (2, 3).
+        warnings: detection and tracking warnings.
+        detection_ms: detection wall time [ms].
+        detection: the full `Detection`.
+    """
+
+    positions: np.ndarray
+    true_positions: np.ndarray | None
+    fresh: np.ndarray
+    frame: np.ndarray
+    pixel_to_sample: np.ndarray
+    warnings: tuple[str, ...]
+    detection_ms: float
+    detection: Detection
+
+
+@dataclass(frozen=True, eq=False)
+class RigOutcome:
+    """What the rig did with one decision (the engine's `ActOutcome` attributes).
+
+    Attributes:
+        applied: a scan ran.
+        busy: decision plus scan time from the moment the frame was in [s].
+        warnings: e.g. "scan refused: ... outside the safe field".
+        program: the `ScanProgram` applied, or None.
+    """
+
+    applied: bool
+    busy: float
+    warnings: tuple[str, ...] = ()
+    program: ScanProgram | None = None
+    elapsed: float | None = None
+    trajectory: np.ndarray | None = None
+    min_pair_distance: float | None = None
+
+
+class RigPlant:
+    """A camera, a detector, a tracker and a calibrated scanner, as a `Plant`.
+
+    Args:
+        camera: a `Camera`.
+        scanner: a calibrated `Scanner`.
+        bead_count: N, the beads to track (the targets' count).
+        settings: `RigSettings`.
+        detector: a `Detector`; None: one with the scanner's calibration. Its
+            `expected_count` is set to `bead_count` where unset.
+        flow: `FlowParams` for the scan programs (length, frequency, amplitude); None:
+            the paper's.
+        clock: the rig clock (a sim's clock); None: the scanner's.
+        truth: optional callable returning the true positions (simulated rigs).
+    """
+
+    glitch_errors = (HardwareGlitch,)
+
+    def __init__(
+        self,
+        camera: Camera,
+        scanner: Scanner,
+        *,
+        bead_count: int,
+        settings: RigSettings,
+        detector: Detector | None = None,
+        flow=None,
+        clock=None,
+        truth=None,
+    ) -> None:
+        self.camera = camera
+        self.scanner = scanner
+        self.bead_count = count(bead_count, "bead_count", minimum=1)
+        self.settings = settings
+        if detector is None:
+            detector = Detector(scanner.calibration)
+        if detector.expected_count is None:
+            detector.expected_count = self.bead_count
+        self.detector = detector
+        self.flow = flow
+        self.clock = clock or scanner._clock
+        self.truth = truth
+        self.tracker = Tracker(self.bead_count, max_jump=settings.max_jump)
+        self._expected = None  # where the beads should be at the next frame
+        self._t_seen = math.nan
+
+    @property
+    def period(self) -> float:
+        """The feedback period Δt [s]."""
+        return self.settings.period
+
+    @property
+    def half_length(self) -> float:
+        """l [µm], half the scan path length of the programs."""
+        from tvflow.kernels import FlowParams
+
+        return float((self.flow or FlowParams()).half_length)
+
+    # -- the Plant protocol --------------------------------------------------------------
+    def start(self) -> None:
+        """Laser off, camera on, tracking from scratch."""
+        self.tracker = Tracker(self.bead_count, max_jump=self.settings.max_jump)
+        self._expected = None
+        self.scanner.blank()
+        self.camera.start()
+
+    def stop(self) -> None:
+        """Laser off, camera stopped (safe to call twice)."""
+        try:
+            self.scanner.blank()
+        finally:
+            if self.camera.running:
+                self.camera.stop()
+
+    def now(self) -> float:
+        return float(self.clock.now())
+
+    def sleep_until(self, t: float) -> None:
+        self.clock.sleep_until(t)
+
+    def observe(self) -> RigObservation:
+        """Snap, detect, track; the decision and scan are timed from here."""
+        frame = self.camera.snap()
+        self._t_seen = self.clock.now()
+        truth = None if self.truth is None else np.asarray(self.truth(), dtype=np.float64)
+        detection = self.detector.detect(frame)
+        positions, stale, track_warnings = self.tracker.update(detection, self._expected)
+        if truth is not None and len(truth) == len(positions):
+            truth = truth[_pairing(positions, truth)]
+        return RigObservation(
+            positions=positions,
+            true_positions=truth,
+            fresh=~np.asarray(stale, dtype=bool),
+            frame=frame.image,
+            pixel_to_sample=np.asarray(self.detector.affine.array, dtype=np.float64),
+            warnings=tuple(detection.warnings) + tuple(track_warnings),
+            detection_ms=float(detection.elapsed_ms),
+            detection=detection,
+        )
+
+    def act(self, decision, *, decision_time: float) -> RigOutcome:
+        """Charge `decision_time` [s], then scan the decision's path for its duration."""
+        s = self.settings
+        self.clock.charge(decision_time)
+        path = getattr(decision, "path", None)
+        program = None
+        refused: tuple[str, ...] = ()
+        if path is not None:
+            duration = float(getattr(decision, "duration", None) or s.period)
+            program = ScanProgram.from_path(
+                path, duration=duration, params=self.flow, power=s.power
+            )
+            try:
+                self.scanner.apply(program)
+            except FieldError as exc:  # refused, laser off: the loop goes on without it
+                refused = (f"scan refused: {exc}",)
+                program = None
+            else:
+                if not self.scanner.wait(timeout=program.duration + s.scan_slack):
+                    raise HardwareTimeout(
+                        f"scan did not finish within {program.duration + s.scan_slack:g} s"
+                    )
+        # The controller's prediction guides the next frame's tracking (when it has one,
+        # and only if the scan really ran).
+        predicted = getattr(decision, "predicted_positions", None)
+        self._expected = predicted if program is not None and predicted is not None else None
+        t_seen = self._t_seen if math.isfinite(self._t_seen) else self.clock.now()
+        return RigOutcome(
+            applied=program is not None,
+            busy=float(self.clock.now() - t_seen),
+            warnings=refused,
+            program=program,
+        )
+
+
+def _pairing(tracked: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Index into `truth` of the bead paired with each tracked one (least squares)."""
+    from scipy.optimize import linear_sum_assignment
+
+    d2 = np.sum((tracked[:, None, :] - truth[None, :, :]) ** 2, axis=2)
+    rows, cols = linear_sum_assignment(d2)
+    out = np.empty(len(tracked), dtype=np.intp)
+    out[rows] = cols
+    return out
