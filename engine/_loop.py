@@ -113,7 +113,7 @@ class _StepCallback:
     def on_start(self, start: RunStart) -> None:
         """Nothing: only steps are passed on."""
 
-    def on_end(self, result: RunResult) -> None:
+    def on_end(self, summary: RunSummary) -> None:
         """Nothing: only steps are passed on."""
 
 
