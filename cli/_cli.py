@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("tvflow._cmd_simulate", "run a scenario on the simulated sample"),
     "run": ("tvflow._cmd_run", "closed loop against a microscope (sim, labview, nidaq)"),
     "serve": ("tvflow._cmd_serve", "serve decisions to LabVIEW over TCP"),
+    "replay": ("tvflow._cmd_replay", "re-decide a recorded run and measure the model's residual"),
     "demo": ("tvflow._cmd_demo", "run a demo scenario with the live rerun view"),
     "bench": ("tvflow._cmd_bench", "measure kernel performance on this machine"),
 }

@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="write the run summary as JSON to OUT ('-' for standard output)",
     )
     parser.add_argument(
+        "--record",
+        metavar="RUN.jsonl",
+        default=None,
+        help="record the run as JSON lines for `tvflow replay` (flushed line by line)",
+    )
+    parser.add_argument(
         "--mode",
         choices=("exact", "table", "map"),
         default=None,
@@ -84,6 +90,12 @@ def run(args: argparse.Namespace) -> int:
 
     from tvflow.viz import rerun_from_args
 
+    sinks: list = []
+    if args.record is not None:
+        from tvflow.engine._record import RunRecorder, recording_header
+
+        header = recording_header(scenario, seed=seed, mode=args.mode, command="simulate")
+        sinks.append(RunRecorder(args.record, header=header))
     with rerun_from_args(args, scenario.name) as rerun:
         result = simulate_scenario(
             rerun.prepare(scenario),
@@ -91,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
             arch=args.arch,
             mode=args.mode,
             on_step=on_step,
-            sinks=rerun.sinks(),
+            sinks=[*sinks, *rerun.sinks()],
         )
     summary = run_summary(
         result, seed=seed, scenario=scenario.name, method=scenario.controller.method

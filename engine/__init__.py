@@ -33,6 +33,7 @@ from ._objective import (
 )
 from ._plant import ActOutcome, Observation, Plant
 from ._reach import action_prefactor, path_distance_cap
+from ._record import RecordedRun, RecordError, RunRecorder, recording_header, scenario_to_dict
 from ._records import (
     NORMAL_ENDS,
     MemorySink,
@@ -43,6 +44,7 @@ from ._records import (
     StepRecord,
     StopReason,
 )
+from ._replay import ReplayPlant, ReplayResult, ReplayStep, replay_run
 from ._sampling import CandidateSampler
 from ._scenario import (
     LayoutGrid,
@@ -82,7 +84,13 @@ __all__ = [
     "Plant",
     "PlantParams",
     "RandomSearch",
+    "RecordError",
+    "RecordedRun",
+    "ReplayPlant",
+    "ReplayResult",
+    "ReplayStep",
     "RunParams",
+    "RunRecorder",
     "RunResult",
     "RunStart",
     "RunSummary",
@@ -110,11 +118,14 @@ __all__ = [
     "pair_distances",
     "parse_scenario",
     "path_distance_cap",
+    "recording_header",
+    "replay_run",
     "repulsion_energy",
     "rms_distance",
     "run_loop",
     "run_summary",
     "scenario_from_dict",
+    "scenario_to_dict",
     "segment_distances",
     "simulate_scenario",
     "simulated_sample",

@@ -33,7 +33,7 @@ from ._assignment import assign
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
 from ._plant import ActOutcome, Observation, Plant
-from ._records import WARNINGS_KEPT, RunStart, RunSummary, Sink, StepRecord, StopReason
+from ._records import WARNINGS_KEPT, RunStart, RunSummary, StepRecord, StopReason
 
 MEASURED = "measured"
 """`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
@@ -184,7 +184,7 @@ class Runner:
         targets,
         *,
         params=None,
-        sinks: Sequence[Sink] = (),
+        sinks: Sequence = (),
         on_step: Callable[[StepRecord], None] | None = None,
         hooks: Sequence = (),
         seed: int | None = None,
@@ -327,6 +327,8 @@ class Runner:
             return StopReason.CONVERGED
         if p.max_stalled_steps and tally.stalled_run >= p.max_stalled_steps:
             return StopReason.STALLED
+        if getattr(self.plant, "exhausted", False):
+            return StopReason.END_OF_RECORD
         if len(tally.records) >= p.max_steps:
             return StopReason.MAX_STEPS
         if self._cancel.is_set():

@@ -143,6 +143,8 @@ class Plant(Protocol):
         glitch_errors: a tuple of exception types that mark a recoverable glitch (a
             dropped frame): the `Runner` skips the step and observes again.
         half_length: l [µm], when the controller has no flow model to say.
+        exhausted: True when the plant has nothing more to show (a replay at the end of
+            its recording): the `Runner` stops with `StopReason.END_OF_RECORD`.
     """
 
     period: float

@@ -295,7 +295,8 @@ class RecordedRun:
         """Read and check a recording (`RecordError` naming the file and line if bad)."""
         path = os.fspath(path)
         try:
-            text = open(path, encoding="utf-8").read()
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read()
         except OSError as exc:
             raise RecordError(f"cannot read the recording {path!r}: {exc.strerror}") from None
         header: dict | None = None

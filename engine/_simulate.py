@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from ._loop import Runner
-from ._records import RunSummary, Sink, StepRecord
+from ._records import RunSummary, StepRecord
 from ._scenario import Scenario
 from ._setup import loop_setup, simulated_sample
 
@@ -16,7 +16,7 @@ def simulate_scenario(
     seed: int | None = None,
     arch: str = "cpu",
     mode: str | None = None,
-    sinks: Sequence[Sink] = (),
+    sinks: Sequence = (),
     on_step: Callable[[StepRecord], None] | None = None,
     hooks: Sequence = (),
 ) -> RunSummary:

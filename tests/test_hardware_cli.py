@@ -131,6 +131,14 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
     lines = (tmp_path / "run.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["type"] == "end"
     assert (tmp_path / "cal.json").exists()
+    # The rig's recording replays: the same controller re-decides every step identically.
+    from tvflow._cli import main
+
+    rep = tmp_path / "replay.json"
+    assert main(["replay", str(tmp_path / "run.jsonl"), "--json", str(rep), "--no-rerun"]) == 0
+    replay = json.loads(rep.read_text())
+    assert replay["replay_steps"] == replay["replay_matches"] == 4
+    assert replay["model_residual_rms_um"] is not None
 
 
 def test_tvflow_run_rejects_unknown_hardware_keys(tmp_path):

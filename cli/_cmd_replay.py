@@ -1,0 +1,81 @@
+"""`tvflow replay RUN.jsonl [--scenario S.toml] [--json OUT] [rerun flags]`: re-decide a
+recorded run (`tvflow simulate|run --record`) and report how the model did."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `tvflow replay`."""
+    parser.add_argument("recording", metavar="RUN.jsonl", help="a recorded run (--record)")
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        metavar="S.toml",
+        help="re-decide with this scenario's controller and model (default: the recorded one)",
+    )
+    parser.add_argument(
+        "--json",
+        metavar="OUT",
+        default=None,
+        help="write the replay summary as JSON to OUT ('-' for standard output)",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=("exact", "table", "map"),
+        default=None,
+        help="override the kernels' mode (default: the recorded one)",
+    )
+    parser.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="kernels' arch")
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", help="print one line per step to standard error"
+    )
+    from tvflow.viz import add_rerun_args
+
+    add_rerun_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay; print the per-step comparison (with -v) and the summary."""
+    from tvflow.engine import load_scenario
+    from tvflow.engine._record import RecordedRun
+    from tvflow.engine._replay import replay_run
+
+    recorded = RecordedRun.read(args.recording)
+    scenario = None if args.scenario is None else load_scenario(args.scenario)
+    if args.json not in (None, "-"):
+        folder = Path(args.json).resolve().parent
+        if not folder.is_dir():
+            raise FileNotFoundError(f"--json {args.json}: no folder {str(folder)!r}")
+    from tvflow.viz import rerun_from_args
+
+    name = Path(args.recording).stem
+    with rerun_from_args(args, f"replay-{name}") as rerun:
+        result = replay_run(
+            recorded, scenario=scenario, arch=args.arch, mode=args.mode, sinks=rerun.sinks()
+        )
+    out = sys.stderr if args.json == "-" else sys.stdout
+    if args.verbose:
+        for s in result.steps:
+            res = "" if math.isnan(s.residual_rms) else f"  residual {s.residual_rms:.3f} µm"
+            print(f"step {s.step:4d}  {'same' if s.match else 'DIFFERENT'}{res}", file=sys.stderr)
+    rms = result.residual_rms
+    who = "recorded controller" if scenario is None else f"scenario {scenario.name}"
+    print(
+        f"replay of {args.recording} ({who}): {result.matches} of {len(result.steps)} "
+        f"decisions identical; model residual RMS "
+        + ("n/a (no scan with a next frame)" if math.isnan(rms) else f"{rms:.3f} µm"),
+        file=out,
+    )
+    if args.json is not None:
+        text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n", encoding="utf-8")
+    return 0
