@@ -212,9 +212,9 @@ def steady(args, cache):
                         "rms_um": rms,
                         "floor_um": floor,
                         "ratio": rms / floor,
-                        "stalled_fraction": sum(r.program is None for r in last) / len(last),
+                        "stalled_fraction": sum(not r.applied for r in last) / len(last),
                         "mean_duration_s": float(
-                            np.mean([0 if r.program is None else r.program.duration for r in last])
+                            np.mean([r.decision.duration if r.applied else 0.0 for r in last])
                         ),
                         "decision_ms_median": float(np.median([r.decision_ms for r in last])),
                         "wall_s": time.perf_counter() - t0,

@@ -159,8 +159,7 @@ class Runner:
         plant: a `Plant` (`SimulatedSample`, the hardware's `RigPlant`, `ReplayPlant`).
         controller: anything with ``propose(positions, targets, assignment=...)`` returning
             a decision with `.path` ((3,) or None) and `.duration` [s] (an engine
-            `Controller`). Optional: `.begin_step(k)` is called before step k's decision
-            (per-step seeding), `.predicted_trajectory(...)` for `record_every`.
+            `Controller`); its optional `.predicted_trajectory(...)` serves `record_every`.
         targets: target positions [µm], shape (N, 2).
         params: stopping, timing and recording (`RunParams`).
         sinks: objects with optional `on_start`, `on_step`, `on_end` methods.
@@ -361,9 +360,6 @@ class Runner:
         """Decide and act on one observation; the record, or None after a glitch."""
         p, plant, ctl = self.params, self.plant, self.controller
         k = len(tally.records)
-        begin = getattr(ctl, "begin_step", None)
-        if begin is not None:
-            begin(k)
         w0 = time.perf_counter()
         decision = ctl.propose(obs.positions, self.targets, assignment=assignment)
         measured_ms = 1e3 * (time.perf_counter() - w0)
