@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -16,7 +16,7 @@ from ._runtime import init
 from ._validate import as_paths, as_points, as_positive_int
 
 if TYPE_CHECKING:
-    from ._stepmap import StepMapCache
+    from ._stepmap import StepMapCache, StepMapOptions
 
 
 class Precision(str, enum.Enum):
@@ -87,6 +87,7 @@ class FlowModel:
         mode: str = "exact",
         table_spacing: float = 0.1,
         map_options=None,
+        _share: FlowModel | None = None,
     ) -> None:
         if not isinstance(params, FlowParams):
             raise ValueError(f"params must be a FlowParams, got {type(params).__name__}")
@@ -119,15 +120,71 @@ class FlowModel:
         x_half, y_half = quad.table_box(p)
         self._box = (x_half, y_half)
         mp = quad.multipole_coefficients(p)
+        self._mp_host = mp
         self._mp = {r: self._nd(mp, r) for r in {np.float64, self._real}}
         self._table: _FieldTable | None = None
-        self._maps = None
+        self._maps: StepMapCache | None = None
+        self.map_options: StepMapOptions | None = None
         if self.mode == Mode.MAP.value:
             from ._stepmap import StepMapCache, StepMapOptions
 
-            self._maps = StepMapCache(self, map_options or StepMapOptions())
+            self.map_options = map_options if map_options is not None else StepMapOptions()
+            shared = _share._maps if _share is not None else None
+            self._maps = StepMapCache(
+                self._map_constants(),
+                self.map_options,
+                store=shared.store if shared is not None else None,
+            )
         elif map_options is not None:
             raise ValueError("map_options applies only to mode='map'")
+
+    def with_velocity_factor(self, velocity_factor: float) -> FlowModel:
+        """This model with another velocity factor v (online calibration).
+
+        The new model shares everything that does not depend on v: the per-scan table, the
+        Taichi runtime and kernels, and (mode "map") the in-memory cache of step maps and
+        squaring levels, with its byte bound, and the disk cache. Its step maps are built
+        for the new v on first use, by squaring: well under a second on 2 CPU cores after
+        warm-up (n = 3340, v = 9), so a new v is usable within one feedback period.
+
+        Args:
+            velocity_factor: v > 0.
+        """
+        v = finite_real("velocity_factor", velocity_factor, lo=0.0, lo_open=True)
+        return FlowModel(
+            replace(self.params, velocity_factor=float(v)),
+            arch=self.arch,
+            precision=self.precision,
+            mode=self.mode,
+            table_spacing=self.table_spacing,
+            map_options=self.map_options,
+            _share=self,
+        )
+
+    def _map_constants(self):
+        """The step map's constants: the f64 per-scan table and far-field numbers."""
+        from ._stepmap import MapConstants
+
+        t = _build_table(self, "f64")
+        p = self.params
+        return MapConstants(
+            table=t.coefficients,
+            table_geo=self._nd(
+                np.array([t.x_half, t.y_half, t.x_origin, t.y_origin, 1.0 / t.spacing, self._a2]),
+                np.float64,
+            ),
+            multipole=self._mp[np.float64],
+            far=self._nd(np.array([self._a2, self._box[1], self._scale]), np.float64),
+            scale=self._scale,
+            half_length=p.half_length,
+            heat_spot_radius=p.heat_spot_radius,
+            amplitude=p.amplitude,
+            displacement_prefactor=p.displacement_prefactor,
+            velocity_factor=p.velocity_factor,
+            table_spacing=self.table_spacing,
+            table_box=self._box,
+            arch=self.arch,
+        )
 
     # -- helpers ---------------------------------------------------------------------
     def _nd(self, array: np.ndarray, real) -> object:
@@ -198,7 +255,7 @@ class FlowModel:
     def field_table(self) -> _FieldTable:
         """The per-scan field on its grid, built on first use by the exact f64 kernel."""
         if self._table is None:
-            self._table = _build_table(self)
+            self._table = _build_table(self, self.precision)
         return self._table
 
     # -- public API ------------------------------------------------------------------
@@ -321,10 +378,12 @@ class FlowModel:
 _TABLES: dict[tuple, _FieldTable] = {}
 
 
-def _build_table(model: FlowModel) -> _FieldTable:
-    """Cubic B-spline coefficients of ∫A²F on the near-field box (y >= 0 by symmetry)."""
+def _build_table(model: FlowModel, precision: str) -> _FieldTable:
+    """Cubic B-spline coefficients of ∫A²F on the near-field box (y >= 0 by symmetry),
+    shared by every model of the same field shape, spacing, precision and arch."""
     p = model.params
-    key = (p.field_key(), model.table_spacing, model.precision, model.arch)
+    real = np.float64 if precision == "f64" else np.float32
+    key = (p.field_key(), model.table_spacing, precision, model.arch)
     if key in _TABLES:
         return _TABLES[key]
     h = model.table_spacing
@@ -338,14 +397,14 @@ def _build_table(model: FlowModel) -> _FieldTable:
     values = values.reshape(len(ys), len(xs), 2)
     coef = quad.bspline_prefilter(quad.bspline_prefilter(values, 0), 1)
     table = _FieldTable(
-        coefficients=model._nd(coef, model._real),
-        multipole=model._mp[model._real],
+        coefficients=model._nd(coef, real),
+        multipole=model._nd(model._mp_host, real),
         x_half=x_half,
         y_half=y_half,
         x_origin=float(xs[0]),
         y_origin=float(ys[0]),
         spacing=h,
-        nbytes=coef.size * np.dtype(model._real).itemsize,
+        nbytes=coef.size * np.dtype(real).itemsize,
     )
     _TABLES[key] = table
     return table

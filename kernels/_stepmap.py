@@ -1,49 +1,50 @@
-"""Mode "map": the whole step Φ tabulated once per scan count, then one look-up per candidate.
+"""Mode "map": the whole step Φ_n tabulated once per (scan count, velocity factor), then one
+look-up per candidate × particle.
 
-Within a run the step's scan count n and the velocity factor v are fixed, and point
-particles do not disturb the flow, so a full scan-by-scan step is one fixed map of the
-plane in the path frame: Φ(q0) = q after n scans. Every candidate × particle is Φ at a
-rotated, shifted point.
+Within a step the scan count n and the velocity factor v are fixed, and point particles
+do not disturb the flow, so a full scan-by-scan step is one fixed map of the plane in the
+path frame: Φ_n(q0) = q after n scans. Every candidate × particle is Φ_n at a rotated,
+shifted point.
 
-How Φ is stored (path frame, µm):
+How Φ_n is built (`_squaring`): from the per-scan map Φ₁(q) = q + v d(q) (d from the
+per-scan table), square it, Φ₂ₖ = Φₖ ∘ Φₖ, and reach any n through its binary digits,
+Φₐ₊ᵦ = Φₐ ∘ Φᵦ. That is still every scan applied where it starts, in another order. The
+squaring levels Φ_{2^k} are kept per v, so another n costs only its digit compositions.
 
-* Its displacement D(q) = Φ(q) − q on a box |x| < X, |y| < Y, as cubic B-spline
-  coefficients on nodes of spacing `coarse_spacing`, plus a nested patch of spacing
-  `fine_spacing` where the coarse spline misses `tolerance_nm` (the patch is the bounding
-  box of the coarse cells that fail, found by testing every cell centre against the
-  scan-by-scan map). Where that patch in turn misses the tolerance (tested at every other
-  patch cell centre; this happens at large n·v, e.g. n = 6700 at v = 9), a finest patch
-  of spacing `fine_spacing / 4` covers those cells. Only y >= 0 is stored: Φ(x, −y) is
-  Φ(x, y) mirrored, exactly.
-* An outer ring up to `outer_half_width`, where Φ is smooth on the scale of the distance
-  to the path, on nodes of spacing `outer_spacing`.
-* Beyond it, one RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over n scans
-  (about 0.001 nm from the discrete map at 60 µm, less farther out; Euler would be
-  nanometres off).
+How Φ is stored (path frame, µm): its displacement D(q) = Φ(q) − q, on y >= 0 only
+(Φ(x, −y) is Φ(x, y) mirrored, exactly), as cubic B-splines on nested grids, finest first:
 
-Nodes are computed with the f64 table-mode kernel, scan by scan, data-parallel over
-nodes. Maps are cached in memory and on disk (see `StepMapOptions.cache_dir`).
+* a fine grid (`fine_spacing`) on x ∈ [−(l + 4.5a), l + 5.5a], y ≤ 5a (the path, the strip
+  beyond its ends and the closed cell orbits near (0, ±7 µm) for the paper's l and a);
+* the box |x|, |y| ≤ `box_half_width` (`coarse_spacing`), and an outer ring to
+  `outer_half_width` (`outer_spacing`);
+* patches of half, quarter, … spacing where an error estimate asks for them (see
+  `_squaring`); beyond the outer ring, one RK4 step of the scan-averaged flow over n scans.
+
+Maps are held in memory in an LRU bounded by bytes (`StepMapOptions.memory_limit_mb`,
+shared by every model made by `FlowModel.with_velocity_factor`) and on disk (see
+`StepMapOptions.cache_dir`).
 """
 
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
-import math
 import os
-import sys
 import time
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tvflow._validate import finite_real
 
-from . import _quadrature as quad
-
-FORMAT_VERSION = 3
-_PAD = 12  # prefilter padding nodes: boundary influence 0.268^12 ≈ 1e-7 of a node value
+FORMAT_VERSION = 4
+"""Bumped whenever the build or the stored layout changes: older files are never read."""
+ESTIMATE_GROWTH = 30.0
+"""Assumed most growth of the error estimate from one composition to the next: a
+composition whose inputs' bounds, times this, stay under the tolerance is not checked
+(measured growth per squaring: 2–10 at v = 9)."""
 
 
 def default_cache_dir() -> Path:
@@ -69,17 +70,19 @@ class StepMapOptions:
     """How a step map is built and where it is cached.
 
     Attributes:
-        coarse_spacing: node spacing of the whole box [µm].
-        fine_spacing: node spacing of the nested patch [µm].
-        box_half_width: X = Y, half-width of the tabulated box [µm] (at least the
-            per-scan table's box plus 10 µm).
+        coarse_spacing: node spacing of the box [µm].
+        fine_spacing: node spacing of the fine grid around the path and the cells [µm].
+        box_half_width: half-width of the box [µm] (at least the per-scan table's box
+            plus 10 µm).
         outer_spacing: node spacing of the outer ring [µm].
         outer_half_width: half-width of the outer ring [µm]; beyond it, RK4.
-        tolerance_nm: where the coarse spline misses the scan-by-scan map by more than
-            this at a cell centre, the fine patch covers it [nm].
+        tolerance_nm: a composition's spline may miss its two-look-up value by this much
+            at a cell centre before a finer patch covers the cell [nm].
+        max_refinements: patches go down to fine_spacing / 2**max_refinements.
+        memory_limit_mb: bound of the in-memory LRU of maps and squaring levels [MB].
         cache_dir: folder of the disk cache; None = `default_cache_dir()`.
         disk_cache: read and write the disk cache.
-        progress: print build progress to stderr.
+        progress: show progress on stderr for builds that take over 2 s.
     """
 
     coarse_spacing: float = 0.5
@@ -87,7 +90,9 @@ class StepMapOptions:
     box_half_width: float = 60.0
     outer_spacing: float = 2.0
     outer_half_width: float = 160.0
-    tolerance_nm: float = 0.1
+    tolerance_nm: float = 0.05
+    max_refinements: int = 3
+    memory_limit_mb: float = 512.0
     cache_dir: str | None = None
     disk_cache: bool = True
     progress: bool = True
@@ -100,65 +105,157 @@ class StepMapOptions:
             "outer_spacing",
             "outer_half_width",
             "tolerance_nm",
+            "memory_limit_mb",
         ):
             finite_real(f"StepMapOptions.{name}", getattr(self, name), lo=0, lo_open=True)
+        r = self.max_refinements
+        if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= 6:
+            raise ValueError(
+                f"StepMapOptions.max_refinements must be an integer in [0, 6], got {r!r}"
+            )
         if self.fine_spacing > self.coarse_spacing:
             raise ValueError(
                 f"StepMapOptions.fine_spacing ({self.fine_spacing}) must not exceed "
                 f"coarse_spacing ({self.coarse_spacing})"
             )
+        if self.coarse_spacing > self.outer_spacing:
+            raise ValueError(
+                f"StepMapOptions.coarse_spacing ({self.coarse_spacing}) must not exceed "
+                f"outer_spacing ({self.outer_spacing})"
+            )
+
+
+@dataclass(frozen=True)
+class MapConstants:
+    """What the step-map build and look-ups need from the flow model (no model attributes).
+
+    Attributes:
+        table: the per-scan field's B-spline coefficients, f64 ti.ndarray (ny, nx, 2).
+        table_geo: f64 ti.ndarray [X, Y, x_origin, y_origin, 1/h, a²] of that table.
+        multipole: f64 ti.ndarray, the far-field series (see `_quadrature`).
+        far: f64 ti.ndarray [a², Y, scale] for the RK4 far step.
+        scale: −(C/4)·v, the per-scan displacement per unit ∫A²F.
+        half_length: l [µm].
+        heat_spot_radius: a [µm].
+        amplitude: the amplitude profile's name.
+        displacement_prefactor: C = (3/2) α β ΔT0².
+        velocity_factor: v.
+        table_spacing: node spacing of the per-scan table [µm].
+        table_box: (X, Y) [µm], the per-scan table's half-widths.
+        arch: where the kernels run.
+    """
+
+    table: object
+    table_geo: object
+    multipole: object
+    far: object
+    scale: float
+    half_length: float
+    heat_spot_radius: float
+    amplitude: str
+    displacement_prefactor: float
+    velocity_factor: float
+    table_spacing: float
+    table_box: tuple[float, float]
+    arch: str
+
+    def field_doc(self) -> dict:
+        """Everything about the flow that changes Φ (α, β, ΔT0 and v only through C·v)."""
+        return {
+            "half_length": self.half_length,
+            "heat_spot_radius": self.heat_spot_radius,
+            "amplitude": self.amplitude,
+            "scale": self.displacement_prefactor * self.velocity_factor,
+            "table_spacing": self.table_spacing,
+        }
 
 
 @dataclass
 class StepMap:
-    """Φ for one scan count: spline coefficients, geometry and build facts."""
+    """Φ for one scan count: nested-grid spline coefficients, their layout and build facts.
+
+    Attributes:
+        scan_count: n.
+        coefficients: B-spline coefficients of D = Φ − id, f64, shape (M,).
+        grids: one row per grid, finest first, shape (G, 11) (columns in `_ti_stepmap`).
+        index: int32 (ny, nx), the grid serving each index cell of the box.
+        meta: [box half-width, 1/index cell, outer x, outer y, outer grid].
+        info: build facts (build_s or loaded_s, nodes, patches, error estimate, ...).
+    """
 
     scan_count: int
-    coarse: np.ndarray  # (ny, nx, 2) B-spline coefficients of D
-    fine: np.ndarray  # (ny, nx, 2), or (4, 4, 2) zeros when no patch is needed
-    outer: np.ndarray  # (ny, nx, 2), the outer ring's coefficients
-    inner: np.ndarray  # (ny, nx, 2), the finest patch, or (4, 4, 2) zeros
-    geo: np.ndarray  # see the layout in _ti_flow (map_level)
+    coefficients: np.ndarray
+    grids: np.ndarray
+    index: np.ndarray
+    meta: np.ndarray
     info: dict = field(default_factory=dict)
+    _device: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def nbytes(self) -> int:
-        return self.coarse.nbytes + self.fine.nbytes + self.outer.nbytes + self.inner.nbytes
+        """Host bytes (the device copy holds as many again)."""
+        return int(
+            self.coefficients.nbytes + self.grids.nbytes + self.index.nbytes + self.meta.nbytes
+        )
+
+
+class MapStore:
+    """An LRU of step maps and squaring levels, bounded by bytes (host + device)."""
+
+    def __init__(self, limit_bytes: int) -> None:
+        self.limit_bytes = int(limit_bytes)
+        self._items: OrderedDict[tuple, tuple[object, int]] = OrderedDict()
+        self.nbytes = 0
+
+    def get(self, key: tuple):
+        item = self._items.get(key)
+        if item is None:
+            return None
+        self._items.move_to_end(key)
+        return item[0]
+
+    def put(self, key: tuple, value, nbytes: int) -> None:
+        if key in self._items:
+            self.nbytes -= self._items.pop(key)[1]
+        self._items[key] = (value, int(nbytes))
+        self.nbytes += int(nbytes)
+        while self.nbytes > self.limit_bytes and len(self._items) > 1:
+            _, (_, b) = self._items.popitem(last=False)
+            self.nbytes -= b
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def keys(self) -> list[tuple]:
+        return list(self._items)
 
 
 class StepMapCache:
-    """The step maps of one `FlowModel`, by scan count."""
+    """The step maps of one velocity factor, by scan count.
 
-    def __init__(self, model, options: StepMapOptions) -> None:
+    Args:
+        constants: `MapConstants` of the model.
+        options: `StepMapOptions`.
+        store: the in-memory LRU (shared between models of different v); None = a new one.
+    """
+
+    def __init__(self, constants: MapConstants, options: StepMapOptions, store=None) -> None:
         if not isinstance(options, StepMapOptions):
             raise ValueError(f"map_options must be a StepMapOptions, got {options!r}")
-        self.model = model
+        self.constants = constants
         self.options = options
-        self._maps: dict[int, StepMap] = {}
-        self._device: dict[int, tuple] = {}
+        self.store = store if store is not None else MapStore(int(options.memory_limit_mb * 2**20))
         self._builder = None
+        self._field_key = json.dumps(constants.field_doc(), sort_keys=True)
 
     # -- keys and disk -----------------------------------------------------------------
     def key(self, scan_count: int) -> str:
-        """Digest of everything that changes Φ."""
-        p = self.model.params
-        o = self.options
-        doc = {
-            "format": FORMAT_VERSION,
-            "half_length": p.half_length,
-            "heat_spot_radius": p.heat_spot_radius,
-            "amplitude": p.amplitude,
-            # α, β, ΔT0 and v enter only through this product.
-            "scale": p.displacement_prefactor * p.velocity_factor,
-            "scan_count": scan_count,
-            "coarse_spacing": o.coarse_spacing,
-            "fine_spacing": o.fine_spacing,
-            "box_half_width": o.box_half_width,
-            "outer_spacing": o.outer_spacing,
-            "outer_half_width": o.outer_half_width,
-            "tolerance_nm": o.tolerance_nm,
-            "table_spacing": self.model.table_spacing,
-        }
+        """Digest of everything that changes Φ (and of the format version)."""
+        o = asdict(self.options)
+        for name in ("cache_dir", "disk_cache", "progress", "memory_limit_mb"):
+            o.pop(name)
+        doc = {"format": FORMAT_VERSION, "scan_count": scan_count, **o}
+        doc.update(self.constants.field_doc())
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
 
     def path(self, scan_count: int) -> Path:
@@ -172,8 +269,10 @@ class StepMapCache:
         try:
             with np.load(f, allow_pickle=False) as z:
                 info = json.loads(str(z["info"]))
+                if info.get("format") != FORMAT_VERSION:
+                    return None
                 return StepMap(
-                    scan_count, z["coarse"], z["fine"], z["outer"], z["inner"], z["geo"], info
+                    scan_count, z["coefficients"], z["grids"], z["index"], z["meta"], info
                 )
         except (OSError, ValueError, KeyError):
             return None  # a damaged cache file is rebuilt
@@ -182,23 +281,27 @@ class StepMapCache:
         if not self.options.disk_cache:
             return
         f = self.path(m.scan_count)
-        f.parent.mkdir(parents=True, exist_ok=True)
-        tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
-        np.savez(
-            tmp,
-            coarse=m.coarse,
-            fine=m.fine,
-            outer=m.outer,
-            inner=m.inner,
-            geo=m.geo,
-            info=json.dumps(m.info),
-        )
-        os.replace(tmp, f)
+        try:
+            f.parent.mkdir(parents=True, exist_ok=True)
+            tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
+            np.savez(
+                tmp,
+                coefficients=m.coefficients,
+                grids=m.grids,
+                index=m.index,
+                meta=m.meta,
+                info=json.dumps(m.info),
+            )
+            os.replace(tmp, f)
+        except OSError:
+            pass  # a read-only cache folder only costs a rebuild next time
 
     # -- building ----------------------------------------------------------------------
     def get(self, scan_count: int) -> StepMap:
         """The map for `scan_count`, from memory, disk, or built now."""
-        if scan_count not in self._maps:
+        mkey = ("map", self._field_key, self.key(scan_count))
+        m = self.store.get(mkey)
+        if m is None:
             t0 = time.perf_counter()
             m = self._load(scan_count)
             if m is not None:
@@ -206,218 +309,168 @@ class StepMapCache:
             else:
                 m = self._build(scan_count)
                 self._save(m)
-            self._maps[scan_count] = m
-        return self._maps[scan_count]
+            self.store.put(mkey, m, 2 * m.nbytes)
+        return m
 
-    def _scan_by_scan(self):
+    def _base_rects(self):
+        from ._squaring import Rect, snap_down, snap_up
+
+        c, o = self.constants, self.options
+        l, a = c.half_length, c.heat_spot_radius
+        x_tab, y_tab = c.table_box
+        s = self._index_cell()
+        half = snap_up(max(o.box_half_width, x_tab + 10.0, y_tab + 10.0), s)
+        outer = max(o.outer_half_width, half + 4 * o.outer_spacing)
+        return (
+            Rect(
+                snap_down(-(l + 4.5 * a), s),
+                snap_up(l + 5.5 * a, s),
+                0.0,
+                snap_up(5.0 * a, s),
+                o.fine_spacing,
+            ),
+            Rect(-half, half, 0.0, half, o.coarse_spacing),
+            Rect(-outer, outer, 0.0, outer, o.outer_spacing),
+        )
+
+    def _index_cell(self) -> float:
+        return 2.0 * self.options.fine_spacing
+
+    def builder(self):
         if self._builder is None:
-            from ._model import FlowModel
+            from ._squaring import Builder
 
-            m = self.model
-            self._builder = FlowModel(
-                m.params, arch=m.arch, precision="f64", mode="table", table_spacing=m.table_spacing
+            o = self.options
+            self._builder = Builder(
+                self.constants,
+                base=self._base_rects(),
+                index_cell=self._index_cell(),
+                tolerance_nm=o.tolerance_nm,
+                min_spacing=o.fine_spacing / 2**o.max_refinements,
             )
         return self._builder
 
-    def _phi(self, nodes: np.ndarray, n: int, label: str, progress) -> np.ndarray:
-        """Scan-by-scan Φ at path-frame nodes (M, 2), in chunks for progress."""
-        b = self._scan_by_scan()
-        origin = np.zeros((1, 3))
-        out = np.empty_like(nodes)
-        chunks = max(1, min(20, len(nodes) // 4096))
-        edges = np.linspace(0, len(nodes), chunks + 1).astype(int)
-        for k, (lo, hi) in enumerate(itertools.pairwise(edges)):
-            out[lo:hi] = b.trajectories_scan_by_scan(np.ascontiguousarray(nodes[lo:hi]), origin, n)[
-                0
-            ]
-            progress(label, (k + 1) / chunks)
-        return out
+    def _needs_check(self, *inputs) -> bool:
+        """Whether a composition of these inputs could miss the tolerance: their error
+        bounds grown by `ESTIMATE_GROWTH` reach it."""
+        bound = max(lev.error_bound_nm for lev in inputs)
+        return bound * ESTIMATE_GROWTH >= self.options.tolerance_nm
 
-    def _grid(self, x_lo, x_hi, y_hi, h, n, label, progress):
-        """B-spline coefficients of D on [x_lo, x_hi] × [0, y_hi], padded."""
-        nx = math.ceil((x_hi - x_lo) / h)
-        ny = math.ceil(y_hi / h)
-        xs = x_lo + (np.arange(nx + 1 + 2 * _PAD) - _PAD) * h
-        ys = (np.arange(ny + 1 + 2 * _PAD) - _PAD) * h
-        nodes = np.stack(np.meshgrid(xs, ys, indexing="xy"), axis=-1).reshape(-1, 2)
-        d = self._phi(nodes, n, label, progress) - nodes
-        d = d.reshape(len(ys), len(xs), 2)
-        coef = quad.bspline_prefilter(quad.bspline_prefilter(d, 0), 1)
-        return np.ascontiguousarray(coef), float(xs[0]), float(ys[0]), len(nodes)
+    def _compose(self, a, b):
+        check = self._needs_check(a, b)
+        t = self.builder().compose(a, b, check=check)
+        if check:
+            t.error_bound_nm = t.worst_estimate_nm
+        else:
+            t.error_bound_nm = max(a.error_bound_nm, b.error_bound_nm) * ESTIMATE_GROWTH
+        return t
+
+    def level(self, k: int, progress=None):
+        """The squaring level Φ_{2^k} (device), from the shared store or built now."""
+        lkey = ("level", self._field_key, self.key(0), k)
+        lev = self.store.get(lkey)
+        if lev is None:
+            if k == 0:
+                lev = self.builder().seed()
+                lev.error_bound_nm = self.options.tolerance_nm  # unknown: check Φ₂
+            else:
+                half = self.level(k - 1, progress)
+                lev = self._compose(half, half)
+            self.store.put(lkey, lev, 2 * lev.nbytes)
+            if progress is not None:
+                progress(f"Φ_{2**k}", 0.0)
+        return lev
 
     def _build(self, n: int) -> StepMap:
-        o = self.options
-        p = self.model.params
-        t_start = time.perf_counter()
-        progress = _Progress(n, p.velocity_factor, enabled=o.progress)
-        x_tab, y_tab = quad.table_box(p)
-        half = max(o.box_half_width, x_tab + 10.0, y_tab + 10.0)
-        hc, hf, ho = o.coarse_spacing, o.fine_spacing, o.outer_spacing
-        outer_half = max(o.outer_half_width, half + 4 * ho)
-        outer, ox0, oy0, n_outer = self._grid(
-            -outer_half, outer_half, outer_half, ho, n, "outer", progress
-        )
-        coarse, cx0, cy0, n_coarse = self._grid(-half, half, half, hc, n, "coarse", progress)
-        no_patch = np.zeros((4, 4, 2))
-        geo = np.array(
-            [
-                half,
-                half,
-                cx0,
-                cy0,
-                1.0 / hc,
-                1.0,
-                -1.0,
-                -1.0,
-                0.0,
-                0.0,
-                1.0,
-                n,
-                outer_half,
-                outer_half,
-                ox0,
-                oy0,
-                1.0 / ho,
-                1.0,  # inner patch: empty until needed
-                -1.0,
-                -1.0,
-                0.0,
-                0.0,
-                1.0,
-            ],
-            dtype=np.float64,
-        )
-        trial = StepMap(n, coarse, no_patch, outer, no_patch, geo)
-        # Test every coarse cell centre against the scan-by-scan map.
-        cxs = -half + (np.arange(math.ceil(2 * half / hc)) + 0.5) * hc
-        cys = (np.arange(math.ceil(half / hc)) + 0.5) * hc
-        centres = np.stack(np.meshgrid(cxs, cys, indexing="xy"), axis=-1).reshape(-1, 2)
-        truth = self._phi(centres, n, "check", progress)
-        err = np.linalg.norm(self._lookup(trial, centres) - truth, axis=1)
-        bad = centres[err > o.tolerance_nm * 1e-3]
-        n_fine = n_inner = 0
-        fine = inner = no_patch
-        worst_patch_nm = None
-        if len(bad):
-            margin = 2 * hc
-            fx_lo = max(-half, bad[:, 0].min() - margin)
-            fx_hi = min(half, bad[:, 0].max() + margin)
-            fy_hi = min(half, bad[:, 1].max() + margin)
-            fine, fx0, fy0, n_fine = self._grid(fx_lo, fx_hi, fy_hi, hf, n, "patch", progress)
-            geo[5:11] = [fx_lo, fx_hi, fy_hi, fx0, fy0, 1.0 / hf]
-            # Test every other patch cell centre; a finest patch covers the misses.
-            pxs = np.arange(fx_lo + 0.5 * hf, fx_hi, 2 * hf)
-            pys = np.arange(0.5 * hf, fy_hi, 2 * hf)
-            pc = np.stack(np.meshgrid(pxs, pys, indexing="xy"), axis=-1).reshape(-1, 2)
-            trial = StepMap(n, coarse, fine, outer, no_patch, geo)
-            perr = np.linalg.norm(
-                self._lookup(trial, pc) - self._phi(pc, n, "check", progress), axis=1
-            )
-            worst_patch_nm = float(perr.max() * 1e3)
-            bad2 = pc[perr > o.tolerance_nm * 1e-3]
-            if len(bad2):
-                hi_ = hf / 4
-                m2 = 2 * hf
-                ix_lo = max(fx_lo, bad2[:, 0].min() - m2)
-                ix_hi = min(fx_hi, bad2[:, 0].max() + m2)
-                iy_hi = min(fy_hi, bad2[:, 1].max() + m2)
-                inner, ix0, iy0, n_inner = self._grid(
-                    ix_lo, ix_hi, iy_hi, hi_, n, "inner", progress
-                )
-                geo[17:23] = [ix_lo, ix_hi, iy_hi, ix0, iy0, 1.0 / hi_]
-        elapsed = time.perf_counter() - t_start
-        progress.done(elapsed)
+        from ._progress import Progress
+
+        c = self.constants
+        title = f"building step map (n = {n} scans, v = {c.velocity_factor:g})"
+        bits = [k for k in range(n.bit_length()) if n >> k & 1]
+        steps = n.bit_length() + len(bits) - 1
+        progress = Progress(title, enabled=self.options.progress)
+        done = [0]
+
+        def tick(stage: str, _frac: float) -> None:
+            done[0] += 1
+            progress(stage, done[0] / max(1, steps))
+
+        levels = [self.level(k, tick) for k in bits]
+        t = levels[0]
+        worst = t.worst_estimate_nm
+        unresolved = t.unresolved_cells
+        for lev in levels[1:]:
+            t = self._compose(t, lev)
+            tick(f"Φ_{t.scans}", 0.0)
+            worst = max(worst, t.worst_estimate_nm)
+            unresolved += t.unresolved_cells
+        elapsed = progress.done()
+        base = self._base_rects()
+        rects = [[r.x_lo, r.x_hi, r.y_lo, r.y_hi, r.h] for r in t.rects if r not in base]
         info = {
+            "format": FORMAT_VERSION,
+            "method": "squaring",
             "scan_count": n,
-            "velocity_factor": p.velocity_factor,
-            "box_half_width": half,
-            "outer_half_width": outer_half,
-            "outer_nodes": n_outer,
-            "coarse_nodes": n_coarse,
-            "fine_nodes": n_fine,
-            "patch": [float(v) for v in geo[5:8]] if len(bad) else None,
-            "inner_patch": [float(v) for v in geo[17:20]] if n_inner else None,
-            "inner_nodes": n_inner,
-            "worst_patch_error_nm": worst_patch_nm,
-            "coarse_cells_over_tolerance": len(bad),
-            "worst_coarse_error_nm": float(err.max() * 1e3),
+            "velocity_factor": c.velocity_factor,
+            "binary_digits": bits,
+            "grids": len(t.rects),
+            "nodes": int(t.grids[:, 7] @ t.grids[:, 8]),
+            "patches": rects,
+            "worst_estimate_nm": worst,
+            "error_bound_nm": t.error_bound_nm,
+            "unresolved_cells": unresolved,
             "build_s": elapsed,
-            "particle_scan_updates": int(
-                (n_outer + n_coarse + len(centres) + n_fine + n_inner) * n
-            ),
-            "arch": self.model.arch,
+            "arch": c.arch,
         }
-        return StepMap(n, coarse, fine, outer, inner, geo, info)
+        coef = self.builder().to_host(t)
+        return StepMap(n, coef, t.grids.copy(), t.index, t.meta, info, _device=t.device)
 
     # -- evaluation --------------------------------------------------------------------
-    def _kernel_args(self, m: StepMap) -> tuple:
-        """The map's device arrays and the far-field constants, as the kernels take them."""
-        key = m.scan_count
-        if key not in self._device or self._device[key][0] is not m:
-            nd = self.model._nd
-            tables = tuple(nd(a, np.float64) for a in (m.coarse, m.fine, m.outer, m.inner, m.geo))
-            self._device[key] = (m, tables)
-        model = self.model
-        return (
-            *self._device[key][1],
-            model._mp[model._real],
-            model._a2,
-            model._box[1],
-            model._scale,
-        )
+    def device(self, m: StepMap) -> tuple:
+        """(coefficients, grids, index, meta) of `m` on the device, copied on first use."""
+        if m._device is None:
+            import taichi as ti
 
-    def _run(self, m: StepMap, particles, paths, repeats=1):
-        out = np.empty((len(paths), len(particles), 2))
-        if len(paths) and len(particles):
-            self.model._k.map_trajectories(particles, paths, repeats, *self._kernel_args(m), out)
-        return out
-
-    def _lookup(self, m: StepMap, q: np.ndarray) -> np.ndarray:
-        return self._run(m, np.ascontiguousarray(q), np.zeros((1, 3)))[0]
+            nds = []
+            for a in (m.coefficients, m.grids, m.index, m.meta):
+                dt = ti.i32 if a.dtype == np.int32 else ti.f64
+                nd = ti.ndarray(dtype=dt, shape=a.shape)
+                nd.from_numpy(np.ascontiguousarray(a))
+                nds.append(nd)
+            m._device = tuple(nds)
+        return m._device
 
     def trajectories(self, particles, paths, n: int, repeats: int = 1) -> np.ndarray:
-        return self._run(self.get(n), particles, paths, repeats)
+        """Lab positions after `repeats` × Φ_n, shape (C, N, 2)."""
+        from . import _ti_stepmap as tsm
+
+        m = self.get(n)
+        out = np.empty((len(paths), len(particles), 2))
+        if len(paths) and len(particles):
+            c = self.constants
+            tsm.make().trajectories(
+                particles, paths, repeats, *self.device(m), float(n), c.multipole, c.far, out
+            )
+        return out
 
     def jacobian(self, particles, paths, n: int) -> np.ndarray:
+        """∂Φ_n/∂p in the lab frame, shape (C, N, 2, 2)."""
+        from . import _ti_stepmap as tsm
+
         m = self.get(n)
         out = np.zeros((len(paths), len(particles), 2, 2))
         if len(paths) and len(particles):
-            self.model._k.map_jacobian(particles, paths, *self._kernel_args(m), out)
+            c = self.constants
+            tsm.make().jacobians(
+                particles, paths, *self.device(m), float(n), c.multipole, c.far, out
+            )
         return out
 
     def describe(self) -> dict:
-        """Build facts of every map held, by scan count."""
-        return {
-            n: dict(m.info, nbytes=m.nbytes, options=asdict(self.options))
-            for n, m in self._maps.items()
-        }
-
-
-class _Progress:
-    """Build progress on stderr: a bar on a terminal, a few lines otherwise."""
-
-    def __init__(self, n: int, v: float, *, enabled: bool) -> None:
-        self.enabled = enabled
-        self.tty = sys.stderr.isatty()
-        self.head = f"tvflow: building step map (n = {n} scans, v = {v:g})"
-        self.t0 = time.perf_counter()
-        self.last = -1.0
-        if enabled and not self.tty:
-            print(self.head + " ...", file=sys.stderr, flush=True)
-
-    def __call__(self, stage: str, frac: float) -> None:
-        if not self.enabled or not self.tty:
-            return
-        bar = "#" * int(20 * frac)
-        print(
-            f"\r{self.head}: {stage:6s} [{bar:<20s}] {100 * frac:5.1f}% "
-            f"{time.perf_counter() - self.t0:6.1f} s",
-            end="",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    def done(self, elapsed: float) -> None:
-        if self.enabled:
-            end = "\n" if self.tty else ""
-            print(f"{end}tvflow: step map built in {elapsed:.1f} s", file=sys.stderr, flush=True)
+        """Build facts of every map of this velocity factor held in memory, by scan count."""
+        out = {}
+        for key in self.store.keys():
+            if key[0] == "map" and key[1] == self._field_key:
+                m = self.store.get(key)
+                out[m.scan_count] = dict(m.info, nbytes=m.nbytes, options=asdict(self.options))
+        return out

@@ -396,74 +396,7 @@ def make(real_name: str):
             out[m, 0] = scale * ti.cast(sr, f64)
             out[m, 1] = scale * ti.cast(si, f64)
 
-    # -- the step map Φ (mode "map"): always f64, since Φ's displacement reaches tens of µm
-
-    # geo = [X, Y, coarse x0, y0, 1/h, patch x_lo, x_hi, y_hi, patch x0, y0, 1/h, n,
-    #        outer X, Y, outer x0, y0, 1/h, inner x_lo, x_hi, y_hi, inner x0, y0, 1/h]
-
-    @ti.func
-    def map_inside(qx, qy, geo: ti.template()):
-        return ti.abs(qx) < geo[12] and ti.abs(qy) < geo[13]
-
-    @ti.func
-    def map_level(qx, ay, geo: ti.template()):
-        level = 2  # outer ring
-        if geo[17] <= qx and qx <= geo[18] and ay <= geo[19]:
-            level = -1  # the finest patch, inside the fine one
-        elif geo[5] <= qx and qx <= geo[6] and ay <= geo[7]:
-            level = 0  # fine patch
-        elif ti.abs(qx) < geo[0] and ay < geo[1]:
-            level = 1  # coarse box
-        return level
-
-    @ti.func
-    def map_displacement(
-        qx,
-        qy,
-        coarse: ti.template(),
-        fine: ti.template(),
-        outer: ti.template(),
-        inner: ti.template(),
-        geo: ti.template(),
-    ):
-        ay = ti.abs(qy)
-        dx = 0.0
-        dy = 0.0
-        level = map_level(qx, ay, geo)
-        if level == -1:
-            dx, dy = bspline_sample(inner, qx, ay, geo[20], geo[21], geo[22], f64)
-        elif level == 0:
-            dx, dy = bspline_sample(fine, qx, ay, geo[8], geo[9], geo[10], f64)
-        elif level == 1:
-            dx, dy = bspline_sample(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
-        else:
-            dx, dy = bspline_sample(outer, qx, ay, geo[14], geo[15], geo[16], f64)
-        if qy < 0:
-            dy = -dy
-        return dx, dy
-
-    @ti.func
-    def map_gradient(
-        qx,
-        qy,
-        coarse: ti.template(),
-        fine: ti.template(),
-        outer: ti.template(),
-        inner: ti.template(),
-        geo: ti.template(),
-    ):
-        ay = ti.abs(qy)
-        g = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=f64)
-        level = map_level(qx, ay, geo)
-        if level == -1:
-            g = bspline_gradient(inner, qx, ay, geo[20], geo[21], geo[22], f64)
-        elif level == 0:
-            g = bspline_gradient(fine, qx, ay, geo[8], geo[9], geo[10], f64)
-        elif level == 1:
-            g = bspline_gradient(coarse, qx, ay, geo[2], geo[3], geo[4], f64)
-        else:
-            g = bspline_gradient(outer, qx, ay, geo[14], geo[15], geo[16], f64)
-        return g
+    # -- the far field over many scans (the step maps' region beyond their grids)
 
     @ti.func
     def far_field(qx, qy, mp: ti.template(), a2, y_half, scale):
@@ -482,118 +415,12 @@ def make(real_name: str):
             qy + steps / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y),
         )
 
-    @ti.func
-    def map_apply(
-        qx,
-        qy,
-        coarse: ti.template(),
-        fine: ti.template(),
-        outer: ti.template(),
-        inner: ti.template(),
-        geo: ti.template(),
-        mp: ti.template(),
-        a2,
-        y_half,
-        scale,
-    ):
-        rx = qx
-        ry = qy
-        if map_inside(qx, qy, geo):
-            dx, dy = map_displacement(qx, qy, coarse, fine, outer, inner, geo)
-            rx += dx
-            ry += dy
-        else:
-            rx, ry = far_step(qx, qy, geo[11], mp, a2, y_half, scale)
-        return rx, ry
-
-    @ti.kernel
-    def map_trajectories(
-        particles: pos2,
-        paths: pos2,
-        repeats: ti.i32,
-        coarse: pos3,
-        fine: pos3,
-        outer: pos3,
-        inner: pos3,
-        geo: ti.types.ndarray(dtype=f64, ndim=1),
-        mp: nd1,
-        a2: real,
-        y_half: real,
-        scale: f64,
-        out: pos3,
-    ):
-        """Φ applied `repeats` times in each path's frame: one look-up per step."""
-        for c in range(paths.shape[0]):
-            co = ti.cos(paths[c, 2])
-            sn = ti.sin(paths[c, 2])
-            cx = paths[c, 0]
-            cy = paths[c, 1]
-            for i in range(particles.shape[0]):
-                dx = particles[i, 0] - cx
-                dy = particles[i, 1] - cy
-                qx = co * dx + sn * dy
-                qy = -sn * dx + co * dy
-                for _ in range(repeats):
-                    qx, qy = map_apply(
-                        qx, qy, coarse, fine, outer, inner, geo, mp, a2, y_half, scale
-                    )
-                out[c, i, 0] = cx + co * qx - sn * qy
-                out[c, i, 1] = cy + sn * qx + co * qy
-
-    @ti.kernel
-    def map_jacobian(
-        particles: pos2,
-        paths: pos2,
-        coarse: pos3,
-        fine: pos3,
-        outer: pos3,
-        inner: pos3,
-        geo: ti.types.ndarray(dtype=f64, ndim=1),
-        mp: nd1,
-        a2: real,
-        y_half: real,
-        scale: f64,
-        out: pos4,
-    ):
-        """∂Φ/∂p in the lab frame, shape (C, N, 2, 2): spline derivatives inside the
-        tabulated boxes, central differences of the RK4 step outside them."""
-        for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
-            qx, qy = to_path_frame(paths, c, particles[i, 0], particles[i, 1])
-            j = ti.Matrix([[1.0, 0.0], [0.0, 1.0]], dt=f64)
-            if map_inside(qx, qy, geo):
-                g = map_gradient(qx, qy, coarse, fine, outer, inner, geo)
-                sy = 1.0
-                if qy < 0:
-                    sy = -1.0
-                # D_x(x, y) = D'_x(x, |y|), D_y(x, y) = sign(y) D'_y(x, |y|)
-                j[0, 0] += g[0]
-                j[0, 1] += sy * g[1]
-                j[1, 0] += sy * g[2]
-                j[1, 1] += g[3]
-            else:
-                h = 1e-3
-                px, py = far_step(qx + h, qy, geo[11], mp, a2, y_half, scale)
-                mx, my = far_step(qx - h, qy, geo[11], mp, a2, y_half, scale)
-                ux, uy = far_step(qx, qy + h, geo[11], mp, a2, y_half, scale)
-                dx, dy = far_step(qx, qy - h, geo[11], mp, a2, y_half, scale)
-                j = ti.Matrix(
-                    [
-                        [(px - mx) / (2 * h), (ux - dx) / (2 * h)],
-                        [(py - my) / (2 * h), (uy - dy) / (2 * h)],
-                    ],
-                    dt=f64,
-                )
-            co = ti.cos(paths[c, 2])
-            sn = ti.sin(paths[c, 2])
-            rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)
-            lab = rot @ j @ rot.transpose()
-            for a in ti.static(range(2)):
-                for b in ti.static(range(2)):
-                    out[c, i, a, b] = lab[a, b]
-
     return _Kernels(
-        map_trajectories=map_trajectories,
-        map_jacobian=map_jacobian,
+        # device functions the step-map kernels (`_ti_stepmap`) build on
+        cubic_weights=cubic_weights,
+        cubic_weight_derivatives=cubic_weight_derivatives,
+        field_table=field_table,
+        far_step=far_step,
         field_exact_points=field_exact_points,
         field_from_table=field_from_table,
         trajectories_exact=trajectories_exact,

@@ -29,33 +29,55 @@ def _map(v: float) -> FlowModel:
     return _MAPS[v]
 
 
-def _region_points(rng) -> np.ndarray:
+def _regions(rng) -> dict[str, np.ndarray]:
+    """Path-frame test points [µm] in every region the issue names."""
     l = PAPER.half_length
-    return np.concatenate(
-        [
-            rng.uniform(-60, 60, (300, 2)),  # the whole box
-            rng.uniform(-12, 12, (300, 2)),  # around the path
-            np.column_stack([rng.uniform(l, l + 12, 200), rng.uniform(-1, 1, 200)]),  # strip
-            np.column_stack([rng.uniform(-l, l, 100), rng.uniform(-0.05, 0.05, 100)]),  # on it
-            rng.uniform(60, 150, (100, 2)) * rng.choice([-1, 1], (100, 2)),  # outside the box
-        ]
-    )
+    side = rng.choice([-1.0, 1.0], 300)
+    return {
+        "near the path": np.column_stack(
+            [rng.uniform(-l - 2, l + 2, 300), rng.uniform(-2, 2, 300)]
+        ),
+        "beyond the ends": np.column_stack(
+            [rng.choice([-1.0, 1.0], 200) * rng.uniform(l, l + 12, 200), rng.uniform(-1, 1, 200)]
+        ),
+        "cell orbits": np.column_stack([rng.uniform(-7, 7, 300), side * rng.uniform(1.5, 13, 300)]),
+        "mid field": rng.uniform(-30, 30, (300, 2)),
+        "far field": rng.uniform(-60, 60, (200, 2)),
+        "outside the box": rng.uniform(60, 150, (100, 2)) * rng.choice([-1, 1], (100, 2)),
+    }
 
 
-@pytest.mark.parametrize("v", [1.0, 4.0, 9.0])
-def test_map_within_one_nanometre_of_scan_by_scan(v):
-    rng = np.random.default_rng(int(v))
-    q = _region_points(rng)
-    ref = _exact(v).trajectories(q, ORIGIN, scan_count=N)[0]
-    got = _map(v).trajectories(q, ORIGIN, scan_count=N)[0]
-    err_nm = np.linalg.norm(got - ref, axis=1) * 1e3
-    assert err_nm.max() < 1.0, f"worst {err_nm.max():.3g} nm at {q[err_nm.argmax()]}"
+def _table(v: float):
+    return FlowModel(dataclasses.replace(PAPER, velocity_factor=v), mode="table")
+
+
+@pytest.mark.parametrize(("n", "v"), [(837, 4.4), (3340, 9.0), (2047, 1.0)])
+def test_map_within_one_nanometre_of_scan_by_scan(n, v):
+    """Squared maps against the scan-by-scan table kernel, in every region; odd n and a
+    non-integer v included."""
+    rng = np.random.default_rng(n)
+    ref_model = _table(v)
+    model = _map(v)
+    for region, q in _regions(rng).items():
+        ref = ref_model.trajectories(q, ORIGIN, scan_count=n)[0]
+        got = model.trajectories(q, ORIGIN, scan_count=n)[0]
+        err_nm = np.linalg.norm(got - ref, axis=1) * 1e3
+        assert err_nm.max() < 1.0, f"{region}: {err_nm.max():.3g} nm at {q[err_nm.argmax()]}"
     # and for rotated, shifted candidate paths in the lab frame
     particles = rng.uniform(-40, 40, (9, 2))
     paths = np.column_stack([rng.uniform(-50, 50, (64, 2)), rng.uniform(0, 2 * np.pi, 64)])
-    ref = _exact(v).trajectories(particles, paths, scan_count=N)
-    got = _map(v).trajectories(particles, paths, scan_count=N)
+    ref = ref_model.trajectories(particles, paths, scan_count=n)
+    got = model.trajectories(particles, paths, scan_count=n)
     assert np.abs(got - ref).max() < 1e-3
+
+
+def test_map_follows_the_exact_kernel():
+    """The map's reference, the table kernel, is itself the exact quadrature to < 1 nm."""
+    rng = np.random.default_rng(11)
+    q = np.concatenate([rng.uniform(-20, 20, (200, 2)), rng.uniform(-60, 60, (100, 2))])
+    got = _map(9.0).trajectories(q, ORIGIN, scan_count=N)[0]
+    ref = _exact(9.0).trajectories(q, ORIGIN, scan_count=N)[0]
+    assert np.linalg.norm(got - ref, axis=1).max() * 1e3 < 1.0
 
 
 def test_y_mirror_is_exact_and_x_mirror_is_not():
@@ -162,19 +184,110 @@ def test_disk_cache_round_trip(tmp_path):
     second = FlowModel(p, mode="map", map_options=opts)
     loaded = second.step_map(400)
     assert "loaded_s" in loaded.info
-    np.testing.assert_array_equal(loaded.coarse, built.coarse)
+    np.testing.assert_array_equal(loaded.coefficients, built.coefficients)
+    np.testing.assert_array_equal(loaded.index, built.index)
     q = np.random.default_rng(0).uniform(-30, 30, (50, 2))
     np.testing.assert_array_equal(
         second.trajectories(q, ORIGIN, scan_count=400),
         first.trajectories(q, ORIGIN, scan_count=400),
     )
-    # every parameter that changes Φ changes the key
+    # every parameter that changes Φ changes the key, and so does the format version
+    key = second._maps.key(400)
     other = FlowModel(dataclasses.replace(p, velocity_factor=3.5), mode="map", map_options=opts)
-    assert other._maps.key(400) != second._maps.key(400)
-    assert second._maps.key(401) != second._maps.key(400)
+    assert other._maps.key(400) != key
+    assert second._maps.key(401) != key
+    for change in (
+        {"tolerance_nm": 0.02},
+        {"fine_spacing": 0.08},
+        {"coarse_spacing": 0.4},
+        {"max_refinements": 2},
+        {"outer_half_width": 150.0},
+    ):
+        changed = dataclasses.replace(opts, **change)
+        assert FlowModel(p, mode="map", map_options=changed)._maps.key(400) != key, change
+    # where only the cache's own settings differ, the key stays
+    same = dataclasses.replace(opts, memory_limit_mb=64.0, progress=True)
+    assert FlowModel(p, mode="map", map_options=same)._maps.key(400) == key
+    for name in ("heat_spot_radius", "scan_length", "peak_temperature_rise"):
+        q_ = dataclasses.replace(p, **{name: getattr(p, name) * 1.1})
+        assert FlowModel(q_, mode="map", map_options=opts)._maps.key(400) != key, name
     from tvflow.kernels import clear_step_map_cache
 
     assert clear_step_map_cache(tmp_path) == 1
+
+
+def test_disk_cache_never_reads_another_format(tmp_path, monkeypatch):
+    """A file written by another format version is rebuilt, not read."""
+    from tvflow.kernels import _stepmap
+
+    opts = StepMapOptions(progress=False, cache_dir=str(tmp_path))
+    p = dataclasses.replace(PAPER, velocity_factor=2.0)
+    built = FlowModel(p, mode="map", map_options=opts).step_map(300)
+    key_now = FlowModel(p, mode="map", map_options=opts)._maps.key(300)
+    monkeypatch.setattr(_stepmap, "FORMAT_VERSION", _stepmap.FORMAT_VERSION + 1)
+    assert FlowModel(p, mode="map", map_options=opts)._maps.key(300) != key_now
+    # the same file name with a stale format inside is rebuilt
+    f = FlowModel(p, mode="map", map_options=opts)._maps.path(300)
+    np.savez(
+        f,
+        coefficients=built.coefficients * 0,
+        grids=built.grids,
+        index=built.index,
+        meta=built.meta,
+        info='{"format": 3}',
+    )
+    again = FlowModel(p, mode="map", map_options=opts).step_map(300)
+    assert "build_s" in again.info
+    np.testing.assert_allclose(again.coefficients, built.coefficients, rtol=0, atol=1e-15)
+
+
+def test_memory_cache_is_bounded_by_bytes():
+    from tvflow.kernels._stepmap import MapStore
+
+    store = MapStore(limit_bytes=100)
+    for i in range(5):
+        store.put(("k", i), object(), 40)
+        assert store.nbytes <= 100 or len(store) == 1
+    assert store.keys() == [("k", 3), ("k", 4)]
+    store.get(("k", 3))  # a read makes it the newest
+    store.put(("k", 5), object(), 40)
+    assert store.keys() == [("k", 3), ("k", 5)]
+    # through a model: a bound below one map keeps only the newest entry
+    opts = StepMapOptions(progress=False, disk_cache=False, memory_limit_mb=0.5)
+    model = FlowModel(dataclasses.replace(PAPER, velocity_factor=2.0), mode="map", map_options=opts)
+    model.step_map(48)
+    store = model._maps.store
+    assert len(store) == 1 and store.nbytes > opts.memory_limit_mb * 2**20
+    model.step_map(96)
+    assert len(store) == 1
+
+
+def test_with_velocity_factor_shares_table_and_cache():
+    base = _map(9.0)
+    other = base.with_velocity_factor(4.4)
+    assert other.params.velocity_factor == 4.4 and other.mode == "map"
+    assert other._maps.store is base._maps.store
+    assert other._maps.constants.table is base._maps.constants.table
+    fresh = FlowModel(
+        dataclasses.replace(PAPER, velocity_factor=4.4), mode="map", map_options=QUIET
+    )
+    np.testing.assert_array_equal(
+        other.step_map(837).coefficients, fresh.step_map(837).coefficients
+    )
+    # the original's maps are untouched
+    q = np.random.default_rng(3).uniform(-20, 20, (40, 2))
+    np.testing.assert_allclose(
+        base.trajectories(q, ORIGIN, scan_count=837),
+        _table(9.0).trajectories(q, ORIGIN, scan_count=837),
+        atol=1e-3,
+    )
+    assert base.with_velocity_factor(9.0).params == base.params
+    with pytest.raises(ValueError, match="velocity_factor must be > 0"):
+        base.with_velocity_factor(0.0)
+    with pytest.raises(ValueError, match="velocity_factor"):
+        base.with_velocity_factor(float("nan"))
+    table = _table(9.0).with_velocity_factor(2.0)
+    assert table.mode == "table" and table.params.velocity_factor == 2.0
 
 
 def test_map_mode_contract():
@@ -186,6 +299,10 @@ def test_map_mode_contract():
         _exact(1.0).step_jacobian([[0.0, 0.0]], ORIGIN, scan_count=N)
     with pytest.raises(ValueError, match="fine_spacing"):
         StepMapOptions(coarse_spacing=0.1, fine_spacing=0.5)
+    with pytest.raises(ValueError, match="max_refinements"):
+        StepMapOptions(max_refinements=-1)
+    with pytest.raises(ValueError, match="memory_limit_mb"):
+        StepMapOptions(memory_limit_mb=0)
     # record_every draws the chosen path's trajectories scan by scan
     final, hist = model.trajectories([[5.0, 1.0]], ORIGIN, scan_count=N, record_every=334)
     assert hist.shape == (1, 1, 11, 2)
