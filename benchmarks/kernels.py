@@ -169,11 +169,9 @@ def run(arch: str, quick: bool) -> dict:
         load = time.perf_counter() - t
         assert "loaded_s" in loaded.info
         map_info = dict(m.info, build_wall_s=build, load_s=load, nbytes=m.nbytes)
-        rate = m.info["particle_scan_updates"] / build / 1e6
         print(
-            f"# step map: built in {build:.2f} s ({rate:.0f} M updates/s, "
-            f"{m.info['outer_nodes']} outer + {m.info['coarse_nodes']} coarse + "
-            f"{m.info['fine_nodes']} patch nodes, {m.nbytes / 1e6:.1f} MB), "
+            f"# step map: built by squaring in {build:.2f} s ({m.info['nodes']} nodes on "
+            f"{m.info['grids']} grids, {m.nbytes / 1e6:.1f} MB), "
             f"loaded from disk in {load * 1e3:.0f} ms"
         )
         model.trajectories(*_problem(8), scan_count=SCANS)
