@@ -1,9 +1,13 @@
 """Model-predictive controllers: random search (paper) and best-of-batch (greedy MPC).
 
 Both implement `propose(positions, targets) -> Decision`: they sample candidate scan paths,
-predict where every particle goes under each with the flow model's full trajectories (one
-`FlowModel.trajectories` call per batch and scan count, all candidates at once), score the
-outcomes with σ, and pick one. The assignment is fixed for the whole step.
+predict where every particle goes under each with the flow model's full trajectories, score
+the outcomes with σ, and pick one. The assignment is fixed for the whole step.
+
+In "map" mode one fused kernel per batch (`FlowModel.score_candidates`) does the look-up
+and σ for every candidate and scan count, and only the chosen path's positions are
+predicted; elsewhere (and with trajectory frames) one `FlowModel.trajectories` call per
+batch and scan count feeds numpy's σ.
 """
 
 from __future__ import annotations
@@ -214,6 +218,38 @@ class Controller(abc.ABC):
                 return [(objective(f, goal, self.objective), f) for f in finals]
         return [self._evaluate(p, goal, paths, n) for n in counts]
 
+    def _fused(self, n_particles: int) -> bool:
+        """Whether σ comes from the model's fused decision kernel (`score_candidates`):
+        in "map" mode, without trajectory frames, for as many particles as it takes."""
+        model = self.model
+        o = self.objective
+        if getattr(model, "mode", None) != "map" or not hasattr(model, "score_candidates"):
+            return False
+        if o.repulsion_weight != 0.0:
+            from tvflow.kernels import SCORE_PARTICLES_MAX
+
+            if self.params.repulsion_frames > 0 or n_particles > SCORE_PARTICLES_MAX:
+                return False
+        return True
+
+    def _score(self, p, goal, paths, counts) -> np.ndarray:
+        """σ (C,) of each path after its own scan count, from the fused kernel."""
+        o = self.objective
+        return self.model.score_candidates(
+            p,
+            paths,
+            scan_counts=counts,
+            targets=goal,
+            rms_weight=o.rms_weight,
+            repulsion_weight=o.repulsion_weight,
+            critical_distance=o.critical_distance,
+            well_depth=o.well_depth,
+        ).sigma
+
+    def _predict(self, p, path, n: int) -> np.ndarray:
+        """Predicted positions (N, 2) after `n` scans of one path."""
+        return self.model.trajectories(p, path[None], scan_count=n)[0]
+
     def _batches(self, particles: np.ndarray, cap: float):
         """Yield (candidates (k, 4), offset) batches until `max_candidates` are drawn.
 
@@ -260,24 +296,30 @@ class RandomSearch(Controller):
         for cands, offset in self._batches(p, cap):
             paths = cands[:, :3]
             choice = np.minimum((cands[:, 3] * J).astype(np.intp), J - 1)
-            pred = np.empty((len(paths), len(p), 2))
-            sigma = np.empty(len(paths))
-            for j, (_, n) in enumerate(self.schedule):
-                sel = np.flatnonzero(choice == j)
-                if len(sel):
-                    sigma[sel], pred[sel] = self._evaluate(p, goal, paths[sel], n)
+            pred = None
+            if self._fused(len(p)):
+                counts = np.array([n for _, n in self.schedule])[choice]
+                sigma = self._score(p, goal, paths, counts)
+            else:
+                pred = np.empty((len(paths), len(p), 2))
+                sigma = np.empty(len(paths))
+                for j, (_, n) in enumerate(self.schedule):
+                    sel = np.flatnonzero(choice == j)
+                    if len(sel):
+                        sigma[sel], pred[sel] = self._evaluate(p, goal, paths[sel], n)
             evaluated += len(paths)
             ok = np.flatnonzero(sigma <= threshold)
             if len(ok):
                 i = int(ok[0])
                 self.sampler.unread(i + 1)
                 duration, n = self.schedule[choice[i]]
+                chosen = pred[i].copy() if pred is not None else self._predict(p, paths[i], n)
                 return (
                     paths[i].copy(),
                     duration,
                     n,
                     sigma[i],
-                    pred[i].copy(),
+                    chosen,
                     offset + i,
                 ), evaluated
         return None, evaluated
@@ -297,16 +339,28 @@ class BestOfBatch(Controller):
         best = None
         best_sigma = sigma_now
         evaluated = 0
+        fused = self._fused(len(p))
         for cands, offset in self._batches(p, cap):
             paths = cands[:, :3]
-            outcomes = self._evaluate_all(p, goal, paths)
+            if fused:
+                # Every path at every duration in one kernel call, duration-major.
+                C, J = len(paths), len(self.schedule)
+                counts = np.repeat([n for _, n in self.schedule], C)
+                sigmas = self._score(p, goal, np.tile(paths, (J, 1)), counts).reshape(J, C)
+                outcomes = [(sigmas[j], None) for j in range(J)]
+            else:
+                outcomes = self._evaluate_all(p, goal, paths)
             for (duration, n), (sigma, pred) in zip(self.schedule, outcomes, strict=True):
                 sigma = np.where(np.isnan(sigma), np.inf, sigma)
                 evaluated += len(paths)
                 i = int(np.argmin(sigma))
                 if sigma[i] < best_sigma:
                     best_sigma = float(sigma[i])
-                    best = (paths[i].copy(), duration, n, best_sigma, pred[i].copy(), offset + i)
+                    chosen = pred[i].copy() if pred is not None else None
+                    best = (paths[i].copy(), duration, n, best_sigma, chosen, offset + i)
+        if best is not None and best[4] is None:
+            path, duration, n, sigma, _, index = best
+            best = (path, duration, n, sigma, self._predict(p, path, n), index)
         return best, evaluated
 
 

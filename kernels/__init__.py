@@ -4,14 +4,17 @@ Nothing here imports Taichi at import time: `FlowModel(...)` initialises it on t
 the caller names.
 """
 
+from ._decide import SCORE_PARTICLES_MAX, CandidateScores
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
 from ._runtime import Arch, RuntimeInfo, cuda_available, init
 from ._stepmap import StepMap, StepMapOptions, clear_step_map_cache, default_cache_dir
 
 __all__ = [
+    "SCORE_PARTICLES_MAX",
     "Amplitude",
     "Arch",
+    "CandidateScores",
     "FlowModel",
     "FlowParams",
     "Mode",

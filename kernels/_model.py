@@ -355,6 +355,68 @@ class FlowModel:
         n = as_positive_int(scan_count, "scan_count")
         return maps.trajectories(pts, pth, n, as_positive_int(repeats, "repeats"))
 
+    def score_candidates(
+        self,
+        particles,
+        paths,
+        *,
+        scan_counts,
+        targets,
+        rms_weight: float,
+        repulsion_weight: float = 0.0,
+        critical_distance: float = 8.8,
+        well_depth: float = 1.0,
+    ):
+        """σ = γ·L + δ·V_LJ of every candidate path, in one fused kernel (mode "map").
+
+        Per candidate: Φ for its scan count at every particle, then the RMS distance L to
+        the assigned targets and the Lennard-Jones repulsion V_LJ of the final positions
+        (paper eqs. 5–7). No (C, N, 2) array is made; predict the chosen path's positions
+        with `trajectories`.
+
+        Args:
+            particles: lab positions [µm], shape (N, 2).
+            paths: candidate paths [cx µm, cy µm, θ rad], shape (C, 3).
+            scan_counts: scans of every candidate (an int), or of each, int shape (C,).
+            targets: particle i's (assigned) target [µm], shape (N, 2).
+            rms_weight: γ [1/µm] (> 0).
+            repulsion_weight: δ (>= 0); with δ > 0 at most `SCORE_PARTICLES_MAX` particles.
+            critical_distance: 2d [µm], where V_LJ starts to act.
+            well_depth: ε.
+
+        Returns:
+            `CandidateScores`: σ per candidate (C,) and the index of the smallest.
+        """
+        from ._decide import score_candidates
+
+        cache = self._require_map("score_candidates")
+        pts = as_points(particles, "particles")
+        pth = as_paths(paths, "paths")
+        tgt = as_points(targets, "targets")
+        counts = np.asarray(scan_counts)
+        if counts.ndim == 0:
+            counts = np.full(len(pth), as_positive_int(scan_counts, "scan_counts"))
+        if (
+            counts.shape != (len(pth),)
+            or not np.issubdtype(counts.dtype, np.integer)
+            or (len(counts) and counts.min() < 1)
+        ):
+            raise ValueError(
+                f"scan_counts must be an integer >= 1 or one per path, shape ({len(pth)},), "
+                f"got {scan_counts!r}"
+            )
+        return score_candidates(
+            cache,
+            pts,
+            pth,
+            counts,
+            tgt,
+            rms_weight=rms_weight,
+            repulsion_weight=repulsion_weight,
+            critical_distance=critical_distance,
+            well_depth=well_depth,
+        )
+
     def _require_map(self, what: str) -> StepMapCache:
         if self._maps is None:
             raise ValueError(f"{what} needs mode='map', this model has mode={self.mode!r}")

@@ -209,7 +209,7 @@ class Builder:
                     todo.append(g)
             coef.from_numpy(new)
         idx, meta = self._index(rects)
-        device = (coef, self._upload(rows), self._upload(idx), self._upload(meta))
+        device = (coef, self._upload(rows), self._upload(idx[None]), self._upload(meta[None]))
         self._fill(coef, rows, todo, a, b)
         return Level(scans, coef, rows, idx, meta, device, rects), todo
 

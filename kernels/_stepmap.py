@@ -246,6 +246,7 @@ class StepMapCache:
         self.options = options
         self.store = store if store is not None else MapStore(int(options.memory_limit_mb * 2**20))
         self._builder = None
+        self._sets: dict[tuple[int, ...], tuple] = {}
         self._field_key = json.dumps(constants.field_doc(), sort_keys=True)
 
     # -- keys and disk -----------------------------------------------------------------
@@ -427,18 +428,46 @@ class StepMapCache:
 
     # -- evaluation --------------------------------------------------------------------
     def device(self, m: StepMap) -> tuple:
-        """(coefficients, grids, index, meta) of `m` on the device, copied on first use."""
+        """(coefficients, grids, index, meta) of `m` on the device as a set of one map,
+        copied there on first use."""
         if m._device is None:
-            import taichi as ti
-
-            nds = []
-            for a in (m.coefficients, m.grids, m.index, m.meta):
-                dt = ti.i32 if a.dtype == np.int32 else ti.f64
-                nd = ti.ndarray(dtype=dt, shape=a.shape)
-                nd.from_numpy(np.ascontiguousarray(a))
-                nds.append(nd)
-            m._device = tuple(nds)
+            m._device = _upload_set(m.coefficients, m.grids, m.index[None], m.meta[None])
         return m._device
+
+    def map_set(self, counts: tuple[int, ...]) -> tuple[tuple, np.ndarray]:
+        """The maps of `counts` as one set on the device, for one kernel call:
+        ((coefficients, grids, index (J, ny, nx), meta (J, 5)), scan counts (J,))."""
+        maps = [self.get(n) for n in counts]
+        ident = tuple(id(m) for m in maps)
+        held = self._sets.get(counts)
+        if held is not None and held[0] == ident:
+            return held[1], held[2]
+        if len(maps) == 1:
+            arrays = self.device(maps[0])
+        else:
+            from . import _ti_stepmap as tsm
+
+            coefs, rows, idxs, metas = [], [], [], []
+            coef_base = grid_base = 0
+            for m in maps:
+                r = m.grids.copy()
+                r[:, tsm.OFFSET] += coef_base
+                meta = m.meta.copy()
+                meta[tsm.META_OUTER_G] += grid_base
+                coefs.append(m.coefficients)
+                rows.append(r)
+                idxs.append(m.index + np.int32(grid_base))
+                metas.append(meta)
+                coef_base += len(m.coefficients)
+                grid_base += len(r)
+            arrays = _upload_set(
+                np.concatenate(coefs), np.concatenate(rows), np.stack(idxs), np.stack(metas)
+            )
+        scans = np.array([float(n) for n in counts])
+        if len(self._sets) > 8:
+            self._sets.clear()
+        self._sets[counts] = (ident, arrays, scans)
+        return arrays, scans
 
     def trajectories(self, particles, paths, n: int, repeats: int = 1) -> np.ndarray:
         """Lab positions after `repeats` × Φ_n, shape (C, N, 2)."""
@@ -474,3 +503,15 @@ class StepMapCache:
                 m = self.store.get(key)
                 out[m.scan_count] = dict(m.info, nbytes=m.nbytes, options=asdict(self.options))
         return out
+
+
+def _upload_set(coef: np.ndarray, grids: np.ndarray, index: np.ndarray, meta: np.ndarray):
+    """Device copies of a map set's arrays, as the kernels take them."""
+    import taichi as ti
+
+    out = []
+    for a in (coef, grids, index, meta):
+        nd = ti.ndarray(dtype=ti.i32 if a.dtype == np.int32 else ti.f64, shape=a.shape)
+        nd.from_numpy(np.ascontiguousarray(a))
+        out.append(nd)
+    return tuple(out)

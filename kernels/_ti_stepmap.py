@@ -9,8 +9,11 @@ mirrored) held as G grids, finest first, in one flat coefficient array:
     coef: f64 (M,), grid g's B-spline coefficients at coef[offset_g + 2 (j nx_g + i) + c]
     grids: f64 (G, GRID_COLUMNS), one row per grid (see the column indices below)
 
-    index: i32 (ny, nx), the grid that serves each index cell of the box
-    meta: f64 [box half-width, 1/index cell, outer x, outer y, outer grid]
+    index: i32 (J, ny, nx), the grid that serves each index cell of the box, per map
+    meta: f64 (J, META_SIZE), [box half-width, 1/index cell, outer x, outer y, outer grid]
+
+A single map is a set of J = 1; a set of J maps (one per scan count, for one decision)
+concatenates their coefficients and grid rows, and each map's index names its own rows.
 
 A point uses the finest grid whose valid rectangle x_lo <= x <= x_hi, y_lo <= |y| <= y_hi
 holds it. Inside the box |x|, |y| < half-width, every rectangle is a union of index cells,
@@ -37,7 +40,8 @@ nd1 = ti.types.ndarray(dtype=f64, ndim=1)
 nd2 = ti.types.ndarray(dtype=f64, ndim=2)
 nd3 = ti.types.ndarray(dtype=f64, ndim=3)
 nd4 = ti.types.ndarray(dtype=f64, ndim=4)
-ind2 = ti.types.ndarray(dtype=i32, ndim=2)
+ind1 = ti.types.ndarray(dtype=i32, ndim=1)
+ind3 = ti.types.ndarray(dtype=i32, ndim=3)
 
 
 @functools.cache
@@ -50,17 +54,17 @@ def make():
     field_table = flow.field_table
 
     @ti.func
-    def grid_of(index: ti.template(), meta: ti.template(), x, ay):
-        """The grid serving (x, |y|): the index cell's inside the box, the outer ring's
-        beyond it, −1 beyond every grid."""
+    def grid_of(index: ti.template(), meta: ti.template(), m, x, ay):
+        """The grid serving (x, |y|) in map m of a set: the index cell's inside the box,
+        the outer ring's beyond it, −1 beyond every grid."""
         g = -1
-        half = meta[META_HALF]
+        half = meta[m, META_HALF]
         if ti.abs(x) < half and ay < half:
-            ix = ti.min(ti.cast((x + half) * meta[META_INV_S], i32), index.shape[1] - 1)
-            iy = ti.min(ti.cast(ay * meta[META_INV_S], i32), index.shape[0] - 1)
-            g = index[iy, ix]
-        elif ti.abs(x) <= meta[META_OUTER_X] and ay <= meta[META_OUTER_Y]:
-            g = ti.cast(meta[META_OUTER_G], i32)
+            ix = ti.min(ti.cast((x + half) * meta[m, META_INV_S], i32), index.shape[2] - 1)
+            iy = ti.min(ti.cast(ay * meta[m, META_INV_S], i32), index.shape[1] - 1)
+            g = index[m, iy, ix]
+        elif ti.abs(x) <= meta[m, META_OUTER_X] and ay <= meta[m, META_OUTER_Y]:
+            g = ti.cast(meta[m, META_OUTER_G], i32)
         return g
 
     @ti.func
@@ -119,6 +123,7 @@ def make():
         grids: ti.template(),
         index: ti.template(),
         meta: ti.template(),
+        m,
         scans,
         qx,
         qy,
@@ -127,7 +132,7 @@ def make():
     ):
         """Φ(q) for a map of `scans` scans; far = (a², table y half-width, scale)."""
         ay = ti.abs(qy)
-        g = grid_of(index, meta, qx, ay)
+        g = grid_of(index, meta, m, qx, ay)
         rx = qx
         ry = qy
         if g >= 0:
@@ -146,6 +151,7 @@ def make():
         grids: ti.template(),
         index: ti.template(),
         meta: ti.template(),
+        m,
         scans,
         qx,
         qy,
@@ -154,7 +160,7 @@ def make():
     ):
         """∂Φ/∂q in the path frame (2 × 2)."""
         ay = ti.abs(qy)
-        g = grid_of(index, meta, qx, ay)
+        g = grid_of(index, meta, m, qx, ay)
         j = ti.Matrix([[1.0, 0.0], [0.0, 1.0]], dt=f64)
         if g >= 0:
             d = gradient(coef, grids, g, qx, ay)
@@ -228,13 +234,13 @@ def make():
         h: f64,
         coef_a: nd1,
         grids_a: nd2,
-        index_a: ind2,
-        meta_a: nd1,
+        index_a: ind3,
+        meta_a: nd2,
         scans_a: f64,
         coef_b: nd1,
         grids_b: nd2,
-        index_b: ind2,
-        meta_b: nd1,
+        index_b: ind3,
+        meta_b: nd2,
         scans_b: f64,
         mp: nd1,
         far: nd1,
@@ -243,8 +249,8 @@ def make():
         for j, i in ti.ndrange(ny, nx):
             x = x0 + i * h
             y = y0 + j * h
-            bx, by = apply(coef_b, grids_b, index_b, meta_b, scans_b, x, y, mp, far)
-            ax, ay = apply(coef_a, grids_a, index_a, meta_a, scans_a, bx, by, mp, far)
+            bx, by = apply(coef_b, grids_b, index_b, meta_b, 0, scans_b, x, y, mp, far)
+            ax, ay = apply(coef_a, grids_a, index_a, meta_a, 0, scans_a, bx, by, mp, far)
             k = offset + 2 * (j * nx + i)
             out[k] = ax - x
             out[k + 1] = ay - y
@@ -307,18 +313,18 @@ def make():
         h: f64,
         coef_t: nd1,
         grids_t: nd2,
-        index_t: ind2,
-        meta_t: nd1,
+        index_t: ind3,
+        meta_t: nd2,
         scans_t: f64,
         coef_a: nd1,
         grids_a: nd2,
-        index_a: ind2,
-        meta_a: nd1,
+        index_a: ind3,
+        meta_a: nd2,
         scans_a: f64,
         coef_b: nd1,
         grids_b: nd2,
-        index_b: ind2,
-        meta_b: nd1,
+        index_b: ind3,
+        meta_b: nd2,
         scans_b: f64,
         mp: nd1,
         far: nd1,
@@ -329,10 +335,10 @@ def make():
             x = x_lo + (i + 0.5) * h
             y = y_lo + (j + 0.5) * h
             e = -1.0
-            if grid_of(index_t, meta_t, x, y) == g:
-                tx, ty = apply(coef_t, grids_t, index_t, meta_t, scans_t, x, y, mp, far)
-                bx, by = apply(coef_b, grids_b, index_b, meta_b, scans_b, x, y, mp, far)
-                ax, ay = apply(coef_a, grids_a, index_a, meta_a, scans_a, bx, by, mp, far)
+            if grid_of(index_t, meta_t, 0, x, y) == g:
+                tx, ty = apply(coef_t, grids_t, index_t, meta_t, 0, scans_t, x, y, mp, far)
+                bx, by = apply(coef_b, grids_b, index_b, meta_b, 0, scans_b, x, y, mp, far)
+                ax, ay = apply(coef_a, grids_a, index_a, meta_a, 0, scans_a, bx, by, mp, far)
                 e = ti.sqrt((tx - ax) ** 2 + (ty - ay) ** 2)
             err[j * cx + i] = e
 
@@ -344,8 +350,8 @@ def make():
         repeats: i32,
         coef: nd1,
         grids: nd2,
-        index: ind2,
-        meta: nd1,
+        index: ind3,
+        meta: nd2,
         scans: f64,
         mp: nd1,
         far: nd1,
@@ -360,7 +366,7 @@ def make():
             qx = co * dx + sn * dy
             qy = -sn * dx + co * dy
             for _ in range(repeats):
-                qx, qy = apply(coef, grids, index, meta, scans, qx, qy, mp, far)
+                qx, qy = apply(coef, grids, index, meta, 0, scans, qx, qy, mp, far)
             out[c, i, 0] = paths[c, 0] + co * qx - sn * qy
             out[c, i, 1] = paths[c, 1] + sn * qx + co * qy
 
@@ -370,8 +376,8 @@ def make():
         paths: nd2,
         coef: nd1,
         grids: nd2,
-        index: ind2,
-        meta: nd1,
+        index: ind3,
+        meta: nd2,
         scans: f64,
         mp: nd1,
         far: nd1,
@@ -385,14 +391,85 @@ def make():
             dy = particles[i, 1] - paths[c, 1]
             qx = co * dx + sn * dy
             qy = -sn * dx + co * dy
-            j = jacobian(coef, grids, index, meta, scans, qx, qy, mp, far)
+            j = jacobian(coef, grids, index, meta, 0, scans, qx, qy, mp, far)
             rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)
             lab = rot @ j @ rot.transpose()
             for a in ti.static(range(2)):
                 for b in ti.static(range(2)):
                     out[c, i, a, b] = lab[a, b]
 
+    # -- decisions: σ per candidate in one kernel ---------------------------------------
+    @ti.kernel
+    def score(
+        particles: nd2,
+        paths: nd2,
+        which: ind1,
+        targets: nd2,
+        coef: nd1,
+        grids: nd2,
+        index: ind3,
+        meta: nd2,
+        scans: nd1,
+        mp: nd1,
+        far: nd1,
+        weights: nd1,
+        capacity: ti.template(),
+        sigma: nd1,
+    ):
+        """σ = γ·L + δ·V_LJ per candidate c after Φ of map which[c] (paper eqs. 5–7).
+
+        weights = [γ, δ, 2d, ε]; targets[i] is particle i's (assigned) target. With
+        capacity = 0, L only (δ is ignored); else the final positions stay in a local
+        array of `capacity` >= N entries for the pair term. Nothing of shape (C, N, 2)
+        is written.
+        """
+        n_part = particles.shape[0]
+        gamma = weights[0]
+        delta = weights[1]
+        cd = weights[2]
+        eps = weights[3]
+        for c in range(paths.shape[0]):
+            m = which[c]
+            co = ti.cos(paths[c, 2])
+            sn = ti.sin(paths[c, 2])
+            cx = paths[c, 0]
+            cy = paths[c, 1]
+            ss = 0.0
+            px = ti.Vector.zero(f64, max(capacity, 1))
+            py = ti.Vector.zero(f64, max(capacity, 1))
+            for i in range(n_part):
+                dx = particles[i, 0] - cx
+                dy = particles[i, 1] - cy
+                qx = co * dx + sn * dy
+                qy = -sn * dx + co * dy
+                qx, qy = apply(coef, grids, index, meta, m, scans[m], qx, qy, mp, far)
+                lx = cx + co * qx - sn * qy
+                ly = cy + sn * qx + co * qy
+                ex = lx - targets[i, 0]
+                ey = ly - targets[i, 1]
+                ss += ex * ex + ey * ey
+                if ti.static(capacity > 0):
+                    px[i] = lx
+                    py[i] = ly
+            s = gamma * ti.sqrt(ss / n_part)
+            if ti.static(capacity > 0):
+                v = 0.0
+                for i in range(n_part):
+                    for k in range(i + 1, n_part):
+                        rx = px[i] - px[k]
+                        ry = py[i] - py[k]
+                        r = ti.sqrt(rx * rx + ry * ry)
+                        if r < cd:
+                            if r == 0.0:
+                                v = ti.math.inf
+                            else:
+                                x6 = (cd / r) ** 6
+                                v += 4.0 * eps * (x6 * x6 - x6)
+                s += delta * v
+            sigma[c] = s
+
     return _Kernels(
+        score=score,
         apply=apply,
         seed_grid=seed_grid,
         compose_grid=compose_grid,
