@@ -1,19 +1,32 @@
-"""Kernel benchmark: one decision = C candidates × 9 particles × 3340 scans.
+"""Kernel benchmark: trajectories, step-map builds and fused decisions.
 
-Prints a table and writes JSON. Cases: modes exact / table / map × f64 / f32, on the
-arch given (CPU by default; CUDA with --arch cuda where present), C ∈ {256, 1024, 4096};
-the paper's own method (Euler shortcut, 3 segments, direct quadrature, numpy) measured in
-the same run; and the step map's build, load and look-up times for up to 10⁶ candidates.
+Prints tables and writes JSON (default `benchmarks/results/kernels-<arch>.json`).
+Sections (``--sections``, default all):
 
-    python benchmarks/kernels.py [--arch cpu|cuda] [--json OUT] [--quick]
+* ``kernels``: one decision = C candidates × 9 particles × 3340 scans. Modes exact / table
+  / map × f64 / f32, C ∈ {256, 1024, 4096}; the paper's own method (Euler shortcut, 3
+  segments, direct quadrature, numpy) in the same run; the step map's load and look-up
+  times for up to 10⁶ candidates. Exact mode runs fewer scans and extrapolates linearly
+  (said in the table).
+* ``builds``: step maps by squaring for (n, v) ∈ {(837, 4.4), (3340, 4), (3340, 9),
+  (6700, 9), (10000, 9)}: build time for a new v after the one-off Taichi start and kernel
+  compiles (a fresh model per case, so every squaring level is built), the extra time of
+  one more dose at the same v, memory, and the largest error against scan by scan
+  (`table` mode) in every region: near the path, beyond its ends, the cell orbits around
+  (0, ±7 µm) (densely sampled), mid field, far field, outside the box.
+* ``decisions``: best-of-batch decisions as the engine reports them (`decision_ms`,
+  median), one duration (n = 3340, v = 9), N ∈ {9, 25, 100} particles × C ∈ {10⁴, 10⁵}
+  candidates in one batch: the fused kernel against today's path (look-up, then numpy σ)
+  in the same run, with the chosen candidates' σ compared.
 
-Exact mode is slow: it runs fewer scans and extrapolates linearly (said in the table).
+    python benchmarks/kernels.py [--arch cpu|cuda] [--json OUT] [--quick] [--sections ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import resource
@@ -83,7 +96,192 @@ def paper_euler_numpy(params, particles, paths, scan_count: int, segments: int =
     return np.stack([X, Y], axis=-1)
 
 
-def run(arch: str, quick: bool) -> dict:
+BUILD_CASES = [(837, 4.4), (3340, 4.0), (3340, 9.0), (6700, 9.0), (10000, 9.0)]
+DECISION_PARTICLES = [9, 25, 100]
+DECISION_CANDIDATES = [10**4, 10**5]
+PERIOD_S = 1.67
+
+
+def region_points(half_length: float, rng, scale: int = 1) -> dict[str, np.ndarray]:
+    """Path-frame test points [µm] per region; `scale` multiplies the counts."""
+    l = half_length
+    k, band = 2000 * scale, 8000 * scale
+
+    def sym(count):
+        return rng.choice([-1.0, 1.0], count)
+
+    return {
+        "near the path": np.column_stack([rng.uniform(-l - 2, l + 2, k), rng.uniform(-2, 2, k)]),
+        "beyond the ends": np.column_stack(
+            [sym(k) * rng.uniform(l, l + 12, k), rng.uniform(-1.5, 1.5, k)]
+        ),
+        "cell orbits": np.column_stack(
+            [rng.uniform(-7, 7, band), sym(band) * rng.uniform(1.5, 13, band)]
+        ),
+        "mid field": rng.uniform(-30, 30, (k, 2)),
+        "far field": rng.uniform(-60, 60, (k, 2)),
+        "outside the box": rng.uniform(60, 150, (k // 2, 2)) * rng.choice([-1, 1], (k // 2, 2)),
+    }
+
+
+def run_builds(arch: str, quick: bool) -> list[dict]:
+    """Step-map builds by squaring, with their errors against scan by scan."""
+    from dataclasses import replace
+
+    from tvflow.kernels import FlowModel, FlowParams, StepMapOptions
+
+    opts = StepMapOptions(disk_cache=False, progress=False)
+    base = FlowParams()
+    # The one-off costs: Taichi start, per-scan table, kernel compiles (a throwaway build).
+    t = time.perf_counter()
+    warm = FlowModel(replace(base, velocity_factor=1.0), arch=arch, mode="map", map_options=opts)
+    warm.step_map(7)
+    warm.trajectories(np.zeros((1, 2)), np.zeros((1, 3)), scan_count=7)
+    print(f"# one-off: Taichi start, per-scan table and compiles {time.perf_counter() - t:.2f} s")
+    print(
+        f"{'n':>6s} {'v':>5s} {'build s':>8s} {'+1 dose ms':>10s} {'MB':>6s} {'grids':>5s}  "
+        "max error vs scan by scan [nm] per region"
+    )
+    rows = []
+    cases = BUILD_CASES[:1] + BUILD_CASES[2:3] if quick else BUILD_CASES
+    for n, v in cases:
+        params = replace(base, velocity_factor=v)
+        model = FlowModel(params, arch=arch, mode="map", map_options=opts)  # fresh levels
+        t = time.perf_counter()
+        m = model.step_map(n)
+        build = time.perf_counter() - t
+        t = time.perf_counter()
+        model.step_map(n + 3)  # another dose at the same v: the levels are kept
+        extra = time.perf_counter() - t
+        ref = FlowModel(params, arch=arch, mode="table")
+        errors = {}
+        rng = np.random.default_rng(n)
+        for region, q in region_points(base.half_length, rng, 1 if quick else 2).items():
+            if quick:
+                q = q[: len(q) // 8]
+            exact = ref.trajectories(q, np.zeros((1, 3)), scan_count=n)[0]
+            got = model.trajectories(q, np.zeros((1, 3)), scan_count=n)[0]
+            errors[region] = float(np.linalg.norm(got - exact, axis=1).max() * 1e3)
+        row = {
+            "scan_count": n,
+            "velocity_factor": v,
+            "build_s": build,
+            "another_dose_ms": extra * 1e3,
+            "map_mb": m.nbytes / 1e6,
+            "grids": m.info["grids"],
+            "nodes": m.info["nodes"],
+            "worst_estimate_nm": m.info["worst_estimate_nm"],
+            "max_error_nm": errors,
+        }
+        rows.append(row)
+        errs = "  ".join(f"{k} {e:.3f}" for k, e in errors.items())
+        print(
+            f"{n:6d} {v:5.1f} {build:8.3f} {extra * 1e3:10.1f} {m.nbytes / 1e6:6.1f} "
+            f"{m.info['grids']:5d}  {errs}",
+            flush=True,
+        )
+    return rows
+
+
+class NumpyPath:
+    """A map-mode model without its fused kernel: controllers fall back to today's path
+    (one look-up per candidate × particle into a (C, N, 2) array, then numpy σ)."""
+
+    def __init__(self, model) -> None:
+        self._model = model
+        self.params = model.params
+        self.mode = model.mode
+
+    def trajectories(self, *args, **kwargs):
+        return self._model.trajectories(*args, **kwargs)
+
+
+def run_decisions(arch: str, quick: bool) -> list[dict]:
+    """Best-of-batch decisions (engine's decision_ms): fused kernel against numpy."""
+    from tvflow.engine import ControllerParams, ObjectiveParams, make_controller
+    from tvflow.kernels import FlowModel, FlowParams, StepMapOptions
+
+    model = FlowModel(
+        FlowParams(velocity_factor=9.0),
+        arch=arch,
+        mode="map",
+        map_options=StepMapOptions(disk_cache=False, progress=False),
+    )
+    model.step_map(model.params.scan_count(PERIOD_S))
+    print(
+        f"{'N':>4s} {'C':>7s} {'fused ms':>9s} {'numpy ms':>9s} {'speed-up':>8s}  "
+        "chosen σ (fused, numpy)"
+    )
+    rows = []
+    repeats = 3 if quick else 7
+    for N in DECISION_PARTICLES[:1] if quick else DECISION_PARTICLES:
+        rng = np.random.default_rng(N)
+        side = math.ceil(math.sqrt(N))
+        g = (np.arange(side) - (side - 1) / 2) * 10.0
+        targets = np.array([[x, y] for x in g for y in g])[:N]
+        positions = targets + rng.normal(0, 6.0, (N, 2))
+        for C in DECISION_CANDIDATES[:1] if quick else DECISION_CANDIDATES:
+            params = ControllerParams(method="best-of-batch", max_candidates=C, batch=C)
+            out = {}
+            for name, m in (("fused", model), ("numpy", NumpyPath(model))):
+                ctl = make_controller(
+                    params, model=m, objective=ObjectiveParams(), period=PERIOD_S, rng=0
+                )
+                ctl.propose(positions, targets)  # warm-up (compiles, allocations)
+                ds = [ctl.propose(positions, targets) for _ in range(repeats)]
+                out[name] = (
+                    float(np.median([d.decision_ms for d in ds])),
+                    [d.predicted_objective for d in ds],
+                )
+            (f_ms, f_sig), (n_ms, n_sig) = out["fused"], out["numpy"]
+            rel = max(abs(a - b) / abs(b) for a, b in zip(f_sig, n_sig, strict=True))
+            rows.append(
+                {
+                    "particles": N,
+                    "candidates": C,
+                    "scan_count": model.params.scan_count(PERIOD_S),
+                    "fused_decision_ms": f_ms,
+                    "numpy_decision_ms": n_ms,
+                    "chosen_sigma_max_rel_diff": rel,
+                    "repeats": repeats,
+                }
+            )
+            print(
+                f"{N:4d} {C:7d} {f_ms:9.2f} {n_ms:9.2f} {n_ms / f_ms:8.1f}  "
+                f"{f_sig[0]:.6g}, {n_sig[0]:.6g} (max rel diff {rel:.1e})",
+                flush=True,
+            )
+    return rows
+
+
+def run(arch: str, quick: bool, sections=("kernels", "builds", "decisions")) -> dict:
+    from tvflow.kernels import init
+
+    info = init(arch)
+    result = {
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "python": sys.version.split()[0],
+        },
+        "arch": info.arch,
+        "cpu_threads": info.cpu_threads,
+        "load_average_1min": os.getloadavg()[0],
+    }
+    if "kernels" in sections:
+        result.update(run_kernels(arch, quick))
+    if "builds" in sections:
+        print("# step maps by squaring, after the one-off start (fresh levels per case)")
+        result["step_map_builds"] = run_builds(arch, quick)
+    if "decisions" in sections:
+        print("# best-of-batch decisions, decision_ms as the engine reports it")
+        result["decisions"] = run_decisions(arch, quick)
+    result["load_average_1min_end"] = os.getloadavg()[0]
+    return result
+
+
+def run_kernels(arch: str, quick: bool) -> dict:
     from tvflow.kernels import FlowModel, FlowParams, StepMapOptions, init
 
     info = init(arch)
@@ -198,14 +396,6 @@ def run(arch: str, quick: bool) -> dict:
                 note=note,
             )
     return {
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(),
-            "python": sys.version.split()[0],
-        },
-        "arch": info.arch,
-        "cpu_threads": info.cpu_threads,
         "particles": PARTICLES,
         "scans": SCANS,
         "velocity_factor": 9.0,
@@ -219,8 +409,15 @@ def main(argv=None) -> int:
     ap.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--json", type=Path, default=None, help="where to write the results")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
+    ap.add_argument(
+        "--sections",
+        nargs="+",
+        default=["kernels", "builds", "decisions"],
+        choices=["kernels", "builds", "decisions"],
+        help="which parts to run (default all)",
+    )
     args = ap.parse_args(argv)
-    result = run(args.arch, args.quick)
+    result = run(args.arch, args.quick, tuple(args.sections))
     out = args.json or Path(__file__).with_name("results") / f"kernels-{args.arch}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
