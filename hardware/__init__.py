@@ -28,7 +28,9 @@ from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
 from ._program import ScanProgram
 from ._protocol import (
+    MAX_ERROR_BYTES,
     MAX_MESSAGE_BYTES,
+    MAX_POINT_COUNT,
     ClientMessageType,
     ServerMessageType,
     encode,
@@ -38,6 +40,7 @@ from ._protocol import (
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._render import SimCameraSettings
 from ._rig import RigObservation, RigOutcome, RigPlant, RigSettings
+from ._safe_field import SafeField
 from ._scanner import Scanner
 from ._sim import SimCamera, SimMicroscope, SimSample, SimScanner
 from ._tracking import Tracker
@@ -46,7 +49,9 @@ from ._waveform import DEFAULT_FLYBACK_SAMPLES, DEFAULT_SAMPLE_RATE, Waveform, c
 __all__ = [
     "DEFAULT_FLYBACK_SAMPLES",
     "DEFAULT_SAMPLE_RATE",
+    "MAX_ERROR_BYTES",
     "MAX_MESSAGE_BYTES",
+    "MAX_POINT_COUNT",
     "Affine2D",
     "AffineFit",
     "BridgeServer",
@@ -79,6 +84,7 @@ __all__ = [
     "RigOutcome",
     "RigPlant",
     "RigSettings",
+    "SafeField",
     "ScanProgram",
     "Scanner",
     "ServerMessageType",

@@ -1,47 +1,81 @@
 """The LabVIEW TCP bridge: tvflow serves decisions; LabVIEW keeps camera and AOD.
 
-`BridgeServer` accepts clients (one thread each) on 127.0.0.1 by default, reads framed
-messages (`_protocol`), and answers every `positions` message with one reply from a
-`DecisionService`. Bad input never stops it: a malformed, oversized, wrong-typed or
-unexpected message gets an `error` reply and the connection goes on; a client that
-drops or stalls mid-message is closed and the server waits for the next.
+`BridgeServer` accepts clients (one thread each, at most `max_connections` at once) on
+127.0.0.1 by default, reads framed messages (`_protocol`), and answers every `positions`
+message with one reply from a `DecisionService`. No peer can hang, crash or steer it:
 
-After an oversized header the server replies with an error and resynchronises: if the
-next bytes already look like a new frame (a small length, then '{'), it reads on from
-there; otherwise it discards the announced body, stopping early if the stream goes quiet.
+- every input is bounded (coordinates within ±5 mm, at most `max_points` points, 1 MiB per
+  message, 32 levels of nesting, 20-digit integers) and every decision runs against a time
+  budget on a worker thread, so no message can hold the decision lock;
+- each message has a total deadline (`message_timeout`, header to last byte); a client
+  that misses it gets an `error` and is closed;
+- a malformed message gets an `error` of at most 1 KiB and the connection goes on; after
+  a lost framing (an oversized or desynchronised header) the server resynchronises on the
+  next plausible frame start (`FRAME_START`);
+- over the connection cap, the longest-waiting connection that has sent no complete
+  message yet (else the newcomer) gets an `error` and is closed; running out of file
+  descriptors refuses connections, it never stops the server;
+- binding anything but loopback requires a shared token, carried by the first message of
+  each connection (`"token"`) and compared in constant time;
+- one client owns the targets: the first authenticated one, until it disconnects, then
+  for `owner_grace` s only a client from the same host may take over. Others get `error`
+  for `targets` and `positions`;
+- no reply names a path outside the safe field (`SafeField`): such a decision is answered
+  `idle` with a reason.
 """
 
 from __future__ import annotations
 
+import errno
+import hmac
+import ipaddress
 import logging
 import math
+import os
 import socket
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from tvflow._validate import finite_real
-from tvflow._validate import points as _points
+from tvflow._validate import points as checked_points
 
+from ._bridge_io import BoundedCaller, CallBusy, CallTimeout, Closer, FrameReader, PeerClosed
 from ._errors import HardwareValueError, ProtocolError
 from ._protocol import (
+    FRAME_START,
     HEADER,
     MAX_MESSAGE_BYTES,
+    MAX_POINT_COUNT,
     HeartbeatMessage,
     PositionsMessage,
     TargetsMessage,
+    clip,
     decode_json,
     encode,
     error_reply,
     idle_reply,
     parse_client_message,
-    recv_exact,
     scan_reply,
+    short_repr,
 )
-from ._validate import points
+from ._safe_field import SafeField
+from ._validate import count, finite, positive
 
 log = logging.getLogger("tvflow.hardware.bridge")
+
+LOG_LIMIT = 200
+"""Longest text of any client-derived value in a log line [characters]."""
+
+DEFAULT_MAX_CONNECTIONS = 8
+"""Concurrent connections a server accepts unless told otherwise."""
+
+DEFAULT_BACKLOG = 512
+"""Listen backlog: a storm of hundreds of simultaneous connects waits in the kernel."""
+
+DEFAULT_DECISION_BUDGET = 5.0
+"""Longest a `positions` message waits for its decision [s] (then `error`)."""
 
 
 class Proposer(Protocol):
@@ -49,6 +83,40 @@ class Proposer(Protocol):
     `.path` ((3,) [cx µm, cy µm, θ rad] or None for no scan) and `.duration` [s]."""
 
     def propose(self, positions, targets): ...
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` names only this machine (127.0.0.0/8, ::1 or "localhost")."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.split("%", 1)[0]).is_loopback
+    except ValueError:
+        return False
+
+
+def check_host(host, *, token: str | None) -> str:
+    """The host to bind, refused when empty, or not loopback while there is no token."""
+    if not isinstance(host, str) or not host.strip():
+        raise HardwareValueError(
+            f"host must name an interface (e.g. 127.0.0.1), got {host!r}: an empty host "
+            "would bind every interface"
+        )
+    if not is_loopback(host) and not token:
+        raise HardwareValueError(
+            f"host {host!r} is not loopback: serving beyond this machine needs a shared "
+            "token (--token / --token-file / [hardware.labview] token)"
+        )
+    return host
+
+
+def check_token(token) -> str | None:
+    """A shared token: None, or a non-empty printable string without spaces."""
+    if token is None:
+        return None
+    if not isinstance(token, str) or not token or not token.isprintable() or " " in token:
+        raise HardwareValueError("token must be a non-empty printable string without spaces")
+    return token
 
 
 class DecisionService:
@@ -59,6 +127,12 @@ class DecisionService:
         targets: initial targets [µm] (M, 2), or None until a `targets` message.
         scan_length: the path length put in `scan` replies [µm] (the controller's 2l).
         default_duration: used when a decision has no duration [s].
+        safe_field: no reply names a path outside it (default ±`COORDINATE_LIMIT_UM`).
+        decision_budget: longest wait for one decision [s]; an overrun answers `error`,
+            and while it runs on, later decisions answer `error` at once.
+        cold_budget: the budget until the controller has finished one decision or warm-up
+            (kernel compilation and step-map builds take seconds) [s].
+        max_points: most targets / positions accepted.
     """
 
     def __init__(
@@ -68,57 +142,130 @@ class DecisionService:
         targets=None,
         scan_length: float = 15.54,
         default_duration: float = 1.67,
+        safe_field: SafeField | None = None,
+        decision_budget: float = DEFAULT_DECISION_BUDGET,
+        cold_budget: float = 300.0,
+        max_points: int = MAX_POINT_COUNT,
     ) -> None:
         if not callable(getattr(controller, "propose", None)):
             raise HardwareValueError(
                 f"controller must have propose(positions, targets), got {type(controller).__name__}"
             )
         self.controller = controller
-        self.targets = None if targets is None else points(targets, "targets")
-        self.scan_length = float(scan_length)
-        self.default_duration = float(default_duration)
+        self.max_points = count(max_points, "max_points", minimum=1)
+        self.safe_field = SafeField.limit() if safe_field is None else SafeField.of(safe_field)
+        self.targets = None if targets is None else self._points(targets, "targets")
+        self.scan_length = positive(scan_length, "scan_length")
+        self.default_duration = positive(default_duration, "default_duration")
+        self.decision_budget = positive(decision_budget, "decision_budget")
+        self.cold_budget = max(self.decision_budget, positive(cold_budget, "cold_budget"))
+        self._warm = False
         self._lock = threading.Lock()
+        self._caller = BoundedCaller()
         self.decision_ms: list[float] = []
-        """Wall time of every decision [ms], in order."""
+        """Wall time of every finished decision [ms], in order (the last 10⁴)."""
+        self.refused_scans = 0
+        """Decisions whose path left the safe field (answered `idle`)."""
+        self.overruns = 0
+        """Decisions answered `error` because they ran past the budget or were busy."""
+
+    def _points(self, value, name: str) -> np.ndarray:
+        arr = checked_points(name, value, min_rows=1, error=HardwareValueError)
+        if len(arr) > self.max_points:
+            raise HardwareValueError(f"{name} has {len(arr)} points (at most {self.max_points})")
+        return arr
 
     def warm_up(self) -> None:
         """One throw-away decision (kernel compilation, flow tables), so that the first
         real frame is answered at full speed. Errors are ignored; needs targets."""
         with self._lock:
-            if self.targets is None:
-                return
-            near = self.targets + 1.0  # 1 µm off every target: something to decide
-            try:
-                self.controller.propose(near, self.targets)
-            except Exception as exc:  # a warm-up must never stop the server
-                log.info("warm-up decision failed: %s", exc)
+            targets = self.targets
+        if targets is None:
+            return
+        near = targets + 1.0  # 1 µm off every target: something to decide
+        try:
+            self._caller.call(lambda: self._timed(near, targets, record=False), self.cold_budget)
+        except Exception as exc:  # a warm-up must never stop the server
+            log.info("warm-up decision failed: %s", clip(str(exc), LOG_LIMIT))
 
-    def set_targets(self, targets: np.ndarray) -> None:
+    def set_targets(self, targets) -> None:
+        arr = self._points(targets, "targets")
         with self._lock:
-            self.targets = points(targets, "targets")
+            self.targets = arr
 
-    def decide(self, frame: int, positions: np.ndarray) -> dict:
+    def _timed(self, positions, targets, *, record: bool = True):
+        t0 = time.perf_counter()
+        try:
+            return self.controller.propose(positions, targets)
+        finally:
+            self._warm = True
+            if record:
+                self.decision_ms.append((time.perf_counter() - t0) * 1e3)
+                if len(self.decision_ms) > 20_000:
+                    del self.decision_ms[:10_000]
+
+    def decide(self, frame: int, positions) -> dict:
         """The reply to one `positions` message (scan, idle or error)."""
         with self._lock:
-            if self.targets is None:
-                return error_reply("no targets yet: send a 'targets' message first")
-            t0 = time.perf_counter()
-            try:
-                decision = self.controller.propose(positions, self.targets)
-            except (ValueError, HardwareValueError) as exc:
-                return error_reply(f"cannot decide on frame {frame}: {exc}")
-            finally:
-                self.decision_ms.append((time.perf_counter() - t0) * 1e3)
+            targets = self.targets
+        if targets is None:
+            return error_reply("no targets yet: send a 'targets' message first")
+        try:
+            positions = checked_points("positions", positions, error=HardwareValueError)
+        except HardwareValueError as exc:
+            return error_reply(f"cannot decide on frame {frame}: {exc}")
+        if len(positions) > self.max_points:
+            return error_reply(f"positions has {len(positions)} points (at most {self.max_points})")
+        budget = self.decision_budget if self._warm else self.cold_budget
+        try:
+            decision = self._caller.call(lambda: self._timed(positions, targets), budget)
+        except CallBusy as exc:
+            self.overruns += 1
+            return error_reply(f"cannot decide on frame {frame} within {budget:g} s: {exc}")
+        except CallTimeout:
+            self.overruns += 1
+            return error_reply(f"cannot decide on frame {frame}: over its {budget:g} s budget")
+        except (ValueError, ArithmeticError, HardwareValueError) as exc:
+            return error_reply(f"cannot decide on frame {frame}: {exc}")
         path = getattr(decision, "path", None)
         if path is None:
             return idle_reply(frame)
-        duration = getattr(decision, "duration", None) or self.default_duration
         try:
-            cx, cy, angle = (float(v) for v in _points("path", path, shape=(3,), max_abs=None))
-            duration = finite_real("duration", duration, lo=0, lo_open=True, unit="s")
-        except ValueError as exc:
-            return error_reply(f"controller returned an invalid path: {exc}")
-        return scan_reply(frame, (cx, cy), angle % (2 * math.pi), self.scan_length, duration)
+            cx, cy, angle = (float(v) for v in np.asarray(path, dtype=np.float64).reshape(3))
+            duration = float(getattr(decision, "duration", None) or self.default_duration)
+        except (TypeError, ValueError):
+            return error_reply(f"controller returned an invalid path {short_repr(path)}")
+        if not all(map(math.isfinite, (cx, cy, angle, duration))) or duration <= 0:
+            return error_reply(f"controller returned an invalid path {short_repr(path)}")
+        angle %= 2 * math.pi
+        if not self.safe_field.contains_path((cx, cy), angle, self.scan_length):
+            self.refused_scans += 1
+            reason = (
+                f"scan refused: the path at ({cx:.3f}, {cy:.3f}) µm leaves the safe field "
+                f"{list(self.safe_field.bounds)} µm"
+            )
+            log.warning("frame %d: %s", frame, reason)
+            return idle_reply(frame, reason)
+        return scan_reply(frame, (cx, cy), angle, self.scan_length, duration)
+
+
+@dataclass(eq=False)
+class _Client:
+    conn: socket.socket
+    peer: tuple
+    since: float = field(default_factory=time.monotonic)
+    pending: bool = True  # no complete message yet: may be evicted at the cap
+    evicted: bool = False
+    authenticated: bool = False
+    send_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def host(self) -> str:
+        return str(self.peer[0])
+
+    @property
+    def name(self) -> str:
+        return f"{self.peer[0]}:{self.peer[1]}"
 
 
 class BridgeServer:
@@ -126,13 +273,21 @@ class BridgeServer:
 
     Args:
         service: the `DecisionService` that answers positions.
-        host: interface to bind; 127.0.0.1 (loopback only) unless widened on purpose.
-        port: TCP port; 0 picks a free one (see `address`).
+        host: interface to bind; 127.0.0.1 (loopback only) unless widened on purpose,
+            which needs `token`. An empty host is refused.
+        port: TCP port, 0..65535; 0 picks a free one (see `address`).
+        token: shared secret the first message of each connection must carry as
+            `"token"`; required for a non-loopback host.
         client_timeout: a silent client is dropped after this long [s] (heartbeats keep
             it alive); None waits forever.
-        message_timeout: longest wait for the rest of a message once its header came [s].
-        resync_timeout: after an oversized header, how long the stream may stay quiet
-            before discarding stops [s].
+        message_timeout: total deadline of one message, from its first byte to its last,
+            and of sending one reply [s].
+        resync_timeout: after a lost framing, a stream quiet this long [s] counts as
+            resynchronised.
+        max_connections: most connections served at once.
+        backlog: listen backlog (connections waiting for `accept`).
+        owner_grace: after the owner disconnects, only its host may take the targets over
+            for this long [s].
     """
 
     def __init__(
@@ -141,22 +296,49 @@ class BridgeServer:
         *,
         host: str = "127.0.0.1",
         port: int = 0,
+        token: str | None = None,
         client_timeout: float | None = 60.0,
         message_timeout: float = 5.0,
         resync_timeout: float = 0.5,
+        max_connections: int = DEFAULT_MAX_CONNECTIONS,
+        backlog: int = DEFAULT_BACKLOG,
+        owner_grace: float = 10.0,
     ) -> None:
         self.service = service
-        self.client_timeout = client_timeout
-        self.message_timeout = message_timeout
-        self.resync_timeout = resync_timeout
-        self._sock = socket.create_server((host, int(port)), backlog=8)
+        self.token = check_token(token)
+        host = check_host(host, token=self.token)
+        port = count(port, "port")
+        if port > 65535:
+            raise HardwareValueError(f"port must be in 0..65535, got {port}")
+        self.client_timeout = (
+            None if client_timeout is None else positive(client_timeout, "client_timeout")
+        )
+        self.message_timeout = positive(message_timeout, "message_timeout")
+        self.resync_timeout = positive(resync_timeout, "resync_timeout")
+        self.max_connections = count(max_connections, "max_connections", minimum=1)
+        self.owner_grace = finite(owner_grace, "owner_grace")
+        if self.owner_grace < 0:
+            raise HardwareValueError(f"owner_grace must be >= 0 s, got {owner_grace!r}")
+        backlog = count(backlog, "backlog", minimum=1)
+        try:
+            self._sock = socket.create_server((host, port), backlog=backlog)
+        except OSError as exc:
+            raise HardwareValueError(
+                f"cannot listen on {host}:{port}: {exc.strerror or exc}"
+            ) from None
         self._sock.settimeout(0.1)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._clients: set[threading.Thread] = set()
-        self._conns: set[socket.socket] = set()
+        self._clients: dict[_Client, threading.Thread] = {}
         self._lock = threading.Lock()
+        self._owner: _Client | None = None
+        self._owner_host: str | None = None
+        self._grace_until = 0.0
+        self._closer = Closer()
+        self._reserve_fd: int | None = self._open_reserve()
+        self._last_fd_warning = 0.0
         self.clients_served = 0
+        self.refused = 0
         self.messages = 0
         self.errors = 0
 
@@ -165,6 +347,18 @@ class BridgeServer:
         """(host, port) actually bound."""
         host, port = self._sock.getsockname()[:2]
         return host, port
+
+    @property
+    def owner(self) -> str | None:
+        """The owning client's "host:port", or None."""
+        with self._lock:
+            return None if self._owner is None else self._owner.name
+
+    @property
+    def connections(self) -> int:
+        """Connections being served now."""
+        with self._lock:
+            return sum(not c.evicted for c in self._clients)
 
     # -- life cycle ------------------------------------------------------------------
     def start(self) -> BridgeServer:
@@ -185,20 +379,12 @@ class BridgeServer:
                     conn, peer = self._sock.accept()
                 except TimeoutError:
                     continue
-                except OSError:
+                except OSError as exc:
                     if self._stop.is_set():
                         break
-                    raise
-                t = threading.Thread(
-                    target=self._serve_client,
-                    args=(conn, peer),
-                    name=f"tvflow-bridge-{peer[1]}",
-                    daemon=True,
-                )
-                with self._lock:
-                    self._clients.add(t)
-                    self._conns.add(conn)
-                t.start()
+                    self._accept_failed(exc)
+                    continue
+                self._admit(conn, peer)
         finally:
             self._close_all()
 
@@ -209,9 +395,13 @@ class BridgeServer:
             self._thread.join(timeout)
         self._close_all()
         with self._lock:
-            clients = list(self._clients)
-        for t in clients:
+            threads = list(self._clients.values())
+        for t in threads:
             t.join(timeout)
+        self._closer.close()
+        if self._reserve_fd is not None:
+            os.close(self._reserve_fd)
+            self._reserve_fd = None
 
     def __enter__(self) -> BridgeServer:
         return self.start()
@@ -225,121 +415,239 @@ class BridgeServer:
         except OSError:
             pass
         with self._lock:
-            conns = list(self._conns)
-        for c in conns:
+            clients = list(self._clients)
+        for c in clients:
             try:
-                c.shutdown(socket.SHUT_RDWR)
+                c.conn.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
 
-    # -- one client ------------------------------------------------------------------
-    def _serve_client(self, conn: socket.socket, peer) -> None:
-        log.info("client %s:%d connected", *peer[:2])
+    # -- admission -------------------------------------------------------------------
+    @staticmethod
+    def _open_reserve() -> int | None:
+        try:
+            return os.open(os.devnull, os.O_RDONLY)
+        except OSError:
+            return None
+
+    def _accept_failed(self, exc: OSError) -> None:
+        """accept() failed: out of descriptors (refuse one politely) or a transient error."""
+        if exc.errno not in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+            log.info("accept failed: %s", exc)
+            time.sleep(0.01)
+            return
+        now = time.monotonic()
+        if now - self._last_fd_warning > 5.0:
+            log.warning("out of file descriptors (%s): refusing connections", exc.strerror)
+            self._last_fd_warning = now
+        if self._reserve_fd is not None:
+            os.close(self._reserve_fd)  # one descriptor to accept and refuse with
+            self._reserve_fd = None
+            try:
+                conn, _ = self._sock.accept()
+            except OSError:
+                conn = None
+            if conn is not None:
+                self.refused += 1
+                try:
+                    conn.setblocking(False)
+                    conn.send(encode(error_reply("server out of file descriptors: try later")))
+                except OSError:
+                    pass
+                conn.close()
+            self._reserve_fd = self._open_reserve()
+            if conn is not None:
+                return
+        time.sleep(0.02)
+
+    def _admit(self, conn: socket.socket, peer) -> None:
+        client = _Client(conn, peer)
+        evict: _Client | None = None
+        refuse = False
         with self._lock:
+            live = [c for c in self._clients if not c.evicted]
+            if len(live) >= self.max_connections:
+                self.refused += 1
+                waiting = [c for c in live if c.pending and c is not self._owner]
+                if waiting:
+                    evict = min(waiting, key=lambda c: c.since)
+                    evict.evicted = True
+                else:
+                    refuse = True
+        limit = f"the server's limit of {self.max_connections} connections"
+        if refuse:
+            log.info("connection from %s:%d refused: %s", peer[0], peer[1], limit)
+            self._closer.refuse(conn, encode(error_reply(f"connection refused: {limit}")))
+            return
+        if evict is not None:
+            log.info("connection %s closed to make room (no message yet)", evict.name)
+            try:
+                self._send(
+                    evict, error_reply(f"connection closed: {limit}, and this one sent no message")
+                )
+            except OSError:
+                pass
+            try:
+                evict.conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        t = threading.Thread(
+            target=self._serve_client, args=(client,), name=f"tvflow-bridge-{peer[1]}", daemon=True
+        )
+        with self._lock:
+            self._clients[client] = t
             self.clients_served += 1
-        try:
-            with conn:
-                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                while not self._stop.is_set():
-                    if not self._serve_one(conn):
-                        break
-        except (OSError, ProtocolError) as exc:
-            log.info("client %s:%d dropped: %s", peer[0], peer[1], exc)
-        finally:
-            with self._lock:
-                self._conns.discard(conn)
-                self._clients.discard(threading.current_thread())
-            log.info("client %s:%d disconnected", *peer[:2])
+        t.start()
 
-    def _serve_one(self, conn: socket.socket) -> bool:
-        """Read one message and answer it; False when the client is gone."""
-        conn.settimeout(self.client_timeout)
-        try:
-            header = recv_exact(conn, HEADER.size)
-        except TimeoutError:
-            log.info("client silent for %s s: closing", self.client_timeout)
-            return False
-        if header is None:
-            return False
-        (length,) = HEADER.unpack(header)
-        self.messages += 1
-        if length > MAX_MESSAGE_BYTES:
-            self._reply(
-                conn,
-                error_reply(
-                    f"message of {length} bytes refused: the limit is "
-                    f"{MAX_MESSAGE_BYTES} bytes (1 MiB)"
-                ),
-            )
-            self._resync(conn, length)
+    # -- ownership -------------------------------------------------------------------
+    def _claim(self, client: _Client) -> bool:
+        """Whether `client` owns the targets (taking them when they are free)."""
+        with self._lock:
+            if self._owner is client:
+                return True
+            if self._owner is not None:
+                return False
+            if time.monotonic() < self._grace_until and client.host != self._owner_host:
+                return False
+            self._owner, self._owner_host = client, client.host
+            log.info("client %s owns the targets", client.name)
             return True
-        conn.settimeout(self.message_timeout)
+
+    def _release(self, client: _Client) -> None:
+        with self._lock:
+            if self._owner is client:
+                self._owner = None
+                self._grace_until = time.monotonic() + self.owner_grace
+
+    # -- one client ------------------------------------------------------------------
+    def _serve_client(self, client: _Client) -> None:
+        log.info("client %s connected", client.name)
+        reader = FrameReader(client.conn)
         try:
-            body = recv_exact(conn, length) if length else b""
+            with client.conn:
+                client.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                while not self._stop.is_set() and not client.evicted:
+                    if not self._serve_one(client, reader):
+                        break
+        except (OSError, PeerClosed, ProtocolError) as exc:
+            log.info(
+                "client %s dropped: %s",
+                client.name,
+                clip(str(exc) or type(exc).__name__, LOG_LIMIT),
+            )
+        finally:
+            self._release(client)
+            with self._lock:
+                self._clients.pop(client, None)
+            log.info("client %s disconnected", client.name)
+
+    def _serve_one(self, client: _Client, reader: FrameReader) -> bool:
+        """Read one message and answer it; False when the connection should end."""
+        try:
+            reader.wait_for_data(self.client_timeout)
+        except TimeoutError:
+            log.info("client %s silent for %s s: closing", client.name, self.client_timeout)
+            return False
+        except PeerClosed:
+            return False
+        deadline = time.monotonic() + self.message_timeout
+        try:
+            (length,) = HEADER.unpack(reader.read(HEADER.size, deadline))
+            with self._lock:
+                self.messages += 1
+            if length > MAX_MESSAGE_BYTES:
+                self._reply(
+                    client,
+                    error_reply(
+                        f"message of {length} bytes refused: the limit is "
+                        f"{MAX_MESSAGE_BYTES} bytes (1 MiB)"
+                    ),
+                )
+                return self._resync(client, reader)
+            body = reader.read(length, deadline) if length else b""
         except TimeoutError:
             self._reply(
-                conn,
+                client,
                 error_reply(
-                    f"incomplete message: {length} bytes announced, not received in "
-                    f"{self.message_timeout:g} s"
+                    f"incomplete message: not received within {self.message_timeout:g} s "
+                    "(the deadline of a whole message): closing"
                 ),
             )
             return False
-        if body is None:
+        except PeerClosed:
             return False
-        reply = self._handle(body)
+        with self._lock:
+            if client.evicted:
+                return False
+            client.pending = False
+        reply, keep = self._handle(client, body, reader)
         if reply is not None:
-            self._reply(conn, reply)
-        return True
+            self._reply(client, reply)
+        return keep
 
-    def _handle(self, body: bytes) -> dict | None:
+    def _resync(self, client: _Client, reader: FrameReader) -> bool:
         try:
-            msg = parse_client_message(decode_json(body))
+            return reader.hunt(time.monotonic() + self.message_timeout, self.resync_timeout)
+        except TimeoutError:
+            self._reply(client, error_reply("framing lost and not regained in time: closing"))
+            return False
+        except PeerClosed:
+            return False
+
+    def _handle(
+        self, client: _Client, body: bytes, reader: FrameReader
+    ) -> tuple[dict | None, bool]:
+        """(reply or None, keep the connection)."""
+        try:
+            obj = decode_json(body)
         except ProtocolError as exc:
-            return error_reply(str(exc))
+            m = FRAME_START.search(body, 1)
+            if m is not None:  # the header undercounted: the next frame starts inside
+                reader.unread(body[m.start() :])
+                return error_reply(f"{exc} (framing lost: resynchronised on the next frame)"), True
+            return error_reply(str(exc)), True
+        if not client.authenticated:
+            if self.token is not None:
+                given = obj.get("token")
+                if not isinstance(given, str) or not hmac.compare_digest(
+                    given.encode("utf-8", "replace"), self.token.encode("utf-8")
+                ):
+                    log.warning("client %s: authentication failed", client.name)
+                    return error_reply(
+                        "authentication failed: the first message must carry the server's token"
+                    ), False
+            client.authenticated = True
+            self._claim(client)
+        try:
+            msg = parse_client_message(obj, max_points=self.service.max_points)
+        except ProtocolError as exc:
+            return error_reply(str(exc)), True
         if isinstance(msg, HeartbeatMessage):
-            return None
+            return None, True
+        if not self._claim(client):
+            return error_reply(
+                f"the targets belong to another client: this connection may not send "
+                f"{'targets' if isinstance(msg, TargetsMessage) else 'positions'}"
+            ), True
         if isinstance(msg, TargetsMessage):
-            self.service.set_targets(msg.positions)
-            return None
+            try:
+                self.service.set_targets(msg.positions)
+            except HardwareValueError as exc:
+                return error_reply(str(exc)), True
+            return None, True
         assert isinstance(msg, PositionsMessage)
-        return self.service.decide(msg.frame, msg.positions)
+        return self.service.decide(msg.frame, msg.positions), True
 
-    def _reply(self, conn: socket.socket, reply: dict) -> None:
+    def _send(self, client: _Client, reply: dict) -> None:
+        """Send one reply within `message_timeout` (OSError if the peer does not take it)."""
+        data = encode(reply)
+        with client.send_lock:
+            client.conn.settimeout(self.message_timeout)
+            client.conn.sendall(data)
+
+    def _reply(self, client: _Client, reply: dict) -> None:
         if reply["type"] == "error":
-            self.errors += 1
-            log.warning("error reply: %s", reply["message"])
-        conn.settimeout(self.message_timeout)
-        conn.sendall(encode(reply))
-
-    def _resync(self, conn: socket.socket, announced: int) -> None:
-        """After an oversized header: skip its body unless a new frame starts right away."""
-        conn.settimeout(self.resync_timeout)
-        deadline = time.monotonic() + self.resync_timeout
-        head = b""
-        try:
-            while len(head) < HEADER.size + 1 and time.monotonic() < deadline:
-                head = conn.recv(HEADER.size + 1, socket.MSG_PEEK)
-                if not head:
-                    return
-                if len(head) < HEADER.size + 1:
-                    time.sleep(0.005)
-        except TimeoutError:
-            return  # nothing followed: the client sent only the header
-        if len(head) >= HEADER.size + 1:
-            (n,) = HEADER.unpack(head[: HEADER.size])
-            if n <= MAX_MESSAGE_BYTES and head[HEADER.size : HEADER.size + 1] in b"{ \t\r\n":
-                return  # a new message begins here
-        left = announced
-        try:
-            while left > 0:
-                chunk = conn.recv(min(left, 1 << 16))
-                if not chunk:
-                    return
-                left -= len(chunk)
-        except TimeoutError:
-            log.info(
-                "stream quiet after %d of %d oversized bytes: resynchronised",
-                announced - left,
-                announced,
-            )
+            with self._lock:
+                self.errors += 1
+            log.warning("error reply to %s: %s", client.name, clip(reply["message"], LOG_LIMIT))
+        self._send(client, reply)

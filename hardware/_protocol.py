@@ -3,6 +3,13 @@
 Framing: a 4-byte big-endian unsigned length, then that many bytes of UTF-8 JSON holding
 one object. Messages over `MAX_MESSAGE_BYTES` (1 MiB) are refused.
 
+Bounds (each breach is an `error` naming the field, never a crash): coordinates finite and
+within ±`COORDINATE_LIMIT_UM` (5 mm); at most `MAX_POINT_COUNT` positions or targets per
+message (configurable per server); integers of at most `MAX_INT_DIGITS` digits; JSON nested
+at most `MAX_NESTING` deep; every `error` reply frame at most `MAX_ERROR_BYTES` (1 KiB).
+A connection's first message may carry `"token": "..."` (required where the server has
+a token); it is ignored otherwise.
+
 Client -> server:
     {"type": "targets",   "positions": [[x, y], ...]}                        µm
     {"type": "positions", "frame": k, "time": s, "positions": [[x, y], ...]}  µm
@@ -21,19 +28,61 @@ from __future__ import annotations
 
 import enum
 import json
+import math
+import numbers
+import re
+import reprlib
 import socket
 import struct
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow._validate import finite_real, plain
+from tvflow._validate import COORDINATE_LIMIT_UM
 
 from ._errors import ProtocolError
 
 MAX_MESSAGE_BYTES = 1 << 20
 """Largest accepted message body [bytes] (1 MiB)."""
 
+MAX_ERROR_BYTES = 1024
+"""Largest `error` reply, header included [bytes]: an error never echoes a whole input."""
+
+MAX_POINT_COUNT = 100
+"""Default cap on positions / targets per message (a server may set its own)."""
+
+MAX_NESTING = 32
+"""Deepest accepted JSON nesting (the protocol itself needs 3)."""
+
+MAX_INT_DIGITS = 20
+"""Longest accepted JSON integer [digits] (a 64-bit frame counter needs 20)."""
+
 HEADER = struct.Struct(">I")
+
+FRAME_START = re.compile(rb"\x00[\x00-\x10][\x00-\xff]{2}\{")
+"""Where a frame may begin in a stream: a header whose length is at most 1 MiB, then '{'.
+
+A valid JSON body never holds a NUL byte, so inside one this pattern cannot match: a
+server that lost the framing resynchronises on it."""
+
+_short = reprlib.Repr()
+_short.maxlevel, _short.maxlist, _short.maxdict = 2, 4, 4
+_short.maxstring, _short.maxother, _short.maxlong = 40, 40, 24
+
+
+def short_repr(value) -> str:
+    """A bounded repr for messages and logs (deep, long or huge values are elided)."""
+    try:
+        return _short.repr(value)
+    except RecursionError:  # pragma: no cover - reprlib bounds the depth itself
+        return f"<{type(value).__name__}>"
+
+
+def clip(text: str, limit: int = 200) -> str:
+    """`text` cut to at most `limit` characters, marking the cut."""
+    if len(text) <= limit:
+        return text
+    tail = f"... [{len(text)} chars]"
+    return text[: max(0, limit - len(tail))] + tail
 
 
 class ClientMessageType(str, enum.Enum):
@@ -112,41 +161,96 @@ def _reject_constant(name: str):
     raise ValueError(f"{name} is not valid JSON")
 
 
+def _bounded_int(text: str) -> int:
+    digits = len(text.lstrip("-"))
+    if digits > MAX_INT_DIGITS:
+        raise ValueError(f"an integer of {digits} digits (at most {MAX_INT_DIGITS})")
+    return int(text)
+
+
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_DEPTH = np.zeros(256, dtype=np.int8)
+_DEPTH[[ord("["), ord("{")]] = 1
+_DEPTH[[ord("]"), ord("}")]] = -1
+
+
+def nesting_depth(body: bytes) -> int:
+    """Deepest bracket nesting of a JSON text, strings skipped (fast: C regex + numpy)."""
+    bare = _STRING.sub(b"", body)
+    if not bare:
+        return 0
+    steps = _DEPTH[np.frombuffer(bare, dtype=np.uint8)].astype(np.int32)
+    return int(np.cumsum(steps).max(initial=0))
+
+
 def decode_json(body: bytes) -> dict:
-    """UTF-8 JSON object -> dict (NaN and Infinity refused)."""
+    """UTF-8 JSON object -> dict (NaN, Infinity, huge integers and deep nesting refused)."""
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ProtocolError(f"message is not valid UTF-8: {exc}") from None
+    depth = nesting_depth(body)
+    if depth > MAX_NESTING:
+        raise ProtocolError(f"message is nested {depth} deep (at most {MAX_NESTING})")
     try:
-        obj = json.loads(text, parse_constant=_reject_constant)
-    except ValueError as exc:
-        raise ProtocolError(f"message is not valid JSON: {exc}") from None
+        obj = json.loads(text, parse_constant=_reject_constant, parse_int=_bounded_int)
+    except (ValueError, RecursionError) as exc:
+        raise ProtocolError(f"message is not valid JSON: {clip(str(exc), 160)}") from None
     if not isinstance(obj, dict):
         raise ProtocolError(f"message must be a JSON object, got {type(obj).__name__}")
     return obj
 
 
-def _number(value, field: str) -> float:
-    return finite_real(field, value, error=ProtocolError)
+def _number(value, field: str, *, limit: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ProtocolError(f"{field} must be a number, got {short_repr(value)}")
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ProtocolError(f"{field} must be finite, got {short_repr(value)}") from None
+    if not math.isfinite(value):
+        raise ProtocolError(f"{field} must be finite, got {value!r}")
+    if limit is not None and abs(value) > limit:
+        raise ProtocolError(f"{field} = {value:g} µm is outside ±{limit:g} µm")
+    return value
 
 
-def _points(value, field: str, *, allow_empty: bool) -> np.ndarray:
+def _points(
+    value,
+    field: str,
+    *,
+    allow_empty: bool,
+    max_points: int = MAX_POINT_COUNT,
+    limit: float = COORDINATE_LIMIT_UM,
+) -> np.ndarray:
     if not isinstance(value, list):
         raise ProtocolError(f"{field} must be a list of [x, y] pairs, got {type(value).__name__}")
     if not value and not allow_empty:
         raise ProtocolError(f"{field} must not be empty")
+    if len(value) > max_points:
+        raise ProtocolError(f"{field} has {len(value)} points (at most {max_points})")
     out = np.empty((len(value), 2))
     for i, p in enumerate(value):
         if not isinstance(p, list) or len(p) != 2:
-            raise ProtocolError(f"{field}[{i}] must be an [x, y] pair, got {plain(p)}")
-        out[i, 0] = _number(p[0], f"{field}[{i}][0]")
-        out[i, 1] = _number(p[1], f"{field}[{i}][1]")
+            raise ProtocolError(f"{field}[{i}] must be an [x, y] pair, got {short_repr(p)}")
+        out[i, 0] = _number(p[0], f"{field}[{i}][0]", limit=limit)
+        out[i, 1] = _number(p[1], f"{field}[{i}][1]", limit=limit)
     return out
 
 
-def parse_client_message(obj: dict) -> TargetsMessage | PositionsMessage | HeartbeatMessage:
-    """Validate one decoded client message."""
+def parse_client_message(
+    obj: dict,
+    *,
+    max_points: int = MAX_POINT_COUNT,
+    coordinate_limit: float = COORDINATE_LIMIT_UM,
+) -> TargetsMessage | PositionsMessage | HeartbeatMessage:
+    """Validate one decoded client message.
+
+    Args:
+        obj: the decoded JSON object.
+        max_points: most positions / targets accepted in one message.
+        coordinate_limit: largest |x| or |y| accepted [µm].
+    """
     kind = obj.get("type")
     if "type" not in obj:
         raise ProtocolError("message has no 'type'")
@@ -157,22 +261,39 @@ def parse_client_message(obj: dict) -> TargetsMessage | PositionsMessage | Heart
     except ValueError:
         choices = ", ".join(repr(t.value) for t in ClientMessageType)
         raise ProtocolError(
-            f"unexpected message type {obj['type']!r} (expected {choices})"
+            f"unexpected message type {short_repr(obj['type'])} (expected {choices})"
         ) from None
     if kind is ClientMessageType.HEARTBEAT:
         return HeartbeatMessage()
     if "positions" not in obj:
         raise ProtocolError(f"{kind.value} message has no 'positions'")
     if kind is ClientMessageType.TARGETS:
-        return TargetsMessage(_points(obj["positions"], "positions", allow_empty=False))
+        return TargetsMessage(
+            _points(
+                obj["positions"],
+                "positions",
+                allow_empty=False,
+                max_points=max_points,
+                limit=coordinate_limit,
+            )
+        )
     if "frame" not in obj:
         raise ProtocolError("positions message has no 'frame'")
     frame = obj["frame"]
     if isinstance(frame, bool) or not isinstance(frame, int):
-        raise ProtocolError(f"frame must be an integer, got {plain(frame)}")
+        raise ProtocolError(f"frame must be an integer, got {short_repr(frame)}")
+    if not -(2**63) <= frame < 2**63:
+        raise ProtocolError(f"frame must fit in 64 bits, got {short_repr(frame)}")
     t = obj.get("time")
     time = None if t is None else _number(t, "time")
-    return PositionsMessage(frame, time, _points(obj["positions"], "positions", allow_empty=True))
+    positions = _points(
+        obj["positions"],
+        "positions",
+        allow_empty=True,
+        max_points=max_points,
+        limit=coordinate_limit,
+    )
+    return PositionsMessage(frame, time, positions)
 
 
 # -- server replies ------------------------------------------------------------------
@@ -187,9 +308,20 @@ def scan_reply(frame: int, centre, angle: float, length: float, duration: float)
     }
 
 
-def idle_reply(frame: int) -> dict:
-    return {"type": ServerMessageType.IDLE.value, "frame": int(frame)}
+def idle_reply(frame: int, reason: str | None = None) -> dict:
+    """`idle`; `reason` (optional key) says why a scan was withheld (budget, safe field)."""
+    reply: dict = {"type": ServerMessageType.IDLE.value, "frame": int(frame)}
+    if reason is not None:
+        reply["reason"] = clip(str(reason), 300)
+    return reply
 
 
 def error_reply(message: str) -> dict:
-    return {"type": ServerMessageType.ERROR.value, "message": str(message)}
+    """`error` whose framed size is at most `MAX_ERROR_BYTES` (the message is cut to fit)."""
+    text = clip(str(message), MAX_ERROR_BYTES)
+    while True:
+        reply = {"type": ServerMessageType.ERROR.value, "message": text}
+        size = HEADER.size + len(json.dumps(reply, separators=(",", ":")).encode("utf-8"))
+        if size <= MAX_ERROR_BYTES:
+            return reply
+        text = clip(text, max(24, len(text) - (size - MAX_ERROR_BYTES) - 16))

@@ -181,6 +181,13 @@ def test_oversized_header_alone_is_refused_and_the_next_message_served(client):
     assert client.recv()["frame"] == 9
 
 
+def _until(predicate, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "condition not reached in time"
+        time.sleep(0.01)
+
+
 def test_dropped_clients_leave_the_server_ready(server):
     drops = [
         b"\x00\x00",  # half a header
@@ -190,15 +197,15 @@ def test_dropped_clients_leave_the_server_ready(server):
     for raw in drops:
         with FakeLabVIEW(server.address) as c:
             c.send_raw(raw)
-    with FakeLabVIEW(server.address) as c:  # asks, then vanishes without reading
+    with FakeLabVIEW(server.address) as c:  # sets targets, asks, then vanishes unread
         c.send({"type": "targets", "positions": TARGETS})
         c.send(_positions(0))
-    with FakeLabVIEW(server.address) as c:
+    # That client owned the targets: wait until the server has seen it go (its queued
+    # messages are processed first), instead of racing it with the next client.
+    _until(lambda: server.clients_served == 4 and server.owner is None and not server.connections)
+    with FakeLabVIEW(server.address) as c:  # same host: takes over within the grace
         assert c.ask(_positions(1))["type"] == "scan"  # the targets are kept
-    deadline = time.monotonic() + 5
-    while server.clients_served < 5 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert server.clients_served == 5
+    _until(lambda: server.clients_served == 5)
 
 
 def test_a_slow_sender_mid_message_is_dropped_with_an_error():
@@ -224,13 +231,16 @@ def test_silent_clients_time_out_and_heartbeats_keep_them():
             assert c.recv() is None  # the server hung up
 
 
-def test_two_clients_at_once(server):
+def test_two_clients_at_once_one_owns_the_targets(server):
     with FakeLabVIEW(server.address) as a, FakeLabVIEW(server.address) as b:
         a.send({"type": "targets", "positions": TARGETS})
         # targets get no reply: a's own round trip guarantees they were taken before b asks
         assert a.ask(_positions(2))["frame"] == 2
-        assert b.ask(_positions(1))["frame"] == 1
+        reply = b.ask(_positions(1))
+        assert reply["type"] == "error" and "another client" in reply["message"]
+        b.send({"type": "heartbeat"})  # heartbeats are fine
         assert a.ask(_positions(3))["frame"] == 3
+        _no_more_replies(b)
 
 
 def test_client_helpers_refuse_oversized():
