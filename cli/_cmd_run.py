@@ -88,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
 
     if kind is HardwareKind.LABVIEW:
         from tvflow._cmd_serve import serve
+        from tvflow._safety import resolve_token
 
+        token = resolve_token(token=None, token_file=None, labview=hw.labview)
         with rerun_from_args(args, scenario.name) as rerun:
             return serve(
                 scenario,
@@ -97,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 arch=args.arch,
                 wrap=rerun.proposer,
+                token=token,
+                hw=hw,
             )
     setup = loop_setup(scenario, seed=args.seed, arch=args.arch)
     sim = None
@@ -111,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             raise ValueError(f"hardware.camera = {hw.camera!r} cannot image the simulated sample")
         calibration = rig_calibration(hw, sim=sim)
+        sim.faults = hw.sim.faults  # injected only after calibrating on the clean rig
         scanner = sim.scanner
         scanner.calibration = calibration
         clock, truth = sim.clock, (lambda: sim.positions)

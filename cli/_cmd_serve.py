@@ -1,4 +1,9 @@
-"""`tvflow serve --port P [--scenario FILE] [--host H]`: decisions for LabVIEW over TCP."""
+"""`tvflow serve --port P [--scenario FILE] [--host H] [--token T | --token-file F]`:
+decisions for LabVIEW over TCP.
+
+A host other than loopback needs a shared token; an empty host is refused (exit 2). The
+scenario file's `[hardware]` table may set `safe_field` and `[hardware.labview]`
+(`token`, `token_file`, `max_connections`, `decision_budget`, `max_particles`)."""
 
 from __future__ import annotations
 
@@ -28,6 +33,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=60.0,
         help="drop a client silent this long [s] (heartbeats keep it)",
     )
+    parser.add_argument(
+        "--token",
+        default=None,
+        help='shared secret every client\'s first message must carry as "token" '
+        "(required for a non-loopback --host)",
+    )
+    parser.add_argument(
+        "--token-file", default=None, help="read the shared token from this file (first line)"
+    )
+    parser.add_argument(
+        "--max-connections",
+        type=int,
+        default=None,
+        help="concurrent clients (default 8, or [hardware.labview] max_connections)",
+    )
+    parser.add_argument(
+        "--decision-budget",
+        type=float,
+        default=None,
+        help="longest a decision may take [s] before the reply is `error` (default 5)",
+    )
     from tvflow.viz import add_rerun_args
 
     add_rerun_args(parser)
@@ -43,15 +69,33 @@ def serve(
     client_timeout: float | None = 60.0,
     with_targets: bool = True,
     wrap=None,
+    token: str | None = None,
+    hw=None,
+    max_connections: int | None = None,
+    decision_budget: float | None = None,
 ) -> int:
     """Serve until Ctrl-C; prints the bound address first (port 0 picks one).
 
     `wrap(controller, skip=k)`, if given, wraps the controller (e.g. to log every decision
     to rerun); `skip` is the number of warm-up decisions it should not log.
     """
+    from tvflow._safety import safe_field_for, within_safe_field
     from tvflow.engine import loop_setup
     from tvflow.hardware import BridgeServer, DecisionService
+    from tvflow.hardware._bridge import check_host, check_token
+    from tvflow.hardware._validate import positive
 
+    token = check_token(token)
+    check_host(host, token=token)  # before any model is built: refuse at once
+    if client_timeout is not None:
+        positive(client_timeout, "--client-timeout")
+    labview = None if hw is None else hw.labview
+    if max_connections is None:
+        max_connections = 8 if labview is None else labview.max_connections
+    if decision_budget is None and labview is not None:
+        decision_budget = labview.decision_budget
+    safe_field = safe_field_for(hw)
+    scenario = within_safe_field(scenario, safe_field)
     parts = loop_setup(scenario, seed=seed, arch=arch)
     controller = parts.controller
     if wrap is not None:
@@ -62,8 +106,18 @@ def serve(
         targets=parts.targets if with_targets else None,
         scan_length=scenario.flow.scan_length,
         default_duration=scenario.period,
+        safe_field=safe_field,
+        max_points=100 if labview is None else labview.max_particles,
+        **({} if decision_budget is None else {"decision_budget": decision_budget}),
     )
-    server = BridgeServer(service, host=host, port=port, client_timeout=client_timeout)
+    server = BridgeServer(
+        service,
+        host=host,
+        port=port,
+        client_timeout=client_timeout,
+        token=token,
+        max_connections=max_connections,
+    )
     h, p = server.address
     print(
         f"tvflow serve: listening on {h}:{p} ({scenario.controller.method}, "
@@ -83,12 +137,27 @@ def serve(
 
 def run(args: argparse.Namespace) -> int:
     from tvflow._rig_setup import default_scenario, read_config
+    from tvflow._safety import resolve_token
 
+    hw = None
     if args.scenario is None:
         scenario, with_targets = default_scenario(), False
     else:
-        scenario, _ = read_config(args.scenario)
+        scenario, hw = read_config(args.scenario)
         with_targets = True
+    token = resolve_token(
+        token=args.token, token_file=args.token_file, labview=None if hw is None else hw.labview
+    )
+    from tvflow.hardware._bridge import check_host, check_token
+    from tvflow.hardware._validate import count, positive
+
+    # refuse bad flags before building anything
+    check_host(args.host, token=check_token(token))
+    positive(args.client_timeout, "--client-timeout")
+    if args.decision_budget is not None:
+        positive(args.decision_budget, "--decision-budget")
+    if args.max_connections is not None:
+        count(args.max_connections, "--max-connections", minimum=1)
     from tvflow.viz import rerun_from_args
 
     with rerun_from_args(args, scenario.name) as rerun:
@@ -101,4 +170,8 @@ def run(args: argparse.Namespace) -> int:
             client_timeout=args.client_timeout,
             with_targets=with_targets,
             wrap=rerun.proposer,
+            token=token,
+            hw=hw,
+            max_connections=args.max_connections,
+            decision_budget=args.decision_budget,
         )

@@ -14,6 +14,10 @@ save_calibration = "cal.json"   # optional: where to write the calibration used
 record = "run.jsonl"       # optional: one JSON line per cycle
 clock = "virtual"          # sim: "virtual" (as fast as possible) or "real"
 decision_latency = "measured"   # virtual clock: seconds charged per decision, or "measured"
+safe_field = [-80.0, -80.0, 80.0, 80.0]   # µm, sample frame: no scan path leaves it;
+                           # default: the calibration's field (run), ±5 mm (serve)
+min_fresh_fraction = 0.8   # scan only when at least this fraction of beads was detected
+                           # in the current frame; otherwise the step stalls, laser blanked
 
 [hardware.sim]             # the simulated microscope
 seed = 0                   # default: the scenario's
@@ -21,6 +25,13 @@ diffusion = 0.01           # µm²/s; default: [run] diffusion
 shape = [1024, 1024]       # px
 pixel_size = 0.162         # µm
 substep = 0.05             # s
+
+[hardware.sim.faults]      # fault injection, each a probability per step in [0, 1]
+camera_error_rate = 0.0    # snap() raises a glitch (a dropped frame)
+blank_frame_rate = 0.0     # the frame comes back blank (no beads visible)
+lost_bead_rate = 0.0       # each bead is missing from the frame
+scanner_error_rate = 0.0   # apply() raises a glitch (the laser stays blanked)
+seed = 0                   # the faults' own random stream
 
 [hardware.nidaq]
 x = "Dev1/ao0"
@@ -30,8 +41,13 @@ sample_rate = 500000.0
 amplitude_full_scale = 1.0
 
 [hardware.labview]
-host = "127.0.0.1"
+host = "127.0.0.1"         # loopback; any other host needs a token. "" is refused
 port = 5005
+token = "..."              # shared secret, required for a non-loopback host
+token_file = "token.txt"   # or read it from a file (first line)
+max_connections = 8        # concurrent clients
+decision_budget = 5.0      # s: a decision that takes longer answers `error`
+max_particles = 100        # most positions / targets per message
 
 [hardware.pylon]
 serial = "12345678"
@@ -52,6 +68,7 @@ from dataclasses import dataclass, field, fields
 from tvflow._validate import count, finite_real, plain
 
 from ._errors import HardwareValueError
+from ._faults import SimFaults
 
 
 class HardwareKind(str, enum.Enum):
@@ -77,6 +94,7 @@ class SimConfig:
     shape: tuple[int, int] = (1024, 1024)
     pixel_size: float = 0.162
     substep: float = 0.05
+    faults: SimFaults = field(default_factory=SimFaults)
 
 
 @dataclass(frozen=True)
@@ -92,6 +110,11 @@ class NidaqConfig:
 class LabviewConfig:
     host: str = "127.0.0.1"
     port: int = 5005
+    token: str | None = None
+    token_file: str | None = None
+    max_connections: int = 8
+    decision_budget: float | None = None  # None: the bridge's default
+    max_particles: int = 100
 
 
 @dataclass(frozen=True)
@@ -118,6 +141,8 @@ class HardwareConfig:
     record: str | None = None
     clock: str = "virtual"
     decision_latency: float | None = None  # None: 'measured' (or the scenario's)
+    safe_field: tuple[float, float, float, float] | None = None  # µm; None: calibration's
+    min_fresh_fraction: float = 0.8
     sim: SimConfig = field(default_factory=SimConfig)
     nidaq: NidaqConfig = field(default_factory=NidaqConfig)
     labview: LabviewConfig = field(default_factory=LabviewConfig)
@@ -126,6 +151,7 @@ class HardwareConfig:
 
 
 _NESTED = {
+    "faults": SimFaults,
     "sim": SimConfig,
     "nidaq": NidaqConfig,
     "labview": LabviewConfig,
@@ -144,12 +170,20 @@ _NUMBERS: dict[str, tuple[float, float, bool, str]] = {
     "substep": (0.0, math.inf, True, "s"),
     "sample_rate": (0.0, math.inf, True, "Hz"),
     "amplitude_full_scale": (0.0, math.inf, True, "V"),
+    "decision_budget": (0.0, math.inf, True, "s"),
+    "min_fresh_fraction": (0.0, 1.0, False, ""),
+    "camera_error_rate": (0.0, 1.0, False, ""),
+    "blank_frame_rate": (0.0, 1.0, False, ""),
+    "lost_bead_rate": (0.0, 1.0, False, ""),
+    "scanner_error_rate": (0.0, 1.0, False, ""),
 }
 # key -> (lo, hi)
 _INTS: dict[str, tuple[int, int | None]] = {
     "max_steps": (1, None),
     "seed": (0, None),
     "port": (0, 65535),
+    "max_connections": (1, None),
+    "max_particles": (1, 10_000),
 }
 _STRINGS = {
     "camera",
@@ -163,6 +197,8 @@ _STRINGS = {
     "host",
     "serial",
     "config",
+    "token",
+    "token_file",
 }
 
 
@@ -176,6 +212,10 @@ def _value(where: str, key: str, value):
     if key in _INTS:
         lo_i, hi_i = _INTS[key]
         return count(name, value, lo=lo_i, hi=hi_i, error=HardwareValueError)
+    if key == "safe_field":
+        from ._safe_field import SafeField
+
+        return SafeField.of(value, name).bounds
     if key in _STRINGS:
         if not isinstance(value, str):
             raise HardwareValueError(f"{name} must be a string, got {plain(value)}")
@@ -201,6 +241,17 @@ def _value(where: str, key: str, value):
     raise AssertionError(key)
 
 
+_NESTING = [
+    ("faults", SimConfig),
+    ("sim", HardwareConfig),
+    ("nidaq", HardwareConfig),
+    ("labview", HardwareConfig),
+    ("pylon", HardwareConfig),
+    ("micromanager", HardwareConfig),
+]
+"""(nested table, the table that holds it)."""
+
+
 def _build(cls, table: dict, where: str):
     if not isinstance(table, dict):
         raise HardwareValueError(f"[{where}] must be a table, got {plain(table)}")
@@ -214,7 +265,7 @@ def _build(cls, table: dict, where: str):
         )
     kwargs = {}
     for key, value in table.items():
-        if key in _NESTED and cls is HardwareConfig:
+        if key in _NESTED and dict(_NESTING).get(key) is cls:
             kwargs[key] = _build(_NESTED[key], value, f"{where}.{key}")
         else:
             kwargs[key] = _value(where, key, value)
@@ -246,6 +297,11 @@ def _checked(table: dict | None) -> HardwareConfig:
             raise HardwareValueError(
                 f"hardware.camera must be one of {choices}, got {plain(cfg.camera)}"
             ) from None
+    if cfg.labview.host is not None and not cfg.labview.host.strip():
+        raise HardwareValueError(
+            "hardware.labview.host must name an interface (e.g. 127.0.0.1), got '': an empty "
+            "host would bind every interface"
+        )
     if cfg.clock not in ("virtual", "real"):
         raise HardwareValueError(
             f"hardware.clock must be 'virtual' or 'real', got {plain(cfg.clock)}"
