@@ -26,7 +26,8 @@ import numpy as np
 from ._calibration import Affine2D, Calibration
 from ._camera import Camera
 from ._clock import ClockMode, RealClock, VirtualClock, make_clock
-from ._errors import HardwareValueError
+from ._errors import HardwareGlitch, HardwareValueError
+from ._faults import FaultInjector, SimFaults
 from ._program import ScanProgram
 from ._render import SimCameraSettings, add_noise, expected_electrons
 from ._scanner import Scanner
@@ -228,12 +229,20 @@ class SimCamera(Camera):
             sample.advance_to(t)
             truth = sample._pos.copy()
             spot = sample.spot
+        injector = scope.injector
+        if injector is not None:
+            if injector.camera_error():
+                self.last_truth = truth
+                raise HardwareGlitch("injected fault: the camera dropped a frame")
+            shown = truth[:0] if injector.blank_frame() else truth[injector.visible(len(truth))]
+        else:
+            shown = truth
         to_px = scope.true_camera_to_sample.inverse()
         px_per_um = to_px.scale
         spot_px = None if spot is None else to_px.apply(spot[0])
         e = expected_electrons(
             self.settings,
-            to_px.apply(truth) if len(truth) else truth,
+            to_px.apply(shown) if len(shown) else shown,
             px_per_um,
             exposure=self.exposure,
             spot_px=spot_px,
@@ -271,6 +280,9 @@ class SimScanner(Scanner):
         return np.array([c[0], c[1], math.atan2(d[1], d[0])])
 
     def _do_apply(self, program: ScanProgram) -> None:
+        injector = self._scope.injector
+        if injector is not None and injector.scanner_error():
+            raise HardwareGlitch("injected fault: the scanner refused the program")
         self._scope.sample.start_scan(self.actual_path(program), program)
         self.applied.append(program)
 
@@ -299,6 +311,8 @@ class SimMicroscope:
         calibration: what the rig software believes; default: the true maps (perfect).
         substep: longest interval [s] between Brownian kicks during a scan.
         arch: Taichi arch for the true model; None: the running one, else "cpu".
+        faults: injected faults (`SimFaults`); None: none. Settable later (`faults`), e.g.
+            after calibrating on a clean rig.
     """
 
     def __init__(
@@ -317,6 +331,7 @@ class SimMicroscope:
         substep: float = 0.05,
         arch: str | None = None,
         exposure: float = 0.01,
+        faults: SimFaults | None = None,
     ) -> None:
         from tvflow.kernels import FlowParams
 
@@ -339,6 +354,9 @@ class SimMicroscope:
         )
         seq = np.random.SeedSequence(int(seed))
         motion, noise = seq.spawn(2)
+        self._fault_seed = int(np.random.SeedSequence([int(seed), 0xFA17]).generate_state(1)[0])
+        self.injector: FaultInjector | None = None
+        self.faults = faults
         self.camera_rng = np.random.default_rng(noise)
         self.sample = SimSample(
             positions,
@@ -356,6 +374,25 @@ class SimMicroscope:
     def positions(self) -> np.ndarray:
         """True bead positions now [µm], shape (N, 2)."""
         return self.sample.positions
+
+    @property
+    def faults(self) -> SimFaults | None:
+        """The injected faults (None: a clean rig)."""
+        return None if self.injector is None else self.injector.faults
+
+    @faults.setter
+    def faults(self, faults: SimFaults | None) -> None:
+        if faults is None or not faults.active:
+            self.injector = None
+        else:
+            self.injector = FaultInjector(faults, seed=self._fault_seed)
+
+    @property
+    def fault_counts(self) -> dict[str, int]:
+        """Injected faults so far, by `FaultKind` value."""
+        if self.injector is None:
+            return {}
+        return dict(self.injector.counts)
 
     @contextlib.contextmanager
     def swapped_sample(self, positions, *, diffusion: float = 0.0):
