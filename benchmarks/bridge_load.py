@@ -151,8 +151,7 @@ def main(argv=None) -> int:
         "baseline": {**_stats(quiet), "missing_replies": quiet_missing},
         "under_storm": {**_stats(loaded), "missing_replies": loaded_missing},
         "storm_answers": answers,
-        "server": {"alive": alive, "clients_served": served, "refused": refused,
-                   "errors": errors},
+        "server": {"alive": alive, "clients_served": served, "refused": refused, "errors": errors},
     }
     print(f"{'phase':<14}{'median ms':>11}{'p99 ms':>9}{'max ms':>9}{'missing':>9}")
     for name in ("baseline", "under_storm"):

@@ -64,39 +64,42 @@ def main(argv=None) -> int:
     try:
         honest: dict = {}
 
-        @common
-        @settings(max_examples=args.examples)
+        @settings(common, max_examples=args.examples)
         @given(st.lists(bodies(), min_size=1, max_size=3))
         def honest_frames(frames):
-            outcome = check_session(server.address, b"".join(frame(b) for b in frames))
+            outcome = check_session(server, b"".join(frame(b) for b in frames))
             assert outcome == "answered"
             honest[outcome] = honest.get(outcome, 0) + 1
 
         rows.append(_run("honest headers", args.examples, honest_frames, honest))
         lying: dict = {}
 
-        @common
-        @settings(max_examples=args.lying)
+        @settings(common, max_examples=args.lying)
         @given(bodies(), st.integers(-40, 120))
         def lying_headers(body, delta):
-            outcome = check_session(server.address, frame(body, delta=delta))
-            good_client_served(server.address)
+            outcome = check_session(server, frame(body, delta=delta))
+            good_client_served(server)
             lying[outcome] = lying.get(outcome, 0) + 1
 
         rows.append(_run("lying headers", args.lying, lying_headers, lying))
-        good_client_served(server.address)
+        good_client_served(server)
         alive = True
     except Exception:
         alive = False
         raise
     finally:
-        stats = {"messages": server.messages, "errors": server.errors,
-                 "clients_served": server.clients_served}
+        stats = {
+            "messages": server.messages,
+            "errors": server.errors,
+            "clients_served": server.clients_served,
+        }
         server.stop()
     print(f"{'run':<16}{'examples':>10}{'seconds':>9}  outcomes / failure")
     for r in rows:
-        print(f"{r['name']:<16}{r['examples']:>10}{r['seconds']:>9.1f}  "
-              f"{r['failure'] or r['outcomes']}")
+        print(
+            f"{r['name']:<16}{r['examples']:>10}{r['seconds']:>9.1f}  "
+            f"{r['failure'] or r['outcomes']}"
+        )
     print(f"server alive: {alive}; {stats}")
     result = {
         "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.python_version()}",

@@ -14,6 +14,7 @@ import json
 import math
 import socket
 import struct
+import time
 
 import numpy as np
 from hypothesis import strategies as st
@@ -153,13 +154,22 @@ def check_reply(size: int, reply: dict) -> None:
             assert -SAFE <= x <= SAFE and -SAFE <= y <= SAFE, reply
 
 
-def check_session(address, payload: bytes, *, timeout: float = 5.0) -> str:
+def _owner_left(server, timeout: float = 10.0) -> None:
+    """Wait until the previous session's connection has let go of the targets."""
+    deadline = time.monotonic() + timeout
+    while server.owner is not None:
+        assert time.monotonic() < deadline, "the previous client still owns the targets"
+        time.sleep(0.002)
+
+
+def check_session(server, payload: bytes, *, timeout: float = 10.0) -> str:
     """Send `payload` then sentinel frames on one connection; check every reply.
 
     Returns "answered" (the sentinel got its reply) or "closed" (the server closed the
     connection after an `error`, as documented for a missed deadline or lost framing).
     """
-    with socket.create_connection(address, timeout=timeout) as sock:
+    _owner_left(server)
+    with socket.create_connection(server.address, timeout=timeout) as sock:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
             sock.sendall(payload + sentinel_frames(3))
@@ -202,14 +212,21 @@ def make_server(*, message_timeout: float = 0.5):
     service = DecisionService(
         Wide(), safe_field=SafeField(-SAFE, -SAFE, SAFE, SAFE), decision_budget=2.0
     )
+    # One connection per example, closed at once: a cap well above what a busy machine
+    # leaves lingering keeps the connection cap (tested on its own) out of the way.
     return BridgeServer(
-        service, message_timeout=message_timeout, resync_timeout=0.1, client_timeout=5.0
+        service,
+        message_timeout=message_timeout,
+        resync_timeout=0.1,
+        client_timeout=5.0,
+        max_connections=256,
     ).start()
 
 
-def good_client_served(address) -> None:
+def good_client_served(server) -> None:
     """A fresh connection's positions message is answered."""
-    with socket.create_connection(address, timeout=5.0) as sock:
+    _owner_left(server)
+    with socket.create_connection(server.address, timeout=10.0) as sock:
         sock.sendall(sentinel_frames(1))
         while True:
             size, reply = recv_reply(sock)

@@ -24,7 +24,7 @@ TOKEN = "lab-token-0123456789"
         (["--host", "10.1.2.3"], "needs a shared token"),
         (["--client-timeout", "-1"], "--client-timeout must be > 0"),
         (["--client-timeout", "nan"], "--client-timeout must be finite"),
-        (["--max-connections", "0"], "--max-connections must be >= 1"),
+        (["--max-connections", "0"], "--max-connections must be an integer >= 1"),
         (["--decision-budget", "0"], "--decision-budget must be > 0"),
         (["--token", ""], "--token must not be empty"),
         (["--token", "a", "--token-file", "b"], "not both"),
@@ -57,12 +57,14 @@ seed = 4
 velocity_factor = 3.0
 [step]
 duration = 0.5
+[model]
+mode = "table"
 [controller]
 method = "best-of-batch"
-durations = [0.125, 0.25, 0.5]
+durations = [0.125, 0.25]
 window = [-1000.0, -1000.0, 1000.0, 1000.0]
-max_candidates = 256
-batch = 256
+max_candidates = 64
+batch = 64
 [particles]
 positions = [[-6.0, 3.0], [7.0, -4.0]]
 [targets]

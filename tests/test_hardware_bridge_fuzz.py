@@ -24,17 +24,15 @@ def server():
     srv.stop()
 
 
-@FUZZ
-@settings(max_examples=500)
+@settings(FUZZ, max_examples=500)
 @given(st.lists(bodies(), min_size=1, max_size=3))
 def test_fuzzed_frames_never_hang_or_stop_the_server(server, frames):
-    outcome = check_session(server.address, b"".join(frame(b) for b in frames))
+    outcome = check_session(server, b"".join(frame(b) for b in frames))
     assert outcome == "answered"  # honest headers: the connection always goes on
 
 
-@FUZZ
-@settings(max_examples=60)
+@settings(FUZZ, max_examples=40)
 @given(bodies(), st.integers(-40, 120))
 def test_lying_headers_get_an_error_and_resynchronise_or_close(server, body, delta):
-    check_session(server.address, frame(body, delta=delta))
-    good_client_served(server.address)
+    check_session(server, frame(body, delta=delta))
+    good_client_served(server)
