@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 # name -> (module, one-line help)
@@ -51,11 +52,16 @@ def main(argv: list[str] | None = None) -> int:
     sub = argparse.ArgumentParser(prog=f"tvflow {name}", description=SUBCOMMANDS[name][1])
     module.add_arguments(sub)
     args = sub.parse_args(argv[1:])
+    restore = _signals_interrupt()
     try:
         return int(module.run(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        if signum == signal.SIGINT:
+            print("interrupted", file=sys.stderr)
+        else:
+            print(f"terminated ({signal.Signals(signum).name})", file=sys.stderr)
+        return 128 + int(signum)
     except Exception as exc:
         if _is_hardware_fault(exc):
             # A device fault (timeout, driver, calibration, device state): runtime, exit 1.
@@ -65,6 +71,40 @@ def main(argv: list[str] | None = None) -> int:
             print(f"tvflow {name}: error: {exc}", file=sys.stderr)
             return 2
         raise
+    finally:
+        restore()
+
+
+class SignalExit(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised like Ctrl-C so that every command cleans up the same way
+    (laser blanked, recording flushed and closed, end line written); exit 128 + signum."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+def _raise_signal_exit(signum, frame) -> None:
+    raise SignalExit(signum)
+
+
+def _signals_interrupt():
+    """Route SIGTERM and SIGHUP to `SignalExit` (main thread only); returns a restorer."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    saved = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        signum = getattr(signal, name, None)
+        if signum is not None:
+            saved[signum] = signal.signal(signum, _raise_signal_exit)
+
+    def restore() -> None:
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
+
+    return restore
 
 
 def _is_hardware_fault(exc: BaseException) -> bool:
