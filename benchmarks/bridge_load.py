@@ -129,9 +129,11 @@ def main(argv=None) -> int:
         [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
     try:
+        assert proc.stdout is not None
         port = int(proc.stdout.readline())
         quiet, quiet_missing = _owner_run(port, args.frames, args.period)
-        stop, answers = threading.Event(), {}
+        stop = threading.Event()
+        answers: dict[str, int] = {}
         storm = threading.Thread(target=_storm, args=(port, args.storm, stop, answers))
         storm.start()
         time.sleep(0.2)
