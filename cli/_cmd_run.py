@@ -102,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
                 token=token,
                 hw=hw,
             )
+    if hw.safe_field is not None:  # the controller samples only paths inside it
+        from tvflow._safety import safe_field_for, within_safe_field
+
+        scenario = within_safe_field(scenario, safe_field_for(hw))
     setup = loop_setup(scenario, seed=args.seed, arch=args.arch)
     sim = None
     if kind is HardwareKind.SIM:
@@ -147,7 +151,12 @@ def run(args: argparse.Namespace) -> int:
         camera,
         scanner,
         bead_count=len(setup.targets),
-        settings=RigSettings(period=period, power=hw.power),
+        settings=RigSettings(
+            period=period,
+            power=hw.power,
+            min_fresh_fraction=hw.min_fresh_fraction,
+            safe_field=hw.safe_field,
+        ),
         detector=Detector(calibration),
         flow=scenario.flow,
         clock=clock,

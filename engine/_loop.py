@@ -458,7 +458,18 @@ class Runner:
             scenario=self.scenario,
             method=getattr(ctl, "method", None),
             final_observed=tally.observed,
+            extra=self._plant_extra(),
         )
+
+    def _plant_extra(self) -> dict:
+        """A plant's own summary keys (`summary_extra()`, e.g. a rig's blind steps)."""
+        fn = getattr(self.plant, "summary_extra", None)
+        if fn is None:
+            return {}
+        try:
+            return dict(fn())
+        except Exception as exc:  # a summary must not fail on a plant's extras
+            return {"summary_extra_error": f"{type(exc).__name__}: {exc}"}
 
     def _end(self, started: list, reason) -> None:
         first: Exception | None = None

@@ -8,6 +8,10 @@ noise are the same as without faults:
 - `blank_frame_rate`: the frame shows no bead (a blank or saturated frame);
 - `lost_bead_rate`: each bead is left out of the frame on its own (out of focus, merged);
 - `scanner_error_rate`: applying a program raises `HardwareGlitch`; the scanner blanks.
+
+Faults apply from the first frame a rig takes once they are set (`tvflow run` sets them
+after calibrating on the clean rig). A rig whose first frames show too few beads cannot
+start tracking: that is a glitch, and `max_glitches` of them end the run (exit 1).
 """
 
 from __future__ import annotations
@@ -78,12 +82,19 @@ class SimFaults:
 class FaultInjector:
     """Draws the faults of one simulated rig and counts them (`counts`, by `FaultKind`)."""
 
-    def __init__(self, faults: SimFaults, *, seed: int = 0) -> None:
+    def __init__(self, faults: SimFaults, *, seed: int = 0, grace_frames: int = 0) -> None:
         if not isinstance(faults, SimFaults):
             raise HardwareValueError(f"faults must be SimFaults, got {type(faults).__name__}")
         self.faults = faults
         self.rng = np.random.default_rng(faults.seed if faults.seed is not None else seed)
         self.counts: dict[str, int] = {k.value: 0 for k in FaultKind}
+        self.grace_frames = count(grace_frames, "grace_frames")
+        self.frames = 0
+
+    def next_frame(self) -> bool:
+        """Count one snap; whether faults apply to it (False during the grace frames)."""
+        self.frames += 1
+        return self.frames > self.grace_frames
 
     def _hit(self, rate: float, kind: FaultKind) -> bool:
         if rate <= 0.0:

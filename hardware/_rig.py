@@ -13,7 +13,10 @@ One step on the rig's clock:
 3. `act`: charge the decision time to the clock (a virtual clock advances; real time has
    already passed), compile the decision's path into a `ScanProgram`, scan it and wait
    for it (no path: the laser stays off). A path outside the safe field is refused with
-   a warning, laser off, and the loop goes on;
+   a warning, laser off, and the loop goes on. **Never blind:** when fewer than
+   `min_fresh_fraction` of the beads were detected in this frame, no scan is applied
+   (the laser stays blanked) and the step is a stalled, *blind* step with the reason;
+   scanning resumes as soon as the beads are seen again;
 4. the `Runner` waits until max(period, decision + scan) after the frame.
 
 `HardwareGlitch` (a dropped frame, a first frame with the wrong bead count) is a
@@ -31,6 +34,7 @@ from ._camera import Camera
 from ._detect import Detection, Detector
 from ._errors import FieldError, HardwareGlitch, HardwareTimeout
 from ._program import ScanProgram
+from ._safe_field import SafeField
 from ._scanner import Scanner
 from ._tracking import Tracker
 from ._validate import count, in_range, positive
@@ -45,18 +49,31 @@ class RigSettings:
         power: laser power fraction for every scan.
         max_jump: tracking gate [µm] (largest move between frames).
         scan_slack: extra wait beyond a scan's duration before it counts as hung [s].
+        min_fresh_fraction: scan only when at least this fraction of the beads was
+            detected in the current frame (0: always; 1: only with every bead seen).
+        safe_field: a `SafeField` [µm, sample frame] no program may leave, on top of the
+            scanner's calibrated field; None: the calibrated field alone.
     """
 
     period: float
     power: float = 1.0
     max_jump: float = 6.0
     scan_slack: float = 1.0
+    min_fresh_fraction: float = 0.8
+    safe_field: SafeField | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "period", positive(self.period, "period"))
         object.__setattr__(self, "power", in_range(self.power, "power", 0.0, 1.0))
         object.__setattr__(self, "max_jump", positive(self.max_jump, "max_jump"))
         object.__setattr__(self, "scan_slack", positive(self.scan_slack, "scan_slack"))
+        object.__setattr__(
+            self,
+            "min_fresh_fraction",
+            in_range(self.min_fresh_fraction, "min_fresh_fraction", 0.0, 1.0),
+        )
+        if self.safe_field is not None:
+            object.__setattr__(self, "safe_field", SafeField.of(self.safe_field))
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,6 +167,26 @@ class RigPlant:
         self.tracker = Tracker(self.bead_count, max_jump=settings.max_jump)
         self._expected = None  # where the beads should be at the next frame
         self._t_seen = math.nan
+        self._fresh_count = self.bead_count
+        self.blind_steps = 0
+        """Steps that applied no scan because too few beads were seen."""
+        self.refused_programs = 0
+        """Programs refused because they left the safe field (laser off)."""
+        self.unsafe_programs = 0
+        """Programs outside the safe field that reached the scanner: always 0 (checked
+        again after every accepted program, independently of the scanner's own check)."""
+        self.scans_applied = 0
+
+    def summary_extra(self) -> dict:
+        """The rig's own `--json` keys: blind_steps, unsafe_programs, refused_programs,
+        scans_applied, min_fresh_fraction."""
+        return {
+            "blind_steps": int(self.blind_steps),
+            "unsafe_programs": int(self.unsafe_programs),
+            "refused_programs": int(self.refused_programs),
+            "scans_applied": int(self.scans_applied),
+            "min_fresh_fraction": float(self.settings.min_fresh_fraction),
+        }
 
     @property
     def period(self) -> float:
@@ -194,6 +231,7 @@ class RigPlant:
         positions, stale, track_warnings = self.tracker.update(detection, self._expected)
         if truth is not None and len(truth) == len(positions):
             truth = truth[_pairing(positions, truth)]
+        self._fresh_count = int(np.count_nonzero(~np.asarray(stale, dtype=bool)))
         return RigObservation(
             positions=positions,
             true_positions=truth,
@@ -212,17 +250,33 @@ class RigPlant:
         path = getattr(decision, "path", None)
         program = None
         refused: tuple[str, ...] = ()
+        needed = math.ceil(s.min_fresh_fraction * self.bead_count - 1e-9)
+        if path is not None and self._fresh_count < needed:
+            # never fire blind: the positions are stale, the scan would aim at a guess
+            self.scanner.blank()
+            self.blind_steps += 1
+            refused = (
+                f"blind: {self._fresh_count} of {self.bead_count} beads seen in this frame "
+                f"(need {needed}): no scan, laser blanked",
+            )
+            path = None
         if path is not None:
             duration = float(getattr(decision, "duration", None) or s.period)
             program = ScanProgram.from_path(
                 path, duration=duration, params=self.flow, power=s.power
             )
             try:
+                self._check_safe(program)
                 self.scanner.apply(program)
             except FieldError as exc:  # refused, laser off: the loop goes on without it
+                self.scanner.blank()
+                self.refused_programs += 1
                 refused = (f"scan refused: {exc}",)
                 program = None
             else:
+                self.scans_applied += 1
+                if not self._inside(program):
+                    self.unsafe_programs += 1  # never expected: both checks came first
                 if not self.scanner.wait(timeout=program.duration + s.scan_slack):
                     raise HardwareTimeout(
                         f"scan did not finish within {program.duration + s.scan_slack:g} s"
@@ -238,6 +292,24 @@ class RigPlant:
             warnings=refused,
             program=program,
         )
+
+    def _check_safe(self, program: ScanProgram) -> None:
+        """FieldError if the program's sweep leaves the configured safe field."""
+        field = self.settings.safe_field
+        if field is not None and not field.contains(program.endpoints).all():
+            ends = np.asarray(program.endpoints).round(3).tolist()
+            raise FieldError(
+                f"path from {ends[0]} to {ends[1]} µm leaves the safe field {list(field.bounds)} µm"
+            )
+
+    def _inside(self, program: ScanProgram) -> bool:
+        """Whether an accepted program lies in the safe field and the calibrated field."""
+        ends = np.asarray(program.endpoints, dtype=np.float64)
+        field = self.settings.safe_field
+        if field is not None and not field.contains(ends).all():
+            return False
+        cal = self.scanner.calibration
+        return cal is None or bool(np.all(cal.contains(ends)))
 
 
 def _pairing(tracked: np.ndarray, truth: np.ndarray) -> np.ndarray:

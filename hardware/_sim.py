@@ -230,6 +230,8 @@ class SimCamera(Camera):
             truth = sample._pos.copy()
             spot = sample.spot
         injector = scope.injector
+        if injector is not None and not injector.next_frame():
+            injector = None  # a grace frame: the beads are found once, cleanly
         if injector is not None:
             if injector.camera_error():
                 self.last_truth = truth

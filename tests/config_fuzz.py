@@ -123,7 +123,7 @@ def config_texts(draw) -> str:
 def check_config(path: str) -> str:
     """Load one config as `tvflow run` does; "valid" or "refused" (a ValueError with a
     message, which the command line turns into exit 2). Any other exception propagates."""
-    from tvflow.hardware._setup import read_config
+    from tvflow._rig_setup import read_config
 
     try:
         read_config(path)

@@ -162,8 +162,8 @@ def test_with_a_1000_um_window_and_a_50_um_safe_field_no_reply_leaves_the_field(
 
 def test_the_controller_window_is_cut_to_the_safe_field():
     pytest.importorskip("tvflow.engine")
+    from tvflow._rig_setup import default_scenario
     from tvflow._safety import within_safe_field
-    from tvflow.hardware._setup import default_scenario
 
     scenario = default_scenario()
     wide = scenario.controller.__class__(window=(-1000.0, -1000.0, 1000.0, 1000.0))

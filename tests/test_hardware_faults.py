@@ -106,3 +106,132 @@ def test_the_faults_table_is_read_and_checked():
             hardware_config({"sim": {"faults": bad}})
     with pytest.raises(HardwareValueError, match="faults"):
         SimFaults(lost_bead_rate=2.0)
+
+
+# -- the loop under faults (tvflow run on the simulated rig) ------------------------------
+RUN_CONFIG = """
+seed = 4
+[flow]
+velocity_factor = 3.0
+[step]
+duration = 0.5
+[model]
+mode = "table"
+[controller]
+method = "best-of-batch"
+durations = [0.25, 0.5]
+window = [-20.0, -20.0, 20.0, 20.0]
+max_candidates = 16
+batch = 16
+[particles]
+positions = [[-6.0, 3.0], [7.0, -4.0]]
+[targets]
+positions = [[0.0, 0.0], [10.0, 0.0]]
+[run]
+max_steps = {steps}
+max_stalled_steps = 0
+stop_rms = 0.0
+diffusion = 0.01
+true_velocity_factor = 2.4
+[hardware]
+calibration = "auto"
+safe_field = [-18.0, -18.0, 18.0, 18.0]
+[hardware.sim]
+shape = [320, 320]
+[hardware.sim.faults]
+{faults}
+"""
+
+
+def _run(tmp_path, steps: int, faults: str, *, rrd: bool = False) -> tuple[int, dict, list]:
+    pytest.importorskip("tvflow.engine")
+    import json
+
+    from tvflow._cli import main
+
+    cfg = tmp_path / "faulty.toml"
+    cfg.write_text(RUN_CONFIG.format(steps=steps, faults=faults))
+    argv = ["run", str(cfg), "--quiet", "--json", str(tmp_path / "s.json")]
+    argv += ["--record", str(tmp_path / "run.jsonl")]
+    argv += ["--rrd", str(tmp_path / "run.rrd")] if rrd else ["--no-rerun"]
+    code = main(argv)
+    summary = json.loads((tmp_path / "s.json").read_text())
+    record = tmp_path / "run.jsonl"
+    lines = [json.loads(x) for x in record.read_text().splitlines()] if record.exists() else []
+    return code, summary, lines
+
+
+def test_blank_frames_from_the_start_apply_no_scan_and_exit_1(tmp_path, capsys):
+    code, s, lines = _run(tmp_path, 8, "blank_frame_rate = 1.0")
+    assert code == 1 and s["stop_reason"] == "error"  # no bead ever seen: cannot track
+    assert s["scans_applied"] == 0 and s["unsafe_programs"] == 0 and s["steps"] == 0
+    assert s["glitches"] >= 1 and "shows 0 beads" in s["error"]
+    assert not lines or lines[-1]["type"] == "end"  # a run that never started records nothing
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_beads_lost_mid_run_give_blind_steps_and_no_scan_until_seen_again():
+    pytest.importorskip("tvflow.engine")
+    from hardware_fakes import FakeController
+    from tvflow.engine import Runner, RunParams
+    from tvflow.hardware import RigPlant, RigSettings
+
+    scope = SimMicroscope(START, diffusion=0.0, camera=SMALL)
+    targets = START + np.array([3.0, 0.0])  # the fake always wants to scan
+    plant = RigPlant(
+        scope.camera,
+        scope.scanner,
+        bead_count=len(START),
+        settings=RigSettings(period=0.5, min_fresh_fraction=0.8),
+    )
+
+    class Blackout:  # frames 2..4 blank, then the beads are back
+        def on_step(self, record):
+            if record.step == 1:
+                scope.faults = SimFaults(blank_frame_rate=1.0)
+            if record.step == 4:
+                scope.faults = None
+
+    class Controller(FakeController):
+        def propose(self, positions, targets, *, assignment=None):
+            return super().propose(positions, targets)
+
+    runner = Runner(
+        plant,
+        Controller(duration=0.1, tolerance=0.01),
+        targets,
+        params=RunParams(max_steps=8, max_stalled_steps=0, stop_rms=0.0),
+        sinks=[Blackout()],
+    )
+    s = runner.run()
+    applied = [r.applied for r in s.records]
+    assert applied == [True, True, False, False, False, True, True, True]
+    assert all(r.fresh is not None and not r.fresh.any() for r in s.records[2:5])
+    assert s.to_dict()["blind_steps"] == 3
+    assert all(any("blind" in w for w in r.warnings) for r in s.records[2:5])
+    assert scope.scanner.idle
+
+
+def test_300_steps_at_5_percent_of_each_fault(tmp_path):
+    from test_hardware_signals import verify_rrd
+
+    faults = "\n".join(
+        f"{k} = 0.05"
+        for k in ("camera_error_rate", "blank_frame_rate", "lost_bead_rate", "scanner_error_rate")
+    )
+    code, s, lines = _run(tmp_path, 300, faults + "\nseed = 11", rrd=True)
+    assert code == 0 and s["steps"] == 300, s.get("error")
+    assert s["unsafe_programs"] == 0
+    assert s["glitches"] > 0 and s["blind_steps"] > 0 and s["scans_applied"] > 0
+    # every applied scan stayed in the safe field (paths from the record, checked here)
+    import math
+
+    applied = [r for r in lines if r.get("type") == "step" and r["decision"]["applied"]]
+    assert len(applied) == s["scans_applied"]
+    for rec in applied:
+        for seg in rec["decision"]["segments"]:
+            (cx, cy), a, half = seg["centre"], seg["angle"], 0.5 * seg["length"]
+            for sgn in (-1, 1):
+                x, y = cx + sgn * half * math.cos(a), cy + sgn * half * math.sin(a)
+                assert -18.0 <= x <= 18.0 and -18.0 <= y <= 18.0, rec
+    verify_rrd(tmp_path / "run.rrd")
