@@ -44,6 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-v", "--verbose", action="store_true", help="print one line per step to standard error"
     )
+    parser.add_argument(
+        "--calibrate",
+        choices=("online", "off"),
+        default=None,
+        help="override [model] calibrate: estimate the velocity factor online (default: "
+        "the scenario's, else off for simulate)",
+    )
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
     from tvflow.viz import add_rerun_args
 
@@ -101,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
             rerun.prepare(scenario),
             seed=seed,
             arch=args.arch,
+            calibrate=args.calibrate,
             mode=args.mode,
             on_step=on_step,
             sinks=[*sinks, *rerun.sinks()],
@@ -117,6 +125,17 @@ def run(args: argparse.Namespace) -> int:
         f"closest pair {result.min_pair_distance:.2f} µm",
         file=out,
     )
+    if summary.get("velocity_factor_sd_final") is not None:
+        print(
+            f"velocity factor estimated online: {summary['velocity_factor_final']:.4g} ± "
+            f"{summary['velocity_factor_sd_final']:.2g}",
+            file=out,
+        )
+    if summary.get("overruns"):
+        print(
+            f"{summary['overruns']} of {result.steps} steps overran the period",
+            file=out,
+        )
     if args.json is not None:
         text = json.dumps(summary, indent=2, allow_nan=False)
         if args.json == "-":

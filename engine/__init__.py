@@ -31,6 +31,14 @@ from ._objective import (
     repulsion_energy,
     rms_distance,
 )
+from ._online_calibration import (
+    CalibrateMode,
+    CalibrationParams,
+    OnlineCalibration,
+    ScanPredictor,
+    model_with_velocity_factor,
+)
+from ._pipeline import DecisionPipeline, PipelineParams
 from ._plant import ActOutcome, Observation, Plant
 from ._reach import action_prefactor, path_distance_cap
 from ._record import RecordedRun, RecordError, RunRecorder, recording_header, scenario_to_dict
@@ -61,6 +69,14 @@ from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
 from ._simulation import PlantParams, SimulatedSample, StepOutcome
 from ._summary import run_summary
+from ._velocity_estimator import EstimatorUpdate, VelocityEstimator
+from ._velocity_fit import (
+    CalibrationError,
+    CalibrationStep,
+    VelocityFit,
+    fit_velocity_factor,
+    steps_from_records,
+)
 
 __all__ = [
     "DEFAULT_MODE",
@@ -70,17 +86,25 @@ __all__ = [
     "ActOutcome",
     "AssignmentSolver",
     "BestOfBatch",
+    "CalibrateMode",
+    "CalibrationError",
+    "CalibrationParams",
+    "CalibrationStep",
     "CandidateSampler",
     "Controller",
     "ControllerMethod",
     "ControllerParams",
     "Decision",
+    "DecisionPipeline",
+    "EstimatorUpdate",
     "LayoutGrid",
     "LayoutRandom",
     "LoopSetup",
     "MemorySink",
     "ObjectiveParams",
     "Observation",
+    "OnlineCalibration",
+    "PipelineParams",
     "Plant",
     "PlantParams",
     "RandomSearch",
@@ -95,6 +119,7 @@ __all__ = [
     "RunStart",
     "RunSummary",
     "Runner",
+    "ScanPredictor",
     "Scenario",
     "ScenarioError",
     "SimulatedSample",
@@ -102,10 +127,13 @@ __all__ = [
     "StepOutcome",
     "StepRecord",
     "StopReason",
+    "VelocityEstimator",
+    "VelocityFit",
     "action_prefactor",
     "assign",
     "assignment_cost",
     "builtin_scenarios",
+    "fit_velocity_factor",
     "flow_model",
     "layout_positions",
     "load_scenario",
@@ -113,6 +141,7 @@ __all__ = [
     "make_controller",
     "make_models",
     "min_pair_distance",
+    "model_with_velocity_factor",
     "nearest_distance",
     "objective",
     "pair_distances",
@@ -129,5 +158,6 @@ __all__ = [
     "segment_distances",
     "simulate_scenario",
     "simulated_sample",
+    "steps_from_records",
     "true_flow_params",
 ]

@@ -55,6 +55,8 @@ class RunParams:
         timeout: [s] wall-clock limit of the whole run; None = none.
         max_glitches: consecutive recoverable glitches (dropped frames) that end the run
             with the glitch's error.
+        pipeline: decide step k+1 while step k's scan runs (see `DecisionPipeline`);
+            None = where it helps: whenever the decision time is "measured".
     """
 
     max_steps: int = 200
@@ -64,6 +66,14 @@ class RunParams:
     record_every: int | None = None
     timeout: float | None = None
     max_glitches: int = 5
+    pipeline: bool | None = None
+
+    @property
+    def pipelined(self) -> bool:
+        """`pipeline`, or where None ("where it helps"): decision_time == "measured"."""
+        if self.pipeline is not None:
+            return bool(self.pipeline)
+        return self.decision_time == MEASURED
 
     def __post_init__(self) -> None:
         for name, lo in (("max_steps", 0), ("max_stalled_steps", 0), ("max_glitches", 1)):
@@ -102,6 +112,12 @@ class RunParams:
             ):
                 raise ValueError(f"RunParams.timeout must be a number > 0 s or None, got {v!r}")
             object.__setattr__(self, "timeout", float(v))
+        if self.pipeline is not None and not isinstance(self.pipeline, (bool, np.bool_)):
+            raise ValueError(
+                f"RunParams.pipeline must be true, false or None, got {self.pipeline!r}"
+            )
+        if self.pipeline is not None:
+            object.__setattr__(self, "pipeline", bool(self.pipeline))
 
 
 class _StepCallback:
@@ -171,6 +187,12 @@ class Runner:
             e.g. an idle one when too few beads are fresh).
         seed, scenario: the run's seed and scenario name, for the summary.
         info: JSON-ready settings handed to the sinks in `RunStart.info`.
+        calibration: an `OnlineCalibration` (a hook: it learns v after every observation
+            and keeps the controller's model near it); each record carries its estimate.
+        pipeline: a `DecisionPipeline`: each step's decision is the plan made during the
+            previous scan, checked on the new frame, and the next plan is made while the
+            plant scans (`Plant.act(..., during=...)`). With a fixed `decision_time` τ, the
+            plan is charged τ overlapping the scan, plus τ serially when decided afresh.
 
     The stop test uses the observed RMS (all a real loop knows); the records and the
     summary report the true RMS where the plant knows it.
@@ -186,6 +208,8 @@ class Runner:
         sinks: Sequence = (),
         on_step: Callable[[StepRecord], None] | None = None,
         hooks: Sequence = (),
+        calibration=None,
+        pipeline=None,
         seed: int | None = None,
         scenario: str | None = None,
         info: dict | None = None,
@@ -206,6 +230,10 @@ class Runner:
         if on_step is not None:
             self.sinks.append(_StepCallback(on_step))
         self.hooks = list(hooks)
+        self.calibration = calibration
+        if calibration is not None:
+            self.hooks.insert(0, calibration)
+        self.pipeline = pipeline
         self.seed = seed
         self.scenario = scenario
         self.info = dict(info or {})
@@ -356,25 +384,66 @@ class Runner:
             info=info,
         )
 
+    def _velocity_state(self) -> tuple[float, float]:
+        """(v, sd): the online estimate, else the controller model's fixed v (sd NaN)."""
+        cal = self.calibration
+        if cal is not None and getattr(cal, "online", True):
+            return float(cal.velocity_factor), float(cal.sd)
+        v = getattr(
+            getattr(getattr(self.controller, "model", None), "params", None),
+            "velocity_factor",
+            None,
+        )
+        return (math.nan if v is None else float(v)), math.nan
+
     def _step(self, tally: _Tally, obs: Observation, t_obs: float, assignment):
         """Decide and act on one observation; the record, or None after a glitch."""
         p, plant, ctl = self.params, self.plant, self.controller
         k = len(tally.records)
+        v_now, v_sd = self._velocity_state()
+        measured = p.decision_time == MEASURED
+        fixed = 0.0 if measured else float(p.decision_time)
+        pipe = self.pipeline
         w0 = time.perf_counter()
-        decision = ctl.propose(obs.positions, self.targets, assignment=assignment)
-        measured_ms = 1e3 * (time.perf_counter() - w0)
-        decision_ms = float(getattr(decision, "decision_ms", None) or measured_ms)
+        if pipe is not None:
+            redecided, had_plan = pipe.redecisions, pipe.plan is not None
+            decision, serial = pipe.decide(obs.positions, self.targets, assignment=assignment)
+            full = (not had_plan) or pipe.redecisions > redecided
+            decision_ms = 1e3 * serial
+        else:
+            decision = ctl.propose(obs.positions, self.targets, assignment=assignment)
+            measured_ms = 1e3 * (time.perf_counter() - w0)
+            decision_ms = float(getattr(decision, "decision_ms", None) or measured_ms)
+            full = True
         replaced = self._hook("before_act", obs, decision)
         if replaced is not None:
             decision = replaced
-        wait = decision_ms / 1e3 if p.decision_time == MEASURED else float(p.decision_time)
+        if measured:
+            wait = decision_ms / 1e3
+        else:
+            wait = fixed if full else 0.0
+        during = None
+        planned = [False]
+        if pipe is not None:
+            chosen = decision
+
+            def during() -> float:
+                planned[0] = True
+                seconds = pipe.plan_next(chosen, self.targets, assignment=assignment)
+                return seconds if measured else fixed
+
         predicted_traj = None
         if p.record_every is not None and hasattr(ctl, "predicted_trajectory"):
             predicted_traj = ctl.predicted_trajectory(
                 obs.positions, decision, record_every=p.record_every
             )
         try:
-            out = ActOutcome.of(plant.act(decision, decision_time=wait))
+            if during is None:
+                out = ActOutcome.of(plant.act(decision, decision_time=wait))
+            else:
+                out = ActOutcome.of(plant.act(decision, decision_time=wait, during=during))
+                if not planned[0]:  # a plant that cannot overlap: plan after the scan
+                    during()
         except self._glitch_types as exc:
             self._glitch(tally, exc)
             return None
@@ -431,6 +500,8 @@ class Runner:
             frame=obs.frame,
             pixel_to_sample=obs.pixel_to_sample,
             program=out.program,
+            velocity_factor=v_now,
+            velocity_factor_sd=v_sd,
         )
         tally.records.append(record if record.frame is None else replace(record, frame=None))
         return record
@@ -459,6 +530,9 @@ class Runner:
             method=getattr(ctl, "method", None),
             final_observed=tally.observed,
             extra=self._plant_extra(),
+            velocity_factor_final=self._velocity_state()[0],
+            velocity_factor_sd_final=self._velocity_state()[1],
+            redecisions=0 if self.pipeline is None else int(self.pipeline.redecisions),
         )
 
     def _plant_extra(self) -> dict:

@@ -132,6 +132,9 @@ class StepRecord:
             `RunSummary.records`.
         pixel_to_sample: the camera's pixel → µm affine (2, 3), or None.
         program: what the plant applied (e.g. a hardware `ScanProgram`), or None.
+        velocity_factor: the model's v this step was decided with: the online estimate
+            (`[model] calibrate = "online"`), else the model's fixed v.
+        velocity_factor_sd: the standard deviation of that estimate (NaN when fixed).
     """
 
     step: int
@@ -163,6 +166,8 @@ class StepRecord:
     frame: np.ndarray | None = None
     pixel_to_sample: np.ndarray | None = None
     program: object | None = None
+    velocity_factor: float = math.nan
+    velocity_factor_sd: float = math.nan
 
     def __post_init__(self) -> None:
         for name in (
@@ -228,6 +233,10 @@ class RunSummary:
         method: the controller method, where known.
         extra: more JSON keys (a replay's), merged into `to_dict()`.
         final_observed: the last observed positions [µm] (N, 2), or None.
+        velocity_factor_final: the model's v at the end (the online estimate after the
+            last observation, or the fixed v); NaN where unknown.
+        velocity_factor_sd_final: its standard deviation (NaN when not estimated).
+        redecisions: pipelined steps whose plan missed and were decided afresh.
     """
 
     converged: bool
@@ -251,6 +260,9 @@ class RunSummary:
     method: str | None = None
     extra: dict = field(default_factory=dict)
     final_observed: np.ndarray | None = None
+    velocity_factor_final: float = math.nan
+    velocity_factor_sd_final: float = math.nan
+    redecisions: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rms_history", _frozen(self.rms_history))
@@ -268,7 +280,11 @@ class RunSummary:
         (null when no scan), duration_history_s (0 when no scan), decision_ms_history,
         candidates_history, decision_ms_median, decision_ms_max, candidates_median,
         detection_ms_median, overruns, glitches, warning_count, warnings, error,
-        sim_time_s, wall_time_s, final_positions_um; plus `extra`.
+        sim_time_s, wall_time_s, final_positions_um; velocity_factor_history (the model's
+        v each step was decided with: the online estimate, or the fixed v),
+        velocity_factor_sd_history, velocity_factor_final, velocity_factor_sd_final (null
+        when not estimated), period_median_s (median step duration on the plant's clock),
+        busy_median_s, redecisions; plus `extra`.
         """
         recs = self.records
         decision_ms = [float(r.decision_ms) for r in recs]
@@ -306,6 +322,13 @@ class RunSummary:
             "sim_time_s": float(self.sim_time),
             "wall_time_s": float(self.wall_time),
             "final_positions_um": self.final_positions.tolist(),
+            "velocity_factor_history": [_finite(r.velocity_factor) for r in recs],
+            "velocity_factor_sd_history": [_finite(r.velocity_factor_sd) for r in recs],
+            "velocity_factor_final": _finite(self.velocity_factor_final),
+            "velocity_factor_sd_final": _finite(self.velocity_factor_sd_final),
+            "period_median_s": _median([r.elapsed for r in recs]),
+            "busy_median_s": _median([r.busy for r in recs]),
+            "redecisions": int(self.redecisions),
         }
         out.update(self.extra)
         return out

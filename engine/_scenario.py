@@ -11,7 +11,7 @@ import difflib
 import math
 import re
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 
@@ -23,6 +23,8 @@ from ._decision import ControllerParams
 from ._loop import MEASURED, RunParams
 from ._models import DEFAULT_MODE, true_flow_params
 from ._objective import ObjectiveParams
+from ._online_calibration import CalibrateMode, CalibrationParams
+from ._pipeline import PipelineParams
 from ._simulation import PlantParams
 
 if sys.version_info >= (3, 11):
@@ -114,6 +116,8 @@ class Scenario:
         run: stopping and recording.
         plant: diffusion and detection noise.
         mode: the kernels' mode ("exact", "table" or "map").
+        calibration: online calibration of v (`[model] calibrate`, ...).
+        pipeline: how a pipelined loop checks its plans (`[run] pipeline_*`).
     """
 
     name: str
@@ -129,6 +133,8 @@ class Scenario:
     run: RunParams
     plant: PlantParams
     mode: str
+    calibration: CalibrationParams = field(default_factory=CalibrationParams)
+    pipeline: PipelineParams = field(default_factory=PipelineParams)
 
 
 # ------------------------------------------------------------------ schema helpers
@@ -151,8 +157,18 @@ _SECTIONS = {
         "diffusion_substeps",
         "frames_per_step",
         "record_every",
+        "pipeline",
+        "pipeline_tolerance",
+        "pipeline_reserve",
     },
-    "model": {"mode"},
+    "model": {
+        "mode",
+        "calibrate",
+        "initial_velocity_factor",
+        "forgetting_time",
+        "calibration_tolerance",
+        "estimate_drift",
+    },
 }
 _TOP = {"seed", "name", "description", *_SECTIONS}
 _LAYOUT_KEYS = {
@@ -351,6 +367,23 @@ def scenario_from_dict(
         run_kw["stop_rms"] = r.number(run_t["stop_rms"], "run.stop_rms", lo=0.0)
     if "record_every" in run_t:
         run_kw["record_every"] = r.integer(run_t["record_every"], "run.record_every", lo=1)
+    if "pipeline" in run_t:
+        if not isinstance(run_t["pipeline"], bool):
+            raise r.fail(f"run.pipeline must be true or false, got {run_t['pipeline']!r}")
+        run_kw["pipeline"] = run_t["pipeline"]
+    pipe_kw: dict[str, object] = {}
+    if "pipeline_tolerance" in run_t:
+        pipe_kw["tolerance"] = r.number(
+            run_t["pipeline_tolerance"], "run.pipeline_tolerance", lo=0.0
+        )
+    if "pipeline_reserve" in run_t:
+        reserve = r.number(run_t["pipeline_reserve"], "run.pipeline_reserve", lo=0.0)
+        if reserve >= period:
+            raise r.fail(
+                f"run.pipeline_reserve must be below the period {period:g} s, got {reserve!r}"
+            )
+        pipe_kw["reserve"] = reserve
+    pipeline = PipelineParams(**pipe_kw)  # type: ignore[arg-type]
     if "decision_time" in run_t:
         v = run_t["decision_time"]
         run_kw["decision_time"] = (
@@ -386,6 +419,27 @@ def scenario_from_dict(
     if mode not in {m.value for m in Mode}:
         choices = ", ".join(repr(m.value) for m in Mode)
         raise r.fail(f"model.mode must be one of {choices}, got {mode!r}")
+    cal_kw: dict[str, object] = {}
+    if "calibrate" in model_t:
+        cal = r.string(model_t["calibrate"], "model.calibrate")
+        if cal not in {m.value for m in CalibrateMode}:
+            choices = ", ".join(repr(m.value) for m in CalibrateMode)
+            raise r.fail(f"model.calibrate must be one of {choices}, got {cal!r}")
+        cal_kw["calibrate"] = cal
+    for key in ("initial_velocity_factor", "forgetting_time"):
+        if key in model_t:
+            cal_kw[key] = r.number(model_t[key], f"model.{key}", lo=0.0, lo_open=True)
+    if "calibration_tolerance" in model_t:
+        cal_kw["tolerance"] = r.number(
+            model_t["calibration_tolerance"], "model.calibration_tolerance", lo=0.0, lo_open=True
+        )
+    if "estimate_drift" in model_t:
+        if not isinstance(model_t["estimate_drift"], bool):
+            raise r.fail(
+                f"model.estimate_drift must be true or false, got {model_t['estimate_drift']!r}"
+            )
+        cal_kw["estimate_drift"] = model_t["estimate_drift"]
+    calibration = CalibrationParams(**cal_kw)  # type: ignore[arg-type]
 
     return Scenario(
         name=label,
@@ -401,6 +455,8 @@ def scenario_from_dict(
         run=run,
         plant=plant,
         mode=mode,
+        calibration=calibration,
+        pipeline=pipeline,
     )
 
 

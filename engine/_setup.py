@@ -13,13 +13,15 @@ advances exactly as in the run, and every decision comes out the same.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from tvflow._validate import count
 
 from ._controllers import Controller, make_controller
-from ._models import make_models
+from ._models import flow_model, make_models
+from ._online_calibration import CalibrateMode, OnlineCalibration
+from ._pipeline import DecisionPipeline, pipelined_controller_params
 from ._scenario import Scenario, layout_positions
 from ._simulation import SimulatedSample
 
@@ -43,6 +45,8 @@ class LoopSetup:
         controller_seed: the controller's `SeedSequence`.
         plant_seed: the simulated plant's `SeedSequence`.
         mode: the kernels' mode used.
+        calibration: the `OnlineCalibration` hook (`[model] calibrate = "online"`), or None.
+        pipeline: the `DecisionPipeline` (`[run] pipeline`), or None for the serial loop.
     """
 
     seed: int
@@ -54,10 +58,20 @@ class LoopSetup:
     controller_seed: np.random.SeedSequence
     plant_seed: np.random.SeedSequence
     mode: str
+    calibration: OnlineCalibration | None = None
+    pipeline: DecisionPipeline | None = None
 
 
 def loop_setup(
-    scenario: Scenario, *, seed: int | None = None, mode: str | None = None, arch: str = "cpu"
+    scenario: Scenario,
+    *,
+    seed: int | None = None,
+    mode: str | None = None,
+    arch: str = "cpu",
+    calibrate: str | None = None,
+    calibrate_default: str = CalibrateMode.OFF.value,
+    diffusion: float | None = None,
+    detection_noise: float | None = None,
 ) -> LoopSetup:
     """The layout, targets, models and controller for `scenario` (see the module docstring).
 
@@ -66,6 +80,16 @@ def loop_setup(
         seed: overrides `scenario.seed`.
         mode: overrides `scenario.mode` ("exact", "table" or "map").
         arch: Taichi arch for the kernels ("cpu" or "cuda").
+        calibrate: overrides `[model] calibrate` ("online" or "off").
+        calibrate_default: `[model] calibrate` where neither says: "off" for `simulate`,
+            "online" for `run` and `serve`.
+        diffusion, detection_noise: D [µm²/s] and σ [µm] for the estimator's
+            measurement noise; None = the scenario's where > 0, else the estimator's
+            defaults (0.01 µm²/s, 0.02 µm).
+
+    `[model] initial_velocity_factor` starts the controller's model at that v (the plant
+    keeps `[run] true_velocity_factor`, default `[flow]`'s). With `[run] pipeline` on, the
+    controller's scan durations are capped at T − `[run] pipeline_reserve`.
     """
     seed = check_seed(scenario.seed if seed is None else seed)
     mode = mode or scenario.mode
@@ -74,13 +98,40 @@ def loop_setup(
     positions = np.asarray(layout_positions(scenario.particles, layout_rng), dtype=np.float64)
     targets = np.asarray(layout_positions(scenario.targets, layout_rng), dtype=np.float64)
     model, plant_model = make_models(scenario.flow, scenario.true_flow, mode=mode, arch=arch)
+    cal = scenario.calibration.resolve(calibrate_default)
+    if calibrate is not None:
+        cal = replace(cal, calibrate=calibrate)
+    v0 = cal.initial_velocity_factor
+    if v0 is not None and v0 != model.params.velocity_factor:
+        model = flow_model(replace(model.params, velocity_factor=v0), mode=mode, arch=arch)
+    params = scenario.controller
+    pipelined = scenario.run.pipelined
+    if pipelined:
+        params = pipelined_controller_params(params, scenario.period, scenario.pipeline)
+    controller_rng = np.random.default_rng(controller_ss)
     controller = make_controller(
-        scenario.controller,
+        params,
         model=model,
         objective=scenario.objective,
         period=scenario.period,
-        rng=np.random.default_rng(controller_ss),
+        rng=controller_rng,
     )
+    calibration = None
+    if cal.online:
+        noise = {}
+        D = scenario.plant.diffusion if diffusion is None else diffusion
+        sigma = scenario.plant.detection_noise if detection_noise is None else detection_noise
+        if D > 0:
+            noise["diffusion"] = D
+        if sigma > 0:
+            noise["detection_noise"] = sigma
+        calibration = OnlineCalibration(controller, cal, **noise)
+    pipeline = None
+    if pipelined:
+        # Its own stream (the neighbourhood draws), so the controller's stays as it was.
+        pipeline = DecisionPipeline(
+            controller, scenario.pipeline, rng=np.random.default_rng(controller_ss.spawn(1)[0])
+        )
     return LoopSetup(
         seed=seed,
         positions=positions,
@@ -91,6 +142,8 @@ def loop_setup(
         controller_seed=controller_ss,
         plant_seed=plant_ss,
         mode=mode,
+        calibration=calibration,
+        pipeline=pipeline,
     )
 
 

@@ -5,9 +5,17 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from ._loop import Runner
+from ._online_calibration import CalibrateMode
 from ._records import RunSummary, StepRecord
 from ._scenario import Scenario
 from ._setup import loop_setup, simulated_sample
+
+SIMULATE_CALIBRATE = CalibrateMode.OFF.value
+"""`[model] calibrate` of `tvflow simulate` where the scenario does not say: "off".
+
+A scenario states its plant's true v (`[run] true_velocity_factor`), so seeded runs stay
+exactly what the file says; `calibrate = "online"` (or `--calibrate online`) lets the
+model learn it."""
 
 
 def simulate_scenario(
@@ -19,6 +27,7 @@ def simulate_scenario(
     sinks: Sequence = (),
     on_step: Callable[[StepRecord], None] | None = None,
     hooks: Sequence = (),
+    calibrate: str | None = None,
 ) -> RunSummary:
     """Run `scenario` on a `SimulatedSample` under its true flow model.
 
@@ -28,11 +37,20 @@ def simulate_scenario(
         arch: Taichi arch for the kernels ("cpu" or "cuda").
         mode: overrides `scenario.mode` ("exact", "table" or "map").
         sinks, on_step, hooks: see `Runner`.
+        calibrate: overrides `[model] calibrate` ("online" or "off"); where neither
+            says, `SIMULATE_CALIBRATE` ("off").
 
     Returns:
         The `RunSummary`; its `to_dict()` is what ``tvflow simulate --json`` writes.
     """
-    setup = loop_setup(scenario, seed=seed, mode=mode, arch=arch)
+    setup = loop_setup(
+        scenario,
+        seed=seed,
+        mode=mode,
+        arch=arch,
+        calibrate=calibrate,
+        calibrate_default=SIMULATE_CALIBRATE,
+    )
     runner = Runner(
         simulated_sample(scenario, setup),
         setup.controller,
@@ -43,5 +61,7 @@ def simulate_scenario(
         hooks=hooks,
         seed=setup.seed,
         scenario=scenario.name,
+        calibration=setup.calibration,
+        pipeline=setup.pipeline,
     )
     return runner.run()

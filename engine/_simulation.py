@@ -12,6 +12,9 @@ Timeline of one step, starting at the observation (time t):
 
 So the step lasts max(period, τ_d + d): a slow decision both delays the scan past the frame
 and lets the particles diffuse away from the positions the decision was made on.
+
+Pipelined, the next decision (τ_o) runs during the scan: the step lasts
+max(period, τ_d + max(d, τ_o)), τ_d being only the check of the plan.
 """
 
 from __future__ import annotations
@@ -66,7 +69,8 @@ class StepOutcome:
     """What happened to the sample during one step.
 
     Attributes:
-        elapsed: step duration [s], max(period, decision time + scan duration).
+        elapsed: step duration [s], max(period, decision time + max(scan duration,
+            overlapping computation)).
         trajectory: true positions during the step [µm], shape (N, K, 2); frame 0 is at the
             observation, the last frame at the end of the step.
         min_pair_distance: the smallest pair distance over those frames [µm].
@@ -126,18 +130,28 @@ class SimulatedSample:
         true = self._positions.copy()
         return Observation(positions=self.observed_positions(), true_positions=true)
 
-    def act(self, decision, *, decision_time: float = 0.0) -> ActOutcome:
-        """`advance` by one decision (its `.path`, `.scan_count`, `.duration`)."""
+    def act(self, decision, *, decision_time: float = 0.0, during=None) -> ActOutcome:
+        """`advance` by one decision (its `.path`, `.scan_count`, `.duration`).
+
+        Args:
+            decision: the decision to apply.
+            decision_time: [s] charged before the scan (laser off).
+            during: optional callable run while the scan runs (pipelined: the next
+                step's decision); it returns the seconds it is charged, and the next frame
+                waits for max(scan, that).
+        """
         path = getattr(decision, "path", None)
         count = int(getattr(decision, "scan_count", 0) or 0)
+        overlap = 0.0 if during is None else float(during())
         out = self.advance(
             path,
             scan_count=count,
             duration=float(getattr(decision, "duration", 0.0) or 0.0),
             decision_time=decision_time,
+            overlap_time=overlap,
         )
         applied = path is not None and count > 0
-        busy = decision_time + (float(decision.duration) if applied else 0.0)
+        busy = decision_time + max(float(decision.duration) if applied else 0.0, overlap)
         return ActOutcome(
             applied=applied,
             elapsed=out.elapsed,
@@ -177,7 +191,13 @@ class SimulatedSample:
         return frames
 
     def advance(
-        self, path, *, scan_count: int, duration: float, decision_time: float = 0.0
+        self,
+        path,
+        *,
+        scan_count: int,
+        duration: float,
+        decision_time: float = 0.0,
+        overlap_time: float = 0.0,
     ) -> StepOutcome:
         """Run one step: wait for the decision, scan `path`, rest until the next frame.
 
@@ -186,9 +206,13 @@ class SimulatedSample:
             scan_count: scans to apply (ignored when `path` is None).
             duration: the scan duration [s], <= period (ignored when `path` is None).
             decision_time: how long the decision took [s]; the laser is off meanwhile.
+            overlap_time: how long the computation running during the scan took [s]
+                (pipelined: the next step's decision); the next frame waits for it.
         """
         if not (math.isfinite(decision_time) and decision_time >= 0):
             raise ValueError(f"decision_time must be >= 0 s, got {decision_time!r}")
+        if not (math.isfinite(overlap_time) and overlap_time >= 0):
+            raise ValueError(f"overlap_time must be >= 0 s, got {overlap_time!r}")
         frames = [self._positions[:, None, :]]
         self._diffuse(decision_time)
         scan_time = 0.0
@@ -202,7 +226,7 @@ class SimulatedSample:
                     continue
                 frames.append(self._scan(path, m))
                 self._diffuse(scan_time * m / scan_count)
-        elapsed = max(self.period, decision_time + scan_time)
+        elapsed = max(self.period, decision_time + max(scan_time, overlap_time))
         self._diffuse(elapsed - decision_time - scan_time)
         frames.append(self._positions[:, None, :])
         self.time += elapsed

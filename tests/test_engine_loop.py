@@ -214,7 +214,8 @@ def test_seeded_runs_are_reproducible_with_diffusion_and_noise():
 
 def test_measured_decision_time_lengthens_slow_steps():
     sc = small(steps=2, stop=0.0)
-    sc = replace(sc, run=replace(sc.run, decision_time="measured"))
+    # The serial loop (measured decision time otherwise defaults to the pipeline).
+    sc = replace(sc, run=replace(sc.run, decision_time="measured", pipeline=False))
     r = simulate_scenario(sc)
     for rec in r.records:
         assert rec.elapsed == pytest.approx(

@@ -17,6 +17,9 @@ camera image does):
     scale_bar            LineStrips2D  static, a labelled bar of round length (10, 20, 50 µm)
     metrics/rms, metrics/objective, metrics/path_distance, metrics/min_pair_distance,
     metrics/decision_ms, metrics/candidates   Scalars
+    metrics/velocity_factor, metrics/velocity_factor_sd   Scalars: the model's v after each
+                                    step (the online estimate, or the fixed v) and the
+                                    standard deviation of the estimate (NaN when fixed)
 
 Every per-step entity gets exactly one row per step, on the `step` sequence timeline and
 the `sim_time` duration timeline [s] (the sample's clock: simulated, or the rig's clock).
@@ -84,6 +87,8 @@ METRICS: dict[str, tuple[str, tuple[int, int, int]]] = {
     "min_pair_distance": ("closest pair [µm]", (240, 228, 66)),
     "decision_ms": ("decision time [ms]", (0, 158, 115)),
     "candidates": ("candidates evaluated", (204, 121, 167)),
+    "velocity_factor": ("velocity factor v (model)", (213, 94, 0)),
+    "velocity_factor_sd": ("± sd of the estimate of v", (160, 160, 160)),
 }
 """metrics/<key> → (series name, colour)."""
 
@@ -181,6 +186,7 @@ def default_blueprint(*, bounds=None, extra_views: Sequence = (), playback_speed
             series("distances [µm]", "path_distance", "min_pair_distance"),
             series("decision time [ms]", "decision_ms"),
             series("candidates evaluated", "candidates"),
+            series("velocity factor v", "velocity_factor", "velocity_factor_sd"),
         ),
     ]
     return rrb.Blueprint(
@@ -290,6 +296,8 @@ class RerunSink:
                 "min_pair_distance": record.min_pair_distance,
                 "decision_ms": record.decision_ms,
                 "candidates": getattr(d, "candidates_evaluated", None),
+                "velocity_factor": getattr(record, "velocity_factor", None),
+                "velocity_factor_sd": getattr(record, "velocity_factor_sd", None),
             },
         )
 

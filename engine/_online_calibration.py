@@ -1,0 +1,365 @@
+"""The controller's model follows the rig: `OnlineCalibration` glues a `VelocityEstimator`
+to a controller.
+
+After every step it predicts, scan by scan, where the chosen path should have moved the
+observed particles at the current estimate v̂ and at v̂ (1 + δ) (two evaluations of one
+path: milliseconds), folds the observed positions into the estimator, and, when v̂ has
+moved by more than `tolerance` (relative) from the controller model's v, hands the
+controller a model at v̂ (`FlowModel.with_velocity_factor` where the kernels offer it,
+which shares the per-scan table and rebuilds step maps cheaply; else a new model).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import numbers
+from collections import OrderedDict
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ._velocity_estimator import (
+    DEFAULT_DETECTION_NOISE,
+    DEFAULT_DIFFUSION,
+    EstimatorUpdate,
+    VelocityEstimator,
+)
+
+
+class CalibrateMode(str, enum.Enum):
+    """`[model] calibrate`: whether the model's velocity factor follows the rig."""
+
+    ONLINE = "online"
+    """Estimate v every step and let the controller's model follow it."""
+    OFF = "off"
+    """Keep the configured v."""
+
+
+def _positive_number(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}")
+    return v
+
+
+SENSITIVITY_STEP = 1e-3
+"""Relative step δ of the forward difference ∂Φ/∂v ≈ (Φ_{v(1+δ)} − Φ_v) / (v δ)."""
+
+
+@dataclass(frozen=True)
+class CalibrationParams:
+    """The `[model]` keys of online calibration.
+
+    Attributes:
+        calibrate: a `CalibrateMode` value, "online" or "off"; None = the command's
+            default (`resolve`): "online" for `tvflow run` and `serve`, "off" for
+            `tvflow simulate` and the library.
+        initial_velocity_factor: the model's v at the start; None = `[flow]` velocity_factor.
+        forgetting_time: τ [s] of the estimator's exponential forgetting; None = never.
+        tolerance: the controller's model is replaced when the estimate moves by more than
+            this fraction from its v.
+        estimate_drift: also estimate a slow stage drift (reported, not compensated).
+        gate: outlier gate [standard deviations].
+    """
+
+    calibrate: str | None = None
+    initial_velocity_factor: float | None = None
+    forgetting_time: float | None = None
+    tolerance: float = 0.02
+    estimate_drift: bool = False
+    gate: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.calibrate is not None:
+            try:
+                mode = CalibrateMode(self.calibrate)
+            except ValueError:
+                choices = ", ".join(repr(m.value) for m in CalibrateMode)
+                raise ValueError(
+                    f"CalibrationParams.calibrate must be one of {choices}, got {self.calibrate!r}"
+                ) from None
+            object.__setattr__(self, "calibrate", mode.value)
+        for name in ("initial_velocity_factor", "forgetting_time", "tolerance", "gate"):
+            v = getattr(self, name)
+            if v is None and name in ("initial_velocity_factor", "forgetting_time"):
+                continue
+            object.__setattr__(self, name, _positive_number(f"CalibrationParams.{name}", v))
+        if not isinstance(self.estimate_drift, (bool, np.bool_)):
+            raise ValueError(
+                "CalibrationParams.estimate_drift must be true or false, "
+                f"got {self.estimate_drift!r}"
+            )
+        object.__setattr__(self, "estimate_drift", bool(self.estimate_drift))
+
+    def resolve(self, default: str) -> CalibrationParams:
+        """These parameters with `calibrate` set to `default` where it is None."""
+        return self if self.calibrate is not None else replace(self, calibrate=default)
+
+    @property
+    def online(self) -> bool:
+        """Whether v is estimated (None counts as off)."""
+        return self.calibrate == CalibrateMode.ONLINE.value
+
+
+def model_with_velocity_factor(model, velocity_factor: float, *, mode: str | None = None):
+    """A `FlowModel` like `model` with another v (and optionally another mode).
+
+    Uses `model.with_velocity_factor` where the kernels provide it (same mode only);
+    otherwise builds a new model with the same arch, precision and options.
+    """
+    from tvflow.kernels import FlowModel
+
+    mode = model.mode if mode is None else mode
+    if mode == model.mode and hasattr(model, "with_velocity_factor"):
+        return model.with_velocity_factor(float(velocity_factor))
+    options = {}
+    if mode == "map":
+        maps = getattr(model, "_maps", None)
+        if maps is not None:
+            options["map_options"] = maps.options
+    return FlowModel(
+        replace(model.params, velocity_factor=float(velocity_factor)),
+        arch=model.arch,
+        precision=model.precision,
+        mode=mode,
+        table_spacing=getattr(model, "table_spacing", 0.1),
+        **options,
+    )
+
+
+ITERATIONS = 4
+"""Most linearisations of one step's update (iterated extended Kalman filter)."""
+ITERATION_TOLERANCE = 0.005
+"""A step's update has settled when re-linearising moves v̂ by less than this fraction."""
+
+LINEARISATION_GRID = 0.0025
+"""The estimator re-linearises about v̂ rounded to this relative grid, so that the per-v
+models of `ScanPredictor` are reused once the estimate settles (the linearisation point
+enters the update exactly, so rounding costs nothing but curvature)."""
+
+
+def _quantised(v: float) -> float:
+    return float(math.exp(round(math.log(v) / LINEARISATION_GRID) * LINEARISATION_GRID))
+
+
+class ScanPredictor:
+    """Scan-by-scan predictions of one path at any v, with ∂/∂v (per-scan table models).
+
+    Args:
+        model: any `FlowModel`; its flow parameters (but v) and arch are used.
+        cache_size: how many velocity factors keep their model.
+    """
+
+    def __init__(self, model, *, cache_size: int = 8) -> None:
+        self._base = model
+        self._cache: OrderedDict[float, object] = OrderedDict()
+        self._size = int(cache_size)
+
+    def model_at(self, velocity_factor: float):
+        """The table-mode model at `velocity_factor`."""
+        v = float(velocity_factor)
+        m = self._cache.get(v)
+        if m is None:
+            if self._base.mode == "table" and self._base.params.velocity_factor == v:
+                m = self._base
+            else:
+                m = model_with_velocity_factor(self._base, v, mode="table")
+            self._cache[v] = m
+            while len(self._cache) > self._size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(v)
+        return m
+
+    def apply(self, start, program, *, velocity_factor: float) -> np.ndarray:
+        """Positions after a scan program at v [µm], (N, 2); start rows must be finite.
+
+        Args:
+            start: (N, 2) positions [µm].
+            program: [(path (3,), scan_count), ...], applied in order.
+            velocity_factor: v.
+        """
+        x = np.asarray(start, dtype=np.float64)
+        model = self.model_at(velocity_factor)
+        for path, n in program:
+            if n >= 1 and len(x):
+                x = model.trajectories(
+                    x, np.asarray(path, dtype=np.float64).reshape(1, 3), scan_count=int(n)
+                )[0]
+        return x
+
+    def predict(
+        self, start, path=None, *, scan_count: int = 0, velocity_factor: float, program=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(Φ_v(start), ∂Φ_v(start)/∂v) [µm], both shape (N, 2).
+
+        Args:
+            start: (N, 2) positions [µm]; non-finite rows give NaN rows.
+            path, scan_count: one path (3,) and its scans; or
+            program: [(path, scan_count), ...] applied in order (several segments).
+            velocity_factor: v.
+        """
+        x = np.asarray(start, dtype=np.float64)
+        out = np.full_like(x, np.nan)
+        sens = np.full_like(x, np.nan)
+        if program is None:
+            program = [] if path is None else [(path, scan_count)]
+        program = [(p, int(n)) for p, n in program if int(n) >= 1]
+        ok = np.isfinite(x).all(1)
+        if not ok.any() or not program:
+            return out, sens
+        v = float(velocity_factor)
+        dv = v * SENSITIVITY_STEP
+        a = self.apply(x[ok], program, velocity_factor=v)
+        b = self.apply(x[ok], program, velocity_factor=v + dv)
+        out[ok] = a
+        sens[ok] = (b - a) / dv
+        return out, sens
+
+
+def scan_program(decision) -> list[tuple[np.ndarray, int]]:
+    """[(path (3,), scan_count), ...] that a decision applies, in order ([] when idle).
+
+    Reads `decision.segments` (several paths per period) where present, else
+    `decision.path` and `decision.scan_count`.
+    """
+    segments = getattr(decision, "segments", None) or ()
+    program = [
+        (np.asarray(s.path, dtype=np.float64), int(s.scan_count))
+        for s in segments
+        if getattr(s, "path", None) is not None and int(getattr(s, "scan_count", 0) or 0) >= 1
+    ]
+    if program:
+        return program
+    path = getattr(decision, "path", None)
+    n = int(getattr(decision, "scan_count", 0) or 0)
+    return [] if path is None or n < 1 else [(np.asarray(path, dtype=np.float64), n)]
+
+
+class OnlineCalibration:
+    """Estimates v from each step and keeps the controller's model near the estimate.
+
+    Args:
+        controller: an engine `Controller` (anything with a `.model` attribute that
+            `propose` reads).
+        params: `CalibrationParams` (online or off; off only records the model's v).
+        diffusion: D [µm²/s] for the measurement noise.
+        detection_noise: σ [µm] for the measurement noise.
+    """
+
+    def __init__(
+        self,
+        controller,
+        params: CalibrationParams,
+        *,
+        diffusion: float = DEFAULT_DIFFUSION,
+        detection_noise: float = DEFAULT_DETECTION_NOISE,
+    ) -> None:
+        self.controller = controller
+        self.params = params
+        v0 = params.initial_velocity_factor
+        if v0 is not None and v0 != controller.model.params.velocity_factor:
+            controller.model = model_with_velocity_factor(controller.model, v0)
+        v0 = controller.model.params.velocity_factor
+        self.estimator = VelocityEstimator(
+            v0,
+            forgetting_time=params.forgetting_time,
+            drift=params.estimate_drift,
+            diffusion=diffusion,
+            detection_noise=detection_noise,
+            gate=params.gate,
+        )
+        self.predictor = ScanPredictor(controller.model)
+        self.rebuilds = 0
+        """How often the controller got a new model."""
+        self.last: EstimatorUpdate | None = None
+
+    @property
+    def online(self) -> bool:
+        """Whether v is estimated."""
+        return self.params.online
+
+    def after_observe(self, runner, observation, last_record) -> None:
+        """`Runner` hook: fold in the step that led to this observation.
+
+        The step's start is the record's observed positions, its end this observation's;
+        beads not freshly detected at either frame are left out; a step that applied no
+        scan only lets the estimator forget.
+        """
+        if last_record is None or not self.params.online:
+            return
+        elapsed = float(last_record.elapsed)
+        if not getattr(last_record, "applied", True):
+            self.last = self.estimator.skip(elapsed)
+            return
+        valid = None
+        for fresh in (getattr(last_record, "fresh", None), getattr(observation, "fresh", None)):
+            if fresh is not None:
+                f = np.asarray(fresh, dtype=bool)
+                valid = f if valid is None else valid & f
+        start = np.asarray(last_record.observed, dtype=np.float64)
+        end = np.asarray(observation.positions, dtype=np.float64)
+        if start.shape != end.shape:
+            self.last = self.estimator.skip(elapsed)
+            return
+        self.after_step(start, last_record.decision, end, elapsed=elapsed, valid=valid)
+
+    @property
+    def velocity_factor(self) -> float:
+        """The current estimate (the model's v when calibration is off)."""
+        if not self.params.online:
+            return float(self.controller.model.params.velocity_factor)
+        return self.estimator.velocity_factor
+
+    @property
+    def sd(self) -> float:
+        """Standard deviation of the estimate (NaN when off)."""
+        return self.estimator.sd if self.params.online else math.nan
+
+    def after_step(
+        self, start, decision, observed, *, elapsed: float, valid=None
+    ) -> EstimatorUpdate | None:
+        """Fold one step in: `start` observed before it, `observed` after (both (N, 2)).
+
+        Returns the estimator's update (None when calibration is off).
+        """
+        if not self.params.online:
+            return None
+        est = self.estimator
+        program = scan_program(decision)
+        if not program:
+            self.last = est.skip(elapsed)
+            return self.last
+        # Iterated update: re-linearise this step about the new estimate until it settles,
+        # so that a large first correction carries no curvature bias into the history.
+        state = est.snapshot()
+        v = _quantised(est.velocity_factor)
+        for _ in range(ITERATIONS):
+            predicted, sens = self.predictor.predict(start, program=program, velocity_factor=v)
+            est.restore(state)
+            self.last = est.update(
+                start=start,
+                observed=observed,
+                predicted=predicted,
+                sensitivity=sens,
+                model_velocity_factor=v,
+                elapsed=elapsed,
+                valid=valid,
+            )
+            v_new = _quantised(est.velocity_factor)
+            if abs(v_new - v) <= ITERATION_TOLERANCE * v:
+                break
+            v = v_new
+        self._follow()
+        return self.last
+
+    def _follow(self) -> None:
+        model = self.controller.model
+        v_model = model.params.velocity_factor
+        v = self.estimator.velocity_factor
+        if abs(v - v_model) > self.params.tolerance * v_model:
+            self.controller.model = model_with_velocity_factor(model, v)
+            self.rebuilds += 1

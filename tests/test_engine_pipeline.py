@@ -1,0 +1,115 @@
+"""Pipelined decisions: step timing, plan checks and re-decisions on the simulated sample."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from tvflow.engine import (
+    PipelineParams,
+    ScenarioError,
+    parse_scenario,
+    simulate_scenario,
+)
+
+TEXT = """
+seed = 5
+[flow]
+velocity_factor = {v}
+[step]
+duration = 0.5
+[controller]
+method = "best-of-batch"
+durations = [0.1, 0.4]
+window = [-40.0, -40.0, 40.0, 40.0]
+max_candidates = 256
+batch = 256
+[particles]
+positions = [[-20.0, 12.0], [14.0, -15.0], [18.0, 16.0]]
+[targets]
+positions = [[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]]
+[run]
+max_steps = {steps}
+stop_rms = 0.0
+max_stalled_steps = 0
+decision_time = {tau}
+true_velocity_factor = {v_true}
+{extra}
+[model]
+mode = "table"
+"""
+
+
+def scenario(*, v=6.0, v_true=6.0, steps=6, tau=0.3, extra=""):
+    return parse_scenario(
+        TEXT.format(v=v, v_true=v_true, steps=steps, tau=tau, extra=extra), source="p.toml"
+    )
+
+
+def test_pipelined_steps_last_max_of_scan_and_decision():
+    """With a fixed 0.3 s decision: serial steps take 0.3 + d, pipelined max(T, d, 0.3)."""
+    serial = simulate_scenario(scenario(extra="pipeline = false"))
+    piped = simulate_scenario(scenario(extra="pipeline = true"))
+    for rec in serial.records:
+        d = rec.decision.duration
+        assert rec.elapsed == pytest.approx(max(0.5, 0.3 + d))
+        assert rec.overrun == (0.3 + d > 0.5)
+    assert any(r.overrun for r in serial.records)
+    first, *rest = piped.records
+    # The first step has no plan yet: a full, serial decision.
+    assert first.elapsed == pytest.approx(max(0.5, 0.3 + max(first.decision.duration, 0.3)))
+    for rec in rest:
+        assert rec.elapsed == pytest.approx(max(0.5, rec.decision.duration, 0.3))
+        assert not rec.overrun
+    assert piped.redecisions == 0
+
+
+def test_matched_plant_follows_the_plan_without_redecisions():
+    """No noise, model = plant: the plan's assumed positions are what is observed."""
+    r = simulate_scenario(scenario(extra="pipeline = true"))
+    assert r.redecisions == 0
+    for rec in r.records:
+        if not rec.stalled:
+            assert rec.decision.predicted_objective < rec.decision.current_objective
+    assert r.rms_history[-1] < r.rms_history[0]
+
+
+def test_a_model_that_misses_triggers_a_fresh_decision():
+    r = simulate_scenario(
+        scenario(v=9.0, v_true=2.0, extra="pipeline = true\npipeline_tolerance = 0.5")
+    )
+    assert r.redecisions >= 1
+
+
+def test_pipelined_scans_leave_room_for_the_check():
+    sc = scenario(extra="pipeline = true\npipeline_reserve = 0.2")
+    r = simulate_scenario(sc)
+    assert max(rec.decision.duration for rec in r.records) <= 0.3 + 1e-12
+    assert sc.pipeline.reserve_for(0.5) == pytest.approx(0.2)
+    assert PipelineParams().reserve_for(0.2) == pytest.approx(0.02)
+    assert PipelineParams().reserve_for(1.67) == pytest.approx(0.05)
+
+
+def test_measured_decisions_default_to_the_pipeline():
+    sc = scenario(tau='"measured"', steps=3)
+    assert sc.run.pipelined
+    assert not scenario().run.pipelined
+    r = simulate_scenario(sc)
+    for rec in r.records[1:]:
+        assert rec.busy <= rec.elapsed + 1e-12
+    np.testing.assert_array_less(0.0, [rec.elapsed for rec in r.records])
+    assert not replace(sc.run, pipeline=False).pipelined
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        ("pipeline = 1", "run.pipeline"),
+        ("pipeline_tolerance = -1.0", "run.pipeline_tolerance"),
+        ("pipeline_reserve = 0.5", "run.pipeline_reserve"),
+    ],
+)
+def test_bad_pipeline_keys_are_named(extra, field):
+    with pytest.raises(ScenarioError, match=field):
+        scenario(extra=extra)
