@@ -47,14 +47,14 @@ def _random_scans(model_true, rng, steps=25, count=9):
         rng=rng,
     )
     out = []
-    obs = sample.observe()
+    obs = sample.observe().positions
     for _ in range(steps):
         i = rng.integers(count)
         path = np.array([*(obs[i] + rng.normal(0, 3, 2)), rng.uniform(0, 2 * np.pi)])
         duration = rng.choice([0.2, 0.4, 0.8])
         n = model_true.params.scan_count(duration)
         sample.advance(path, scan_count=n, duration=duration)
-        nxt = sample.observe()
+        nxt = sample.observe().positions
         out.append(CalibrationStep(start=obs, end=nxt, program=((path, n),)))
         obs = nxt
     return out
@@ -173,7 +173,8 @@ def test_closed_loop_estimate_within_5_percent_after_30_steps(v_true):
     r = simulate_scenario(sc)
     assert len(r.records) == 30
     history = [rec.velocity_factor for rec in r.records]
-    assert history[0] != 4.0  # it learns from the first step
+    # Each record holds the v its decision used: the initial one first, learnt from then on.
+    assert history[0] == 4.0 and history[1] != 4.0
     assert abs(r.velocity_factor_final - v_true) < 0.05 * v_true
     assert r.velocity_factor_sd_final < 0.05 * v_true
 
@@ -222,7 +223,8 @@ def test_cli_simulate_json_holds_the_calibration_and_timing_keys(tmp_path, capsy
     assert main(["simulate", str(f), "--json", str(out), "--no-rerun"]) == 0
     s = json.loads(out.read_text())
     assert len(s["velocity_factor_history"]) == s["steps"] == 3
-    assert s["velocity_factor_final"] == s["velocity_factor_history"][-1] != 4.0
+    assert s["velocity_factor_history"][0] == 4.0 != s["velocity_factor_history"][1]
+    assert s["velocity_factor_final"] != 4.0
     assert s["velocity_factor_sd_final"] > 0
     assert s["overruns"] == 0 and s["period_median_s"] == pytest.approx(1.67)
     assert "velocity factor estimated online" in capsys.readouterr().out
