@@ -106,7 +106,16 @@ def run(args: argparse.Namespace) -> int:
         from tvflow._safety import safe_field_for, within_safe_field
 
         scenario = within_safe_field(scenario, safe_field_for(hw))
-    setup = loop_setup(scenario, seed=args.seed, arch=args.arch)
+    # [model] calibrate defaults to "online" on a rig, and decisions overlap the scans.
+    sim_diffusion = hw.sim.diffusion if kind is HardwareKind.SIM else None
+    setup = loop_setup(
+        scenario,
+        seed=args.seed,
+        arch=args.arch,
+        calibrate_default="online",
+        pipeline_default=True,
+        diffusion=sim_diffusion,
+    )
     sim = None
     if kind is HardwareKind.SIM:
         sim = sim_rig(scenario, hw, setup, arch=args.arch)
@@ -180,6 +189,8 @@ def run(args: argparse.Namespace) -> int:
         sinks=sinks,
         seed=setup.seed,
         scenario=scenario.name,
+        calibration=setup.calibration,
+        pipeline=setup.pipeline,
     )
     try:
         with rerun:

@@ -96,8 +96,15 @@ def serve(
         decision_budget = labview.decision_budget
     safe_field = safe_field_for(hw)
     scenario = within_safe_field(scenario, safe_field)
-    parts = loop_setup(scenario, seed=seed, arch=arch)
+    # [model] calibrate defaults to "online": every frame teaches the model v.
+    parts = loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
     controller = parts.controller
+    if parts.calibration is not None:
+        from tvflow.engine import CalibratedProposer
+
+        controller = CalibratedProposer(
+            controller, parts.calibration, period=scenario.period, skip=1 if with_targets else 0
+        )
     if wrap is not None:
         # warm_up makes one throw-away decision when the targets are known
         controller = wrap(controller, skip=1 if with_targets else 0)

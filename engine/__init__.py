@@ -32,6 +32,7 @@ from ._objective import (
     rms_distance,
 )
 from ._online_calibration import (
+    CalibratedProposer,
     CalibrateMode,
     CalibrationParams,
     OnlineCalibration,
@@ -87,6 +88,7 @@ __all__ = [
     "AssignmentSolver",
     "BestOfBatch",
     "CalibrateMode",
+    "CalibratedProposer",
     "CalibrationError",
     "CalibrationParams",
     "CalibrationStep",

@@ -363,3 +363,42 @@ class OnlineCalibration:
         if abs(v - v_model) > self.params.tolerance * v_model:
             self.controller.model = model_with_velocity_factor(model, v)
             self.rebuilds += 1
+
+
+class CalibratedProposer:
+    """A controller whose model learns v from the positions it is asked about.
+
+    For `tvflow serve`: a client (LabVIEW) sends the positions of every frame; the
+    positions of one request are the observation after the decision of the previous one,
+    one feedback period later. Everything else is the wrapped controller's.
+
+    Args:
+        controller: the engine `Controller`.
+        calibration: the `OnlineCalibration` of that controller.
+        period: [s] time between two requests (the feedback period).
+        skip: requests to ignore first (a warm-up decision on made-up positions).
+    """
+
+    def __init__(self, controller, calibration: OnlineCalibration, *, period: float, skip=0):
+        self.controller = controller
+        self.calibration = calibration
+        self.period = float(period)
+        self._skip = int(skip)
+        self._last: tuple[np.ndarray, object] | None = None
+
+    def __getattr__(self, name):  # model, params, objective, ... of the wrapped controller
+        return getattr(self.controller, name)
+
+    def propose(self, positions, targets, **kwargs):
+        """Fold the previous decision's outcome in, then decide with the updated model."""
+        p = np.array(positions, dtype=np.float64)
+        last = self._last
+        if last is not None and last[0].shape == p.shape:
+            self.calibration.after_step(last[0], last[1], p, elapsed=self.period)
+        decision = self.controller.propose(positions, targets, **kwargs)
+        if self._skip > 0:
+            self._skip -= 1
+            self._last = None
+        else:
+            self._last = (p, decision)
+        return decision

@@ -72,6 +72,7 @@ def loop_setup(
     calibrate_default: str = CalibrateMode.OFF.value,
     diffusion: float | None = None,
     detection_noise: float | None = None,
+    pipeline_default: bool | None = None,
 ) -> LoopSetup:
     """The layout, targets, models and controller for `scenario` (see the module docstring).
 
@@ -86,6 +87,9 @@ def loop_setup(
         diffusion, detection_noise: D [µm²/s] and σ [µm] for the estimator's
             measurement noise; None = the scenario's where > 0, else the estimator's
             defaults (0.01 µm²/s, 0.02 µm).
+        pipeline_default: `[run] pipeline` where the scenario does not say; None =
+            `RunParams.pipelined` (on with a measured decision time). `tvflow run` passes
+            True: on a rig, decisions always cost real time.
 
     `[model] initial_velocity_factor` starts the controller's model at that v (the plant
     keeps `[run] true_velocity_factor`, default `[flow]`'s). With `[run] pipeline` on, the
@@ -106,6 +110,8 @@ def loop_setup(
         model = flow_model(replace(model.params, velocity_factor=v0), mode=mode, arch=arch)
     params = scenario.controller
     pipelined = scenario.run.pipelined
+    if scenario.run.pipeline is None and pipeline_default is not None:
+        pipelined = bool(pipeline_default)
     if pipelined:
         params = pipelined_controller_params(params, scenario.period, scenario.pipeline)
     controller_rng = np.random.default_rng(controller_ss)

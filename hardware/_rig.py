@@ -243,8 +243,13 @@ class RigPlant:
             detection=detection,
         )
 
-    def act(self, decision, *, decision_time: float) -> RigOutcome:
-        """Charge `decision_time` [s], then scan the decision's path for its duration."""
+    def act(self, decision, *, decision_time: float, during=None) -> RigOutcome:
+        """Charge `decision_time` [s], then scan the decision's path for its duration.
+
+        `during`, if given, is called once the scan has started (pipelined loops decide
+        the next step then) and returns the seconds it is charged: on a virtual clock they
+        pass before the wait for the scan's end; on a real clock they have passed already.
+        """
         s = self.settings
         self.clock.charge(decision_time)
         path = getattr(decision, "path", None)
@@ -277,10 +282,15 @@ class RigPlant:
                 self.scans_applied += 1
                 if not self._inside(program):
                     self.unsafe_programs += 1  # never expected: both checks came first
+                if during is not None:
+                    self.clock.charge(float(during()))
+                    during = None
                 if not self.scanner.wait(timeout=program.duration + s.scan_slack):
                     raise HardwareTimeout(
                         f"scan did not finish within {program.duration + s.scan_slack:g} s"
                     )
+        if during is not None:  # no scan ran: the next decision is all the step does
+            self.clock.charge(float(during()))
         # The controller's prediction guides the next frame's tracking (when it has one,
         # and only if the scan really ran).
         predicted = getattr(decision, "predicted_positions", None)
