@@ -31,6 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="override the kernels' mode (default: the recorded one)",
     )
+    parser.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="also fit the velocity factor v to the recorded steps and print v ± sd "
+        "(--json: velocity_factor_fit, velocity_factor_fit_sd)",
+    )
     parser.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="kernels' arch")
     parser.add_argument(
         "-v", "--verbose", action="store_true", help="print one line per step to standard error"
@@ -72,8 +78,21 @@ def run(args: argparse.Namespace) -> int:
         + ("n/a (no scan with a next frame)" if math.isnan(rms) else f"{rms:.3f} µm"),
         file=out,
     )
+    summary = result.to_dict()
+    if args.calibrate:
+        from tvflow.engine import fit_recording
+
+        fit = fit_recording(recorded, arch=args.arch)
+        summary.update(fit.to_dict())
+        print(
+            f"velocity factor fit: v = {fit.velocity_factor:.4g} ± {fit.sd:.2g} "
+            f"({fit.steps_used} steps, {fit.residuals_used} bead displacements, residual "
+            f"{fit.residual_rms_um:.3f} µm per axis; recorded model v = "
+            f"{recorded.header['flow']['velocity_factor']:g})",
+            file=out,
+        )
     if args.json is not None:
-        text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
+        text = json.dumps(summary, indent=2, allow_nan=False)
         if args.json == "-":
             print(text)
         else:

@@ -75,7 +75,9 @@ from ._velocity_fit import (
     CalibrationError,
     CalibrationStep,
     VelocityFit,
+    fit_recording,
     fit_velocity_factor,
+    steps_from_recording,
     steps_from_records,
 )
 
@@ -135,6 +137,7 @@ __all__ = [
     "assign",
     "assignment_cost",
     "builtin_scenarios",
+    "fit_recording",
     "fit_velocity_factor",
     "flow_model",
     "layout_positions",
@@ -160,6 +163,7 @@ __all__ = [
     "segment_distances",
     "simulate_scenario",
     "simulated_sample",
+    "steps_from_recording",
     "steps_from_records",
     "true_flow_params",
 ]

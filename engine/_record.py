@@ -93,6 +93,24 @@ def scenario_to_dict(scenario) -> dict:
         run["true_velocity_factor"] = scenario.true_flow.velocity_factor
     if scenario.true_flow.amplitude != scenario.flow.amplitude:
         run["true_amplitude"] = scenario.true_flow.amplitude
+    if scenario.run.pipeline is not None:
+        run["pipeline"] = bool(scenario.run.pipeline)
+    pipe = scenario.pipeline
+    run["pipeline_tolerance"] = pipe.tolerance
+    if pipe.reserve is not None:
+        run["pipeline_reserve"] = pipe.reserve
+    model: dict = {"mode": scenario.mode}
+    cal = scenario.calibration
+    if cal.calibrate is not None:
+        model["calibrate"] = cal.calibrate
+    for key, value in (
+        ("initial_velocity_factor", cal.initial_velocity_factor),
+        ("forgetting_time", cal.forgetting_time),
+    ):
+        if value is not None:
+            model[key] = value
+    model["calibration_tolerance"] = cal.tolerance
+    model["estimate_drift"] = cal.estimate_drift
     return {
         "name": scenario.name,
         "description": scenario.description,
@@ -104,7 +122,7 @@ def scenario_to_dict(scenario) -> dict:
         "particles": _layout(scenario.particles),
         "targets": _layout(scenario.targets),
         "run": run,
-        "model": {"mode": scenario.mode},
+        "model": model,
     }
 
 

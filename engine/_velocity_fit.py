@@ -256,3 +256,46 @@ def _program_of(record) -> list[tuple[np.ndarray, int]]:
             c = seg["centre"]
             prog.append((np.array([c[0], c[1], seg["angle"]], dtype=np.float64), n))
     return prog
+
+
+def steps_from_recording(recorded) -> list[CalibrationStep]:
+    """`CalibrationStep`s of a `RecordedRun` (`tvflow simulate|run --record`).
+
+    Step k runs from its observation to step k+1's (the last to the end line's final
+    observation); every recorded segment is applied in order; beads not freshly detected
+    at either frame are left out.
+    """
+    out: list[CalibrationStep] = []
+    steps = recorded.steps
+    for k, line in enumerate(steps):
+        if not recorded.applied[k]:
+            continue
+        program = tuple(_program_of(line))
+        if not program:
+            continue
+        valid = None
+        for fresh in (line.get("fresh"), steps[k + 1].get("fresh") if k + 1 < len(steps) else None):
+            if fresh is not None:
+                f = np.asarray(fresh, dtype=bool)
+                valid = f if valid is None else valid & f
+        out.append(
+            CalibrationStep(
+                start=recorded.observed[k],
+                end=recorded.next_observed[k],
+                program=program,
+                valid=valid,
+            )
+        )
+    return out
+
+
+def fit_recording(recorded, *, arch: str = "cpu") -> VelocityFit:
+    """Fit v to a `RecordedRun` with its recorded flow parameters (`tvflow replay
+    --calibrate`); the recorded model's v is the starting point."""
+    from tvflow.kernels import FlowParams
+
+    from ._models import flow_model
+
+    flow = FlowParams(**recorded.header["flow"])
+    model = flow_model(flow, mode="table", arch=arch)
+    return fit_velocity_factor(steps_from_recording(recorded), model)

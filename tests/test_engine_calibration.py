@@ -234,3 +234,23 @@ def test_cli_simulate_json_holds_the_calibration_and_timing_keys(tmp_path, capsy
     f.write_text(text.replace('calibrate = "online"', 'calibrate = "sometimes"'))
     assert main(["simulate", str(f), "--no-rerun"]) == 2
     assert "model.calibrate" in capsys.readouterr().err
+
+
+def test_replay_calibrate_fits_a_recorded_run(tmp_path, capsys):
+    """`tvflow replay RUN.jsonl --calibrate` on a simulated run with true v = 6."""
+    import json
+
+    from tvflow._cli import main
+
+    text = CLOSED.format(v_true=6.0, calibrate="off").replace("max_steps = 30", "max_steps = 15")
+    f = tmp_path / "v6.toml"
+    f.write_text(text)
+    rec = tmp_path / "run.jsonl"
+    assert main(["simulate", str(f), "--record", str(rec), "--no-rerun"]) == 0
+    out = tmp_path / "replay.json"
+    assert main(["replay", str(rec), "--calibrate", "--json", str(out), "--no-rerun"]) == 0
+    s = json.loads(out.read_text())
+    assert abs(s["velocity_factor_fit"] - 6.0) < 0.3
+    assert 0 < s["velocity_factor_fit_sd"] < 0.3
+    assert abs(s["velocity_factor_fit"] - 6.0) < 4 * s["velocity_factor_fit_sd"]
+    assert "velocity factor fit: v = " in capsys.readouterr().out
