@@ -26,6 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -118,6 +119,17 @@ class RunParams:
             )
         if self.pipeline is not None:
             object.__setattr__(self, "pipeline", bool(self.pipeline))
+
+
+def _takes_during(plant) -> bool:
+    """Whether `plant.act` takes the optional ``during=`` callable."""
+    import inspect
+
+    try:
+        params = inspect.signature(plant.act).parameters
+    except (TypeError, ValueError):
+        return False
+    return "during" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
 
 
 class _StepCallback:
@@ -438,11 +450,15 @@ class Runner:
                 obs.positions, decision, record_every=p.record_every
             )
         try:
-            if during is None:
+            if during is None or not _takes_during(plant):
                 out = ActOutcome.of(plant.act(decision, decision_time=wait))
+                if during is not None:  # a plant that cannot overlap: plan after the scan
+                    during()
             else:
-                out = ActOutcome.of(plant.act(decision, decision_time=wait, during=during))
-                if not planned[0]:  # a plant that cannot overlap: plan after the scan
+                # `during` is optional in the Plant protocol: plants that overlap support it.
+                overlapping: Any = plant
+                out = ActOutcome.of(overlapping.act(decision, decision_time=wait, during=during))
+                if not planned[0]:  # it did not call it: plan after the scan
                     during()
         except self._glitch_types as exc:
             self._glitch(tally, exc)

@@ -168,6 +168,30 @@ class DecisionPipeline:
             predicted_positions=p,
         )
 
+    def _rescore_as_is(self, p, goal, plan, sigma_now: float, w0: float):
+        """A multi-segment plan (or a controller without a candidate evaluator): the plan
+        itself, re-predicted from the observation, if it still passes the acceptance rule."""
+        from ._online_calibration import scan_program
+
+        c = self.controller
+        x = p
+        for path, n in scan_program(plan):
+            x = c.model.trajectories(x, path[None], scan_count=n)[0]
+        sigma = float(objective(x[None], goal, c.objective)[0])
+        if not _accepts(c, sigma, sigma_now):
+            return None
+        try:
+            return replace(
+                plan,
+                predicted_positions=x,
+                predicted_objective=sigma,
+                current_objective=sigma_now,
+                candidates_evaluated=1,
+                decision_ms=1e3 * (time.perf_counter() - w0),
+            )
+        except TypeError:  # not a dataclass Decision: apply it unchanged
+            return plan
+
     def _rescore(self, p, targets, plan: Decision, *, assignment) -> Decision | None:
         """The best of the planned path and its neighbours on `p`, if acceptable."""
         if plan.path is None:
@@ -177,6 +201,9 @@ class DecisionPipeline:
         q = self.params
         goal = np.asarray(targets, dtype=np.float64)[np.asarray(assignment)]
         sigma_now = float(objective(p, goal, c.objective))
+        segments = getattr(plan, "segments", ()) or ()
+        if len(segments) > 1 or not (hasattr(c, "_evaluate") and hasattr(c, "schedule")):
+            return self._rescore_as_is(p, goal, plan, sigma_now, w0)
         k = q.neighbours
         paths = np.repeat(np.asarray(plan.path, dtype=np.float64)[None], k + 1, axis=0)
         if k:
@@ -214,6 +241,15 @@ class DecisionPipeline:
             predicted_positions=predicted,
             path_distance=float(nearest_distance(path[None], p, c.model.params.half_length)[0]),
         )
+
+
+def _accepts(controller, sigma: float, sigma_now: float) -> bool:
+    """The controller's acceptance rule: random search needs σ ≤ (1 − p) σ_now; every
+    other method σ < σ_now."""
+    params = controller.params
+    if getattr(params, "method", None) == ControllerMethod.RANDOM_SEARCH.value:
+        return sigma <= (1.0 - params.required_improvement) * sigma_now
+    return sigma < sigma_now
 
 
 def pipelined_controller_params(params, period: float, pipeline: PipelineParams):

@@ -167,5 +167,11 @@ class Plant(Protocol):
 
         `decision` has `.path` ((3,) [cx µm, cy µm, θ rad] or None), `.duration` [s] and
         `.scan_count`, and usually `.predicted_positions` (N, 2).
+
+        Plants that can overlap computation with the scan also take ``during=``: a
+        callable they run once the scan has started (a pipelined `Runner` decides the next
+        step there) and whose returned seconds they charge, the next frame waiting for
+        max(scan, those). The `Runner` passes it only with a `DecisionPipeline`, and runs
+        it itself after `act` where a plant does not call it.
         """
         ...
