@@ -174,7 +174,13 @@ def run(args: argparse.Namespace) -> int:
     sinks: list = [] if args.quiet else [_Printer(sys.stdout, max_steps=params.max_steps)]
     if hw.record:
         header = recording_header(
-            scenario, seed=setup.seed, mode=setup.mode, command="run", hardware=kind.value
+            scenario,
+            seed=setup.seed,
+            mode=setup.mode,
+            command="run",
+            calibrate="online" if setup.calibration is not None else "off",
+            pipeline=setup.pipeline is not None,
+            hardware=kind.value,
         )
         sinks.append(RunRecorder(hw.record, header=header))
     rerun = rerun_from_args(args, scenario.name)

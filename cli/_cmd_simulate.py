@@ -101,7 +101,10 @@ def run(args: argparse.Namespace) -> int:
     if args.record is not None:
         from tvflow.engine._record import RunRecorder, recording_header
 
-        header = recording_header(scenario, seed=seed, mode=args.mode, command="simulate")
+        calibrate = args.calibrate or scenario.calibration.calibrate or "off"
+        header = recording_header(
+            scenario, seed=seed, mode=args.mode, command="simulate", calibrate=calibrate
+        )
         sinks.append(RunRecorder(args.record, header=header))
     with rerun_from_args(args, scenario.name) as rerun:
         result = simulate_scenario(

@@ -127,11 +127,29 @@ def scenario_to_dict(scenario) -> dict:
 
 
 def recording_header(
-    scenario, *, seed: int, mode: str | None = None, command: str = "simulate", **info
+    scenario,
+    *,
+    seed: int,
+    mode: str | None = None,
+    command: str = "simulate",
+    calibrate: str | None = None,
+    pipeline: bool | None = None,
+    **info,
 ) -> dict:
-    """The settings part of a recording's header (what `RunRecorder` writes first)."""
+    """The settings part of a recording's header (what `RunRecorder` writes first).
+
+    `calibrate` ("online"/"off") and `pipeline` are the run's resolved settings (command
+    defaults applied), so that a replay re-decides the way the run did; None: the
+    scenario's, with `tvflow simulate`'s defaults.
+    """
+    if calibrate is None:
+        calibrate = scenario.calibration.calibrate or "off"
+    if pipeline is None:
+        pipeline = scenario.run.pipelined
     return {
         "command": command,
+        "calibrate": calibrate,
+        "pipeline": bool(pipeline),
         "scenario": scenario_to_dict(scenario),
         "seed": int(seed),
         "mode": mode or scenario.mode,

@@ -217,10 +217,16 @@ def replay_run(
     header = recorded.header
     if recorded.step_count == 0:
         raise RecordError(f"{recorded.path}: the recording holds no steps to replay")
+    settings: dict = {}
     if scenario is None:
         scenario = recorded.scenario()
         mode = mode or header.get("mode")
-    setup = loop_setup(scenario, seed=int(header["seed"]), mode=mode, arch=arch)
+        # The run's own calibration and pipeline (command defaults included).
+        if header.get("calibrate") is not None:
+            settings["calibrate"] = header["calibrate"]
+        if header.get("pipeline") is not None:
+            settings["pipeline_default"] = bool(header["pipeline"])
+    setup = loop_setup(scenario, seed=int(header["seed"]), mode=mode, arch=arch, **settings)
     if len(setup.targets) != len(recorded.targets):
         raise RecordError(
             f"the scenario has {len(setup.targets)} particles but the recording "
@@ -239,6 +245,8 @@ def replay_run(
         seed=int(header["seed"]),
         scenario=scenario.name,
         info={"replay_of": recorded.path},
+        calibration=setup.calibration,
+        pipeline=setup.pipeline,
     )
     summary = runner.run()
     steps = tuple(judge.steps)
