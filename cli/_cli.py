@@ -21,6 +21,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tvflow._cmd_replay", "re-decide a recorded run and measure the model's residual"),
     "demo": ("tvflow._cmd_demo", "run a demo scenario with the live rerun view"),
     "bench": ("tvflow._cmd_bench", "measure kernel performance on this machine"),
+    "sweep": ("tvflow._cmd_sweep", "run a grid of settings × seeds on Ray (local or a cluster)"),
+    "tune": ("tvflow._cmd_tune", "tune controller settings with Ray Tune and Optuna"),
 }
 
 

@@ -7,7 +7,7 @@ the caller names.
 from ._decide import SCORE_PARTICLES_MAX, CandidateScores
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
-from ._runtime import Arch, RuntimeInfo, cuda_available, init
+from ._runtime import Arch, RuntimeInfo, cuda_available, init, shutdown
 from ._stepmap import StepMap, StepMapOptions, clear_step_map_cache, default_cache_dir
 
 __all__ = [
@@ -26,4 +26,5 @@ __all__ = [
     "cuda_available",
     "default_cache_dir",
     "init",
+    "shutdown",
 ]

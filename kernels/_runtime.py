@@ -65,6 +65,23 @@ def init(arch: str = "cpu", *, cpu_threads: int | None = None) -> RuntimeInfo:
     return _state
 
 
+def shutdown() -> None:
+    """Finalise Taichi, which writes its offline cache of compiled kernels; forget the arch.
+
+    Taichi saves the kernels it compiled only when its program is finalised, normally at
+    interpreter exit. A process that is killed rather than exited (a Ray worker) must call
+    this first, or the next process compiles them again. Flow models built before are
+    unusable afterwards; a later `init` starts a fresh runtime.
+    """
+    global _state
+    if _state is None:
+        return
+    import taichi as ti
+
+    ti.reset()
+    _state = None
+
+
 def current() -> RuntimeInfo | None:
     """The running Taichi runtime, or None before `init`."""
     return _state

@@ -1,0 +1,321 @@
+"""Running a sweep: one Ray (actor) task per run, on a local Ray or a cluster.
+
+Ray is imported inside the functions that need it. The runs go to a pool of long-lived
+worker actors, one process each, so Taichi starts, the kernels load and the step maps are
+read once per worker, not once per run. Each worker pins Taichi to its share of the CPU
+threads (`tvflow.kernels.init(cpu_threads=...)`) before its first run builds a flow model,
+and finalises Taichi when the sweep ends, so that the kernels it compiled reach Taichi's
+offline cache (a Ray worker is killed, and would never write it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from ._sweep import BaseScenario, SweepSpec, aggregate_rows, apply_overrides
+
+
+@dataclass(frozen=True)
+class SweepProgress:
+    """Where a sweep stands: runs finished, in flight and not yet started; ETA [s]."""
+
+    finished: int
+    running: int
+    left: int
+    errors: int
+    elapsed_s: float
+    eta_s: float | None
+
+    @property
+    def total(self) -> int:
+        return self.finished + self.running + self.left
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """Where and how one run was made (not part of its row)."""
+
+    node_id: str
+    pid: int
+    cpu_threads: int
+    seconds: float
+
+
+@dataclass
+class SweepResult:
+    """The rows of the finished runs, in the sweep's run order, and their aggregate.
+
+    Attributes:
+        rows: ``{"seed", "overrides", "summary"}`` per finished run, or
+            ``{"seed", "overrides", "error"}`` for a run that failed.
+        aggregate: `aggregate_rows(rows, spec.metrics)`.
+        info: where each row's run was made (same order as `rows`; None if Ray lost it).
+        total: how many runs the sweep holds.
+        interrupted: Ctrl-C stopped the sweep; `rows` holds the runs finished by then.
+        workers: how many runs were in flight at most.
+        cpu_threads: Taichi's threads per run.
+        wall_s: the sweep's wall time [s] (without starting Ray).
+    """
+
+    rows: list[dict]
+    aggregate: list[dict]
+    info: list[RunInfo | None]
+    total: int
+    interrupted: bool = False
+    workers: int = 0
+    cpu_threads: int = 0
+    wall_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        """The `tvflow sweep --json` document: ``{"rows": [...], "aggregate": [...]}``."""
+        return {"rows": self.rows, "aggregate": self.aggregate}
+
+
+# ------------------------------------------------------------------ one run
+def run_one(
+    base: BaseScenario,
+    overrides: dict,
+    seed: int,
+    *,
+    arch: str = "cpu",
+    mode: str | None = None,
+) -> dict:
+    """One run's row: the scenario document with `overrides`, run with `seed`.
+
+    The summary is what `tvflow simulate --seed SEED --json` writes for the same document.
+    Any exception (a bad override value, a fault in the run) gives an error row instead.
+    """
+    from ._scenario import scenario_from_dict
+    from ._simulate import simulate_scenario
+    from ._summary import run_summary
+
+    row: dict = {"seed": int(seed), "overrides": dict(overrides)}
+    try:
+        scenario = scenario_from_dict(
+            apply_overrides(base.document, overrides), source=base.source, name=base.name
+        )
+        result = simulate_scenario(scenario, seed=seed, arch=arch, mode=mode)
+        row["summary"] = run_summary(
+            result, seed=seed, scenario=scenario.name, method=scenario.controller.method
+        )
+    except Exception as exc:
+        row["error"] = f"{type(exc).__name__}: {exc}"
+    return row
+
+
+class SweepWorker:
+    """One long-lived worker process (a Ray actor): Taichi starts once, runs follow.
+
+    Args:
+        arch: Taichi arch.
+        cpu_threads: Taichi's CPU threads in this process.
+        cache_dir: the step-map cache folder to share (`TVFLOW_CACHE_DIR`); None = the
+            worker's default.
+    """
+
+    def __init__(self, arch: str, cpu_threads: int, cache_dir: str | None) -> None:
+        from tvflow.kernels import init
+
+        if cache_dir is not None:
+            os.environ["TVFLOW_CACHE_DIR"] = cache_dir
+        self.arch = arch
+        self.error: str | None = None
+        self.cpu_threads = 0
+        try:
+            self.cpu_threads = init(arch, cpu_threads=cpu_threads).cpu_threads
+        except Exception as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def run(self, base: BaseScenario, overrides: dict, seed: int, mode: str | None):
+        """(row, RunInfo) of one run."""
+        import ray
+
+        t0 = time.perf_counter()
+        if self.error is not None:
+            row = {"seed": int(seed), "overrides": dict(overrides), "error": self.error}
+        else:
+            row = run_one(base, overrides, seed, arch=self.arch, mode=mode)
+        node = ray.get_runtime_context().get_node_id()
+        return row, RunInfo(node, os.getpid(), self.cpu_threads, time.perf_counter() - t0)
+
+    def close(self) -> None:
+        """Finalise Taichi so that its compiled kernels reach the offline cache."""
+        close_worker_runtime()
+
+
+def close_worker_runtime() -> None:
+    """Drop this process's flow models and finalise Taichi (see `tvflow.kernels.shutdown`)."""
+    from tvflow.kernels import shutdown
+
+    from ._models import _MODELS
+
+    _MODELS.clear()
+    shutdown()
+
+
+# ------------------------------------------------------------------ Ray
+@dataclass(frozen=True)
+class RaySession:
+    """The Ray this process talks to: its CPUs, and whether we started it."""
+
+    cpus: int
+    started: bool
+    address: str | None
+
+
+@contextlib.contextmanager
+def ray_session(*, address: str | None = None, workers: int | None = None) -> Iterator[RaySession]:
+    """Connect to Ray at `address`, or start a quiet local one with `workers` CPUs.
+
+    A Ray already initialised in this process (a test's, or the caller's) is used as it is
+    and left running. A local Ray has no dashboard, no usage statistics and no worker logs
+    on the console; it is shut down on exit.
+    """
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    import ray
+
+    if ray.is_initialized():
+        yield RaySession(int(ray.cluster_resources().get("CPU", 1)), False, address)
+        return
+    quiet: dict[str, Any] = {
+        "include_dashboard": False,
+        "logging_level": logging.WARNING,
+        "log_to_driver": False,
+        "configure_logging": True,
+    }
+    if address is not None:
+        try:
+            ray.init(address=address, **quiet)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise ConnectionError(f"cannot connect to Ray at {address!r}: {exc}") from None
+    else:
+        ray.init(num_cpus=workers or (os.cpu_count() or 1), **quiet)
+    try:
+        yield RaySession(int(ray.cluster_resources().get("CPU", 1)), True, address)
+    finally:
+        ray.shutdown()
+
+
+def run_sweep(
+    spec: SweepSpec,
+    *,
+    address: str | None = None,
+    workers: int | None = None,
+    cpu_threads: int | None = None,
+    arch: str = "cpu",
+    mode: str | None = None,
+    on_progress: Callable[[SweepProgress], None] | None = None,
+    progress_every_s: float = 1.0,
+) -> SweepResult:
+    """Run every run of `spec` on a pool of Ray worker actors and collect its rows.
+
+    Args:
+        spec: the validated sweep.
+        address: a Ray cluster's address ("auto", "HOST:6379", "ray://HOST:10001");
+            None = a local Ray with `workers` CPUs (or the Ray already running here).
+        workers: worker processes, i.e. runs in flight at most; None = one per Ray CPU
+            (one per `cpu_threads` CPUs on a cluster).
+        cpu_threads: Taichi's CPU threads per worker; None = this machine's cores divided by
+            `workers` on a local Ray, 1 on a cluster, where each worker reserves as many
+            Ray CPUs.
+        arch: Taichi arch ("cpu" or "cuda").
+        mode: overrides every run's [model] mode.
+        on_progress: called after each finished run, and every `progress_every_s` while
+            waiting; it may raise KeyboardInterrupt to stop the sweep.
+
+    A failed run is an error row and never stops the sweep. Ctrl-C (KeyboardInterrupt)
+    cancels the runs in flight and returns the finished rows with `interrupted=True`.
+    """
+    import ray
+    from ray.exceptions import RayActorError
+
+    runs = spec.runs()
+    with ray_session(address=address, workers=workers) as session:
+        local = session.started and address is None
+        if cpu_threads is None:
+            cpu_threads = max(1, (os.cpu_count() or 1) // (workers or session.cpus)) if local else 1
+        if cpu_threads < 1:
+            raise ValueError(f"cpu_threads must be >= 1, got {cpu_threads!r}")
+        task_cpus = 1 if local else min(cpu_threads, session.cpus)
+        worker_count = min(len(runs), workers or max(1, session.cpus // task_cpus))
+        actor_cls = ray.remote(SweepWorker).options(
+            num_cpus=task_cpus, max_restarts=0, scheduling_strategy="SPREAD"
+        )
+        cache_dir = os.environ.get("TVFLOW_CACHE_DIR")
+
+        def new_worker():
+            return actor_cls.remote(arch, cpu_threads, cache_dir)
+
+        base = ray.put(spec.base)
+        done: dict[int, tuple[dict, RunInfo | None]] = {}
+        pending: dict = {}  # ref -> (run index, worker)
+        idle = [new_worker() for _ in range(worker_count)]
+        queue = list(enumerate(runs))
+        errors = 0
+        t0 = time.perf_counter()
+        interrupted = False
+
+        def report() -> None:
+            if on_progress is None:
+                return
+            elapsed = time.perf_counter() - t0
+            n = len(done)
+            eta = elapsed / n * (len(runs) - n) if n else None
+            on_progress(SweepProgress(n, len(pending), len(queue), errors, elapsed, eta))
+
+        try:
+            while queue or pending:
+                while queue and idle:
+                    i, run = queue.pop(0)
+                    worker = idle.pop()
+                    pending[worker.run.remote(base, run.overrides, run.seed, mode)] = (i, worker)
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=progress_every_s)
+                for ref in ready:
+                    i, worker = pending.pop(ref)
+                    try:
+                        row, info = ray.get(ref)
+                        idle.append(worker)
+                    except Exception as exc:  # the worker died, or Ray failed the call
+                        run = runs[i]
+                        row = {"seed": run.seed, "overrides": dict(run.overrides)}
+                        row["error"] = f"{type(exc).__name__}: {exc}"
+                        info = None
+                        if isinstance(exc, RayActorError):
+                            ray.kill(worker)
+                            idle.append(new_worker())
+                        else:
+                            idle.append(worker)
+                    errors += "error" in row
+                    done[i] = (row, info)
+                report()
+        except KeyboardInterrupt:
+            interrupted = True
+        wall = time.perf_counter() - t0
+        busy = [w for _, w in pending.values()]
+        if not interrupted:
+            with contextlib.suppress(Exception):
+                ray.get([w.close.remote() for w in idle], timeout=60)
+        for w in idle + busy:
+            with contextlib.suppress(Exception):
+                ray.kill(w)
+
+    order = sorted(done)
+    rows = [done[i][0] for i in order]
+    return SweepResult(
+        rows=rows,
+        aggregate=aggregate_rows(rows, spec.metrics),
+        info=[done[i][1] for i in order],
+        total=len(runs),
+        interrupted=interrupted,
+        workers=worker_count,
+        cpu_threads=cpu_threads,
+        wall_s=wall,
+    )
