@@ -92,6 +92,7 @@ from ._sweep import (
     parse_sweep,
 )
 from ._sweep_run import SweepProgress, SweepResult, run_one, run_sweep
+from ._tune import TuneParam, TuneResult, TuneSpec, load_tune, run_tune, scenario_snippet
 
 __all__ = [
     "DEFAULT_MODE",
@@ -152,6 +153,9 @@ __all__ = [
     "SweepResult",
     "SweepRun",
     "SweepSpec",
+    "TuneParam",
+    "TuneResult",
+    "TuneSpec",
     "action_prefactor",
     "aggregate_rows",
     "apply_overrides",
@@ -165,6 +169,7 @@ __all__ = [
     "load_scenario",
     "loop_setup",
     "load_sweep",
+    "load_tune",
     "make_controller",
     "make_models",
     "min_pair_distance",
@@ -183,8 +188,10 @@ __all__ = [
     "run_one",
     "run_summary",
     "run_sweep",
+    "run_tune",
     "scenario_from_dict",
     "scenario_to_dict",
+    "scenario_snippet",
     "segment_distances",
     "simulate_scenario",
     "simulated_sample",

@@ -235,7 +235,7 @@ def apply_overrides(document: dict, overrides: dict) -> dict:
     return out
 
 
-def _seeds(value, source: str) -> tuple[int, ...]:
+def seed_list(value, source: str) -> tuple[int, ...]:
     def is_int(v) -> bool:
         return isinstance(v, int) and not isinstance(v, bool)
 
@@ -290,7 +290,7 @@ def sweep_from_dict(data: dict, *, source: str = "<sweep>", relative_to: Path | 
     base = scenario_document(
         data["scenario"], relative_to=relative_to or Path.cwd(), source=source, field="scenario"
     )
-    seeds = _seeds(data["seeds"], source)
+    seeds = seed_list(data["seeds"], source)
     grid_t = data.get("grid", {})
     if not isinstance(grid_t, dict):
         raise _fail(source, f"grid must be a table ([grid]), got {grid_t!r}")
