@@ -28,10 +28,12 @@ shared by every model made by `FlowModel.with_velocity_factor`) and on disk (see
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import time
+import uuid
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -282,9 +284,12 @@ class StepMapCache:
         if not self.options.disk_cache:
             return
         f = self.path(m.scan_count)
+        # Write-then-rename: a reader (another worker of a sweep) sees no file or a whole
+        # one; two builders of the same map each write their own temporary file, and the
+        # last rename wins with identical contents. A failed write leaves nothing behind.
+        tmp = f.with_suffix(f".{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp.npz")
         try:
             f.parent.mkdir(parents=True, exist_ok=True)
-            tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
             np.savez(
                 tmp,
                 coefficients=m.coefficients,
@@ -294,8 +299,12 @@ class StepMapCache:
                 info=json.dumps(m.info),
             )
             os.replace(tmp, f)
-        except OSError:
-            pass  # a read-only cache folder only costs a rebuild next time
+        except BaseException as exc:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            if not isinstance(exc, OSError):
+                raise
+            # a read-only cache folder only costs a rebuild next time
 
     # -- building ----------------------------------------------------------------------
     def get(self, scan_count: int) -> StepMap:
