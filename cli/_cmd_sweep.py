@@ -220,9 +220,11 @@ def run(args: argparse.Namespace) -> int:
         write_csv(args.csv, result.rows, list(spec.grid))
     if args.png and result.aggregate:
         save_plot(args.png, result.aggregate, f"{spec.base.name}: {Path(spec.source).name}")
+    nodes = len({i.node_id for i in result.info if i is not None})
     print(
         f"{len(result.rows)} of {result.total} runs finished ({len(failed)} failed) on "
-        f"{result.workers} worker(s) × {result.cpu_threads} thread(s) in {result.wall_s:.1f} s",
+        f"{result.workers} worker(s) × {result.cpu_threads} thread(s), {nodes} node(s), "
+        f"in {result.wall_s:.1f} s",
         file=sys.stderr,
     )
     if result.interrupted:

@@ -271,12 +271,15 @@ def run_sweep(
             eta = elapsed / n * (len(runs) - n) if n else None
             on_progress(SweepProgress(n, len(pending), len(queue), errors, elapsed, eta))
 
+        def submit() -> None:
+            while queue and idle:
+                i, run = queue.pop(0)
+                worker = idle.pop()
+                pending[worker.run.remote(base, run.overrides, run.seed, mode)] = (i, worker)
+
         try:
-            while queue or pending:
-                while queue and idle:
-                    i, run = queue.pop(0)
-                    worker = idle.pop()
-                    pending[worker.run.remote(base, run.overrides, run.seed, mode)] = (i, worker)
+            submit()
+            while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=progress_every_s)
                 for ref in ready:
                     i, worker = pending.pop(ref)
@@ -295,6 +298,7 @@ def run_sweep(
                             idle.append(worker)
                     errors += "error" in row
                     done[i] = (row, info)
+                submit()
                 report()
         except KeyboardInterrupt:
             interrupted = True
