@@ -247,3 +247,33 @@ def test_snippet_is_toml_that_sets_the_settings():
         },
         "step": {"duration": 1.67},
     }
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["missing.toml"], "no such file"),
+        (["BAD", "--workers", "0"], "--workers must be >= 1, got 0"),
+        (["BAD"], "did you mean 'scenario'"),
+        (["GOOD", "--json", "no/such/folder/out.json"], "--json no/such/folder/out.json"),
+    ],
+)
+def test_sweep_command_usage_errors_exit_2_before_any_run(tmp_path, capsys, args, message):
+    from tvflow._cli import main
+
+    bad = sweep_file(tmp_path, 'senario = "grid3x3-approach"\nseeds = 2', "bad.toml")
+    good = sweep_file(tmp_path, 'scenario = "grid3x3-approach"\nseeds = 2', "good.toml")
+    args = [{"BAD": str(bad), "GOOD": str(good)}.get(a, a) for a in args]
+    assert main(["sweep", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tvflow sweep: error: ") and message in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_tune_command_usage_error_exits_2(tmp_path, capsys):
+    from tvflow._cli import main
+
+    path = sweep_file(tmp_path, TUNE.replace("steps_median", "step_median"))
+    assert main(["tune", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "did you mean 'steps_median'" in err and "Traceback" not in err
