@@ -148,33 +148,6 @@ def write_csv(path: str, rows: list[dict], grid_keys: list[str]) -> None:
             )
 
 
-def save_plot(path: str, aggregate: list[dict], title: str) -> None:
-    """One panel per aggregate statistic, one bar per override combination."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    stats = [k for k in aggregate[0] if k not in ("overrides", "runs", "errors")]
-    labels = [
-        "\n".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in e["overrides"].items()) or "base"
-        for e in aggregate
-    ]
-    fig, axes = plt.subplots(
-        len(stats), 1, figsize=(max(4.0, 1.2 * len(aggregate) + 2), 2.2 * len(stats)), squeeze=False
-    )
-    for ax, stat in zip(axes[:, 0], stats, strict=True):
-        values = [e[stat] if e[stat] is not None else float("nan") for e in aggregate]
-        ax.bar(range(len(values)), values, color="tab:blue")
-        ax.set_ylabel(stat, fontsize=8)
-        ax.set_xticks(range(len(values)), labels if ax is axes[-1, 0] else [""] * len(values))
-        ax.tick_params(labelsize=7)
-    axes[0, 0].set_title(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the sweep; print the aggregate; write the outputs (also after Ctrl-C)."""
     from tvflow.engine import load_sweep, run_sweep
@@ -183,10 +156,10 @@ def run(args: argparse.Namespace) -> int:
     for flag in ("json", "csv", "png"):
         check_output(getattr(args, flag), f"--{flag}")
     if args.png is not None:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise ValueError("--png needs matplotlib: pip install 'tvflow[plot]'") from None
+        from tvflow.viz import png_available
+
+        if not png_available():
+            raise ValueError("--png needs matplotlib: pip install 'tvflow[plot]'")
     spec = load_sweep(args.sweep)
     runs = len(spec.runs())
     print(
@@ -219,7 +192,11 @@ def run(args: argparse.Namespace) -> int:
     if args.csv:
         write_csv(args.csv, result.rows, list(spec.grid))
     if args.png and result.aggregate:
-        save_plot(args.png, result.aggregate, f"{spec.base.name}: {Path(spec.source).name}")
+        from tvflow.viz import png_sweep
+
+        png_sweep(
+            Path(args.png), result.aggregate, title=f"{spec.base.name}: {Path(spec.source).name}"
+        )
     nodes = len({i.node_id for i in result.info if i is not None})
     print(
         f"{len(result.rows)} of {result.total} runs finished ({len(failed)} failed) on "

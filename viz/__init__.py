@@ -27,6 +27,7 @@ from ._plots import (
 from ._progress import ProgressSink
 from ._rerun_cli import RerunOutput, RerunTarget, add_rerun_args, rerun_from_args
 from ._rerun_sink import RerunProposer, RerunRigSink, RerunSink, default_blueprint
+from ._sweep_plot import png_sweep
 
 __all__ = [
     "ProgressSink",
@@ -45,5 +46,6 @@ __all__ = [
     "png_histogram",
     "png_loglog",
     "png_series",
+    "png_sweep",
     "rerun_from_args",
 ]
