@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import socket
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -169,6 +170,24 @@ class RaySession:
     address: str | None
 
 
+def check_reachable(address: str, *, timeout_s: float = 5.0) -> None:
+    """Fail fast where nothing listens at a "HOST:PORT" or "ray://HOST:PORT" address.
+
+    (Ray itself keeps retrying a dead address for minutes.) "auto" and other forms are
+    left to Ray.
+    """
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(
+            f"cannot connect to Ray at {address!r}: {exc} (start one with `ray start --head`)"
+        ) from None
+
+
 @contextlib.contextmanager
 def ray_session(*, address: str | None = None, workers: int | None = None) -> Iterator[RaySession]:
     """Connect to Ray at `address`, or start a quiet local one with `workers` CPUs.
@@ -192,6 +211,7 @@ def ray_session(*, address: str | None = None, workers: int | None = None) -> It
         "configure_logging": True,
     }
     if address is not None:
+        check_reachable(address)
         try:
             ray.init(address=address, **quiet)
         except (ConnectionError, RuntimeError, ValueError) as exc:
