@@ -78,9 +78,9 @@ def check_output(path: str | None, flag: str) -> None:
 class Progress:
     """Finished, running and left, with an ETA, on standard error."""
 
-    def __init__(self, stream=sys.stderr) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream=None) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = self.stream.isatty()
         self.last_finished = -1
 
     def __call__(self, p) -> None:

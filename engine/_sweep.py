@@ -42,7 +42,13 @@ class SweepError(ValueError):
     """A sweep or tune file is invalid; the message names the file and the field."""
 
 
-WALL_CLOCK_FIELDS: tuple[str, ...] = ("decision_ms_history", "decision_ms_median", "wall_time_s")
+WALL_CLOCK_FIELDS: tuple[str, ...] = (
+    "decision_ms_history",
+    "decision_ms_median",
+    "decision_ms_max",
+    "detection_ms_median",
+    "wall_time_s",
+)
 """Summary keys that measure this machine's wall clock, not the run.
 
 They differ between two runs of the same scenario and seed; every other key of the
@@ -59,13 +65,22 @@ SCALAR_FIELDS: tuple[str, ...] = (
     "min_pair_distance_um",
     "min_pair_distance_observed_um",
     "decision_ms_median",
+    "decision_ms_max",
     "candidates_median",
+    "detection_ms_median",
+    "overruns",
+    "glitches",
+    "warning_count",
     "sim_time_s",
     "wall_time_s",
     "steady_rms_um",
+    "steps_to_converge",
 )
-"""Fields a sweep can aggregate: scalar summary keys, plus the derived `steady_rms_um`
-(the root mean square of the last `steady_steps` entries of `rms_history_um`, µm)."""
+"""Fields a sweep can aggregate: scalar summary keys, plus two derived ones:
+`steady_rms_um`, the root mean square of the last `steady_steps` entries of
+`rms_history_um` [µm], and `steps_to_converge`, `steps` for a run that converged and +∞ for
+one that did not (so that a median or max over it is +∞, shown as null, where too many
+runs failed to converge, and a tuner cannot win by stalling early)."""
 
 BOOL_FIELDS: tuple[str, ...] = ("converged",)
 STATISTICS: tuple[str, ...] = ("median", "mean", "min", "max")
@@ -330,6 +345,8 @@ def parse_sweep(text: str, *, source: str = "<string>", relative_to: Path | None
 # ------------------------------------------------------------------ aggregation
 def run_value(summary: dict, name: str, *, steady_steps: int = DEFAULT_STEADY_STEPS):
     """One field of a run's summary; `steady_rms_um` is derived from `rms_history_um`."""
+    if name == "steps_to_converge":
+        return summary.get("steps") if summary.get("converged") else math.inf
     if name == "steady_rms_um":
         tail = [x for x in summary.get("rms_history_um", [])[-steady_steps:] if x is not None]
         return math.sqrt(sum(x * x for x in tail) / len(tail)) if tail else None
@@ -370,6 +387,8 @@ def aggregate_rows(rows: list[dict], metrics: SweepMetrics = SweepMetrics()) -> 
                 entry[f"{name}_fraction"] = sum(map(bool, vals)) / len(vals) if vals else None
                 continue
             for stat in metrics.statistics:
-                entry[f"{name}_{stat}"] = _stat([float(v) for v in vals], stat)
+                value = _stat([float(v) for v in vals], stat)
+                finite = value is not None and math.isfinite(value)
+                entry[f"{name}_{stat}"] = value if finite else None
         out.append(entry)
     return out

@@ -9,7 +9,7 @@ Schema (every key checked, unknown ones refused with a "did you mean")::
 
     scenario = "grid3x3-approach"   # a built-in name, or a path relative to this file
     seeds = 3                       # a count (seeds 0..2) or a list
-    metric = "steps_median"         # an aggregate column: <field>_<statistic> or
+    metric = "steps_to_converge_median"  # an aggregate column: <field>_<statistic> or
                                     # converged_fraction (fields as in a sweep's [metrics])
     direction = "min"               # or "max"; default "min"
     trials = 20                     # default; `tvflow tune --trials N` overrides
@@ -313,6 +313,8 @@ def run_tune(
         cpu_threads: Taichi threads per trial; None = cores / workers locally, else 1.
         on_trial: called with each finished trial's ``{"overrides", "metric", "errors"}``.
     """
+    # The classic console output, which verbose=0 silences (the new one prints a banner).
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     import optuna
     from ray import tune
     from ray.tune.search.optuna import OptunaSearch

@@ -283,7 +283,8 @@ def test_an_unreachable_cluster_fails_fast_with_one_line(tmp_path, capsys):
     from tvflow._cli import main
 
     good = sweep_file(tmp_path, 'scenario = "grid3x3-approach"\nseeds = 2')
-    assert main(["sweep", str(good), "--address", "127.0.0.1:1"]) == 1
+    code = main(["sweep", str(good), "--address", "127.0.0.1:1"])
     err = capsys.readouterr().err
+    assert code == 1, err
     assert "tvflow sweep: error: cannot connect to Ray at '127.0.0.1:1'" in err
     assert "Traceback" not in err
