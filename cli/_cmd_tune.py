@@ -67,6 +67,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"tvflow tune: error: {exc}", file=sys.stderr)
         return 1
     agg = result.best_aggregate
+    value = result.best_value
+    if value is None or value in (float("inf"), float("-inf")):
+        print(
+            f"tvflow tune: warning: no trial gave a finite {spec.metric} (every trial "
+            "failed or never converged); widen the ranges or add trials",
+            file=sys.stderr,
+        )
     print(
         f"# tvflow tune {Path(spec.source).name}: best of {len(result.trials)} trials, "
         f"{spec.metric} = {result.best_value} over seeds {list(spec.seeds)} "

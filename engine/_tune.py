@@ -315,8 +315,11 @@ def run_tune(
     """
     # The classic console output, which verbose=0 silences (the new one prints a banner).
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    # JSON and CSV results only: the TensorBoard logger complains about an infinite score.
+    os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     import optuna
     from ray import tune
+    from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
     from ray.tune.search.optuna import OptunaSearch
 
     from ._sweep_run import ray_session
@@ -343,7 +346,9 @@ def run_tune(
             {"cpu": task_cpus},
         )
         storage = tempfile.mkdtemp(prefix="tvflow-tune-")
-        callbacks: list[Any] = [_TrialCallback(spec, on_trial)] if on_trial else []
+        callbacks: list[Any] = [JsonLoggerCallback(), CSVLoggerCallback()]
+        if on_trial:
+            callbacks.append(_TrialCallback(spec, on_trial))
         try:
             tuner = tune.Tuner(
                 trainable,
