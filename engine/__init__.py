@@ -70,16 +70,6 @@ from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
 from ._simulation import PlantParams, SimulatedSample, StepOutcome
 from ._summary import run_summary
-from ._velocity_estimator import EstimatorUpdate, VelocityEstimator
-from ._velocity_fit import (
-    CalibrationError,
-    CalibrationStep,
-    VelocityFit,
-    fit_recording,
-    fit_velocity_factor,
-    steps_from_recording,
-    steps_from_records,
-)
 from ._sweep import (
     WALL_CLOCK_FIELDS,
     SweepError,
@@ -93,6 +83,16 @@ from ._sweep import (
 )
 from ._sweep_run import SweepProgress, SweepResult, run_one, run_sweep
 from ._tune import TuneParam, TuneResult, TuneSpec, load_tune, run_tune, scenario_snippet
+from ._velocity_estimator import EstimatorUpdate, VelocityEstimator
+from ._velocity_fit import (
+    CalibrationError,
+    CalibrationStep,
+    VelocityFit,
+    fit_recording,
+    fit_velocity_factor,
+    steps_from_recording,
+    steps_from_records,
+)
 
 __all__ = [
     "DEFAULT_MODE",
@@ -145,8 +145,6 @@ __all__ = [
     "StepOutcome",
     "StepRecord",
     "StopReason",
-    "VelocityEstimator",
-    "VelocityFit",
     "SweepError",
     "SweepMetrics",
     "SweepProgress",
@@ -156,6 +154,8 @@ __all__ = [
     "TuneParam",
     "TuneResult",
     "TuneSpec",
+    "VelocityEstimator",
+    "VelocityFit",
     "action_prefactor",
     "aggregate_rows",
     "apply_overrides",
