@@ -160,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
 
     # refuse bad flags before building anything
     check_host(args.host, token=check_token(token))
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port must be in 0..65535, got {args.port}")
     positive(args.client_timeout, "--client-timeout")
     if args.decision_budget is not None:
         positive(args.decision_budget, "--decision-budget")

@@ -22,6 +22,7 @@ TOKEN = "lab-token-0123456789"
         (["--host", "0.0.0.0"], "not loopback"),
         (["--host", ""], "empty host"),
         (["--host", "10.1.2.3"], "needs a shared token"),
+        (["--port", "99999"], "--port must be in 0..65535"),
         (["--client-timeout", "-1"], "--client-timeout must be > 0"),
         (["--client-timeout", "nan"], "--client-timeout must be finite"),
         (["--max-connections", "0"], "--max-connections must be an integer >= 1"),
@@ -33,7 +34,7 @@ TOKEN = "lab-token-0123456789"
 )
 def test_serve_refuses_to_start_with_exit_2(argv, match, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # nothing may be written, not even a recording
-    assert main(["serve", "--port", "0", *argv]) == 2
+    assert main(["serve", *(argv if "--port" in argv else ["--port", "0", *argv])]) == 2
     err = capsys.readouterr().err
     assert match in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
