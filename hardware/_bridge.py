@@ -68,6 +68,9 @@ log = logging.getLogger("tvflow.hardware.bridge")
 LOG_LIMIT = 200
 """Longest text of any client-derived value in a log line [characters]."""
 
+LOG_RATE = 20
+"""Most `error` replies logged per second; the rest are counted in the next line."""
+
 DEFAULT_MAX_CONNECTIONS = 8
 """Concurrent connections a server accepts unless told otherwise."""
 
@@ -337,6 +340,9 @@ class BridgeServer:
         self._closer = Closer()
         self._reserve_fd: int | None = self._open_reserve()
         self._last_fd_warning = 0.0
+        self._log_window = 0.0
+        self._logged = 0
+        self._suppressed = 0
         self.clients_served = 0
         self.refused = 0
         self.messages = 0
@@ -649,5 +655,18 @@ class BridgeServer:
         if reply["type"] == "error":
             with self._lock:
                 self.errors += 1
-            log.warning("error reply to %s: %s", client.name, clip(reply["message"], LOG_LIMIT))
+                now = time.monotonic()
+                if now - self._log_window >= 1.0:
+                    self._log_window, self._logged = now, 0
+                self._logged += 1
+                loud = self._logged <= LOG_RATE
+                suppressed = 0
+                if loud:
+                    suppressed, self._suppressed = self._suppressed, 0
+                else:
+                    self._suppressed += 1
+            if loud:
+                more = f" ({suppressed} more error replies not logged)" if suppressed else ""
+                text = clip(reply["message"], LOG_LIMIT)
+                log.warning("error reply to %s: %s%s", client.name, text, more)
         self._send(client, reply)

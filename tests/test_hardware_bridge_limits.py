@@ -204,6 +204,23 @@ def test_long_bad_messages_write_short_log_lines(owner, caplog):
     assert max(len(r.getMessage()) for r in caplog.records) < 400
 
 
+def test_error_replies_are_logged_at_a_bounded_rate(owner, caplog, monkeypatch):
+    from tvflow.hardware import _bridge
+
+    monkeypatch.setattr(_bridge, "LOG_RATE", 3)  # 3 a second: 60 errors always exceed it
+    with caplog.at_level(logging.WARNING, logger="tvflow.hardware.bridge"):
+        for _ in range(60):
+            owner.send_body(b"{junk")
+        for _ in range(60):  # every one is still answered
+            assert recv_frame(owner)[1]["type"] == "error"
+        time.sleep(1.05)
+        owner.send_body(b"{junk")
+        assert recv_frame(owner)[1]["type"] == "error"
+    lines = [r.getMessage() for r in caplog.records if "error reply" in r.getMessage()]
+    assert 3 < len(lines) < 60
+    assert "more error replies not logged" in lines[-1]
+
+
 # -- 2. slow and idle peers, connection cap, descriptors ----------------------------------
 def test_a_one_byte_per_second_client_is_closed_at_the_message_deadline(server, owner):
     body = json.dumps(_positions(5)).encode()
