@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"terminated ({signal.Signals(signum).name})", file=sys.stderr)
         return 128 + int(signum)
     except Exception as exc:
-        if _is_hardware_fault(exc):
+        if isinstance(exc, RuntimeFault) or _is_hardware_fault(exc):
             # A device fault (timeout, driver, calibration, device state): runtime, exit 1.
             print(f"tvflow {name}: error: {exc}", file=sys.stderr)
             return 1
@@ -75,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         raise
     finally:
         restore()
+
+
+class RuntimeFault(Exception):
+    """A fault once a run is under way (a controller error, a NaN path, a device): exit 1
+    with one line, whatever the underlying exception (a ValueError there is no usage
+    error)."""
 
 
 class SignalExit(KeyboardInterrupt):

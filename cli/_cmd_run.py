@@ -200,7 +200,12 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         with rerun:
-            summary = runner.run()
+            try:
+                summary = runner.run()
+            except Exception as exc:  # the loop had started: a fault of the run, not usage
+                from tvflow._cli import RuntimeFault
+
+                raise RuntimeFault(f"{type(exc).__name__}: {exc}") from exc
     finally:
         scanner.close()
         camera.close()

@@ -235,3 +235,20 @@ def test_300_steps_at_5_percent_of_each_fault(tmp_path):
                 x, y = cx + sgn * half * math.cos(a), cy + sgn * half * math.sin(a)
                 assert -18.0 <= x <= 18.0 and -18.0 <= y <= 18.0, rec
     verify_rrd(tmp_path / "run.rrd")
+
+
+def test_a_controller_error_during_the_run_exits_1_with_one_line(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("tvflow.engine")
+    import tvflow.engine
+
+    def broken(self, *args, **kwargs):
+        raise ValueError("controller returned a NaN path")
+
+    monkeypatch.setattr(tvflow.engine.Runner, "run", broken)
+    from tvflow._cli import main
+
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(RUN_CONFIG.format(steps=2, faults=""))
+    assert main(["run", str(cfg), "--quiet", "--no-rerun"]) == 1  # a runtime fault, not usage
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["tvflow run: error: ValueError: controller returned a NaN path"]
