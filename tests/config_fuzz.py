@@ -96,10 +96,51 @@ _values = st.one_of(
 )
 
 
+BASE = {
+    "": {"seed": 4},
+    "flow": {"velocity_factor": 3.0},
+    "step": {"duration": 0.5},
+    "model": {"mode": "table"},
+    "controller": {
+        "method": "best-of-batch",
+        "window": [-20.0, -20.0, 20.0, 20.0],
+        "max_candidates": 16,
+        "batch": 16,
+    },
+    "particles": {"positions": [[-6.0, 3.0], [7.0, -4.0]]},
+    "targets": {"positions": [[0.0, 0.0], [10.0, 0.0]]},
+    "run": {"max_steps": 2, "stop_rms": 0.0},
+    "hardware": {"calibration": "auto", "safe_field": [-30.0, -30.0, 30.0, 30.0]},
+    "hardware.sim": {"shape": [320, 320]},
+}
+"""A valid config; `config_texts` mutates it about half of the time."""
+
+
+def _emit(doc: dict[str, dict]) -> str:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in doc.get("", {}).items()]
+    for name, table in doc.items():
+        if name:
+            lines.append(f"[{name}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
 @st.composite
 def config_texts(draw) -> str:
-    """One config document: sections of the schema with drawn keys and values."""
+    """One config document: a mutated valid config, or sections of the schema with
+    drawn keys and values."""
     schema = _schema()
+    if draw(st.booleans()):
+        doc = {name: dict(table) for name, table in BASE.items()}
+        for _ in range(draw(st.integers(0, 3))):
+            name = draw(st.sampled_from(sorted(schema)))
+            key = draw(st.sampled_from(schema[name]))
+            table = doc.setdefault(name, {})
+            if draw(st.integers(0, 4)) == 0:
+                table.pop(key, None)
+            else:
+                table[key] = draw(_values)
+        return _emit(doc)
     names = sorted(schema)
     chosen = draw(st.lists(st.sampled_from(names), max_size=7, unique=True))
     lines = []
