@@ -185,7 +185,19 @@ def _run(tmp: Path, name: str, steps: int, faults: str, every: int) -> dict:
         "rss_mb": watch.rss,
         "rss_after_warmup_mean_mb": mean,
         "rss_after_warmup_spread": (max(rss) - min(rss)) / mean if rss else math.nan,
+        "rss_after_warmup_max_dev": max(abs(m - mean) for m in rss) / mean if rss else math.nan,
+        "rss_growth_kb_per_step": _slope_kb(watch.rss, 0.2 * steps),
     }
+
+
+def _slope_kb(samples: list[tuple[int, float]], after: float) -> float:
+    """Least-squares RSS growth after warm-up [KiB per step]."""
+    import numpy as np
+
+    pts = np.array([(k, m) for k, m in samples if k >= after], dtype=float)
+    if len(pts) < 2:
+        return math.nan
+    return float(np.polyfit(pts[:, 0], pts[:, 1], 1)[0] * 1024)
 
 
 def main(argv=None) -> int:
@@ -214,12 +226,13 @@ def main(argv=None) -> int:
             f"{r['name']:<8}{r['steps']:>7}{r['wall_s']:>8.0f}{r['glitches']:>7}"
             f"{r['blind_steps']:>6}{r['unsafe_programs']:>7}{r['scans_applied']:>7}"
             f"{r['laser_not_blanked']:>9}{r['rrd_verifies']!s:>7}"
-            f"{r['rss_after_warmup_mean_mb']:>8.0f}{r['rss_after_warmup_spread']:>8.1%}"
+            f"{r['rss_after_warmup_mean_mb']:>8.0f}{r['rss_after_warmup_max_dev']:>8.1%}"
+            f"{r['rss_growth_kb_per_step']:>9.1f}"
         )
         ok &= r["unsafe_programs"] == 0 and r["paths_outside_safe_field"] == 0
         ok &= r["laser_not_blanked"] == 0 and r["rrd_verifies"]
     soak = rows[1]
-    ok &= soak["rss_after_warmup_spread"] <= 0.10  # within ±5 % of the mean
+    ok &= soak["rss_after_warmup_max_dev"] <= 0.05  # within ±5 % of the mean
     result = {
         "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.python_version()}",
         "load_note": "shared with other jobs unless rerun on a quiet machine",
