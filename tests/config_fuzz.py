@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import fields
+from typing import Any
 
 from hypothesis import strategies as st
 
@@ -96,7 +97,7 @@ _values = st.one_of(
 )
 
 
-BASE = {
+BASE: dict[str, dict[str, Any]] = {
     "": {"seed": 4},
     "flow": {"velocity_factor": 3.0},
     "step": {"duration": 0.5},
