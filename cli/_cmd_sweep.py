@@ -205,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if result.interrupted:
-        print("interrupted: the finished rows were kept", file=sys.stderr)
-        return 130
+        print("the finished rows were kept", file=sys.stderr)
+        # main() reports it and exits as for the signal: 130 for Ctrl-C, 128 + n otherwise
+        raise result.interruption or KeyboardInterrupt()
     return 0

@@ -13,7 +13,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -59,6 +61,8 @@ class SweepResult:
         info: where each row's run was made (same order as `rows`; None if Ray lost it).
         total: how many runs the sweep holds.
         interrupted: Ctrl-C stopped the sweep; `rows` holds the runs finished by then.
+        interruption: the KeyboardInterrupt that stopped it (re-raise it once the rows are
+            saved, so that the caller exits as for that signal).
         workers: how many runs were in flight at most.
         cpu_threads: Taichi's threads per run.
         wall_s: the sweep's wall time [s] (without starting Ray).
@@ -72,6 +76,7 @@ class SweepResult:
     workers: int = 0
     cpu_threads: int = 0
     wall_s: float = 0.0
+    interruption: KeyboardInterrupt | None = None
 
     def to_dict(self) -> dict:
         """The `tvflow sweep --json` document: ``{"rows": [...], "aggregate": [...]}``."""
@@ -189,6 +194,29 @@ def check_reachable(address: str, *, timeout_s: float = 5.0) -> None:
 
 
 @contextlib.contextmanager
+def _keep_signal_handlers() -> Iterator[None]:
+    """Restore this process's SIGTERM and SIGHUP handlers after `ray.init` replaced them.
+
+    Ray's driver installs a handler that ends the process at once; the command line's own
+    handler turns the signal into an interruption that keeps the finished rows.
+    """
+    names = ("SIGTERM", "SIGHUP")
+    saved = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in names:
+            signum = getattr(signal, name, None)
+            if signum is not None:
+                handler = signal.getsignal(signum)
+                if handler is not None:
+                    saved[signum] = handler
+    try:
+        yield
+    finally:
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
 def ray_session(*, address: str | None = None, workers: int | None = None) -> Iterator[RaySession]:
     """Connect to Ray at `address`, or start a quiet local one with `workers` CPUs.
 
@@ -210,14 +238,15 @@ def ray_session(*, address: str | None = None, workers: int | None = None) -> It
         "log_to_driver": False,
         "configure_logging": True,
     }
-    if address is not None:
-        check_reachable(address)
-        try:
-            ray.init(address=address, **quiet)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise ConnectionError(f"cannot connect to Ray at {address!r}: {exc}") from None
-    else:
-        ray.init(num_cpus=workers or (os.cpu_count() or 1), **quiet)
+    with _keep_signal_handlers():
+        if address is not None:
+            check_reachable(address)
+            try:
+                ray.init(address=address, **quiet)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise ConnectionError(f"cannot connect to Ray at {address!r}: {exc}") from None
+        else:
+            ray.init(num_cpus=workers or (os.cpu_count() or 1), **quiet)
     try:
         yield RaySession(int(ray.cluster_resources().get("CPU", 1)), True, address)
     finally:
@@ -282,6 +311,7 @@ def run_sweep(
         errors = 0
         t0 = time.perf_counter()
         interrupted = False
+        interruption: KeyboardInterrupt | None = None
 
         def report() -> None:
             if on_progress is None:
@@ -320,8 +350,9 @@ def run_sweep(
                     done[i] = (row, info)
                 submit()
                 report()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP raised the same way
             interrupted = True
+            interruption = exc
         wall = time.perf_counter() - t0
         busy = [w for _, w in pending.values()]
         if not interrupted:
@@ -339,6 +370,7 @@ def run_sweep(
         info=[done[i][1] for i in order],
         total=len(runs),
         interrupted=interrupted,
+        interruption=interruption,
         workers=worker_count,
         cpu_threads=cpu_threads,
         wall_s=wall,
