@@ -25,10 +25,13 @@ from . import _ti_stepmap as tsm
 PAD = 16
 """Padding nodes beyond each grid's valid rectangle: the prefilter's boundary choice
 decays as 0.268^16 ≈ 7e-10 by the time it reaches the rectangle."""
-MAX_GRIDS = 24
-"""Most grids in one map (look-ups test them in turn)."""
+MAX_GRIDS = 96
+"""Most grids in one map (a look-up finds its grid with one index read, whatever the
+count; each grid costs a few kernel launches per composition)."""
 CLUSTER_GAP_CELLS = 12
 """Bad cells this many cells apart or more get separate patches."""
+STRIP_CELLS = 32
+"""Rows of bad cells one patch rectangle spans at most."""
 
 
 @dataclass(frozen=True)
@@ -272,28 +275,34 @@ class Builder:
 
     def _patches(self, r: Rect, bad: np.ndarray) -> list[Rect]:
         """Half-spacing patches over the bad cells (cy, cx) of the grid with rectangle r,
-        inside the box and snapped to index cells."""
+        inside the box and snapped to index cells: per cluster of bad cells, one rectangle
+        per strip of `STRIP_CELLS` rows and cluster within it (so that a ring of bad cells
+        around a cell orbit does not become one filled box)."""
         j, i = np.nonzero(bad)
         centres = np.column_stack([r.x_lo + (i + 0.5) * r.h, r.y_lo + (j + 0.5) * r.h])
         margin = 3 * r.h
+        gap = CLUSTER_GAP_CELLS * r.h
         s = self.s
         out = []
-        for p in _clusters(centres, CLUSTER_GAP_CELLS * r.h):
-            x_lo = max(r.x_lo, -self.half, p[:, 0].min() - margin)
-            x_hi = min(r.x_hi, self.half, p[:, 0].max() + margin)
-            y_lo = max(r.y_lo, 0.0, p[:, 1].min() - margin)
-            y_hi = min(r.y_hi, self.half, p[:, 1].max() + margin)
-            if y_lo < 4 * s:
-                y_lo = 0.0
-            out.append(
-                Rect(
-                    snap_down(x_lo, s),
-                    snap_up(x_hi, s),
-                    snap_down(y_lo, s),
-                    snap_up(y_hi, s),
-                    r.h / 2,
-                )
-            )
+        for cluster in _clusters(centres, gap):
+            strip = np.floor((cluster[:, 1] - cluster[:, 1].min()) / (STRIP_CELLS * r.h))
+            for k in np.unique(strip):
+                for p in _clusters(cluster[strip == k], gap):
+                    x_lo = max(r.x_lo, -self.half, p[:, 0].min() - margin)
+                    x_hi = min(r.x_hi, self.half, p[:, 0].max() + margin)
+                    y_lo = max(r.y_lo, 0.0, p[:, 1].min() - margin)
+                    y_hi = min(r.y_hi, self.half, p[:, 1].max() + margin)
+                    if y_lo < 4 * s:
+                        y_lo = 0.0
+                    out.append(
+                        Rect(
+                            snap_down(x_lo, s),
+                            snap_up(x_hi, s),
+                            snap_down(y_lo, s),
+                            snap_up(y_hi, s),
+                            r.h / 2,
+                        )
+                    )
         return out
 
     def to_host(self, t: Level) -> np.ndarray:

@@ -307,3 +307,40 @@ def test_map_mode_contract():
     final, hist = model.trajectories([[5.0, 1.0]], ORIGIN, scan_count=N, record_every=334)
     assert hist.shape == (1, 1, 11, 2)
     assert np.abs(final - model.trajectories([[5.0, 1.0]], ORIGIN, scan_count=N)).max() < 1e-3
+
+
+@pytest.mark.cuda
+def test_cuda_map_and_fused_scores_match_cpu():
+    """The squaring build and the fused kernel on CUDA, against the CPU's table kernel."""
+    from conftest import cuda_or_skip
+
+    cuda_or_skip()
+    import json
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(12)
+    q = np.concatenate([rng.uniform(-20, 20, (300, 2)), rng.uniform(-80, 80, (100, 2))])
+    paths = np.column_stack([rng.uniform(-50, 50, (200, 2)), rng.uniform(0, 6.3, 200)])
+    targets = rng.uniform(-20, 20, (9, 2))
+    code = (
+        "import numpy as np, json\n"
+        "from tvflow.kernels import FlowModel, FlowParams, StepMapOptions\n"
+        "m = FlowModel(FlowParams(velocity_factor=9.0), arch='cuda', mode='map',\n"
+        "              map_options=StepMapOptions(progress=False, disk_cache=False))\n"
+        f"q = np.array({q.tolist()})\n"
+        f"paths = np.array({paths.tolist()})\n"
+        f"t = np.array({targets.tolist()})\n"
+        f"r = m.trajectories(q, np.zeros((1, 3)), scan_count={N})[0]\n"
+        f"s = m.score_candidates(q[:9], paths, scan_counts={N}, targets=t, rms_weight=0.023,\n"
+        "                       repulsion_weight=0.5)\n"
+        "print(json.dumps([r.tolist(), s.sigma.tolist()]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    got, sigma = json.loads(out.stdout.strip().splitlines()[-1])
+    ref = _table(9.0).trajectories(q, ORIGIN, scan_count=N)[0]
+    assert np.linalg.norm(np.array(got) - ref, axis=1).max() * 1e3 < 1.0
+    cpu = _map(9.0).score_candidates(
+        q[:9], paths, scan_counts=N, targets=targets, rms_weight=0.023, repulsion_weight=0.5
+    )
+    np.testing.assert_allclose(sigma, cpu.sigma, rtol=1e-6)
