@@ -455,7 +455,10 @@ def _build_table(model: FlowModel, precision: str) -> _FieldTable:
     xs = (np.arange(2 * nx_half + 1) - nx_half) * h
     ys = (np.arange(ny) - _PAD) * h
     grid = np.stack(np.meshgrid(xs, ys, indexing="xy"), axis=-1).reshape(-1, 2)
-    values = model._field_f64_quadrature(np.ascontiguousarray(grid))
+    from ._progress import Waiting
+
+    with Waiting("tabulating the per-scan field (compiling its kernel on first use)"):
+        values = model._field_f64_quadrature(np.ascontiguousarray(grid))
     values = values.reshape(len(ys), len(xs), 2)
     coef = quad.bspline_prefilter(quad.bspline_prefilter(values, 0), 1)
     table = _FieldTable(

@@ -73,3 +73,49 @@ class Progress:
         if self.enabled and self._shown and self._tty():
             print(f"\rtvflow: {self.title}: done in {elapsed:.1f} s" + " " * 40, file=self.stream)
         return elapsed
+
+
+class Waiting:
+    """A context for work that cannot report its fraction (Taichi's start, a compile):
+    after `QUIET_S` it prints one line saying what is being waited for; a terminal also
+    gets the elapsed time when it is done.
+
+    Args:
+        title: what is being done, e.g. "starting Taichi on 'cuda'".
+        enabled: False prints nothing.
+        stream: where to print; None = sys.stderr.
+    """
+
+    def __init__(self, title: str, *, enabled: bool = True, stream=None) -> None:
+        self.title = title
+        self.enabled = enabled
+        self._stream = stream
+        self._timer = None
+        self._shown = False
+        self.t0 = 0.0
+
+    @property
+    def stream(self):
+        return self._stream if self._stream is not None else sys.stderr
+
+    def _show(self) -> None:
+        self._shown = True
+        print(f"tvflow: {self.title} (over {QUIET_S:g} s so far) ...", file=self.stream, flush=True)
+
+    def __enter__(self) -> Waiting:
+        import threading
+
+        self.t0 = time.perf_counter()
+        if self.enabled:
+            self._timer = threading.Timer(QUIET_S, self._show)
+            self._timer.daemon = True
+            self._timer.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        isatty = getattr(self.stream, "isatty", None)
+        if self._shown and isatty and isatty():
+            elapsed = time.perf_counter() - self.t0
+            print(f"tvflow: {self.title}: done in {elapsed:.1f} s", file=self.stream, flush=True)

@@ -57,8 +57,11 @@ def init(arch: str = "cpu", *, cpu_threads: int | None = None) -> RuntimeInfo:
         "default_fp": ti.f64,
         "default_ip": ti.i32,
     }
+    from ._progress import Waiting
+
     try:
-        ti.init(**kwargs)
+        with Waiting(f"starting Taichi on {want.value!r}"):
+            ti.init(**kwargs)
     except RuntimeError as exc:
         raise RuntimeError(f"cannot start Taichi on {want.value!r}: {exc}") from exc
     _state = RuntimeInfo(arch=want.value, cpu_threads=threads if want is Arch.CPU else 0)

@@ -249,17 +249,23 @@ class StepMapCache:
         self.store = store if store is not None else MapStore(int(options.memory_limit_mb * 2**20))
         self._builder = None
         self._sets: dict[tuple[int, ...], tuple] = {}
+        self._keys: dict[int, tuple[int, str]] = {}
         self._field_key = json.dumps(constants.field_doc(), sort_keys=True)
 
     # -- keys and disk -----------------------------------------------------------------
     def key(self, scan_count: int) -> str:
         """Digest of everything that changes Φ (and of the format version)."""
+        held = self._keys.get(scan_count)
+        if held is not None and held[0] == FORMAT_VERSION:
+            return held[1]
         o = asdict(self.options)
         for name in ("cache_dir", "disk_cache", "progress", "memory_limit_mb"):
             o.pop(name)
         doc = {"format": FORMAT_VERSION, "scan_count": scan_count, **o}
         doc.update(self.constants.field_doc())
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
+        key = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
+        self._keys[scan_count] = (FORMAT_VERSION, key)
+        return key
 
     def path(self, scan_count: int) -> Path:
         folder = Path(self.options.cache_dir) if self.options.cache_dir else default_cache_dir()
