@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import PAPER
+from conftest import OTHER, PAPER
 from tvflow.kernels import FlowModel, StepMapOptions
 
 N = 3340
@@ -69,6 +69,30 @@ def test_map_within_one_nanometre_of_scan_by_scan(n, v):
     ref = ref_model.trajectories(particles, paths, scan_count=n)
     got = model.trajectories(particles, paths, scan_count=n)
     assert np.abs(got - ref).max() < 1e-3
+
+
+def test_map_for_other_parameters():
+    """Another path length, spot radius, amplitude profile and frequency (no constant
+    of the paper's hides in the layout)."""
+    opts = StepMapOptions(progress=False, disk_cache=False)
+    model = FlowModel(OTHER, mode="map", map_options=opts)
+    ref_model = FlowModel(OTHER, mode="table")
+    rng = np.random.default_rng(13)
+    l = OTHER.half_length
+    q = np.concatenate(
+        [
+            np.column_stack([rng.uniform(-l - 3, l + 3, 400), rng.uniform(-3, 3, 400)]),
+            rng.uniform(-40, 40, (400, 2)),
+            rng.uniform(60, 140, (100, 2)),
+        ]
+    )
+    n = 1501
+    err = np.linalg.norm(
+        model.trajectories(q, ORIGIN, scan_count=n)[0]
+        - ref_model.trajectories(q, ORIGIN, scan_count=n)[0],
+        axis=1,
+    )
+    assert err.max() * 1e3 < 1.0, f"{err.max() * 1e3:.3g} nm at {q[err.argmax()]}"
 
 
 def test_map_follows_the_exact_kernel():
