@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 QUIET_S = 2.0
 """Work that finishes within this many seconds prints nothing."""
@@ -90,7 +91,7 @@ class Waiting:
         self.title = title
         self.enabled = enabled
         self._stream = stream
-        self._timer = None
+        self._timer: Any = None
         self._shown = False
         self.t0 = 0.0
 
