@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from tvflow._validate import ValidationError, count, finite_real
+from tvflow._validate import COORDINATE_LIMIT_UM, ValidationError, count, finite_real
 from tvflow.kernels import FlowParams, Mode
 
 from ._decision import ControllerParams
@@ -65,6 +65,10 @@ class LayoutGrid:
 
 RANDOM_PLACEMENT_TRIES = 10_000
 """Rejection-sampling attempts per particle for `LayoutRandom.min_distance`."""
+
+MAX_PARTICLE_COUNT = 1000
+"""Most particles (or targets) a scenario may lay out: far above any experiment, far below
+where a decision's memory and the assignment's time run away."""
 
 
 def layout_positions(layout, rng: np.random.Generator) -> np.ndarray:
@@ -224,8 +228,15 @@ class _Reader:
             raise self.fail(f"{field} must be a list of {length} numbers, got {value!r}")
         return tuple(self.number(v, f"{field}[{i}]") for i, v in enumerate(value))
 
+    def place(self, value, field: str, length: int) -> tuple[float, ...]:
+        """A vector of coordinates [µm], each within ±`COORDINATE_LIMIT_UM`."""
+        lim = COORDINATE_LIMIT_UM
+        if not isinstance(value, list) or len(value) != length:
+            raise self.fail(f"{field} must be a list of {length} numbers, got {value!r}")
+        return tuple(self.number(v, f"{field}[{i}]", lo=-lim, hi=lim) for i, v in enumerate(value))
+
     def window(self, value, field: str) -> tuple[float, float, float, float]:
-        w = self.vector(value, field, 4)
+        w = self.place(value, field, 4)
         if not (w[0] < w[2] and w[1] < w[3]):
             raise self.fail(
                 f"{field} cannot contain a path: it needs xmin < xmax and ymin < ymax "
@@ -255,7 +266,9 @@ class _Reader:
         if kind == "positions":
             if not isinstance(value, list) or not value:
                 raise self.fail(f"{field} must be a non-empty list of [x, y] pairs in µm")
-            pts = np.array([self.vector(p, f"{field}[{i}]", 2) for i, p in enumerate(value)])
+            if len(value) > MAX_PARTICLE_COUNT:
+                raise self.fail(f"{field} has {len(value)} points (at most {MAX_PARTICLE_COUNT})")
+            pts = np.array([self.place(p, f"{field}[{i}]", 2) for i, p in enumerate(value)])
             return pts
         if not isinstance(value, dict):
             raise self.fail(f"{field} must be an inline table, got {value!r}")
@@ -265,7 +278,7 @@ class _Reader:
                 if key not in value:
                     raise self.fail(f"{field}.{key} is required")
             return LayoutRandom(
-                count=self.integer(value["count"], f"{field}.count", lo=1),
+                count=self.integer(value["count"], f"{field}.count", lo=1, hi=MAX_PARTICLE_COUNT),
                 window=self.window(value["window"], f"{field}.window"),
                 min_distance=self.number(
                     value.get("min_distance", 0.0), f"{field}.min_distance", lo=0.0
@@ -274,10 +287,16 @@ class _Reader:
         for key in ("rows", "cols", "spacing"):
             if key not in value:
                 raise self.fail(f"{field}.{key} is required")
-        cx, cy = self.vector(value.get("centre", [0.0, 0.0]), f"{field}.centre", 2)
+        cx, cy = self.place(value.get("centre", [0.0, 0.0]), f"{field}.centre", 2)
+        rows = self.integer(value["rows"], f"{field}.rows", lo=1, hi=MAX_PARTICLE_COUNT)
+        cols = self.integer(value["cols"], f"{field}.cols", lo=1, hi=MAX_PARTICLE_COUNT)
+        if rows * cols > MAX_PARTICLE_COUNT:
+            raise self.fail(
+                f"{field} has {rows} x {cols} = {rows * cols} points (at most {MAX_PARTICLE_COUNT})"
+            )
         return LayoutGrid(
-            rows=self.integer(value["rows"], f"{field}.rows", lo=1),
-            cols=self.integer(value["cols"], f"{field}.cols", lo=1),
+            rows=rows,
+            cols=cols,
             spacing=self.number(value["spacing"], f"{field}.spacing", lo=0.0, lo_open=True),
             centre=(cx, cy),
         )

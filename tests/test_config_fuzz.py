@@ -33,3 +33,25 @@ def test_a_refused_config_exits_2_with_one_line(tmp_path, capsys):
     assert main(["run", str(path)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("layout", "match"),
+    [
+        ("random = {count = 1000000, window = [-50, -50, 50, 50]}", r"count must be .*1000"),
+        ("grid = {rows = 100, cols = 100, spacing = 1.0}", "100 x 100 = 10000 points"),
+        ("positions = " + str([[0.0, 0.0]] * 1001), "1001 points"),
+        ("positions = [[1e13, 0.0]]", "5000"),
+    ],
+    ids=["random", "grid", "positions", "far"],
+)
+def test_scenario_particle_counts_and_coordinates_are_bounded(tmp_path, layout, match):
+    import re
+
+    from tvflow._rig_setup import read_config
+
+    path = tmp_path / "big.toml"
+    path.write_text(f"[particles]\n{layout}\n[targets]\npositions = [[0.0, 0.0]]\n")
+    with pytest.raises(ValueError) as info:
+        read_config(str(path))
+    assert re.search(match, str(info.value)), str(info.value)
