@@ -26,6 +26,11 @@ DEMOS: dict[str, tuple[str, str, str]] = {
         "Fig. 2e/f",
         "the approach with pair repulsion: no two beads overlap (simulation)",
     ),
+    "swap": (
+        "tvflow.demos.swap",
+        "beyond the paper",
+        "two groups of labelled particles swap sides with repulsion on (simulation)",
+    ),
     "closed-loop-few": (
         "tvflow.demos.closed_loop_few",
         "Fig. 3",

@@ -197,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
         scenario=scenario.name,
         calibration=setup.calibration,
         pipeline=setup.pipeline,
+        assignment_mode=scenario.assign,
     )
     try:
         with rerun:

@@ -117,7 +117,10 @@ def run(args: argparse.Namespace) -> int:
             sinks=[*sinks, *rerun.sinks()],
         )
     summary = run_summary(
-        result, seed=seed, scenario=scenario.name, method=scenario.controller.method
+        result,
+        seed=seed,
+        scenario=scenario.name,
+        method=scenario.controller.method,
     )
     state = "converged" if result.converged else f"not converged ({result.stop_reason})"
     out = sys.stderr if args.json == "-" else sys.stdout
@@ -139,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
             f"{summary['overruns']} of {result.steps} steps overran the period",
             file=out,
         )
+    if summary["stall_reason"]:
+        print(f"stalled: {summary['stall_reason']}", file=out)
     if args.json is not None:
         text = json.dumps(summary, indent=2, allow_nan=False)
         if args.json == "-":

@@ -17,12 +17,25 @@ or, piece by piece: `loop_setup` (seed → layouts → models → controller) �
 The kernels' mode defaults to `DEFAULT_MODE` (one constant, in `_models.py`).
 """
 
-from ._assignment import MUNKRES_MAX_COUNT, AssignmentSolver, assign, assignment_cost
+from ._assignment import (
+    MUNKRES_MAX_COUNT,
+    AssignmentSolver,
+    TargetAssignment,
+    assign,
+    assignment_cost,
+)
 from ._controllers import BestOfBatch, Controller, RandomSearch, make_controller
-from ._decision import ControllerMethod, ControllerParams, Decision
+from ._decision import (
+    DEFAULT_METHOD,
+    ControllerMethod,
+    ControllerParams,
+    Decision,
+    ScanSegment,
+)
 from ._geometry import nearest_distance, segment_distances
 from ._loop import MEASURED, Runner, RunParams, run_loop
 from ._models import DEFAULT_MODE, flow_model, make_models, true_flow_params
+from ._mpc import ModelPredictive, dose_ladder
 from ._objective import (
     ObjectiveParams,
     min_pair_distance,
@@ -82,6 +95,7 @@ from ._sweep import (
     parse_sweep,
 )
 from ._sweep_run import SweepProgress, SweepResult, run_one, run_sweep
+from ._temperature import peak_rise
 from ._tune import TuneParam, TuneResult, TuneSpec, load_tune, run_tune, scenario_snippet
 from ._velocity_estimator import EstimatorUpdate, VelocityEstimator
 from ._velocity_fit import (
@@ -95,6 +109,7 @@ from ._velocity_fit import (
 )
 
 __all__ = [
+    "DEFAULT_METHOD",
     "DEFAULT_MODE",
     "MEASURED",
     "MUNKRES_MAX_COUNT",
@@ -119,6 +134,7 @@ __all__ = [
     "LayoutRandom",
     "LoopSetup",
     "MemorySink",
+    "ModelPredictive",
     "ObjectiveParams",
     "Observation",
     "OnlineCalibration",
@@ -138,6 +154,7 @@ __all__ = [
     "RunSummary",
     "Runner",
     "ScanPredictor",
+    "ScanSegment",
     "Scenario",
     "ScenarioError",
     "SimulatedSample",
@@ -151,6 +168,7 @@ __all__ = [
     "SweepResult",
     "SweepRun",
     "SweepSpec",
+    "TargetAssignment",
     "TuneParam",
     "TuneResult",
     "TuneSpec",
@@ -162,6 +180,7 @@ __all__ = [
     "assign",
     "assignment_cost",
     "builtin_scenarios",
+    "dose_ladder",
     "fit_recording",
     "fit_velocity_factor",
     "flow_model",
@@ -180,6 +199,7 @@ __all__ = [
     "parse_scenario",
     "parse_sweep",
     "path_distance_cap",
+    "peak_rise",
     "recording_header",
     "replay_run",
     "repulsion_energy",

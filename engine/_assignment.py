@@ -16,6 +16,15 @@ MUNKRES_MAX_COUNT = 12
 """Largest particle count that `AssignmentSolver.AUTO` hands to munkres (paper-faithful)."""
 
 
+class TargetAssignment(str, enum.Enum):
+    """How particles are matched to targets (scenario ``[targets] assign``)."""
+
+    HUNGARIAN = "hungarian"
+    """The optimal assignment, recomputed at every observation (paper Methods)."""
+    FIXED = "fixed"
+    """Particle i goes to target i (labelled particles: different kinds, swaps)."""
+
+
 class AssignmentSolver(str, enum.Enum):
     """Which exact solver computes the assignment."""
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import math
 import time
+from collections.abc import Callable
 from functools import reduce
 
 import numpy as np
@@ -26,6 +27,7 @@ from ._geometry import nearest_distance
 from ._objective import ObjectiveParams, objective, repulsion_energy, rms_distance
 from ._reach import path_distance_cap
 from ._sampling import DRAW_LIMIT_FACTOR, CandidateSampler
+from ._stall import explain_stall
 
 HISTORY_FRAMES_MAX = 64
 """Most recorded frames per trajectory for evaluating several durations in one pass."""
@@ -92,19 +94,8 @@ class Controller(abc.ABC):
             params.window, flow.half_length, self.rng, min_distance=params.min_path_distance
         )
 
-    def propose(self, positions, targets, *, assignment=None) -> Decision:
-        """Choose the scan path for one step.
-
-        Args:
-            positions: observed particle positions [µm], shape (N, 2).
-            targets: target positions [µm], shape (N, 2).
-            assignment: particle i goes to ``targets[assignment[i]]``; None computes the
-                optimal (Hungarian) assignment here.
-
-        Returns:
-            The `Decision`; its predicted positions are in the order of `positions`.
-        """
-        start = time.perf_counter()
+    def _prepare(self, positions, targets, assignment):
+        """Validate; return (positions (N, 2), assigned goals (N, 2), σ now, distance cap)."""
         p = np.asarray(positions, dtype=np.float64)
         t = np.asarray(targets, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 2 or t.shape != p.shape:
@@ -128,7 +119,24 @@ class Controller(abc.ABC):
                 improvement=self.params.required_improvement,
                 rms=float(rms_distance(p, goal)),
             )
+        return p, goal, sigma_now, cap
+
+    def propose(self, positions, targets, *, assignment=None) -> Decision:
+        """Choose the scan path for one step.
+
+        Args:
+            positions: observed particle positions [µm], shape (N, 2).
+            targets: target positions [µm], shape (N, 2).
+            assignment: particle i goes to ``targets[assignment[i]]``; None computes the
+                optimal (Hungarian) assignment here.
+
+        Returns:
+            The `Decision`; its predicted positions are in the order of `positions`.
+        """
+        start = time.perf_counter()
+        p, goal, sigma_now, cap = self._prepare(positions, targets, assignment)
         self._candidate_sample = None
+        self._best_seen = (math.inf, -1)  # (σ, schedule index) of the best outcome seen
         found, evaluated = self._search(p, goal, sigma_now, cap)
         ms = 1e3 * (time.perf_counter() - start)
         if found is None:
@@ -142,6 +150,7 @@ class Controller(abc.ABC):
                 decision_ms=ms,
                 predicted_positions=p,
                 candidate_paths=self._candidate_sample,
+                stall_reason=self._stall_reason(p, sigma_now, evaluated),
             )
         path, duration, n, sigma, predicted, index = found
         dist = float(nearest_distance(path[None], p, self.model.params.half_length)[0])
@@ -158,6 +167,34 @@ class Controller(abc.ABC):
             accepted_index=index,
             candidate_paths=self._candidate_sample,
         )
+
+    def _stall_reason(self, p, sigma_now: float, evaluated: int) -> str:
+        """One line on why this step found nothing (see `explain_stall`)."""
+        best, j = self._best_seen
+        shortest = min(range(len(self.schedule)), key=lambda i: self.schedule[i][1])
+        return explain_stall(
+            positions=p,
+            window=self.params.window,
+            half_length=self.model.params.half_length,
+            evaluated=evaluated,
+            sigma_now=sigma_now,
+            best_sigma=best,
+            required_improvement=(
+                self.params.required_improvement
+                if self.method is ControllerMethod.RANDOM_SEARCH
+                else None
+            ),
+            smallest_dose_best=len(self.schedule) > 1 and j == shortest,
+            smallest_duration=self.schedule[shortest][0],
+            method=self.params.method,
+        )
+
+    def _seen(self, sigma: np.ndarray, j: int) -> None:
+        """Track the lowest σ seen this decision and its schedule index."""
+        if len(sigma):
+            m = float(np.min(sigma))
+            if m < self._best_seen[0]:
+                self._best_seen = (m, j)
 
     def predicted_trajectory(
         self, positions, decision: Decision, *, record_every: int
@@ -255,7 +292,7 @@ class Controller(abc.ABC):
 
         Candidate rows are [centre_x, centre_y, angle, u] (see `CandidateSampler.raw`).
         """
-        budget = self.params.max_candidates
+        budget = int(self.params.max_candidates or 0)  # always set by ControllerParams
         draw_budget = DRAW_LIMIT_FACTOR * budget
         done = 0
         while done < budget and draw_budget > 0:
@@ -307,6 +344,10 @@ class RandomSearch(Controller):
                     sel = np.flatnonzero(choice == j)
                     if len(sel):
                         sigma[sel], pred[sel] = self._evaluate(p, goal, paths[sel], n)
+            for j in range(J):
+                sel = choice == j
+                if sel.any():
+                    self._seen(np.where(np.isnan(sigma[sel]), np.inf, sigma[sel]), j)
             evaluated += len(paths)
             ok = np.flatnonzero(sigma <= threshold)
             if len(ok):
@@ -350,8 +391,11 @@ class BestOfBatch(Controller):
                 outcomes = [(sigmas[j], None) for j in range(J)]
             else:
                 outcomes = self._evaluate_all(p, goal, paths)
-            for (duration, n), (sigma, pred) in zip(self.schedule, outcomes, strict=True):
+            for j, ((duration, n), (sigma, pred)) in enumerate(
+                zip(self.schedule, outcomes, strict=True)
+            ):
                 sigma = np.where(np.isnan(sigma), np.inf, sigma)
+                self._seen(sigma, j)
                 evaluated += len(paths)
                 i = int(np.argmin(sigma))
                 if sigma[i] < best_sigma:
@@ -366,10 +410,15 @@ class BestOfBatch(Controller):
 
 def make_controller(
     params: ControllerParams, *, model, objective: ObjectiveParams, period: float, rng=None
-) -> Controller:
+) -> Controller:  # "mpc" lives in _mpc.py (it imports this module)
     """The controller for `params.method` (see `Controller` for the arguments)."""
-    cls = {
+    from ._mpc import ModelPredictive
+
+    cls: dict[ControllerMethod, Callable[..., Controller]] = {
         ControllerMethod.RANDOM_SEARCH: RandomSearch,
         ControllerMethod.BEST_OF_BATCH: BestOfBatch,
-    }[ControllerMethod(params.method)]
-    return cls(params, model=model, objective=objective, period=period, rng=rng)
+        ControllerMethod.MPC: ModelPredictive,
+    }
+    return cls[ControllerMethod(params.method)](
+        params, model=model, objective=objective, period=period, rng=rng
+    )

@@ -17,6 +17,19 @@ class ControllerMethod(str, enum.Enum):
     """The paper's random search: accept the first candidate improving σ by the fraction p."""
     BEST_OF_BATCH = "best-of-batch"
     """Greedy MPC: evaluate `max_candidates` (× every duration), apply the best if σ drops."""
+    MPC = "mpc"
+    """The default: best of a batch of paths × a dose ladder, refined by Levenberg–Marquardt
+    on the step map's Jacobian, several paths per period, a horizon when greedy stalls."""
+
+
+DEFAULT_METHOD = ControllerMethod.MPC.value
+"""The method a scenario gets when its [controller] table names none."""
+
+MPC_PATHS = 2048
+"""Default `max_candidates` of "mpc": candidate paths per segment (each at every dose)."""
+
+PAPER_CANDIDATES = 20000
+"""Default `max_candidates` of "random-search" and "best-of-batch"."""
 
 
 MAX_CANDIDATES = 10_000_000
@@ -31,6 +44,19 @@ def _number(name: str, value, *, lo: float, hi: float = math.inf, lo_open=False)
 
 def _count(name: str, value, *, lo: int = 1, hi: int | None = MAX_CANDIDATES) -> int:
     return count(f"ControllerParams.{name}", value, lo=lo, hi=hi)
+
+
+def _optional_count(name: str, value, hi: int) -> int | None:
+    if value is None:
+        return None
+    return count(f"ControllerParams.{name}", value, lo=1, hi=hi)
+
+
+SEGMENTS_MAX = 8
+"""Largest `segments` a scenario may ask for (paths per period)."""
+
+HORIZON_MAX = 4
+"""Largest `horizon` a scenario may ask for (steps of lookahead)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +74,9 @@ class ControllerParams:
             list (durations that round to the same scan count count once).
         window: (xmin, ymin, xmax, ymax) [µm], where scan-path centres are sampled
             uniformly (the angle is uniform in [0, 2π)).
-        max_candidates: the per-step budget of candidate paths evaluated by the model.
+        max_candidates: the per-step budget of candidate paths evaluated by the model
+            ("mpc": paths per segment, each tried at every dose of its ladder); None =
+            the method's default (`PAPER_CANDIDATES`, or `MPC_PATHS` for "mpc").
         batch: candidates drawn and evaluated together (data-parallel).
         min_path_distance: [µm] every particle must be at least this far from the scan
             segment (paper Fig. S4); 0 = no constraint.
@@ -67,12 +95,15 @@ class ControllerParams:
     required_improvement: float = 0.05
     durations: tuple[float, ...] | None = None
     window: tuple[float, float, float, float] = (-88.8, -88.8, 88.8, 88.8)
-    max_candidates: int = 20000
+    max_candidates: int | None = None
     batch: int = 1024
     min_path_distance: float = 0.0
     distance_cap: bool = False
     distance_cap_factor: float = 1.0
     repulsion_frames: int = 0
+    segments: int | None = None
+    horizon: int | None = None
+    max_temperature_rise: float | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -116,7 +147,24 @@ class ControllerParams:
                 f"ymin < ymax, got {list(win)}"
             )
         set_(self, "window", win)
+        if self.max_candidates is None:
+            default = MPC_PATHS if method is ControllerMethod.MPC else PAPER_CANDIDATES
+            set_(self, "max_candidates", default)
         set_(self, "max_candidates", _count("max_candidates", self.max_candidates))
+        set_(self, "segments", _optional_count("segments", self.segments, SEGMENTS_MAX))
+        set_(self, "horizon", _optional_count("horizon", self.horizon, HORIZON_MAX))
+        for name in ("segments", "horizon", "max_temperature_rise"):
+            if getattr(self, name) is not None and method is not ControllerMethod.MPC:
+                raise ValueError(
+                    f"ControllerParams.{name} applies to method 'mpc' only, got "
+                    f"method {method.value!r}"
+                )
+        if self.max_temperature_rise is not None:
+            set_(
+                self,
+                "max_temperature_rise",
+                _number("max_temperature_rise", self.max_temperature_rise, lo=0.0, lo_open=True),
+            )
         set_(self, "batch", _count("batch", self.batch))
         set_(
             self,
@@ -147,6 +195,26 @@ def _frozen(a: np.ndarray | None) -> np.ndarray | None:
     return a
 
 
+@dataclass(frozen=True, eq=False)
+class ScanSegment:
+    """One scan path of a step's program.
+
+    Attributes:
+        path: [centre_x µm, centre_y µm, angle rad], shape (3,).
+        duration: how long this path is scanned [s].
+        scan_count: scans of this path, round(f · duration).
+    """
+
+    path: np.ndarray
+    duration: float
+    scan_count: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", _frozen(self.path))
+        object.__setattr__(self, "duration", float(self.duration))
+        object.__setattr__(self, "scan_count", int(self.scan_count))
+
+
 CANDIDATE_SAMPLE = 256
 """How many evaluated candidate paths a `Decision` keeps for drawing."""
 
@@ -172,6 +240,12 @@ class Decision:
             stalled).
         candidate_paths: a sample of the evaluated candidate paths, the first ones in
             sampling order (at most `CANDIDATE_SAMPLE`), shape (k, 3); for viewers.
+        segments: the scan program, one `ScanSegment` per path, applied in order; for
+            one path, ``(ScanSegment(path, duration, scan_count),)``; () when stalled.
+            `path` is the first segment's, `duration` and `scan_count` the totals.
+        stall_reason: when stalled, one line saying why and what to change; else None.
+        peak_temperature_rise: the largest temperature rise [K] the model predicts at any
+            particle during the step (NaN where not computed).
     """
 
     path: np.ndarray | None
@@ -185,9 +259,16 @@ class Decision:
     path_distance: float = math.nan
     accepted_index: int | None = None
     candidate_paths: np.ndarray | None = None
+    segments: tuple[ScanSegment, ...] = ()
+    stall_reason: str | None = None
+    peak_temperature_rise: float = math.nan
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", _frozen(self.path))
+        segs = tuple(self.segments)
+        if not segs and self.path is not None:
+            segs = (ScanSegment(self.path, self.duration, self.scan_count),)
+        object.__setattr__(self, "segments", segs)
         object.__setattr__(self, "candidate_paths", _frozen(self.candidate_paths))
         object.__setattr__(self, "predicted_positions", _frozen(self.predicted_positions))
 

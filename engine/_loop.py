@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from ._assignment import assign
+from ._assignment import TargetAssignment, assign
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
 from ._plant import ActOutcome, Observation, Plant
@@ -225,6 +225,7 @@ class Runner:
         seed: int | None = None,
         scenario: str | None = None,
         info: dict | None = None,
+        assignment_mode: str = "hungarian",
     ) -> None:
         if not callable(getattr(controller, "propose", None)):
             raise ValueError(
@@ -249,6 +250,7 @@ class Runner:
         self.seed = seed
         self.scenario = scenario
         self.info = dict(info or {})
+        self.fixed_assignment = TargetAssignment(assignment_mode) is TargetAssignment.FIXED
         self.summary: RunSummary | None = None
         """The summary of the last run (set however it ended)."""
         self._cancel = threading.Event()
@@ -286,7 +288,7 @@ class Runner:
                     f"the plant shows {len(obs.positions)} particles but there are "
                     f"{len(self.targets)} targets"
                 )
-            assignment = assign(obs.positions, self.targets)
+            assignment = self._assign(obs.positions)
             tally.seen(*self._truth(obs, assignment))
             run_start = self._run_start(obs, t_obs)
             for sink in self.sinks:
@@ -308,7 +310,7 @@ class Runner:
                             fn(record)
                 obs, t_obs = self._observe(tally)
                 tally.observed = obs.positions
-                assignment = assign(obs.positions, self.targets)
+                assignment = self._assign(obs.positions)
                 tally.seen(*self._truth(obs, assignment))
         except KeyboardInterrupt:
             reason = StopReason.INTERRUPTED
@@ -346,6 +348,17 @@ class Runner:
         tally.warn(len(tally.records), [f"glitch: {exc}"])
         if tally.glitches_in_row >= self.params.max_glitches:
             raise exc
+
+    def _assign(self, positions: np.ndarray) -> np.ndarray:
+        """Particle i's target index: Hungarian, or i itself under "fixed" assignment."""
+        if self.fixed_assignment:
+            if len(positions) != len(self.targets):
+                raise ValueError(
+                    f"fixed assignment needs one target per particle: {len(positions)} "
+                    f"particles, {len(self.targets)} targets"
+                )
+            return np.arange(len(positions))
+        return assign(positions, self.targets)
 
     def _truth(self, obs: Observation, assignment) -> tuple[np.ndarray, float]:
         positions = obs.positions if obs.true_positions is None else obs.true_positions
@@ -518,6 +531,9 @@ class Runner:
             program=out.program,
             velocity_factor=v_now,
             velocity_factor_sd=v_sd,
+            peak_temperature_rise=(
+                math.nan if out.peak_temperature_rise is None else float(out.peak_temperature_rise)
+            ),
         )
         tally.records.append(record if record.frame is None else replace(record, frame=None))
         return record
@@ -549,6 +565,7 @@ class Runner:
             velocity_factor_final=self._velocity_state()[0],
             velocity_factor_sd_final=self._velocity_state()[1],
             redecisions=0 if self.pipeline is None else int(self.pipeline.redecisions),
+            scan_length=2.0 * _half_length(self.controller, self.plant),
         )
 
     def _plant_extra(self) -> dict:

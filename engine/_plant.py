@@ -103,6 +103,8 @@ class ActOutcome:
         min_pair_distance: the smallest pair distance during the step [µm], where known.
         warnings: why a scan was refused, and other problems.
         program: what the plant applied (for viewers: e.g. a hardware `ScanProgram`).
+        peak_temperature_rise: the largest temperature rise any particle saw during the
+            step [K], where the plant knows it (the simulated sample does), else None.
     """
 
     applied: bool
@@ -112,6 +114,7 @@ class ActOutcome:
     min_pair_distance: float | None = None
     warnings: tuple[str, ...] = ()
     program: object | None = None
+    peak_temperature_rise: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "trajectory", _frozen(self.trajectory))
@@ -131,6 +134,7 @@ class ActOutcome:
             min_pair_distance=None if mpd is None or not math.isfinite(mpd) else float(mpd),
             warnings=tuple(getattr(out, "warnings", ()) or ()),
             program=getattr(out, "program", None),
+            peak_temperature_rise=getattr(out, "peak_temperature_rise", None),
         )
 
 

@@ -135,6 +135,8 @@ class StepRecord:
         velocity_factor: the model's v this step was decided with: the online estimate
             (`[model] calibrate = "online"`), else the model's fixed v.
         velocity_factor_sd: the standard deviation of that estimate (NaN when fixed).
+        peak_temperature_rise: the largest temperature rise [K] any particle saw during
+            the step, from the plant (NaN where the plant does not say).
     """
 
     step: int
@@ -168,6 +170,7 @@ class StepRecord:
     program: object | None = None
     velocity_factor: float = math.nan
     velocity_factor_sd: float = math.nan
+    peak_temperature_rise: float = math.nan
 
     def __post_init__(self) -> None:
         for name in (
@@ -194,6 +197,30 @@ class StepRecord:
 
 def _finite(x) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _segments(record, length: float) -> list[dict]:
+    """The scan program a step applied, as JSON: one dict per segment."""
+    if not record.applied:
+        return []
+    d = record.decision
+    segs = tuple(getattr(d, "segments", ()) or ())
+    if not segs:
+        if getattr(d, "path", None) is None:
+            return []
+        segs = (d,)
+    out = []
+    for s in segs:
+        c = np.asarray(s.path, dtype=np.float64).reshape(3)
+        out.append(
+            {
+                "centre": [float(c[0]), float(c[1])],
+                "angle": float(c[2]),
+                "length": _finite(length),
+                "duration": float(s.duration),
+            }
+        )
+    return out
 
 
 def _median(values) -> float | None:
@@ -237,6 +264,7 @@ class RunSummary:
             last observation, or the fixed v); NaN where unknown.
         velocity_factor_sd_final: its standard deviation (NaN when not estimated).
         redecisions: pipelined steps whose plan missed and were decided afresh.
+        scan_length: 2l [µm], the scan path length (for `segments_history`), or NaN.
     """
 
     converged: bool
@@ -263,6 +291,7 @@ class RunSummary:
     velocity_factor_final: float = math.nan
     velocity_factor_sd_final: float = math.nan
     redecisions: int = 0
+    scan_length: float = math.nan
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rms_history", _frozen(self.rms_history))
@@ -285,6 +314,12 @@ class RunSummary:
         velocity_factor_sd_history, velocity_factor_final, velocity_factor_sd_final (null
         when not estimated), period_median_s (median step duration on the plant's clock),
         busy_median_s, redecisions; plus `extra`.
+        sim_time_s, wall_time_s, final_positions_um; segments_history (per step, the
+        scan program applied: a list of {"centre" [x, y] µm, "angle" rad, "length" µm,
+        "duration" s}, [] when no scan), max_particle_temperature_rise_k (the hottest any
+        particle got, from the plant; null where it does not say), stall_reason (when the
+        run stopped stalled: why, and what to change; else null) and
+        stall_reasons_history (per step, null when a scan ran); plus `extra`.
         """
         recs = self.records
         decision_ms = [float(r.decision_ms) for r in recs]
@@ -329,6 +364,25 @@ class RunSummary:
             "period_median_s": _median([r.elapsed for r in recs]),
             "busy_median_s": _median([r.busy for r in recs]),
             "redecisions": int(self.redecisions),
+            "segments_history": [_segments(r, self.scan_length) for r in recs],
+            "max_particle_temperature_rise_k": _finite(
+                max(
+                    (
+                        r.peak_temperature_rise
+                        for r in recs
+                        if math.isfinite(r.peak_temperature_rise)
+                    ),
+                    default=math.nan,
+                )
+            ),
+            "stall_reason": (
+                getattr(recs[-1].decision, "stall_reason", None)
+                if recs and self.stop_reason == StopReason.STALLED.value
+                else None
+            ),
+            "stall_reasons_history": [
+                None if r.applied else getattr(r.decision, "stall_reason", None) for r in recs
+            ],
         }
         out.update(self.extra)
         return out

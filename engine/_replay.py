@@ -244,6 +244,7 @@ def replay_run(
         sinks=[judge, *sinks],
         seed=int(header["seed"]),
         scenario=scenario.name,
+        assignment_mode=scenario.assign,
         info={"replay_of": recorded.path},
         calibration=setup.calibration,
         pipeline=setup.pipeline,

@@ -19,7 +19,8 @@ import numpy as np
 from tvflow._validate import COORDINATE_LIMIT_UM, ValidationError, count, finite_real
 from tvflow.kernels import FlowParams, Mode
 
-from ._decision import ControllerParams
+from ._assignment import TargetAssignment
+from ._decision import DEFAULT_METHOD, ControllerParams
 from ._loop import MEASURED, RunParams
 from ._models import DEFAULT_MODE, true_flow_params
 from ._objective import ObjectiveParams
@@ -122,6 +123,9 @@ class Scenario:
         mode: the kernels' mode ("exact", "table" or "map").
         calibration: online calibration of v (`[model] calibrate`, ...).
         pipeline: how a pipelined loop checks its plans (`[run] pipeline_*`).
+        assign: how particles are matched to targets, a `TargetAssignment` value:
+            "hungarian" (optimal, recomputed every step) or "fixed" (particle i goes to
+            target i, for labelled particles).
     """
 
     name: str
@@ -139,6 +143,7 @@ class Scenario:
     mode: str
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
     pipeline: PipelineParams = field(default_factory=PipelineParams)
+    assign: str = TargetAssignment.HUNGARIAN.value
 
 
 # ------------------------------------------------------------------ schema helpers
@@ -148,7 +153,7 @@ _SECTIONS = {
     "objective": {f.name for f in fields(ObjectiveParams)},
     "controller": {f.name for f in fields(ControllerParams)},
     "particles": {"positions", "random", "grid"},
-    "targets": {"positions", "random", "grid"},
+    "targets": {"positions", "random", "grid", "assign"},
     "run": {
         "max_steps",
         "stop_rms",
@@ -253,7 +258,7 @@ class _Reader:
             raise self.fail(msg) from None
 
     def layout(self, table: dict, where: str):
-        self.keys(table, _SECTIONS[where], where)
+        self.keys(table, _SECTIONS[where] - ({"assign"} if where == "particles" else set()), where)
         given = [k for k in ("positions", "random", "grid") if k in table]
         if len(given) != 1:
             raise self.fail(
@@ -339,6 +344,15 @@ def scenario_from_dict(
     r.keys(ctl_t, _SECTIONS["controller"], "controller")
     if "method" in ctl_t:
         r.string(ctl_t["method"], "controller.method")
+    else:
+        ctl_t["method"] = DEFAULT_METHOD
+    for key in ("segments", "horizon"):
+        if key in ctl_t:
+            r.integer(ctl_t[key], f"controller.{key}", lo=1)
+    if "max_temperature_rise" in ctl_t:
+        r.number(
+            ctl_t["max_temperature_rise"], "controller.max_temperature_rise", lo=0.0, lo_open=True
+        )
     for key in ("required_improvement", "min_path_distance", "distance_cap_factor"):
         if key in ctl_t:
             r.number(ctl_t[key], f"controller.{key}")
@@ -370,7 +384,14 @@ def scenario_from_dict(
         if where not in data:
             raise r.fail(f"[{where}] is required")
     particles = r.layout(r.table(data, "particles"), "particles")
-    targets = r.layout(r.table(data, "targets"), "targets")
+    targets_t = r.table(data, "targets")
+    targets = r.layout(targets_t, "targets")
+    assign_mode = r.string(
+        targets_t.get("assign", TargetAssignment.HUNGARIAN.value), "targets.assign"
+    )
+    if assign_mode not in {a.value for a in TargetAssignment}:
+        choices = ", ".join(repr(a.value) for a in TargetAssignment)
+        raise r.fail(f"targets.assign must be one of {choices}, got {assign_mode!r}")
     n_p, n_t = layout_count(particles), layout_count(targets)
     if n_p != n_t:
         raise r.fail(f"particles and targets differ in count: {n_p} particles, {n_t} targets")
@@ -476,6 +497,7 @@ def scenario_from_dict(
         mode=mode,
         calibration=calibration,
         pipeline=pipeline,
+        assign=assign_mode,
     )
 
 

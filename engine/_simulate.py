@@ -63,5 +63,6 @@ def simulate_scenario(
         scenario=scenario.name,
         calibration=setup.calibration,
         pipeline=setup.pipeline,
+        assignment_mode=scenario.assign,
     )
     return runner.run()

@@ -74,11 +74,15 @@ class StepOutcome:
         trajectory: true positions during the step [µm], shape (N, K, 2); frame 0 is at the
             observation, the last frame at the end of the step.
         min_pair_distance: the smallest pair distance over those frames [µm].
+        peak_temperature_rise: the largest temperature rise [K] of any particle at those
+            frames, each under the path scanned then (the heat spot's peak over a scan);
+            0 when no scan was applied.
     """
 
     elapsed: float
     trajectory: np.ndarray
     min_pair_distance: float
+    peak_temperature_rise: float = 0.0
 
 
 class SimulatedSample:
@@ -106,6 +110,7 @@ class SimulatedSample:
         self.params = params or PlantParams()
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self._positions = p
+        self._peak = 0.0
         self.time = 0.0
         """Simulated time since the start [s]."""
 
@@ -131,7 +136,8 @@ class SimulatedSample:
         return Observation(positions=self.observed_positions(), true_positions=true)
 
     def act(self, decision, *, decision_time: float = 0.0, during=None) -> ActOutcome:
-        """`advance` by one decision (its `.path`, `.scan_count`, `.duration`).
+        """`advance` by one decision (its `.path`, `.scan_count`, `.duration`, and its
+        `.segments` when it holds several paths).
 
         Args:
             decision: the decision to apply.
@@ -143,12 +149,14 @@ class SimulatedSample:
         path = getattr(decision, "path", None)
         count = int(getattr(decision, "scan_count", 0) or 0)
         overlap = 0.0 if during is None else float(during())
+        program = tuple(getattr(decision, "segments", ()) or ())
         out = self.advance(
             path,
             scan_count=count,
             duration=float(getattr(decision, "duration", 0.0) or 0.0),
             decision_time=decision_time,
             overlap_time=overlap,
+            segments=program if len(program) > 1 and path is not None else None,
         )
         applied = path is not None and count > 0
         busy = decision_time + max(float(decision.duration) if applied else 0.0, overlap)
@@ -158,6 +166,7 @@ class SimulatedSample:
             busy=busy,
             trajectory=out.trajectory,
             min_pair_distance=out.min_pair_distance,
+            peak_temperature_rise=out.peak_temperature_rise,
         )
 
     def sleep_until(self, t: float) -> None:
@@ -175,7 +184,10 @@ class SimulatedSample:
             )
 
     def _scan(self, path: np.ndarray, count: int) -> np.ndarray:
-        """Apply `count` scans; return the true frames (N, K, 2), start and end included."""
+        """Apply `count` scans; return the true frames (N, K, 2), start and end included.
+
+        Also raises `self._peak` to the heat spot's peak over a scan at those frames [K].
+        """
         start = self._positions
         want = self.params.frames_per_step
         if want == 0:
@@ -188,6 +200,10 @@ class SimulatedSample:
             if count % k:
                 frames = np.concatenate([frames, end[:, None, :]], axis=1)
         self._positions = end
+        from ._temperature import peak_rise
+
+        t = peak_rise(frames.reshape(-1, 2), path[None], self.model.params)
+        self._peak = max(self._peak, float(np.max(t)) if t.size else 0.0)
         return frames
 
     def advance(
@@ -198,6 +214,7 @@ class SimulatedSample:
         duration: float,
         decision_time: float = 0.0,
         overlap_time: float = 0.0,
+        segments=None,
     ) -> StepOutcome:
         """Run one step: wait for the decision, scan `path`, rest until the next frame.
 
@@ -208,6 +225,8 @@ class SimulatedSample:
             decision_time: how long the decision took [s]; the laser is off meanwhile.
             overlap_time: how long the computation running during the scan took [s]
                 (pipelined: the next step's decision); the next frame waits for it.
+            segments: a multi-path program, `ScanSegment`s (path, duration, scan_count)
+                scanned one after another; replaces `path`, `scan_count` and `duration`.
         """
         if not (math.isfinite(decision_time) and decision_time >= 0):
             raise ValueError(f"decision_time must be >= 0 s, got {decision_time!r}")
@@ -215,17 +234,22 @@ class SimulatedSample:
             raise ValueError(f"overlap_time must be >= 0 s, got {overlap_time!r}")
         frames = [self._positions[:, None, :]]
         self._diffuse(decision_time)
+        self._peak = 0.0
+        if segments is None:
+            segments = [] if path is None or scan_count <= 0 else [(path, scan_count, duration)]
+        else:
+            segments = [(s.path, s.scan_count, s.duration) for s in segments]
         scan_time = 0.0
-        if path is not None and scan_count > 0:
-            path = np.asarray(path, dtype=np.float64)
-            scan_time = float(duration)
+        for seg_path, seg_count, seg_duration in segments:
+            seg_path = np.asarray(seg_path, dtype=np.float64)
+            scan_time += float(seg_duration)
             chunks = self.params.diffusion_substeps if self.params.diffusion > 0 else 1
-            counts = [len(c) for c in np.array_split(np.arange(scan_count), chunks)]
+            counts = [len(c) for c in np.array_split(np.arange(seg_count), chunks)]
             for m in counts:
                 if m == 0:
                     continue
-                frames.append(self._scan(path, m))
-                self._diffuse(scan_time * m / scan_count)
+                frames.append(self._scan(seg_path, m))
+                self._diffuse(float(seg_duration) * m / seg_count)
         elapsed = max(self.period, decision_time + max(scan_time, overlap_time))
         self._diffuse(elapsed - decision_time - scan_time)
         frames.append(self._positions[:, None, :])
@@ -235,4 +259,5 @@ class SimulatedSample:
             elapsed=elapsed,
             trajectory=traj,
             min_pair_distance=float(np.min(min_pair_distance(np.swapaxes(traj, 0, 1)))),
+            peak_temperature_rise=self._peak,
         )

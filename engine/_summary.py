@@ -13,6 +13,7 @@ def run_summary(
     seed: int | None = None,
     scenario: str | None = None,
     method: str | None = None,
+    scan_length: float | None = None,
 ) -> dict:
     """``result.to_dict()``, with `seed`, `scenario` and `method` set where given.
 
@@ -25,4 +26,6 @@ def run_summary(
         changes["scenario"] = scenario
     if method is not None:
         changes["method"] = method
+    if scan_length is not None:
+        changes["scan_length"] = float(scan_length)
     return (replace(result, **changes) if changes else result).to_dict()  # type: ignore[arg-type]

@@ -249,7 +249,34 @@ class DecisionService:
             )
             log.warning("frame %d: %s", frame, reason)
             return idle_reply(frame, reason)
-        return scan_reply(frame, (cx, cy), angle, self.scan_length, duration)
+        segments = None
+        program = tuple(getattr(decision, "segments", ()) or ())
+        if len(program) > 1:  # issue 11: several paths per period, each checked
+            segments = []
+            for k, seg in enumerate(program):
+                try:
+                    sx, sy, sa = (
+                        float(v) for v in np.asarray(seg.path, dtype=np.float64).reshape(3)
+                    )
+                    sd = float(seg.duration)
+                except (AttributeError, TypeError, ValueError):
+                    return error_reply(f"controller returned an invalid segment {k}")
+                if not all(map(math.isfinite, (sx, sy, sa, sd))) or sd <= 0:
+                    return error_reply(f"controller returned an invalid segment {k}")
+                sa %= 2 * math.pi
+                if not self.safe_field.contains_path((sx, sy), sa, self.scan_length):
+                    self.refused_scans += 1
+                    reason = (
+                        f"scan refused: segment {k} at ({sx:.3f}, {sy:.3f}) µm leaves the "
+                        f"safe field {list(self.safe_field.bounds)} µm"
+                    )
+                    log.warning("frame %d: %s", frame, reason)
+                    return idle_reply(frame, reason)
+                segments.append(
+                    {"centre": (sx, sy), "angle": sa, "length": self.scan_length, "duration": sd}
+                )
+            duration = float(program[0].duration)
+        return scan_reply(frame, (cx, cy), angle, self.scan_length, duration, segments=segments)
 
 
 @dataclass(eq=False)

@@ -297,8 +297,13 @@ def parse_client_message(
 
 
 # -- server replies ------------------------------------------------------------------
-def scan_reply(frame: int, centre, angle: float, length: float, duration: float) -> dict:
-    return {
+def scan_reply(
+    frame: int, centre, angle: float, length: float, duration: float, *, segments=None
+) -> dict:
+    """A `scan` reply. `segments`: the whole program, a list of {"centre", "angle",
+    "length", "duration"}, applied in order; the top-level fields are its first segment
+    (the whole program for one path). None = one segment, the top-level path."""
+    reply = {
         "type": ServerMessageType.SCAN.value,
         "frame": int(frame),
         "centre": [float(centre[0]), float(centre[1])],
@@ -306,6 +311,18 @@ def scan_reply(frame: int, centre, angle: float, length: float, duration: float)
         "length": float(length),
         "duration": float(duration),
     }
+    if segments is None:
+        segments = [{k: reply[k] for k in ("centre", "angle", "length", "duration")}]
+    reply["segments"] = [
+        {
+            "centre": [float(s["centre"][0]), float(s["centre"][1])],
+            "angle": float(s["angle"]),
+            "length": float(s["length"]),
+            "duration": float(s["duration"]),
+        }
+        for s in segments
+    ]
+    return reply
 
 
 def idle_reply(frame: int, reason: str | None = None) -> dict:

@@ -84,7 +84,9 @@ mode = "exact"
 """,
         source="d.toml",
     )
-    assert sc.controller.durations is None and sc.controller.method == "random-search"
+    # Issue 11: a scenario without [controller] gets the default controller, "mpc".
+    assert sc.controller.durations is None and sc.controller.method == "mpc"
+    assert sc.assign == "hungarian"
     assert sc.true_flow.velocity_factor == 4.0 and sc.true_flow.amplitude == "constant"
     assert sc.flow.velocity_factor == 1.0 and sc.mode == "exact"
     assert isinstance(sc.particles, LayoutRandom) and isinstance(sc.targets, LayoutGrid)
@@ -207,7 +209,8 @@ def test_bad_layouts(layout, expect):
 def test_builtin_scenarios_load_by_name_and_match_the_paper_setting():
     names = builtin_scenarios()
     assert {"grid3x3-approach", "grid3x3-repulsion", "grid3x3-expansion"} <= set(names)
-    for name in names:
+    # The paper's Fig. 2 set; "swap" (issue 11) goes beyond the paper and is checked below.
+    for name in [n for n in names if n.startswith("grid3x3")]:
         sc = load_scenario(name)
         assert sc.name == name
         assert sc.flow.velocity_factor == 9.0 and sc.period == 3.35
@@ -220,6 +223,12 @@ def test_builtin_scenarios_load_by_name_and_match_the_paper_setting():
     approach = load_scenario("grid3x3-approach")
     assert approach.particles.window == (-66.6, -66.6, 66.6, 66.6)  # 133.2 µm square
     assert load_scenario("grid3x3-repulsion").objective.repulsion_weight == 1.0
+    swap = load_scenario("swap")
+    assert swap.assign == "fixed" and swap.controller.method == "mpc"
+    assert swap.objective.repulsion_weight == 1.0
+    # Labelled: particle i's target is the mirror image of its start (the groups swap).
+    np.testing.assert_allclose(swap.targets[:4], swap.particles[4:])
+    np.testing.assert_allclose(swap.targets[4:], swap.particles[:4])
     assert approach.objective.repulsion_weight == 0.0
     exp = load_scenario("grid3x3-expansion")
     width = np.ptp(exp.targets.positions()[:, 0])

@@ -69,8 +69,10 @@ def test_binds_loopback_by_default(server):
 
 def test_scan_reply_is_the_contract(client):
     reply = client.ask(_positions(7))
-    assert set(reply) == {"type", "frame", "centre", "angle", "length", "duration"}
+    assert set(reply) == {"type", "frame", "centre", "angle", "length", "duration", "segments"}
     assert reply["type"] == "scan" and reply["frame"] == 7
+    # Issue 11: one path is a one-segment program equal to the top-level fields.
+    assert reply["segments"] == [{k: reply[k] for k in ("centre", "angle", "length", "duration")}]
     assert isinstance(reply["centre"], list) and len(reply["centre"]) == 2
     assert all(
         isinstance(v, float)
@@ -80,6 +82,32 @@ def test_scan_reply_is_the_contract(client):
     assert 0.0 <= reply["angle"] < 2 * np.pi
     # The fake pushes the worst particle: the path sits on it.
     assert np.allclose(reply["centre"], FAR[0]) or np.allclose(reply["centre"], FAR[1])
+
+
+def test_scan_reply_carries_every_segment_of_a_program():
+    from types import SimpleNamespace
+
+    from tvflow.engine import ScanSegment
+    from tvflow.hardware import DecisionService
+
+    segs = (
+        ScanSegment(np.array([1.0, 2.0, 0.5]), 0.25, 500),
+        ScanSegment(np.array([-3.0, 4.0, 7.0]), 0.125, 250),
+    )
+    decision = SimpleNamespace(path=segs[0].path, duration=0.375, segments=segs)
+    controller = SimpleNamespace(propose=lambda positions, targets: decision)
+    service = DecisionService(controller, scan_length=15.54, default_duration=1.0)
+    service.set_targets(np.zeros((1, 2)))
+    reply = service.decide(3, np.zeros((1, 2)))
+    assert reply["type"] == "scan" and len(reply["segments"]) == 2
+    assert reply["segments"][1] == {
+        "centre": [-3.0, 4.0],
+        "angle": pytest.approx(7.0 - 2 * np.pi),
+        "length": 15.54,
+        "duration": 0.125,
+    }
+    # The top-level fields are the first segment, with its own duration.
+    assert reply["centre"] == [1.0, 2.0] and reply["duration"] == 0.25
 
 
 def test_idle_when_there_is_nothing_worth_scanning(client):

@@ -283,7 +283,7 @@ class RerunSink:
             time=record.time - self._t0,
             positions=self._particles(record),
             goals=record.targets,
-            path=path,
+            path=_program(d) if path is not None else None,
             predicted=_predicted_strips(record.predicted_trajectory, record.observed, d)
             if path is not None
             else [],
@@ -431,7 +431,8 @@ class RerunSink:
             time: the sample's clock at the observation [s].
             positions: particle positions [µm], shape (N, 2), in a stable particle order.
             goals: each particle's assigned target [µm], shape (N, 2).
-            path: the applied scan path [cx µm, cy µm, θ rad], shape (3,), or None (stalled).
+            path: the applied scan path [cx µm, cy µm, θ rad], shape (3,), or every path
+                of a multi-segment program, shape (K, 3); None when stalled.
             predicted: per-particle predicted strips [µm], each shape (K, 2).
             candidates: candidate paths (k, 3) to subsample, or None.
             frame: the camera frame, or None.
@@ -450,11 +451,13 @@ class RerunSink:
             segment = np.zeros((0, 2, 2))
             origins = vectors = np.zeros((0, 2))
         else:
-            ends = path_segment(path, self.half_length)
-            segment = ends[None]
+            # One row per segment of the step's program (issue 11: several paths a period).
+            segment = np.stack(
+                [path_segment(q, self.half_length) for q in np.asarray(path).reshape(-1, 3)]
+            )
             # The arrow covers the middle half of the segment, pointing along the scan.
-            origins = (0.75 * ends[0] + 0.25 * ends[1])[None]
-            vectors = (0.5 * (ends[1] - ends[0]))[None]
+            origins = 0.75 * segment[:, 0] + 0.25 * segment[:, 1]
+            vectors = 0.5 * (segment[:, 1] - segment[:, 0])
         rec.log(
             "scan/path",
             rr.LineStrips2D.from_fields(strips=list(segment)),
@@ -538,6 +541,16 @@ def _jpeg(u8: np.ndarray) -> bytes:
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
         raise RuntimeError("JPEG encoding failed")
     return buf.tobytes()
+
+
+def _program(decision):
+    """The decision's scan paths, (K, 3) (every segment), or None when stalled."""
+    segments = getattr(decision, "segments", ())
+    if decision.path is None:
+        return None
+    if len(segments) > 1:
+        return np.stack([np.asarray(s.path) for s in segments])
+    return decision.path
 
 
 def _predicted_strips(trajectory, start, decision):

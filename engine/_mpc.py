@@ -1,0 +1,580 @@
+"""The default controller, "mpc": greedy segments of refined best-of-batch paths.
+
+One decision plans a program of up to K scan paths for the period, one segment at a time,
+each on the predicted outcome of the ones before (the AOD switches paths between scans):
+
+1. **Batch.** Candidate paths: part uniform in the window (the paper's), part aimed at the
+   particles with the largest errors (a path through the particle along its error, which
+   pushes it back along the path, or a parallel path beside it, whose return flow pushes
+   it the same way), chosen with probability ∝ |error|². Each candidate is evaluated at
+   every dose of a ladder (the full period down to about 1/256 of it, powers of two in
+   scans), one step-map look-up per candidate × particle × dose.
+2. **Refine.** The best few (path, dose) pairs are refined in continuous (centre, angle) by
+   Levenberg–Marquardt on the residuals X_final − goal, with the Jacobian from the step
+   map (`FlowModel.step_jacobian`, chain rule through q = R(−θ)(p − c)); a step is kept
+   only if the true σ (repulsion included) drops and the constraints hold. Then the
+   neighbouring doses of the ladder are tried with the refined path.
+3. **Segments.** Another segment is planned while scan time is left and it lowers σ by
+   at least `SEGMENT_GAIN`.
+4. **Horizon.** When no single segment lowers σ (a local minimum, e.g. two groups that
+   must pass each other), a beam search over H steps (`_planner.plan_horizon`) looks for
+   a first step whose H-step outcome is better, and applies it.
+
+Constraints: path centres stay in the window; `min_path_distance`; and
+`max_temperature_rise`, checked at the particles' positions at the start, at frames
+during, and at the end of every segment (`_temperature`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._controllers import Controller
+from ._decision import ControllerMethod, Decision, ScanSegment
+from ._geometry import nearest_distance
+from ._objective import objective, rms_distance
+from ._stall import explain_stall
+from ._temperature import peak_rise, safe_distance
+
+LADDER_MIN_FRACTION = 1.0 / 256.0
+"""The shortest dose of the default ladder, as a fraction of the period's scans."""
+
+SEGMENTS_DEFAULT = 4
+"""Most segments per period when `segments` is left to the controller."""
+
+FIRST_GAIN = 1e-4
+"""The first segment must lower σ by at least this fraction, or the step stalls."""
+
+SEGMENT_GAIN = 0.005
+"""A further segment must lower σ by at least this fraction to be added."""
+
+REFINE_TOP = 4
+"""Batch candidates refined per segment."""
+
+REFINE_ITERATIONS = 8
+"""Levenberg–Marquardt iterations per refined candidate."""
+
+FD_STEP = 1e-3
+"""[µm] Finite-difference step of the path Jacobian where the model has no step map."""
+
+LM_DAMPING = (1.0, 8.0, 64.0, 512.0)
+"""Damping factors tried at once in every Levenberg–Marquardt iteration (× λ)."""
+
+MAX_SHIFT = 5.0
+"""[µm] Largest centre move of one refinement step."""
+
+MAX_TURN = 0.5
+"""[rad] Largest angle change of one refinement step."""
+
+TARGETED_FRACTION = 0.6
+"""Share of the batch aimed at the particles with the largest errors."""
+
+DOSE_PATIENCE = 2
+"""Longer doses evaluated after the best so far before the rest of the ladder is skipped."""
+
+LATER_SEGMENT_SHARE = 0.5
+"""Later segments of a period draw this share of `max_candidates`."""
+
+REPULSION_SHORTLIST = 128
+"""Per dose, how many candidates (best by the RMS term) get the full σ with repulsion."""
+
+TEMPERATURE_POOL = 48
+"""Under a temperature limit: batch candidates kept per dose for the along-segment check."""
+
+TEMPERATURE_FRAMES = 8
+"""Frames per segment (besides start and end) where the temperature limit is checked."""
+
+HORIZON_AUTO = 2
+"""Steps of lookahead tried when the greedy step stalls and `horizon` is left out."""
+
+_S = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+def dose_ladder(flow, period: float) -> list[tuple[float, int]]:
+    """The default doses: the period's n scans, then powers of two down to n / 256.
+
+    Returns [(duration s, scan count)], longest first. Powers of two are shared by every
+    period (their step maps are reused) and compose: a dose of 2^j scans is two of 2^(j−1).
+    """
+    n_full = flow.scan_count(period)
+    out = [(n_full / flow.scan_frequency, n_full)]
+    j = math.floor(math.log2(max(n_full * 0.75, 1)))
+    lo = max(1, math.ceil(n_full * LADDER_MIN_FRACTION))
+    while j >= 0 and 2**j >= lo:
+        n = 2**j
+        if n < n_full:
+            out.append((n / flow.scan_frequency, n))
+        j -= 1
+    return out
+
+
+@dataclass
+class _Plan:
+    """One planned segment: path (3,), rung index, σ after it, predicted positions (N, 2)."""
+
+    path: np.ndarray
+    rung: int
+    sigma: float
+    final: np.ndarray
+
+
+class ModelPredictive(Controller):
+    """The default controller (method "mpc"); see the module docstring.
+
+    `durations` replaces the dose ladder; `max_candidates` is the batch of paths per
+    segment; `segments` caps the paths per period (default `SEGMENTS_DEFAULT`);
+    `horizon` sets the lookahead (default: greedy, `HORIZON_AUTO` steps when stalled);
+    `required_improvement` is not used (any decrease of σ is taken).
+    """
+
+    method = ControllerMethod.MPC
+
+    def __init__(self, params, *, model, objective, period: float, rng=None) -> None:
+        super().__init__(params, model=model, objective=objective, period=period, rng=rng)
+        flow = model.params
+        if params.durations is None:
+            self.schedule = dose_ladder(flow, self.period)
+        self.schedule.sort(key=lambda s: -s[1])
+        self.period_scans = flow.scan_count(self.period)
+        self.segments_max = params.segments or SEGMENTS_DEFAULT
+        self.horizon = params.horizon
+        self.t_max = params.max_temperature_rise
+        self._t_safe = math.inf if self.t_max is None else safe_distance(flow, self.t_max)
+        self._blocked = False
+        self._evaluated = 0
+
+    # ------------------------------------------------------------------ public
+    def propose(self, positions, targets, *, assignment=None) -> Decision:
+        """Plan this period's scan program (see `Controller.propose`)."""
+        start = time.perf_counter()
+        p, goal, sigma_now, _ = self._prepare(positions, targets, assignment)
+        self._candidate_sample = None
+        self._best_seen = (math.inf, -1)
+        self._blocked = False
+        self._evaluated = 0
+        plans = self._plan_segments(p, goal, sigma_now)
+        if not plans and (self.horizon is None or self.horizon > 1) and len(p):
+            from ._planner import plan_horizon
+
+            first = plan_horizon(self, p, goal, sigma_now, horizon=self.horizon or HORIZON_AUTO)
+            if first is not None:
+                plans = [first]
+        ms = 1e3 * (time.perf_counter() - start)
+        if not plans:
+            shortest = len(self.schedule) - 1
+            return Decision(
+                path=None,
+                duration=0.0,
+                scan_count=0,
+                predicted_objective=sigma_now,
+                current_objective=sigma_now,
+                candidates_evaluated=self._evaluated,
+                decision_ms=ms,
+                predicted_positions=p,
+                candidate_paths=self._candidate_sample,
+                stall_reason=explain_stall(
+                    positions=p,
+                    window=self.params.window,
+                    half_length=self.model.params.half_length,
+                    evaluated=self._evaluated,
+                    sigma_now=sigma_now,
+                    best_sigma=self._best_seen[0],
+                    smallest_dose_best=len(self.schedule) > 1 and self._best_seen[1] == shortest,
+                    smallest_duration=self.schedule[shortest][0],
+                    temperature_blocked=self._blocked,
+                    method=self.params.method,
+                ),
+            )
+        segments = tuple(
+            ScanSegment(pl.path, self.schedule[pl.rung][0], self.schedule[pl.rung][1])
+            for pl in plans
+        )
+        peak = math.nan
+        if self.t_max is not None:
+            peak = self._program_peak(p, plans)
+        first = plans[0]
+        dist = float(nearest_distance(first.path[None], p, self.model.params.half_length)[0])
+        return Decision(
+            path=first.path,
+            duration=sum(s.duration for s in segments),
+            scan_count=sum(s.scan_count for s in segments),
+            predicted_objective=float(plans[-1].sigma),
+            current_objective=sigma_now,
+            candidates_evaluated=self._evaluated,
+            decision_ms=ms,
+            predicted_positions=plans[-1].final,
+            path_distance=dist,
+            accepted_index=None,
+            candidate_paths=self._candidate_sample,
+            segments=segments,
+            peak_temperature_rise=peak,
+        )
+
+    def predicted_trajectory(self, positions, decision: Decision, *, record_every: int):
+        """The model's trajectory through every segment [µm], shape (N, K, 2)."""
+        p = np.asarray(positions, dtype=np.float64)
+        if decision.path is None:
+            return p[:, None, :].copy()
+        frames = [p[:, None, :]]
+        q = p
+        for seg in decision.segments:
+            _, hist = self.model.trajectories(
+                q, seg.path[None], scan_count=seg.scan_count, record_every=record_every
+            )
+            frames.append(hist[0][:, 1:])
+            q = hist[0][:, -1]
+        return np.concatenate(frames, axis=1)
+
+    def _search(self, p, goal, sigma_now, cap):  # pragma: no cover - propose is overridden
+        raise NotImplementedError("ModelPredictive plans in propose()")
+
+    # ------------------------------------------------------------------ segments
+    def _plan_segments(self, p, goal, sigma_now: float) -> list[_Plan]:
+        plans: list[_Plan] = []
+        q = p
+        sigma = sigma_now
+        left = self.period_scans
+        for k in range(self.segments_max):
+            rungs = [j for j, (_, n) in enumerate(self.schedule) if n <= left]
+            if not rungs:
+                break
+            share = 1.0 if k == 0 else LATER_SEGMENT_SHARE
+            plan = self.best_segment(
+                q, goal, rungs, count=max(1, int(share * (self.params.max_candidates or 1)))
+            )
+            if plan is None:
+                break
+            need = sigma * (1.0 - (SEGMENT_GAIN if k else FIRST_GAIN))
+            if not plan.sigma < need:
+                break
+            plans.append(plan)
+            q, sigma = plan.final, plan.sigma
+            left -= self.schedule[plan.rung][1]
+        return plans
+
+    def best_segment(self, p, goal, rungs: list[int], *, count: int | None = None):
+        """The best refined (path, dose) from `rungs` for positions p, or None."""
+        pool = self.batch(p, goal, rungs, count=count)
+        if not pool:
+            return None
+        plans: list[_Plan] = []
+        top = pool[:REFINE_TOP]
+        for j in sorted({j for _, _, j in top}):
+            group = np.array([path for _, path, jj in top if jj == j])
+            plans.extend(self.refine_many(p, goal, group, j))
+        plans.sort(key=lambda pl: pl.sigma)
+        best: _Plan | None = plans[0] if plans else None
+        if best is not None:
+            best = self._dose_search(p, goal, best, rungs)
+        # The temperature limit along the segment: the best plan that keeps it, refined
+        # ones first, then the rest of the batch's pool in order of σ.
+        if best is not None and self.t_max is not None and not self._segment_cool(p, best):
+            self._blocked = True
+            best = None
+            raw = [_Plan(path, j, sigma, self._final(p, path, j)) for sigma, path, j in pool]
+            for plan in [*plans, *raw]:
+                if self._segment_cool(p, plan):
+                    best = plan
+                    break
+        return best
+
+    # ------------------------------------------------------------------ batch
+    def candidates(self, p, goal, count: int) -> np.ndarray:
+        """`count` candidate paths (≤ count after the constraints), shape (k, 3)."""
+        rng = self.rng
+        x0, y0, x1, y1 = self.params.window
+        l = self.model.params.half_length
+        err = p - goal
+        w = np.sum(err * err, axis=1)
+        aimed = round(TARGETED_FRACTION * count) if w.sum() > 0 else 0
+        uni = count - aimed
+        rows = [
+            np.column_stack(
+                [
+                    rng.uniform(x0, x1, uni),
+                    rng.uniform(y0, y1, uni),
+                    rng.uniform(0.0, 2.0 * math.pi, uni),
+                ]
+            )
+        ]
+        if aimed:
+            i = rng.choice(len(p), size=aimed, p=w / w.sum())
+            phi = np.arctan2(err[i, 1], err[i, 0]) + rng.normal(0.0, 0.35, aimed)
+            phi_e = phi.copy()  # along the error: a path along it pushes the particle back
+            u = np.column_stack([np.cos(phi), np.sin(phi)])
+            side = np.column_stack([-u[:, 1], u[:, 0]])
+            along = rng.uniform(-1.2 * l, 1.2 * l, aimed)
+            across = rng.normal(0.0, 2.0, aimed)
+            # A third use the return flow: a parallel path 7–14 µm beside the particle,
+            # scanned the other way.
+            ret = rng.random(aimed) < 1.0 / 3.0
+            across = np.where(
+                ret, rng.choice([-1.0, 1.0], aimed) * rng.uniform(7, 14, aimed), across
+            )
+            phi = np.where(ret, phi + math.pi, phi)
+            if self.t_max is not None and math.isfinite(self._t_safe):
+                # Under a temperature limit the path must keep d_safe from every particle:
+                # half the aimed paths sit on the particle's axis beyond it, on the far
+                # side from its target (the axial flow pushes it back), half beside it in
+                # the return flow, scanned against the error.
+                d = self._t_safe
+                axial = rng.random(aimed) < 0.5
+                phi = np.where(axial, phi_e, phi_e + math.pi)
+                u = np.column_stack([np.cos(phi_e), np.sin(phi_e)])
+                side = np.column_stack([-u[:, 1], u[:, 0]])
+                gap = rng.uniform(0.5, 10.0, aimed)
+                along = np.where(axial, l + d + gap, rng.uniform(-l, l, aimed))
+                across = np.where(
+                    axial,
+                    rng.normal(0.0, 1.5, aimed),
+                    rng.choice([-1.0, 1.0], aimed) * (d + gap),
+                )
+            c = p[i] + along[:, None] * u + across[:, None] * side
+            rows.append(np.column_stack([c, np.mod(phi, 2.0 * math.pi)]))
+        paths = np.concatenate(rows)
+        ok = (paths[:, 0] >= x0) & (paths[:, 0] <= x1) & (paths[:, 1] >= y0) & (paths[:, 1] <= y1)
+        paths = paths[ok]
+        return paths[self._allowed(p, paths)]
+
+    def _allowed(self, p, paths) -> np.ndarray:
+        """Mask (C,): min_path_distance and the temperature limit at the start positions."""
+        ok = np.ones(len(paths), dtype=bool)
+        if not len(paths) or not len(p):
+            return ok
+        l = self.model.params.half_length
+        if self.params.min_path_distance > 0.0:
+            ok &= nearest_distance(paths, p, l) >= self.params.min_path_distance
+        if self.t_max is not None:
+            ok &= self._cool(p, paths)
+        return ok
+
+    def _cool(self, positions, paths) -> np.ndarray:
+        """Mask (C,): no particle above the limit at these positions ((N, 2) or (C, N, 2))."""
+        from ._geometry import segment_distances
+
+        pos = np.asarray(positions)
+        l = self.model.params.half_length
+        if pos.ndim == 2:
+            d = segment_distances(paths, pos, l)
+        else:
+            d = np.stack(
+                [segment_distances(paths[c : c + 1], pos[c], l)[0] for c in range(len(paths))]
+            )
+        near = d < self._t_safe
+        ok = np.ones(len(paths), dtype=bool)
+        rows = np.flatnonzero(near.any(axis=1))
+        if len(rows):
+            sub = pos if pos.ndim == 2 else pos[rows]
+            t = peak_rise(sub, paths[rows], self.model.params)
+            ok[rows] = np.max(t, axis=1) <= self.t_max
+        return ok
+
+    def batch(self, p, goal, rungs: list[int], *, count: int | None = None):
+        """Evaluate candidates at every rung; [(σ, path (3,), rung)] best first (≤ 4·top)."""
+        paths = self.candidates(p, goal, int(count or self.params.max_candidates or 1))
+        if self._candidate_sample is None:
+            self._candidate_sample = paths[:256].copy()
+        if not len(paths):
+            return []
+        o = self.objective
+        pool: list[tuple[float, int, int]] = []
+        keep = 2 * REFINE_TOP if self.t_max is None else TEMPERATURE_POOL
+        # Shortest dose first; stop once `DOSE_PATIENCE` longer doses in a row do worse
+        # than the best so far (near the targets, long doses only overshoot).
+        running = math.inf
+        worse = 0
+        for j in sorted(rungs, key=lambda j: self.schedule[j][1]):
+            if worse >= DOSE_PATIENCE:
+                break
+            n = self.schedule[j][1]
+            final = self.model.trajectories(p, paths, scan_count=n)
+            self._evaluated += len(paths)
+            sigma = o.rms_weight * rms_distance(final, goal)
+            sigma = np.where(np.isnan(sigma), np.inf, sigma)
+            if o.repulsion_weight != 0.0:
+                short = np.argsort(sigma)[:REPULSION_SHORTLIST]
+                full = np.full_like(sigma, np.inf)
+                full[short] = objective(final[short], goal, o)
+                sigma = np.where(np.isnan(full), np.inf, full)
+            if self.t_max is not None:
+                short = np.argsort(sigma)[: 4 * keep]
+                cool = self._cool(final[short], paths[short])
+                sigma[short[~cool]] = np.inf
+                if not cool.all():
+                    self._blocked = True
+            top = np.argsort(sigma)[:keep]
+            self._track(sigma[top], j)
+            here = float(sigma[top[0]]) if len(top) else math.inf
+            worse = worse + 1 if here >= running else 0
+            running = min(running, here)
+            pool.extend((float(sigma[i]), int(i), j) for i in top if np.isfinite(sigma[i]))
+        pool.sort()
+        size = 4 * REFINE_TOP if self.t_max is None else TEMPERATURE_POOL
+        return [(s, paths[i].copy(), j) for s, i, j in pool[:size]]
+
+    def _track(self, sigma, j: int) -> None:
+        if len(sigma) and float(np.min(sigma)) < self._best_seen[0]:
+            self._best_seen = (float(np.min(sigma)), j)
+
+    # ------------------------------------------------------------------ refinement
+    def _final(self, p, path, j: int) -> np.ndarray:
+        return self.model.trajectories(p, path[None], scan_count=self.schedule[j][1])[0]
+
+    def _sigma(self, final, goal) -> float:
+        s = float(objective(final, goal, self.objective))
+        return s if math.isfinite(s) else math.inf
+
+    def _inside(self, path) -> bool:
+        x0, y0, x1, y1 = self.params.window
+        return bool(x0 <= path[0] <= x1 and y0 <= path[1] <= y1)
+
+    def residual_jacobian(self, p, path, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Final positions (N, 2) and ∂X_final/∂(cx, cy, θ), shape (N, 2, 3).
+
+        X_f = c + R Φ(Rᵀ(p − c)); with J = ∂X_f/∂p (lab frame, from the map's spline),
+        ∂X_f/∂c = I − J and ∂X_f/∂θ = S (X_f − c) − J S (p − c), S = [[0, −1], [1, 0]].
+        Models without a step map ("exact", "table") get central differences instead.
+        """
+        final, jac = self.residual_jacobians(p, np.asarray(path, dtype=np.float64)[None], n)
+        return final[0], jac[0]
+
+    def residual_jacobians(self, p, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """`residual_jacobian` for M paths at once: (M, N, 2) and (M, N, 2, 3)."""
+        M = len(paths)
+        if getattr(self.model, "mode", None) != "map":
+            # No step map to differentiate: central differences of the trajectories.
+            h = np.array([FD_STEP, FD_STEP, FD_STEP / 10.0])
+            probe = [paths]
+            for k in range(3):
+                e = np.zeros(3)
+                e[k] = h[k]
+                probe += [paths + e, paths - e]
+            out = self.model.trajectories(p, np.concatenate(probe), scan_count=n)
+            out = out.reshape(7, M, len(p), 2)
+            jac = np.stack(
+                [(out[1 + 2 * k] - out[2 + 2 * k]) / (2.0 * h[k]) for k in range(3)], axis=-1
+            )
+            return out[0], jac
+        final = self.model.trajectories(p, paths, scan_count=n)
+        jl = self.model.step_jacobian(p, paths, scan_count=n)
+        c = paths[:, None, :2]
+        out = np.empty((M, len(p), 2, 3))
+        out[..., :2] = np.eye(2) - jl
+        rel = (p[None] - c) @ _S.T
+        out[..., 2] = (final - c) @ _S.T - np.einsum("mnij,mnj->mni", jl, rel)
+        return final, out
+
+    def refine(self, p, goal, path, j: int, sigma: float | None = None) -> _Plan:
+        """Levenberg–Marquardt on (cx, cy, θ) at dose rung j; σ never rises."""
+        return self.refine_many(p, goal, np.asarray(path, dtype=np.float64)[None], j)[0]
+
+    def refine_many(self, p, goal, paths, j: int) -> list[_Plan]:
+        """`refine` for M paths at one dose, batched: every iteration is one Jacobian
+        call for the M paths and one trajectory call for M × len(LM_DAMPING) trials."""
+        n = self.schedule[j][1]
+        x = np.array(paths, dtype=np.float64).reshape(-1, 3)
+        M = len(x)
+        final, A = self.residual_jacobians(p, x, n)
+        best = np.array([self._sigma(f, goal) for f in final])
+        lam = np.full(M, 0.1)
+        active = np.ones(M, dtype=bool)
+        damp = np.asarray(LM_DAMPING)
+        L = len(damp)
+        for _ in range(REFINE_ITERATIONS):
+            if not active.any():
+                break
+            idx = np.flatnonzero(active)
+            r = (final[idx] - goal).reshape(len(idx), -1)
+            Mx = A[idx].reshape(len(idx), -1, 3)
+            H = np.einsum("mki,mkj->mij", Mx, Mx)
+            g = np.einsum("mki,mk->mi", Mx, r)
+            dH = np.einsum("mii->mi", H) + 1e-9
+            # Systems (len(idx), L, 3, 3): H + λ·f·diag(H).
+            sys_ = H[:, None] + (lam[idx, None, None] * damp[None, :, None])[..., None] * (
+                dH[:, None, :, None] * np.eye(3)
+            )
+            try:
+                dx = -np.linalg.solve(
+                    sys_, np.broadcast_to(g[:, None, :, None], (*sys_.shape[:2], 3, 1))
+                )[..., 0]
+            except np.linalg.LinAlgError:
+                break
+            shrink = np.maximum(
+                1.0,
+                np.maximum(
+                    np.hypot(dx[..., 0], dx[..., 1]) / MAX_SHIFT, np.abs(dx[..., 2]) / MAX_TURN
+                ),
+            )
+            trial = x[idx, None, :] + dx / shrink[..., None]
+            trial[..., 2] = np.mod(trial[..., 2], 2.0 * math.pi)
+            flat = trial.reshape(-1, 3)
+            x0, y0, x1, y1 = self.params.window
+            ok = (flat[:, 0] >= x0) & (flat[:, 0] <= x1) & (flat[:, 1] >= y0) & (flat[:, 1] <= y1)
+            ok[ok] = self._allowed(p, flat[ok])
+            sig = np.full(len(flat), np.inf)
+            if ok.any():
+                f_new = self.model.trajectories(p, flat[ok], scan_count=n)
+                self._evaluated += int(ok.sum())
+                s_new = objective(f_new, goal, self.objective)
+                sig[ok] = np.where(np.isfinite(s_new), s_new, np.inf)
+            grid = sig.reshape(len(idx), L)
+            pick = np.argmin(grid, axis=1)
+            got = grid[np.arange(len(idx)), pick]
+            better = got < best[idx]
+            moved = idx[better]
+            x[moved] = trial[better, pick[better]]
+            best[moved] = got[better]
+            lam[moved] = np.maximum(lam[moved] * damp[pick[better]] / 3.0, 1e-6)
+            lam[idx[~better]] *= damp[-1]
+            active[idx[~better]] = lam[idx[~better]] < 1e6
+            if len(moved):
+                final[moved], A[moved] = self.residual_jacobians(p, x[moved], n)
+        final = self.model.trajectories(p, x, scan_count=n)
+        return [_Plan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
+
+    def _dose_search(self, p, goal, plan: _Plan, rungs: list[int]) -> _Plan:
+        """Try the neighbouring doses with the refined path; refine again where better."""
+        i = rungs.index(plan.rung) if plan.rung in rungs else -1
+        for k in (i - 1, i + 1):
+            if i < 0 or not (0 <= k < len(rungs)):
+                continue
+            j = rungs[k]
+            final = self._final(p, plan.path, j)
+            self._evaluated += 1
+            s = self._sigma(final, goal)
+            if s < plan.sigma:
+                plan = self.refine(p, goal, plan.path, j, s)
+        return plan
+
+    # ------------------------------------------------------------------ temperature
+    def segment_frames(self, p, path, n: int) -> list[np.ndarray]:
+        """Positions (N, 2) at the start, at about `TEMPERATURE_FRAMES` points during, and
+        at the end of n scans of `path`, by composing the smallest ladder doses."""
+        small = [m for _, m in self.schedule if m <= max(1, n // TEMPERATURE_FRAMES)]
+        frames = [p]
+        if small:
+            m = max(small)
+            q = p
+            for _ in range(n // m):
+                q = self.model.trajectories(q, path[None], scan_count=m)[0]
+                frames.append(q)
+        frames.append(self.model.trajectories(p, path[None], scan_count=n)[0])
+        return frames
+
+    def _segment_peak(self, p, path, n: int) -> float:
+        frames = np.stack(self.segment_frames(p, path, n))
+        return float(np.max(peak_rise(frames.reshape(-1, 2), path[None], self.model.params)))
+
+    def _segment_cool(self, p, plan: _Plan) -> bool:
+        return self._segment_peak(p, plan.path, self.schedule[plan.rung][1]) <= self.t_max
+
+    def _program_peak(self, p, plans: list[_Plan]) -> float:
+        q, peak = p, 0.0
+        for pl in plans:
+            peak = max(peak, self._segment_peak(q, pl.path, self.schedule[pl.rung][1]))
+            q = pl.final
+        return peak

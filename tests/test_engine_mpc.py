@@ -1,0 +1,294 @@
+"""The default controller "mpc": analytic cases, the Jacobian, refinement, constraints,
+the temperature limit against scipy, fixed assignment, stall reasons, small convergence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tvflow.engine import (
+    ControllerParams,
+    ObjectiveParams,
+    PlantParams,
+    ScenarioError,
+    SimulatedSample,
+    flow_model,
+    make_controller,
+    parse_scenario,
+    rms_distance,
+    run_loop,
+    run_summary,
+    segment_distances,
+    simulate_scenario,
+)
+from tvflow.kernels import FlowParams
+
+FLOW = FlowParams(velocity_factor=9.0)
+PERIOD = 0.25  # s: 500 scans, so that every step map of the ladder builds in about a second
+OBJ = ObjectiveParams()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return flow_model(FLOW, mode="map")
+
+
+def _controller(model, period=PERIOD, seed=0, **kw):
+    params = ControllerParams(method="mpc", **kw)
+    return make_controller(params, model=model, objective=OBJ, period=period, rng=seed)
+
+
+def _scipy_peak(x: float, y: float, flow: FlowParams) -> float:
+    """The spot's peak over one scan, by scipy's bounded scalar minimiser (independent)."""
+    from scipy.optimize import minimize_scalar
+
+    a, l = flow.heat_spot_radius, flow.half_length
+
+    def minus(tau):
+        amp = 1.0 if flow.amplitude == "constant" else math.cos(math.pi * tau / (2 * l)) ** 2
+        return -amp * math.exp(-((x - tau) ** 2 + y * y) / (2 * a * a))
+
+    # Dense start, then a bounded polish around the best node.
+    grid = np.linspace(-l, l, 2001)
+    i = int(np.argmin([minus(t) for t in grid]))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    best = minimize_scalar(minus, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
+    return -flow.peak_temperature_rise * min(best.fun, minus(grid[i]))
+
+
+@pytest.mark.parametrize("amplitude", ["cos2", "constant"])
+def test_peak_temperature_matches_scipy(amplitude):
+    from tvflow.engine._temperature import peak_rise
+
+    flow = FlowParams(amplitude=amplitude)
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.uniform(-15, 15, (40, 2)), [[0.0, 0.0], [7.77, 0.0], [-20, 1]]])
+    got = peak_rise(pts, np.array([[0.0, 0.0, 0.0]]), flow)[0]
+    want = [_scipy_peak(x, y, flow) for x, y in pts]
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-12)
+    # The paper's peak: ΔT0 = 8 K at the spot centre (cos² is 1 at the path centre).
+    assert got[40] == pytest.approx(8.0, rel=1e-12)
+
+
+def test_peak_temperature_rotates_with_the_path():
+    from tvflow.engine._temperature import peak_rise
+
+    th = 0.7
+    c = np.array([3.0, -2.0])
+    q = np.array([[1.5, 2.5]])
+    lab = c + q @ np.array([[math.cos(th), math.sin(th)], [-math.sin(th), math.cos(th)]])
+    got = peak_rise(lab, np.array([[*c, th]]), FLOW)[0, 0]
+    assert got == pytest.approx(_scipy_peak(1.5, 2.5, FLOW), rel=1e-7)
+
+
+def test_path_jacobian_matches_finite_differences(model):
+    ctl = _controller(model)
+    p = np.array([[1.0, 2.0], [-4.0, 6.0], [9.0, -3.0]])
+    path = np.array([0.5, 1.0, 0.4])
+    n = 256
+    final, jac = ctl.residual_jacobian(p, path, n)
+    h = 1e-4
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        up = model.trajectories(p, (path + e)[None], scan_count=n)[0]
+        dn = model.trajectories(p, (path - e)[None], scan_count=n)[0]
+        np.testing.assert_allclose(jac[:, :, k], (up - dn) / (2 * h), rtol=2e-4, atol=2e-5)
+    np.testing.assert_allclose(final, model.trajectories(p, path[None], scan_count=n)[0])
+
+
+def test_dose_ladder_reaches_a_two_hundredth_of_the_period():
+    from tvflow.engine._mpc import dose_ladder
+
+    ladder = dose_ladder(FLOW, 3.35)
+    counts = [n for _, n in ladder]
+    assert counts[0] == 6700 and counts == sorted(counts, reverse=True)
+    assert min(counts) <= 6700 / 200 and min(counts) >= 6700 / 256
+    assert all(d == pytest.approx(n / FLOW.scan_frequency) for d, n in ladder)
+
+
+def test_one_particle_reaches_a_target_one_known_path_gets_it_to(model):
+    """Target = where a known path moves the particle: the controller must find it."""
+    p = np.array([[3.0, -1.0]])
+    known = np.array([2.0, -1.5, 0.3])
+    goal = model.trajectories(p, known[None], scan_count=256)[0]
+    assert float(np.hypot(*(goal - p)[0])) > 1.0  # a real move
+    ctl = _controller(model, max_candidates=512, window=(-6.0, -6.0, 6.0, 6.0), segments=1)
+    d = ctl.propose(p, goal, assignment=np.array([0]))
+    assert not d.stalled
+    assert float(rms_distance(d.predicted_positions, goal)) < 0.05
+    # The prediction is the model's outcome of the segments it returns.
+    seg = d.segments[0]
+    again = model.trajectories(p, seg.path[None], scan_count=seg.scan_count)[0]
+    np.testing.assert_allclose(d.predicted_positions, again, atol=1e-9)
+
+
+def test_refinement_lowers_sigma_monotonically_and_stays_in_the_window(model):
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-20, 20, (6, 2))
+    goal = p + rng.normal(0, 2.0, p.shape)
+    window = (-10.0, -10.0, 10.0, 10.0)
+    ctl = _controller(model, window=window, min_path_distance=1.0)
+    j = [n for _, n in ctl.schedule].index(128)
+    sigmas = []
+    for start in rng.uniform(-8, 8, (5, 2)):
+        path = np.array([*start, rng.uniform(0, 2 * math.pi)])
+        if segment_distances(path[None], p, FLOW.half_length).min() < 1.0:
+            continue
+        before = ctl._sigma(ctl._final(p, path, j), goal)
+        plan = ctl.refine(p, goal, path, j)
+        sigmas.append((before, plan.sigma))
+        assert plan.sigma <= before
+        x0, y0, x1, y1 = window
+        assert x0 <= plan.path[0] <= x1 and y0 <= plan.path[1] <= y1
+        assert segment_distances(plan.path[None], p, FLOW.half_length).min() >= 1.0
+        # Its σ is the model's σ of the refined path.
+        again = ctl._sigma(ctl._final(p, plan.path, j), goal)
+        assert again == pytest.approx(plan.sigma, rel=1e-12)
+    assert sigmas and any(after < 0.99 * before for before, after in sigmas)
+
+
+def test_segments_are_planned_on_the_previous_ones_and_fit_the_period(model):
+    rng = np.random.default_rng(2)
+    p = rng.uniform(-30, 30, (9, 2))
+    goal = np.zeros_like(p) + rng.uniform(-5, 5, p.shape)
+    ctl = _controller(model, max_candidates=256, segments=3)
+    d = ctl.propose(p, goal, assignment=np.arange(9))
+    assert 1 <= len(d.segments) <= 3
+    assert sum(s.scan_count for s in d.segments) <= FLOW.scan_count(PERIOD)
+    assert d.scan_count == sum(s.scan_count for s in d.segments)
+    q = p
+    for s in d.segments:
+        q = model.trajectories(q, s.path[None], scan_count=s.scan_count)[0]
+    np.testing.assert_allclose(d.predicted_positions, q, atol=1e-9)
+    assert d.predicted_objective < d.current_objective
+
+
+def test_temperature_limit_holds_along_the_program_against_scipy(model):
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-25, 25, (9, 2))
+    goal = rng.uniform(-10, 10, p.shape)
+    ctl = _controller(model, max_candidates=256, max_temperature_rise=1.0)
+    d = ctl.propose(p, goal, assignment=np.arange(9))
+    assert not d.stalled and d.peak_temperature_rise <= 1.0
+    q = p
+    for s in d.segments:
+        # Every 8 scans along the segment, scan by scan, each particle's peak by scipy.
+        _, hist = model.trajectories(q, s.path[None], scan_count=s.scan_count, record_every=8)
+        frames = hist[0].reshape(-1, 2)
+        c, sn = math.cos(s.path[2]), math.sin(s.path[2])
+        worst = 0.0
+        for x, y in frames - s.path[:2]:
+            qx, qy = c * x + sn * y, -sn * x + c * y
+            if math.hypot(max(abs(qx) - FLOW.half_length, 0.0), qy) < 12.0:
+                worst = max(worst, _scipy_peak(qx, qy, FLOW))
+        assert worst <= 1.0 + 0.05
+        q = hist[0][:, -1]
+
+
+def test_temperature_limit_in_a_run_is_reported_and_kept(model):
+    rng = np.random.default_rng(1)
+    start = rng.uniform(-30, 30, (4, 2))
+    goal = np.array([[-6.0, 0.0], [6.0, 0.0], [0.0, 6.0], [0.0, -6.0]])
+    ctl = _controller(model, max_candidates=256, max_temperature_rise=1.0)
+    sample = SimulatedSample(model, start, period=PERIOD, params=PlantParams(frames_per_step=16))
+    from tvflow.engine import RunParams
+
+    res = run_loop(sample, ctl, goal, params=RunParams(max_steps=8, stop_rms=0.0))
+    summary = run_summary(res, seed=0, scan_length=FLOW.scan_length)
+    assert summary["max_particle_temperature_rise_k"] is not None
+    assert summary["max_particle_temperature_rise_k"] <= 1.0 + 0.05
+    assert len(summary["segments_history"]) == res.steps
+    seg = summary["segments_history"][0][0]
+    assert set(seg) == {"centre", "angle", "length", "duration"}
+    assert seg["length"] == FLOW.scan_length
+
+
+def test_fixed_assignment_sends_particle_i_to_target_i(model):
+    start = np.array([[-10.0, 0.0], [10.0, 0.0]])
+    targets = np.array([[9.0, 0.0], [-9.0, 0.0]])  # swapped: Hungarian would keep them
+    from tvflow.engine import RunParams
+
+    for how, want in (("fixed", [0, 1]), ("hungarian", [1, 0])):
+        ctl = _controller(model, max_candidates=64)
+        sample = SimulatedSample(model, start, period=PERIOD)
+        res = run_loop(
+            sample, ctl, targets, params=RunParams(max_steps=1, stop_rms=0.0), assignment_mode=how
+        )
+        assert res.records[0].assignment.tolist() == want
+
+
+def test_stall_says_the_window_misses_the_particles(model):
+    p = np.array([[1000.0, 1000.0], [1010.0, 1000.0]])
+    goal = p + 5.0
+    ctl = _controller(model, max_candidates=64, window=(-20.0, -20.0, 20.0, 20.0), horizon=1)
+    d = ctl.propose(p, goal, assignment=np.arange(2))
+    assert d.stalled and "window" in d.stall_reason and "widen" in d.stall_reason
+
+
+def test_random_search_stall_names_p(model):
+    p = np.array([[0.0, 0.0]])
+    params = ControllerParams(required_improvement=1.0, max_candidates=16, batch=16)
+    ctl = make_controller(params, model=model, objective=OBJ, period=PERIOD, rng=0)
+    d = ctl.propose(p, p + 3.0, assignment=np.array([0]))
+    assert d.stalled and "p = 100 %" in d.stall_reason
+
+
+@pytest.mark.parametrize(
+    ("line", "field"),
+    [
+        ("segments = 0", "controller.segments"),
+        ("horizon = 1.5", "controller.horizon"),
+        ("max_temperature_rise = -1.0", "controller.max_temperature_rise"),
+        ('method = "random-search"\nsegments = 2', "controller.segments"),
+    ],
+)
+def test_scenario_rejects_bad_controller_keys(line, field):
+    text = f"""
+[controller]
+{line}
+[particles]
+positions = [[0.0, 0.0]]
+[targets]
+positions = [[1.0, 1.0]]
+"""
+    with pytest.raises(ScenarioError, match=field):
+        parse_scenario(text, source="x.toml")
+
+
+def test_scenario_assign_key():
+    base = """
+[particles]
+positions = [[0.0, 0.0], [5.0, 5.0]]
+[targets]
+positions = [[1.0, 1.0], [6.0, 6.0]]
+"""
+    sc = parse_scenario(base + 'assign = "fixed"\n', source="a.toml")
+    assert sc.assign == "fixed" and sc.controller.method == "mpc"
+    with pytest.raises(ScenarioError, match=r"targets\.assign.*'hungarian', 'fixed'"):
+        parse_scenario(base + 'assign = "greedy"\n', source="a.toml")
+
+
+def test_small_grid_converges_with_the_default_controller():
+    """3 × 3 at a 0.25 s period and a small batch: the default controller converges."""
+    sc = parse_scenario(
+        """
+seed = 2
+[flow]
+velocity_factor = 9.0
+[step]
+duration = 0.25
+[controller]
+max_candidates = 256
+[particles]
+random = { count = 9, window = [-30.0, -30.0, 30.0, 30.0], min_distance = 8.8 }
+[targets]
+grid = { rows = 3, cols = 3, spacing = 10.0 }
+[run]
+max_steps = 120
+""",
+        source="small.toml",
+    )
+    res = simulate_scenario(sc)
+    assert res.converged and res.final_rms <= 0.5
