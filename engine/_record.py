@@ -120,7 +120,7 @@ def scenario_to_dict(scenario) -> dict:
         "objective": _fields(scenario.objective),
         "controller": _fields(scenario.controller),
         "particles": _layout(scenario.particles),
-        "targets": _layout(scenario.targets),
+        "targets": {**_layout(scenario.targets), "assign": scenario.assign},
         "run": run,
         "model": model,
     }
@@ -172,16 +172,22 @@ def segments(decision, *, length: float) -> list[dict]:
     path = getattr(decision, "path", None)
     if path is None:
         return []
-    p = np.asarray(path, dtype=np.float64).reshape(3)
-    return [
-        {
-            "centre": [float(p[0]), float(p[1])],
-            "angle": float(p[2]),
-            "length": float(length),
-            "duration": float(getattr(decision, "duration", 0.0) or 0.0),
-            "scan_count": int(getattr(decision, "scan_count", 0) or 0),
-        }
-    ]
+    program = tuple(getattr(decision, "segments", ()) or ())
+    if len(program) <= 1:
+        program = (decision,)  # one path: the decision's own fields
+    out = []
+    for seg in program:
+        p = np.asarray(seg.path, dtype=np.float64).reshape(3)
+        out.append(
+            {
+                "centre": [float(p[0]), float(p[1])],
+                "angle": float(p[2]),
+                "length": float(length),
+                "duration": float(getattr(seg, "duration", 0.0) or 0.0),
+                "scan_count": int(getattr(seg, "scan_count", 0) or 0),
+            }
+        )
+    return out
 
 
 def step_line(record: StepRecord, *, length: float) -> dict:

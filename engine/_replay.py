@@ -89,22 +89,27 @@ class ReplayPlant:
 
 
 def _same_decision(decision, recorded: dict) -> bool:
-    """The re-decision equals the recorded one (segments exactly, or both idle)."""
+    """The re-decision equals the recorded one (every segment exactly, or both idle)."""
     segs = recorded["decision"]["segments"]
     path = getattr(decision, "path", None)
     if path is None or not segs:
         return path is None and not segs
-    if len(segs) != 1:
+    program = tuple(getattr(decision, "segments", ()) or ())
+    if len(program) <= 1:
+        program = (decision,)  # one path: the decision's own fields
+    if len(segs) != len(program):
         return False
-    g = segs[0]
-    p = np.asarray(path, dtype=np.float64).reshape(3)
-    return (
-        float(p[0]) == g["centre"][0]
-        and float(p[1]) == g["centre"][1]
-        and float(p[2]) == g["angle"]
-        and float(getattr(decision, "duration", math.nan)) == g["duration"]
-        and int(getattr(decision, "scan_count", -1)) == g["scan_count"]
-    )
+    for seg, g in zip(program, segs, strict=True):
+        p = np.asarray(seg.path, dtype=np.float64).reshape(3)
+        if not (
+            float(p[0]) == g["centre"][0]
+            and float(p[1]) == g["centre"][1]
+            and float(p[2]) == g["angle"]
+            and float(getattr(seg, "duration", math.nan)) == g["duration"]
+            and int(getattr(seg, "scan_count", -1)) == g["scan_count"]
+        ):
+            return False
+    return True
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +149,20 @@ class _Judge:
         r, k = self.recorded, record.step
         predicted = residual = None
         nxt = r.next_observed[k]
-        if r.applied[k] and not np.isnan(r.paths[k]).any() and r.scan_counts[k] > 0:
+        segs = r.steps[k]["decision"]["segments"]
+        if r.applied[k] and len(segs) > 1:
+            # A multi-segment program (issue 11): every segment, one after another.
+            q = np.asarray(r.observed[k], dtype=np.float64)
+            for g in segs:
+                path = np.array([[g["centre"][0], g["centre"][1], g["angle"]]])
+                q = np.asarray(
+                    self.model.trajectories(q, path, scan_count=int(g["scan_count"]))[0],
+                    dtype=np.float64,
+                )
+            predicted = q
+            if not np.isnan(nxt).any():
+                residual = nxt - predicted
+        elif r.applied[k] and not np.isnan(r.paths[k]).any() and r.scan_counts[k] > 0:
             predicted = np.asarray(
                 self.model.trajectories(
                     r.observed[k], r.paths[k][None], scan_count=int(r.scan_counts[k])

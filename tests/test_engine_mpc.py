@@ -292,3 +292,24 @@ max_steps = 120
     )
     res = simulate_scenario(sc)
     assert res.converged and res.final_rms <= 0.5
+
+
+def test_a_recording_keeps_the_fixed_assignment_and_every_segment():
+    from types import SimpleNamespace
+
+    from tvflow.engine import ScanSegment, load_scenario, scenario_from_dict
+    from tvflow.engine._record import scenario_to_dict, segments
+    from tvflow.engine._replay import _same_decision
+
+    swap = load_scenario("swap")
+    assert scenario_from_dict(scenario_to_dict(swap)).assign == "fixed"
+    segs = (
+        ScanSegment(np.array([1.0, 2.0, 0.5]), 0.25, 500),
+        ScanSegment(np.array([-3.0, 4.0, 1.0]), 0.125, 250),
+    )
+    d = SimpleNamespace(path=segs[0].path, duration=0.375, scan_count=750, segments=segs)
+    rows = segments(d, length=15.54)
+    assert [r["scan_count"] for r in rows] == [500, 250]
+    assert rows[1]["centre"] == [-3.0, 4.0] and rows[1]["duration"] == 0.125
+    assert _same_decision(d, {"decision": {"segments": rows}})
+    assert not _same_decision(d, {"decision": {"segments": rows[:1]}})
