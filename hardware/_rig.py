@@ -266,28 +266,45 @@ class RigPlant:
             )
             path = None
         if path is not None:
-            duration = float(getattr(decision, "duration", None) or s.period)
-            program = ScanProgram.from_path(
-                path, duration=duration, params=self.flow, power=s.power
-            )
+            # A multi-path decision (issue 11) is one ScanProgram per segment, each
+            # checked against the safe field before any is applied, then scanned one
+            # after another (the scanner blanks between them).
+            segments = tuple(getattr(decision, "segments", ()) or ())
+            if len(segments) > 1:
+                plan = [(seg.path, float(seg.duration)) for seg in segments]
+            else:
+                plan = [(path, float(getattr(decision, "duration", None) or s.period))]
+            programs = [
+                ScanProgram.from_path(p_, duration=d_, params=self.flow, power=s.power)
+                for p_, d_ in plan
+            ]
             try:
-                self._check_safe(program)
-                self.scanner.apply(program)
+                for prog in programs:
+                    self._check_safe(prog)
             except FieldError as exc:  # refused, laser off: the loop goes on without it
                 self.scanner.blank()
                 self.refused_programs += 1
                 refused = (f"scan refused: {exc}",)
-                program = None
-            else:
+                programs = []
+            program = None
+            for prog in programs:
+                try:
+                    self.scanner.apply(prog)
+                except FieldError as exc:  # the scanner's own field check: stop here
+                    self.scanner.blank()
+                    self.refused_programs += 1
+                    refused = (f"scan refused: {exc}",)
+                    break
+                program = program or prog
                 self.scans_applied += 1
-                if not self._inside(program):
+                if not self._inside(prog):
                     self.unsafe_programs += 1  # never expected: both checks came first
                 if during is not None:
                     self.clock.charge(float(during()))
                     during = None
-                if not self.scanner.wait(timeout=program.duration + s.scan_slack):
+                if not self.scanner.wait(timeout=prog.duration + s.scan_slack):
                     raise HardwareTimeout(
-                        f"scan did not finish within {program.duration + s.scan_slack:g} s"
+                        f"scan did not finish within {prog.duration + s.scan_slack:g} s"
                     )
         if during is not None:  # no scan ran: the next decision is all the step does
             self.clock.charge(float(during()))

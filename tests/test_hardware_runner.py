@@ -340,3 +340,34 @@ def test_tracking_follows_the_prediction_across_long_jumps():
     pos, stale, _ = tracker.update(det([[20.2, 0.1], [13.0, 1.0]]))
     np.testing.assert_allclose(pos, [[13.0, 1.0], [20.2, 0.1]])
     assert not stale.any()
+
+
+def test_a_multi_segment_decision_scans_every_segment_in_order():
+    """Issue 11: a program of several paths becomes one ScanProgram per segment."""
+    from types import SimpleNamespace
+
+    from tvflow.engine import ScanSegment
+
+    scope = _rig(diffusion=0.0)
+    segs = (
+        ScanSegment(np.array([-6.0, 9.0, 0.0]), 0.2, 400),
+        ScanSegment(np.array([15.0, -10.0, 1.0]), 0.1, 200),
+    )
+
+    class _Two:
+        def propose(self, positions, targets, *, assignment=None):
+            return SimpleNamespace(
+                path=segs[0].path,
+                duration=0.3,
+                scan_count=600,
+                segments=segs,
+                predicted_positions=None,
+            )
+
+    summary = _runner(scope, _Two(), max_steps=1).run()
+    assert summary.steps == 1 and summary.stalled_steps == 0
+    applied = scope.scanner.applied
+    assert [p.scan_count for p in applied] == [400, 200]
+    np.testing.assert_allclose(applied[1].centre, (15.0, -10.0))
+    assert applied[1].angle == 1.0
+    assert scope.sample.scans_applied == 600
