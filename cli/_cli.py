@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 
@@ -43,6 +44,13 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; its exit code.
+
+    0 success; 2 a usage or configuration error (bad flag, bad value, bad or missing file:
+    `ValueError`, `FileNotFoundError`, `UsageError`); 1 a runtime fault (a device, a driver,
+    anything else); 128 + n on signal n (130 for Ctrl-C). Errors print one line,
+    ``tvflow NAME: error: ...``, and no traceback (``TVFLOW_TRACEBACK=1`` shows it).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = _parser()
     if not argv or argv[0] not in SUBCOMMANDS:
@@ -65,14 +73,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"terminated ({signal.Signals(signum).name})", file=sys.stderr)
         return 128 + int(signum)
     except Exception as exc:
-        if isinstance(exc, RuntimeFault) or _is_hardware_fault(exc):
-            # A device fault (timeout, driver, calibration, device state): runtime, exit 1.
-            print(f"tvflow {name}: error: {exc}", file=sys.stderr)
-            return 1
-        if isinstance(exc, (ValueError, FileNotFoundError)):
-            print(f"tvflow {name}: error: {exc}", file=sys.stderr)
-            return 2
-        raise
+        if os.environ.get("TVFLOW_TRACEBACK"):
+            raise
+        code = exit_code(exc)
+        print(f"tvflow {name}: error: {_one_line(exc, usage=code == 2)}", file=sys.stderr)
+        return code
     finally:
         restore()
 
@@ -115,11 +120,33 @@ def _signals_interrupt():
     return restore
 
 
+class UsageError(Exception):
+    """A command-line or configuration mistake the user can fix (exit 2)."""
+
+
+def exit_code(exc: BaseException) -> int:
+    """2 for a usage or configuration error, 1 for a runtime fault.
+
+    A hardware fault (`HardwareError` that is not a `HardwareValueError`: a timeout, a
+    driver, a calibration that cannot be fitted) is a runtime fault even where it is also
+    an `OSError`.
+    """
+    if isinstance(exc, RuntimeFault) or _is_hardware_fault(exc):
+        return 1
+    return 2 if isinstance(exc, (UsageError, ValueError, FileNotFoundError)) else 1
+
+
+def _one_line(exc: BaseException, *, usage: bool) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    # A runtime fault of no project class says what kind it is.
+    if not usage and not (isinstance(exc, RuntimeFault) or _is_hardware_fault(exc)):
+        text = f"{type(exc).__name__}: {text}"
+    return text
+
+
 def _is_hardware_fault(exc: BaseException) -> bool:
     """A `HardwareError` that is not a bad value (`HardwareValueError` is a usage error)."""
     errors = sys.modules.get("tvflow.hardware._errors")
-    return (
-        errors is not None
-        and isinstance(exc, errors.HardwareError)
-        and not isinstance(exc, ValueError)
-    )
+    if errors is None or isinstance(exc, ValueError):
+        return False
+    return isinstance(exc, errors.HardwareError)

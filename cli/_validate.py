@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 import reprlib
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +34,7 @@ __all__ = [
     "ValidationError",
     "count",
     "finite_real",
+    "output_path",
     "plain",
     "points",
 ]
@@ -190,3 +194,35 @@ def points(
                 f"{name} must lie within ±{max_abs:g}{limit}, got {plain(arr[idx])} at {list(idx)}"
             )
     return np.ascontiguousarray(arr)
+
+
+def output_path(
+    name: str, path: str | os.PathLike, *, error: type[ValueError] = ValidationError
+) -> Path:
+    """`path` as a file this process can write, checked before any work starts.
+
+    Missing parent folders are created (as the outputs always were); then a probe file
+    is created and removed in the folder, which is the only test that also holds for root
+    and for read-only mounts. Refused: a folder, a path through a file, a folder that
+    cannot be made or written. The file itself is not created.
+    """
+    p = Path(path).expanduser()
+    if str(path) == "" or p.is_dir():
+        raise error(f"{name} {plain(str(path))} is a folder, not a file")
+    folder = p.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise error(f"{name} {plain(str(path))}: {plain(str(folder))} is not a folder") from None
+    except OSError as exc:
+        raise error(f"{name} {plain(str(path))}: cannot make the folder: {exc.strerror}") from None
+    if p.exists() and not os.access(p, os.W_OK):
+        raise error(f"{name} {plain(str(path))}: the file exists and is read-only")
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".tvflow-probe-"):
+            pass
+    except OSError as exc:
+        raise error(
+            f"{name} {plain(str(path))}: cannot write in {plain(str(folder))}: {exc.strerror}"
+        ) from None
+    return p

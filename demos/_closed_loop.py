@@ -286,7 +286,7 @@ def held_checks(
 ) -> list:
     """The checks both closed-loop demos end with: in CI (`tiny`) only that the RMS fell;
     else converged below `converged_rms` [µm] and held with σ <= `precision_max` [µm]."""
-    from ._report import Check
+    from tvflow.viz import Check
 
     if tiny:
         return [
@@ -307,6 +307,24 @@ def held_checks(
             len(err) > 0 and sigma <= precision_max,
             f"σ = {sigma:.3f} µm",
         ),
+    ]
+
+
+def held_rows(trace: LoopTrace, k, held, sigma: float, *, paper: str) -> list[tuple[str, str]]:
+    """The summary rows on holding: σ per axis over the held steps and the RMS while held.
+
+    A run that never converged, or converged too late to hold (e.g. ``--tiny``), says so
+    instead of printing ``σ = nan µm ... over 0 steps``.
+    """
+    if k is None or len(held) == 0:
+        why = "the run never converged" if k is None else "no steps after convergence"
+        return [("precision after convergence", f"not measured: {why} (paper: {paper})")]
+    return [
+        (
+            "precision after convergence",
+            f"σ = {sigma:.3f} µm per axis over {len(held)} steps (paper: {paper})",
+        ),
+        ("RMS while held (median)", f"{np.median(trace.rms[k:]):.3f} µm"),
     ]
 
 

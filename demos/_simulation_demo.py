@@ -14,10 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tvflow.viz import ProgressSink
+from tvflow.viz import Check, ProgressSink, print_checks, print_summary
 
 from ._args import demo_parser, kernel_mode, step_budget
-from ._report import Check, print_checks, print_summary
 
 TINY_CANDIDATES = 2048
 """--tiny: candidate paths per step (the scenarios allow thousands)."""

@@ -20,17 +20,18 @@ import itertools
 import math
 
 import numpy as np
+from tvflow.viz import Check, print_checks, print_summary
 
 from ._closed_loop import (
     ClosedLoopDemo,
     converged_at,
     describe,
     held_checks,
+    held_rows,
     load_demo_scenario,
     parser,
     run_closed_loop,
 )
-from ._report import Check, print_checks, print_summary
 
 SCENARIO = """
 name = "closed-loop-few"
@@ -214,16 +215,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"converged (RMS ≤ {CONVERGED_RMS:g} µm)",
                 "never" if k is None else f"at step {k}, t = {trace.time[k]:.1f} s",
             ),
-            (
-                "precision after convergence",
-                f"σ = {sigma:.3f} µm per axis over {len(held)} steps (paper: about 0.35 µm)",
-            ),
-            (
-                "RMS while held (median)",
-                f"{np.median(trace.rms[k:]) if k is not None else math.nan:.3f} µm",
-            ),
+            *held_rows(trace, k, held, sigma, paper="about 0.35 µm"),
             ("steps without a scan", f"{trace.stalled}"),
-            ("path distance, upper envelope slope", f"{slope:.2f} over {nbins} bins (theory −0.5)"),
+            (
+                "path distance, upper envelope slope",
+                f"{slope:.2f} over {nbins} bins (theory −0.5)"
+                if nbins and math.isfinite(slope)
+                else "not measured: too few steps (theory −0.5)",
+            ),
             ("wall time of the loop", f"{trace.wall_time:.1f} s"),
             *[("plot", str(f)) for f in pngs],
         ],

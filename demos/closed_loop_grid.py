@@ -15,17 +15,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from tvflow.viz import print_checks, print_summary
 
 from ._closed_loop import (
     ClosedLoopDemo,
     converged_at,
     describe,
     held_checks,
+    held_rows,
     load_demo_scenario,
     parser,
     run_closed_loop,
 )
-from ._report import print_checks, print_summary
 
 SCENARIO = """
 name = "closed-loop-grid"
@@ -147,14 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"converged (RMS ≤ {CONVERGED_RMS:g} µm)",
                 "never" if k is None else f"at step {k}, t = {trace.time[k]:.1f} s",
             ),
-            (
-                "precision after convergence",
-                f"σ = {sigma:.3f} µm per axis over {len(held)} steps (paper: 1.2–1.5 µm)",
-            ),
-            (
-                "RMS while held (median)",
-                f"{np.median(trace.rms[k:]) if k is not None else math.nan:.3f} µm",
-            ),
+            *held_rows(trace, k, held, sigma, paper="1.2–1.5 µm"),
             ("steps without a scan", f"{trace.stalled}"),
             ("closest pair at the frames", f"{closest:.2f} µm (bead diameter 3 µm)"),
             ("wall time of the loop", f"{trace.wall_time:.1f} s"),

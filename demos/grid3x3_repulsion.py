@@ -10,8 +10,8 @@ Run: ``tvflow demo grid3x3-repulsion`` (add ``--tiny`` for a seconds-long smoke 
 from __future__ import annotations
 
 import numpy as np
+from tvflow.viz import Check
 
-from ._report import Check
 from ._simulation_demo import SimulationDemo, rms_checks, run_simulation_demo
 
 BEAD_DIAMETER = 3.0

@@ -3,6 +3,7 @@ recording that verifies and holds the contract's entities with one row per step.
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -46,7 +47,10 @@ def test_demo_tiny(name, tmp_path):
     proc = run_demo(name, tmp_path)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
-    assert "checks passed" in proc.stdout, out
+    # one check ("the check passed") or several ("all 3 checks passed"), all of them passed
+    assert re.search(r"^(all \d+ checks|the check) passed$", proc.stdout, re.M), out
+    # a --tiny run is too short to hold: its summary says so instead of printing nan
+    assert "nan" not in proc.stdout and "over 0 steps" not in proc.stdout, out
     rrd = tmp_path / f"{name}.rrd"
     verify(rrd)
     ents = read_recording(rrd)

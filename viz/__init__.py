@@ -1,6 +1,6 @@
-"""Visualisation: the rerun sinks and their command-line flags, the progress display and the
-plots. It reads the records the engine and the hardware produce; nothing below it imports
-rerun.
+"""Visualisation: the rerun sinks and their command-line flags, the progress display, the
+console summary tables and the plots. It reads the records the engine and the hardware
+produce; nothing below it imports rerun.
 
 rerun and matplotlib are imported only when a recording or a figure is made: importing
 `tvflow.viz` imports neither.
@@ -25,11 +25,13 @@ from ._plots import (
     png_series,
 )
 from ._progress import ProgressSink
+from ._report import Check, checks_verdict, print_checks, print_summary
 from ._rerun_cli import RerunOutput, RerunTarget, add_rerun_args, rerun_from_args
 from ._rerun_sink import RerunProposer, RerunRigSink, RerunSink, default_blueprint
 from ._sweep_plot import png_sweep
 
 __all__ = [
+    "Check",
     "ProgressSink",
     "RerunOutput",
     "RerunProposer",
@@ -37,6 +39,7 @@ __all__ = [
     "RerunSink",
     "RerunTarget",
     "add_rerun_args",
+    "checks_verdict",
     "default_blueprint",
     "histogram_view",
     "log_histogram",
@@ -47,5 +50,7 @@ __all__ = [
     "png_loglog",
     "png_series",
     "png_sweep",
+    "print_checks",
+    "print_summary",
     "rerun_from_args",
 ]

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tvflow._validate import count, output_path
+
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "tvflow"
 
@@ -203,8 +205,7 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
     """
     if getattr(args, "no_rerun", False):
         return RerunOutput(recording=None, quiet=quiet)
-    import rerun as rr
-
+    log_candidates = count("--log-candidates", getattr(args, "log_candidates", 0) or 0)
     targets: list[RerunTarget] = []
     if getattr(args, "spawn", False):
         targets.append(RerunTarget.SPAWN)
@@ -215,22 +216,33 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
     rrd = getattr(args, "rrd", None)
     if rrd:
         targets.append(RerunTarget.RRD)
+    chosen = False
     if not targets:
         if display_available():
             targets.append(RerunTarget.SPAWN)
         else:
             targets.append(RerunTarget.RRD)
             rrd = default_rrd_path(name)
-            if not quiet:
-                print(f"no display: saving the rerun recording to {rrd}", file=sys.stderr)
+            chosen = True
     if RerunTarget.SPAWN in targets and RerunTarget.SERVE_WEB in targets:
         raise ValueError("--spawn and --serve-web both listen on port 9876; pick one")
+    rrd_path = None
+    if rrd:
+        # Checked before anything runs: a bad path fails now, not after the run.
+        rrd_path = output_path("--rrd", rrd)
+        again = " (overwriting the recording there)" if rrd_path.exists() else ""
+        if chosen and not quiet:
+            print(f"no display: saving the rerun recording to {rrd_path}{again}", file=sys.stderr)
+        elif again and not quiet:
+            print(f"rerun: overwriting {rrd_path}", file=sys.stderr)
+    import rerun as rr
+
     rec = rr.RecordingStream(APPLICATION_ID, make_default=False, make_thread_default=False)
     out = RerunOutput(
         recording=rec,
         targets=tuple(targets),
         quiet=quiet,
-        log_candidates=getattr(args, "log_candidates", 0) or 0,
+        log_candidates=log_candidates,
     )
     sinks: list[Any] = []
     if RerunTarget.SPAWN in targets:
@@ -243,10 +255,9 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
     if RerunTarget.SERVE_WEB in targets:
         server = rr.GrpcServerSink()
         sinks.append(server)
-    if rrd:
-        out.rrd_path = Path(rrd)
-        out.rrd_path.parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(out.rrd_path)))
+    if rrd_path is not None:
+        out.rrd_path = rrd_path
+        sinks.append(rr.FileSink(str(rrd_path)))
     rec.set_sinks(*sinks)
     rec.send_recording_name(name)
     if RerunTarget.SERVE_WEB in targets:

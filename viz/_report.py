@@ -1,4 +1,4 @@
-"""What a demo prints at the end: a summary table and the checks of its physical outcome."""
+"""What a command or a demo prints at the end: a summary table and the checks of its outcome."""
 
 from __future__ import annotations
 
@@ -35,9 +35,17 @@ def print_checks(checks: Sequence[Check]) -> int:
     print("\nchecks")
     for c in checks:
         print(f"  [{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}")
-    failed = [c for c in checks if not c.passed]
+    print(checks_verdict(checks))
+    return 0 if all(c.passed for c in checks) else 1
+
+
+def checks_verdict(checks: Sequence[Check]) -> str:
+    """One line: "all 3 checks passed", "the check passed", "1 of 2 checks failed"."""
+    failed = sum(not c.passed for c in checks)
+    if not checks:
+        return "no checks"
+    if len(checks) == 1:
+        return "the check failed" if failed else "the check passed"
     if failed:
-        print(f"{len(failed)} of {len(checks)} checks failed")
-        return 1
-    print(f"all {len(checks)} checks passed")
-    return 0
+        return f"{failed} of {len(checks)} checks failed"
+    return f"all {len(checks)} checks passed"
