@@ -120,7 +120,7 @@ def _signals_interrupt():
     return restore
 
 
-class UsageError(Exception):
+class UsageError(ValueError):
     """A command-line or configuration mistake the user can fix (exit 2)."""
 
 

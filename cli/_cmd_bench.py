@@ -1,29 +1,48 @@
-"""`tvflow bench`: run the kernel benchmark from the source tree's `benchmarks/` folder."""
+"""`tvflow bench [--arch cpu|cuda] [--json OUT] [--quick] [--sections ...]`: the kernel
+benchmark.
+
+The benchmark scripts install with the package (`tvflow.benchmarks`), so this works from
+a wheel as well as from a clone; it runs `benchmarks/kernels.py`, the same script as
+``python benchmarks/kernels.py``. Without --json the results go where that script puts
+them in a clone (`benchmarks/results/kernels-<arch>.json`), and to
+``tvflow-bench-<arch>.json`` in the working directory from any other install.
+"""
 
 from __future__ import annotations
 
 import argparse
-import runpy
 from pathlib import Path
 
-
-def _script() -> Path:
-    return Path(__file__).resolve().parent.parent / "benchmarks" / "kernels.py"
+SECTIONS = ("kernels", "builds", "decisions")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--json", default=None, help="where to write the JSON results")
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        default=list(SECTIONS),
+        choices=SECTIONS,
+        help="which parts to run (default all)",
+    )
 
 
-def run(args) -> int:
-    script = _script()
-    if not script.is_file():
-        raise FileNotFoundError(
-            f"benchmarks live in the source tree ({script} not found); "
-            "run from a clone installed with `pip install -e .`"
-        )
-    argv = ["--arch", args.arch] + (["--json", args.json] if args.json else [])
-    argv += ["--quick"] if args.quick else []
-    return int(runpy.run_path(str(script))["main"](argv))
+def default_json(arch: str) -> Path:
+    """benchmarks/results/ in a clone (where it exists), else the working directory."""
+    from tvflow.benchmarks import kernels
+
+    results = Path(kernels.__file__).resolve().with_name("results")
+    if results.is_dir():
+        return results / f"kernels-{arch}.json"
+    return Path(f"tvflow-bench-{arch}.json")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tvflow._validate import output_path
+    from tvflow.benchmarks import kernels
+
+    out = output_path("--json", args.json or default_json(args.arch))
+    argv = ["--arch", args.arch, "--json", str(out), "--sections", *args.sections]
+    return int(kernels.main(argv + (["--quick"] if args.quick else [])))

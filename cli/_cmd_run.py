@@ -9,10 +9,16 @@ NI-DAQmx with a Basler or Micro-Manager camera.
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import math
 import sys
 from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ._cli import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,18 +34,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", default=None, help="write one JSON line per cycle here")
     parser.add_argument("--json", default=None, help="write the run summary here")
     parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
-    parser.add_argument("--quiet", action="store_true", help="no per-step lines")
+    parser.add_argument(
+        "--quiet", action="store_true", help="no per-step lines and no progress bar"
+    )
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="one line per step also on a terminal (default there: a progress bar)",
+    )
     from tvflow.viz import add_rerun_args
 
     add_rerun_args(parser)
 
 
 class _Printer:
-    """One console line per step (a `Sink`)."""
+    """The console side of a rig run (a `Sink`): opening line, per-step lines or a progress
+    bar, every warning's text (on stderr), and the closing line."""
 
-    def __init__(self, stream, *, max_steps: int) -> None:
+    def __init__(self, stream, *, max_steps: int, lines: bool = True, bar=None, errors=None):
         self.stream = stream
         self.max_steps = max_steps
+        self.lines = lines
+        self.bar = bar
+        self.errors = errors or sys.stderr
 
     def on_start(self, start) -> None:
         print(
@@ -48,21 +66,35 @@ class _Printer:
             file=self.stream,
             flush=True,
         )
+        if self.bar is not None:
+            self.bar.on_start(start)
 
     def on_step(self, r) -> None:
-        scan = f"scan {r.decision.duration:.3g} s" if r.applied else "no scan"
-        seen = r.rms_observed
-        true = "" if r.true_positions is None else f" (true {r.rms:.3f})"
-        flag = " OVERRUN" if r.overrun else ""
-        warn = f" [{len(r.warnings)} warning(s)]" if r.warnings else ""
-        print(
-            f"step {r.step:4d}  t {r.time:8.2f} s  rms {seen:7.3f} µm{true}  "
-            f"decision {r.decision_ms:7.1f} ms  {scan}{flag}{warn}",
-            file=self.stream,
-            flush=True,
-        )
+        if self.lines:
+            scan = f"scan {r.decision.duration:.3g} s" if r.applied else "no scan"
+            seen = r.rms_observed
+            true = "" if r.true_positions is None else f" (true {r.rms:.3f})"
+            flag = " OVERRUN" if r.overrun else ""
+            warn = f" [{len(r.warnings)} warning(s)]" if r.warnings else ""
+            print(
+                f"step {r.step:4d}  t {r.time:8.2f} s  rms {seen:7.3f} µm{true}  "
+                f"decision {r.decision_ms:7.1f} ms  {scan}{flag}{warn}",
+                file=self.stream,
+                flush=True,
+            )
+        if r.warnings:
+            # The texts, not just a count: "scan refused: ... outside the safe field".
+            lead = "\n" if self.bar is not None and self.bar.enabled else ""
+            for text in r.warnings:
+                print(f"{lead}tvflow run: step {r.step}: warning: {text}", file=self.errors)
+                lead = ""
+            self.errors.flush()
+        if self.bar is not None:
+            self.bar.on_step(r)
 
     def on_end(self, s) -> None:
+        if self.bar is not None:
+            self.bar.on_end(s)
         median = s.to_dict()["decision_ms_median"]
         print(
             f"tvflow run: {s.stop_reason} after {s.steps} steps, {s.overruns} overrun(s), "
@@ -72,19 +104,99 @@ class _Printer:
         )
 
 
+def window_outside_field(calibration, window, half_length: float) -> np.ndarray:
+    """Sample points [µm] (K, 2) a scan can reach that lie outside the safe field.
+
+    A path's ends lie within `half_length` of its centre, and centres are drawn from
+    `window` = (xmin, ymin, xmax, ymax): the reachable set is the window widened by a disk
+    of that radius, whose boundary is sampled here (the safe field is convex).
+    """
+    x0, y0, x1, y1 = window
+    theta = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    ring = half_length * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
+    reach = (corners[:, None, :] + ring[None, :, :]).reshape(-1, 2)
+    return reach[~calibration.contains(reach)]
+
+
+def _field_warning(scenario, calibration) -> str | None:
+    """One line when the scan window reaches outside the rig's safe field, else None."""
+    window = scenario.controller.window
+    l = scenario.flow.half_length
+    outside = window_outside_field(calibration, window, l)
+    if not len(outside):
+        return None
+    field = calibration.field_corners()
+    lo, hi = field.min(axis=0), field.max(axis=0)
+    x0, y0, x1, y1 = window
+    return (
+        f"tvflow run: warning: the scan window x [{x0:g}, {x1:g}] × y [{y0:g}, {y1:g}] µm "
+        f"(path ends up to {l:.2f} µm beyond it) reaches outside the rig's safe field "
+        f"(x [{lo[0]:.1f}, {hi[0]:.1f}] × y [{lo[1]:.1f}, {hi[1]:.1f}] µm); scans there "
+        "are refused with the laser off. Narrow [controller] window to stay inside."
+    )
+
+
+def _calibration(args, hw, *, sim=None):
+    """The rig's calibration; a bad `hardware.calibration` is a config error (exit 2)
+    naming the file and the field, with a "did you mean" for a misspelt file name.
+
+    A calibration file is read before anything is built (`sim` None), "auto" and "true"
+    once the simulated microscope exists.
+    """
+    from tvflow.hardware import CalibrationError, HardwareValueError
+    from tvflow.hardware._setup import rig_calibration
+
+    where = f"{args.config}: hardware.calibration = {hw.calibration!r}"
+    if hw.calibration not in ("auto", "true"):
+        path = Path(hw.calibration)
+        if not path.is_file():
+            folder = path.parent if path.parent.is_dir() else None
+            names = [] if folder is None else sorted(f.name for f in folder.glob("*.json"))
+            near = difflib.get_close_matches(path.name, names, n=1)
+            hint = f" (did you mean {str(path.parent / near[0])!r}?)" if near else ""
+            raise UsageError(f"{where}: no such calibration file{hint}")
+    try:
+        return rig_calibration(hw, sim=sim)
+    except (CalibrationError, HardwareValueError) as exc:
+        raise UsageError(f"{where}: {exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from tvflow._rig_setup import read_config, sim_rig
+    from tvflow._validate import count, output_path
     from tvflow.engine import NORMAL_ENDS, Runner, StopReason, loop_setup
     from tvflow.engine._record import RunRecorder, recording_header
     from tvflow.hardware import Detector, RigPlant, RigSettings
     from tvflow.hardware._config import HardwareKind
-    from tvflow.hardware._setup import real_camera, rig_calibration
+    from tvflow.hardware._setup import real_camera
+    from tvflow.viz import ProgressSink, print_summary, rerun_from_args
 
+    from ._report import summary_rows
+
+    if args.seed is not None:
+        count("--seed", args.seed, lo=0)
+    if args.max_steps is not None:
+        count("--max-steps", args.max_steps, lo=1)
     scenario, hw = read_config(args.config)
     kind = HardwareKind(args.hardware)
     if args.record:
         hw = replace(hw, record=args.record)
-    from tvflow.viz import rerun_from_args
+    # Every output is checked before anything runs: a bad path fails now, not at the end.
+    if args.json:
+        output_path("--json", args.json)
+    if hw.record:
+        output_path("--record" if args.record else "hardware.record", hw.record)
+    if hw.save_calibration:
+        output_path("hardware.save_calibration", hw.save_calibration)
+    if getattr(args, "rrd", None) and not args.no_rerun:
+        output_path("--rrd", args.rrd)
+    # A calibration file is checked now, before the loop's parts are built.
+    file_calibration = None
+    if kind is HardwareKind.NIDAQ or (
+        kind is HardwareKind.SIM and hw.calibration not in ("auto", "true")
+    ):
+        file_calibration = _calibration(args, hw)
 
     if kind is HardwareKind.LABVIEW:
         from tvflow._cmd_serve import serve
@@ -126,8 +238,11 @@ def run(args: argparse.Namespace) -> int:
         elif hw.camera in (None, "sim"):
             camera = sim.camera
         else:
-            raise ValueError(f"hardware.camera = {hw.camera!r} cannot image the simulated sample")
-        calibration = rig_calibration(hw, sim=sim)
+            raise UsageError(
+                f"{args.config}: hardware.camera = {hw.camera!r} cannot image the simulated "
+                "sample (use 'sim' or 'pylon-emulator')"
+            )
+        calibration = file_calibration or _calibration(args, hw, sim=sim)
         sim.faults = hw.sim.faults  # injected only after calibrating on the clean rig
         scanner = sim.scanner
         scanner.calibration = calibration
@@ -135,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         from tvflow.hardware import NidaqChannels, NidaqScanner
 
-        calibration = rig_calibration(hw)
+        calibration = file_calibration
         scanner = NidaqScanner(
             channels=NidaqChannels(hw.nidaq.x, hw.nidaq.y, hw.nidaq.amplitude),
             calibration=calibration,
@@ -146,6 +261,9 @@ def run(args: argparse.Namespace) -> int:
         clock, truth = None, None
     if hw.save_calibration:
         calibration.save(hw.save_calibration)
+    warning = _field_warning(scenario, calibration)
+    if warning is not None:
+        print(warning, file=sys.stderr, flush=True)
     run_p = scenario.run
     # [hardware] decision_latency (seconds) wins; else the scenario's decision_time.
     params = replace(
@@ -171,7 +289,13 @@ def run(args: argparse.Namespace) -> int:
         clock=clock,
         truth=truth,
     )
-    sinks: list = [] if args.quiet else [_Printer(sys.stdout, max_steps=params.max_steps)]
+    bar = None
+    if not args.quiet and not args.verbose and sys.stdout.isatty():
+        bar = ProgressSink(params.max_steps, stream=sys.stdout)
+    printer = _Printer(
+        sys.stdout, max_steps=params.max_steps, lines=not args.quiet and bar is None, bar=bar
+    )
+    sinks: list = [printer]
     if hw.record:
         header = recording_header(
             scenario,
@@ -213,4 +337,5 @@ def run(args: argparse.Namespace) -> int:
         if args.json and runner.summary is not None:
             with open(args.json, "w", encoding="utf-8") as fh:
                 json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
+    print_summary(f"tvflow run {scenario.name}", summary_rows(summary.to_dict()))
     return 0 if StopReason(summary.stop_reason) in NORMAL_ENDS else 1

@@ -8,8 +8,10 @@ scenario file's `[hardware]` table may set `safe_field` and `[hardware.labview]`
 from __future__ import annotations
 
 import argparse
+import socket
 import sys
-import threading
+
+from ._cli import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -74,12 +76,17 @@ def serve(
     max_connections: int | None = None,
     decision_budget: float | None = None,
 ) -> int:
-    """Serve until Ctrl-C; prints the bound address first (port 0 picks one).
+    """Serve until Ctrl-C. Prints "listening on HOST:PORT" once it is ready to answer at
+    full speed: kernels compiled and step maps built (port 0 picks a free port).
+
+    A port that is out of range, in use or not ours to bind is a usage error (exit 2),
+    found before the minutes a step-map build may take.
 
     `wrap(controller, skip=k)`, if given, wraps the controller (e.g. to log every decision
     to rerun); `skip` is the number of warm-up decisions it should not log.
     """
     from tvflow._safety import safe_field_for, within_safe_field
+    from tvflow._validate import count
     from tvflow.engine import loop_setup
     from tvflow.hardware import BridgeServer, DecisionService
     from tvflow.hardware._bridge import check_host, check_token
@@ -87,6 +94,8 @@ def serve(
 
     token = check_token(token)
     check_host(host, token=token)  # before any model is built: refuse at once
+    port = count("--port", port, lo=0, hi=65535)
+    _check_port(host, port)
     if client_timeout is not None:
         positive(client_timeout, "--client-timeout")
     labview = None if hw is None else hw.labview
@@ -99,40 +108,46 @@ def serve(
     # [model] calibrate defaults to "online": every frame teaches the model v.
     parts = loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
     controller = parts.controller
+    targets = parts.targets if with_targets else None
+    print(
+        f"tvflow serve: preparing {scenario.controller.method} (kernels, step maps) ...",
+        flush=True,
+    )
+    _warm_up(controller, targets)  # before any wrapper: nothing logs or learns from it
     if parts.calibration is not None:
         from tvflow.engine import CalibratedProposer
 
         controller = CalibratedProposer(
-            controller, parts.calibration, period=scenario.period, skip=1 if with_targets else 0
+            controller, parts.calibration, period=scenario.period, skip=0
         )
     if wrap is not None:
-        # warm_up makes one throw-away decision when the targets are known
-        controller = wrap(controller, skip=1 if with_targets else 0)
+        controller = wrap(controller, skip=0)
     service = DecisionService(
         controller,
-        targets=parts.targets if with_targets else None,
+        targets=targets,
         scan_length=scenario.flow.scan_length,
         default_duration=scenario.period,
         safe_field=safe_field,
         max_points=100 if labview is None else labview.max_particles,
         **({} if decision_budget is None else {"decision_budget": decision_budget}),
     )
-    server = BridgeServer(
-        service,
-        host=host,
-        port=port,
-        client_timeout=client_timeout,
-        token=token,
-        max_connections=max_connections,
-    )
+    try:
+        server = BridgeServer(
+            service,
+            host=host,
+            port=port,
+            client_timeout=client_timeout,
+            token=token,
+            max_connections=max_connections,
+        )
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
     h, p = server.address
     print(
         f"tvflow serve: listening on {h}:{p} ({scenario.controller.method}, "
         f"period {scenario.period:g} s)",
         flush=True,
     )
-    # Compile and tabulate while the first client connects (its frame waits on the lock).
-    threading.Thread(target=service.warm_up, name="tvflow-warm-up", daemon=True).start()
     try:
         server.serve_forever()
     except KeyboardInterrupt:
@@ -142,16 +157,33 @@ def serve(
     return 0
 
 
+def _check_port(host: str, port: int) -> None:
+    """Bind and release (host, port) now, so that a port in use fails in a second."""
+    try:
+        with socket.create_server((host, port)):
+            pass
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+
+
+def _warm_up(controller, targets) -> None:
+    """One throw-away decision: compiles the kernels and builds the step maps of every
+    scan duration, which depend on neither the bead count nor the targets."""
+    import numpy as np
+
+    goal = np.zeros((1, 2)) if targets is None else np.asarray(targets, dtype=float)
+    controller.propose(goal + 1.0, goal)
+
+
 def run(args: argparse.Namespace) -> int:
-    from tvflow._rig_setup import default_scenario, read_config
+    from tvflow._rig_setup import default_scenario, read_serve_config
     from tvflow._safety import resolve_token
 
     hw = None
     if args.scenario is None:
         scenario, with_targets = default_scenario(), False
     else:
-        scenario, hw = read_config(args.scenario)
-        with_targets = True
+        scenario, hw, with_targets = read_serve_config(args.scenario)
     token = resolve_token(
         token=args.token, token_file=args.token_file, labview=None if hw is None else hw.labview
     )

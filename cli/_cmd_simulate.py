@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from ._cli import UsageError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `tvflow simulate`."""
@@ -75,8 +77,12 @@ def _step_line(record) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the scenario; print a summary; optionally write the JSON summary."""
+    """Run the scenario; print a summary table; optionally write the JSON summary."""
+    from tvflow._validate import count, output_path
     from tvflow.engine import builtin_scenarios, load_scenario, run_summary, simulate_scenario
+    from tvflow.viz import ProgressSink, print_summary, rerun_from_args
+
+    from ._report import summary_rows
 
     if args.list:
         for name in builtin_scenarios():
@@ -84,9 +90,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name:24s} {scenario.description}")
         return 0
     if args.scenario is None:
-        raise ValueError("give a SCENARIO (.toml file or built-in name; see --list)")
-    if args.seed is not None and args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+        raise UsageError("give a SCENARIO (.toml file or built-in name; see --list)")
+    if args.seed is not None:
+        count("--seed", args.seed, lo=0)
+    # Every output is checked before the run: a bad path fails now, not after it.
+    if args.json not in (None, "-"):
+        output_path("--json", args.json)
+    if args.record is not None:
+        output_path("--record", args.record)
     scenario = load_scenario(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     on_step = None
@@ -94,8 +105,6 @@ def run(args: argparse.Namespace) -> int:
 
         def on_step(record):
             print(_step_line(record), file=sys.stderr, flush=True)
-
-    from tvflow.viz import rerun_from_args
 
     sinks: list = []
     if args.record is not None:
@@ -106,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
             scenario, seed=seed, mode=args.mode, command="simulate", calibrate=calibrate
         )
         sinks.append(RunRecorder(args.record, header=header))
+    out = sys.stderr if args.json == "-" else sys.stdout
+    # A progress bar where `out` is a terminal (and no per-step lines compete with it).
+    if not args.verbose:
+        sinks.append(ProgressSink(scenario.run.max_steps, stream=out))
     with rerun_from_args(args, scenario.name) as rerun:
         result = simulate_scenario(
             rerun.prepare(scenario),
@@ -123,7 +136,6 @@ def run(args: argparse.Namespace) -> int:
         method=scenario.controller.method,
     )
     state = "converged" if result.converged else f"not converged ({result.stop_reason})"
-    out = sys.stderr if args.json == "-" else sys.stdout
     print(
         f"{scenario.name} (seed {seed}, {scenario.controller.method}): {state} after "
         f"{result.steps} steps ({result.stalled_steps} stalled), {result.sim_time:.1f} s "
@@ -131,18 +143,14 @@ def run(args: argparse.Namespace) -> int:
         f"closest pair {result.min_pair_distance:.2f} µm",
         file=out,
     )
+    print_summary(f"tvflow simulate {scenario.name}", summary_rows(summary), file=out)
     if summary.get("velocity_factor_sd_final") is not None:
         print(
             f"velocity factor estimated online: {summary['velocity_factor_final']:.4g} ± "
             f"{summary['velocity_factor_sd_final']:.2g}",
             file=out,
         )
-    if summary.get("overruns"):
-        print(
-            f"{summary['overruns']} of {result.steps} steps overran the period",
-            file=out,
-        )
-    if summary["stall_reason"]:
+    if summary.get("stall_reason"):
         print(f"stalled: {summary['stall_reason']}", file=out)
     if args.json is not None:
         text = json.dumps(summary, indent=2, allow_nan=False)

@@ -36,21 +36,51 @@ def read_config(source: str | Path) -> tuple[Any, Any]:
     A built-in scenario name works too (all hardware defaults).
     """
     from tvflow.engine import load_scenario, scenario_from_dict
-    from tvflow.hardware import HardwareValueError
     from tvflow.hardware._config import hardware_config
 
     path = Path(source)
     if not (path.suffix == ".toml" or path.exists()):
         return load_scenario(str(source)), hardware_config(None)
+    data = _read_toml(path)
+    hw = hardware_config(data.pop("hardware", None), source=str(path))
+    return scenario_from_dict(data, source=str(path), name=path.stem), hw
+
+
+def read_serve_config(source: str | Path) -> tuple[Any, Any, bool]:
+    """As `read_config`, for a decision server: (scenario, `HardwareConfig`, has_targets).
+
+    Positions come over the wire, so `[particles]` is not needed, and `[targets]` is
+    optional (the client may send them). A missing section is filled in with the other
+    one (or one bead at the origin) only so that the scenario validates; `has_targets`
+    says whether the file gave targets.
+    """
+    from tvflow.engine import load_scenario, scenario_from_dict
+    from tvflow.hardware._config import hardware_config
+
+    path = Path(source)
+    if not (path.suffix == ".toml" or path.exists()):
+        return load_scenario(str(source)), hardware_config(None), True
+    data = _read_toml(path)
+    hw = hardware_config(data.pop("hardware", None), source=str(path))
+    has_targets = "targets" in data
+    placeholder = _toml().loads(DEFAULT_SCENARIO)["targets"]
+    if "particles" not in data:
+        data["particles"] = data.get("targets", placeholder)
+    if "targets" not in data:
+        data["targets"] = data["particles"]
+    return scenario_from_dict(data, source=str(path), name=path.stem), hw, has_targets
+
+
+def _read_toml(path: Path) -> dict:
+    from tvflow.hardware import HardwareValueError
+
     if not path.is_file():
         raise FileNotFoundError(f"no config file {str(path)!r}")
     tomllib = _toml()
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise HardwareValueError(f"{path}: TOML syntax error: {exc}") from None
-    hw = hardware_config(data.pop("hardware", None), source=str(path))
-    return scenario_from_dict(data, source=str(path), name=path.stem), hw
 
 
 def default_scenario():

@@ -49,7 +49,7 @@ class ValidationError(ValueError):
 
 _repr = reprlib.Repr()
 _repr.maxlist = _repr.maxtuple = 6
-_repr.maxstring = 60
+_repr.maxstring = 200
 _repr.maxother = 60
 
 
@@ -208,21 +208,21 @@ def output_path(
     """
     p = Path(path).expanduser()
     if str(path) == "" or p.is_dir():
-        raise error(f"{name} {plain(str(path))} is a folder, not a file")
+        raise error(f"{name} {str(path)!r} is a folder, not a file")
     folder = p.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
-        raise error(f"{name} {plain(str(path))}: {plain(str(folder))} is not a folder") from None
+        raise error(f"{name} {str(path)!r}: {str(folder)!r} is not a folder") from None
     except OSError as exc:
-        raise error(f"{name} {plain(str(path))}: cannot make the folder: {exc.strerror}") from None
+        raise error(f"{name} {str(path)!r}: cannot make the folder: {exc.strerror}") from None
     if p.exists() and not os.access(p, os.W_OK):
-        raise error(f"{name} {plain(str(path))}: the file exists and is read-only")
+        raise error(f"{name} {str(path)!r}: the file exists and is read-only")
     try:
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".tvflow-probe-"):
             pass
     except OSError as exc:
         raise error(
-            f"{name} {plain(str(path))}: cannot write in {plain(str(folder))}: {exc.strerror}"
+            f"{name} {str(path)!r}: cannot write in {str(folder)!r}: {exc.strerror}"
         ) from None
     return p

@@ -124,8 +124,14 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
     )
     assert _cmd_run.run(args) == 0
     assert (tmp_path / "run.rrd").stat().st_size > 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "step    3" in out and "max-steps after 4 steps" in out
+    # the summary table, as simulate prints it
+    assert "\ntvflow run rig\n" in out and "RMS distance to targets" in out
+    # window ±20 µm plus l = 7.8 µm, on a 320 px camera calibrated over 3/4 of its ±26 µm
+    # field: said before the first step
+    assert "reaches outside the rig's safe field" in captured.err
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["steps"] == 4 and len(summary["rms_history_um"]) == 5
     lines = (tmp_path / "run.jsonl").read_text().splitlines()

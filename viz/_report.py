@@ -21,13 +21,15 @@ class Check:
     detail: str
 
 
-def print_summary(title: str, rows: Sequence[tuple[str, str]]) -> None:
-    """A two-column table: quantity, value."""
+def print_summary(title: str, rows: Sequence[tuple[str, str]], *, file=None) -> None:
+    """A two-column table: quantity, value (to `file`, default stdout)."""
     width = max((len(k) for k, _ in rows), default=0)
-    print(f"\n{title}")
-    print("-" * max(len(title), width + 24))
+    print(f"\n{title}", file=file)
+    print("-" * max(len(title), width + 24), file=file)
     for key, value in rows:
-        print(f"  {key:<{width}}  {value}")
+        print(f"  {key:<{width}}  {value}", file=file)
+    if file is not None:
+        file.flush()
 
 
 def print_checks(checks: Sequence[Check]) -> int:
