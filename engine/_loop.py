@@ -21,7 +21,6 @@ gets `on_end`. KeyboardInterrupt and errors propagate after that.
 from __future__ import annotations
 
 import math
-import numbers
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -29,6 +28,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from tvflow._validate import count, finite_real
 
 from ._assignment import TargetAssignment, assign
 from ._geometry import nearest_distance
@@ -77,42 +77,20 @@ class RunParams:
         return self.decision_time == MEASURED
 
     def __post_init__(self) -> None:
+        set_ = object.__setattr__
         for name, lo in (("max_steps", 0), ("max_stalled_steps", 0), ("max_glitches", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
-                raise ValueError(f"RunParams.{name} must be an integer >= {lo}, got {v!r}")
-            object.__setattr__(self, name, int(v))
-        v = self.stop_rms
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, numbers.Real)
-            or not (math.isfinite(v) and v >= 0)
-        ):
-            raise ValueError(f"RunParams.stop_rms must be a finite number >= 0 µm, got {v!r}")
-        object.__setattr__(self, "stop_rms", float(v))
-        v = self.decision_time
-        if v != MEASURED:
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, numbers.Real)
-                or not (math.isfinite(v) and v >= 0)
-            ):
-                raise ValueError(
-                    f"RunParams.decision_time must be a number >= 0 s or {MEASURED!r}, got {v!r}"
-                )
-            object.__setattr__(self, "decision_time", float(v))
-        v = self.record_every
-        if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1):
-            raise ValueError(f"RunParams.record_every must be an integer >= 1 or None, got {v!r}")
-        v = self.timeout
-        if v is not None:
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, numbers.Real)
-                or not (math.isfinite(v) and v > 0)
-            ):
-                raise ValueError(f"RunParams.timeout must be a number > 0 s or None, got {v!r}")
-            object.__setattr__(self, "timeout", float(v))
+            set_(self, name, count(f"RunParams.{name}", getattr(self, name), lo=lo))
+        set_(self, "stop_rms", finite_real("RunParams.stop_rms", self.stop_rms, lo=0, unit="µm"))
+        if self.decision_time != MEASURED:
+            v = finite_real(
+                "RunParams.decision_time", self.decision_time, lo=0, unit=f"s (or {MEASURED!r})"
+            )
+            set_(self, "decision_time", v)
+        if self.record_every is not None:
+            set_(self, "record_every", count("RunParams.record_every", self.record_every, lo=1))
+        if self.timeout is not None:
+            v = finite_real("RunParams.timeout", self.timeout, lo=0, lo_open=True, unit="s")
+            set_(self, "timeout", v)
         if self.pipeline is not None and not isinstance(self.pipeline, (bool, np.bool_)):
             raise ValueError(
                 f"RunParams.pipeline must be true, false or None, got {self.pipeline!r}"

@@ -20,10 +20,10 @@ max(period, τ_d + max(d, τ_o)), τ_d being only the check of the plan.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow._validate import count, finite_real
 
 from ._objective import min_pair_distance
 from ._plant import ActOutcome, Observation
@@ -49,19 +49,10 @@ class PlantParams:
 
     def __post_init__(self) -> None:
         for name in ("diffusion", "detection_noise"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, numbers.Real)
-                or not (math.isfinite(float(v)) and float(v) >= 0)
-            ):
-                raise ValueError(f"PlantParams.{name} must be a finite number >= 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            v = finite_real(f"PlantParams.{name}", getattr(self, name), lo=0)
+            object.__setattr__(self, name, v)
         for name, lo in (("diffusion_substeps", 1), ("frames_per_step", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
-                raise ValueError(f"PlantParams.{name} must be an integer >= {lo}, got {v!r}")
-            object.__setattr__(self, name, int(v))
+            object.__setattr__(self, name, count(f"PlantParams.{name}", getattr(self, name), lo=lo))
 
 
 @dataclass(frozen=True, eq=False)
