@@ -128,9 +128,9 @@ def test_serve_needs_no_particles_and_is_ready_before_it_listens(
 
     controller = _Recorder()
 
-    def parts(scenario, *, seed=None, arch="cpu"):
+    def parts(scenario, **options):
         t = tvflow.engine.layout_positions(scenario.targets, np.random.default_rng(0))
-        return SimpleNamespace(controller=controller, positions=t, targets=t)
+        return SimpleNamespace(controller=controller, positions=t, targets=t, calibration=None)
 
     def stop(self):
         raise KeyboardInterrupt
