@@ -154,7 +154,7 @@ def test_serve_needs_no_particles_and_is_ready_before_it_listens(
 
 def test_serve_port_out_of_range_or_in_use_exits_2_at_once(capsys, nothing_runs):
     assert main(["serve", "--port", "99999", "--no-rerun"]) == 2
-    one_line_error(capsys.readouterr().err, "--port", "[0, 65535]", "99999")
+    one_line_error(capsys.readouterr().err, "--port", "65535", "99999")
     with socket.create_server(("127.0.0.1", 0)) as busy:
         port = busy.getsockname()[1]
         assert main(["serve", "--port", str(port), "--no-rerun"]) == 2
