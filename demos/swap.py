@@ -10,7 +10,8 @@ Run: ``tvflow demo swap`` (add ``--tiny`` for a seconds-long smoke test).
 
 from __future__ import annotations
 
-from ._report import Check
+from tvflow.viz import Check
+
 from ._simulation_demo import SimulationDemo, rms_checks, run_simulation_demo
 
 BEAD_DIAMETER = 3.0
