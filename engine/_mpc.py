@@ -36,7 +36,7 @@ import numpy as np
 from ._controllers import Controller
 from ._decision import ControllerMethod, Decision, ScanSegment
 from ._geometry import nearest_distance
-from ._objective import objective, rms_distance
+from ._objective import min_pair_distance, objective, rms_distance
 from ._stall import explain_stall
 from ._temperature import peak_rise, safe_distance
 
@@ -81,6 +81,10 @@ LATER_SEGMENT_SHARE = 0.5
 
 REPULSION_SHORTLIST = 128
 """Per dose, how many candidates (best by the RMS term) get the full σ with repulsion."""
+
+PAIR_CLEARANCE = 3.5
+"""[µm] With repulsion on, no pair may come closer than this during a segment (a bead
+diameter is 3 µm), checked at the segment's frames."""
 
 TEMPERATURE_POOL = 48
 """Under a temperature limit: batch candidates kept per dose for the along-segment check."""
@@ -270,6 +274,11 @@ class ModelPredictive(Controller):
         best: _Plan | None = plans[0] if plans else None
         if best is not None:
             best = self._dose_search(p, goal, best, rungs)
+        # With repulsion on, beads must not pass through each other during the segment:
+        # the best plan that keeps every pair PAIR_CLEARANCE apart at its frames.
+        if best is not None and self.objective.repulsion_weight > 0 and not self._clear(p, best):
+            raw = [_Plan(path, j, sigma, self._final(p, path, j)) for sigma, path, j in pool]
+            best = next((pl for pl in [*plans, *raw] if self._clear(p, pl)), None)
         # The temperature limit along the segment: the best plan that keeps it, refined
         # ones first, then the rest of the batch's pool in order of σ.
         if best is not None and self.t_max is not None and not self._segment_cool(p, best):
@@ -564,6 +573,14 @@ class ModelPredictive(Controller):
                 frames.append(q)
         frames.append(self.model.trajectories(p, path[None], scan_count=n)[0])
         return frames
+
+    def _clear(self, p, plan: _Plan) -> bool:
+        """No pair closer than `PAIR_CLEARANCE` at the segment's frames (or than at the
+        start, where the beads already are closer)."""
+        frames = np.stack(self.segment_frames(p, plan.path, self.schedule[plan.rung][1]))
+        closest = float(np.min(min_pair_distance(frames)))
+        start = float(min_pair_distance(p))
+        return closest >= min(PAIR_CLEARANCE, start)
 
     def _segment_peak(self, p, path, n: int) -> float:
         frames = np.stack(self.segment_frames(p, path, n))
