@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -216,6 +216,53 @@ class ModelPredictive(Controller):
             candidate_paths=self._candidate_sample,
             segments=segments,
             peak_temperature_rise=peak,
+        )
+
+    def refine_program(self, positions, goal, plan: Decision, sigma_now: float):
+        """`plan` (made for other positions) refined segment by segment on `positions`.
+
+        Each segment's path is refined by Levenberg–Marquardt at its own dose, on the
+        predicted outcome of the refined segments before it; the constraints (window,
+        path distance, pair clearance, temperature) are checked as in `propose`. Returns
+        the refined Decision, or None when the plan does not fit (another dose list) or
+        no longer lowers σ. Used by the pipelined loop when a frame arrives.
+        """
+        if plan.path is None:
+            return None
+        rung = {n: j for j, (_, n) in enumerate(self.schedule)}
+        segments = plan.segments or (ScanSegment(plan.path, plan.duration, plan.scan_count),)
+        if any(s.scan_count not in rung for s in segments):
+            return None
+        p = np.asarray(positions, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        q = p
+        plans: list[_Plan] = []
+        for s in segments:
+            pl = self.refine(q, goal, s.path, rung[s.scan_count])
+            if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
+                return None
+            if self.t_max is not None and not self._segment_cool(q, pl):
+                return None
+            plans.append(pl)
+            q = pl.final
+        if not plans[-1].sigma < sigma_now:
+            return None
+        new = tuple(
+            ScanSegment(pl.path, s.duration, s.scan_count)
+            for pl, s in zip(plans, segments, strict=True)
+        )
+        half = self.model.params.half_length
+        return replace(
+            plan,
+            path=new[0].path,
+            segments=new,
+            predicted_positions=plans[-1].final,
+            predicted_objective=float(plans[-1].sigma),
+            current_objective=sigma_now,
+            path_distance=float(nearest_distance(new[0].path[None], p, half)[0]),
+            peak_temperature_rise=(
+                self._program_peak(p, plans) if self.t_max is not None else math.nan
+            ),
         )
 
     def predicted_trajectory(self, positions, decision: Decision, *, record_every: int):

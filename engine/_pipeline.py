@@ -12,7 +12,11 @@ observation:
 - if some particle is farther than `tolerance` from where the plan assumed it (a model
   miss, a lost or jumped bead), the controller decides afresh on the observation (serial,
   the slow path);
-- otherwise the planned path and `neighbours` perturbations of it (centre ± `spread` µm,
+- otherwise, for a controller that can refine a plan (`mpc`: `refine_program`), every
+  planned segment is refined in turn by Levenberg–Marquardt on the observed positions
+  (the plan was made for predicted ones, so this corrects the diffusion of the last
+  period at the cost of a few Jacobians); for the others, the planned path and
+  `neighbours` perturbations of it (centre ± `spread` µm,
   angle ± `angle_spread` rad, at each of the controller's scan durations) are scored on the
   observed positions and the best is applied if it passes the controller's acceptance rule
   (best-of-batch: σ drops; random search: σ ≤ (1 − p) σ). If none passes, the step applies
@@ -202,6 +206,11 @@ class DecisionPipeline:
         goal = np.asarray(targets, dtype=np.float64)[np.asarray(assignment)]
         sigma_now = float(objective(p, goal, c.objective))
         segments = getattr(plan, "segments", ()) or ()
+        if hasattr(c, "refine_program"):
+            refined = c.refine_program(p, goal, plan, sigma_now)
+            if refined is not None:
+                return replace(refined, decision_ms=1e3 * (time.perf_counter() - w0))
+            return self._rescore_as_is(p, goal, plan, sigma_now, w0)
         if len(segments) > 1 or not (hasattr(c, "_evaluate") and hasattr(c, "schedule")):
             return self._rescore_as_is(p, goal, plan, sigma_now, w0)
         k = q.neighbours

@@ -19,6 +19,7 @@ import numpy as np
 from tvflow._validate import count
 
 from ._controllers import Controller, make_controller
+from ._decision import ControllerMethod
 from ._models import flow_model, make_models
 from ._online_calibration import CalibrateMode, OnlineCalibration
 from ._pipeline import DecisionPipeline, pipelined_controller_params
@@ -112,14 +113,19 @@ def loop_setup(
     pipelined = scenario.run.pipelined
     if scenario.run.pipeline is None and pipeline_default is not None:
         pipelined = bool(pipeline_default)
+    scan_time = scenario.period
     if pipelined:
-        params = pipelined_controller_params(params, scenario.period, scenario.pipeline)
+        if params.durations is None and params.method == ControllerMethod.MPC.value:
+            # mpc's dose ladder and segments then fill T − reserve, not one capped dose.
+            scan_time -= scenario.pipeline.reserve_for(scenario.period)
+        else:
+            params = pipelined_controller_params(params, scenario.period, scenario.pipeline)
     controller_rng = np.random.default_rng(controller_ss)
     controller = make_controller(
         params,
         model=model,
         objective=scenario.objective,
-        period=scenario.period,
+        period=scan_time,
         rng=controller_rng,
     )
     calibration = None

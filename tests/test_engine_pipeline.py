@@ -9,6 +9,7 @@ import pytest
 from tvflow.engine import (
     PipelineParams,
     ScenarioError,
+    loop_setup,
     parse_scenario,
     simulate_scenario,
 )
@@ -113,3 +114,36 @@ def test_measured_decisions_default_to_the_pipeline():
 def test_bad_pipeline_keys_are_named(extra, field):
     with pytest.raises(ScenarioError, match=field):
         scenario(extra=extra)
+
+
+MPC_TEXT = TEXT.replace(
+    """method = "best-of-batch"
+durations = [0.1, 0.4]
+window = [-40.0, -40.0, 40.0, 40.0]
+max_candidates = 256
+batch = 256""",
+    """window = [-40.0, -40.0, 40.0, 40.0]
+max_candidates = 128""",
+)
+
+
+def test_pipelined_mpc_keeps_its_dose_ladder_within_the_reserve():
+    """The default controller, pipelined: a whole ladder of doses (not one capped dose),
+    every program within T − reserve, and each checked plan lowers σ on the frame."""
+    assert 'method = "best-of-batch"' not in MPC_TEXT
+    sc = parse_scenario(
+        MPC_TEXT.format(v=6.0, v_true=6.0, steps=5, tau=0.3, extra="pipeline = true"),
+        source="p.toml",
+    )
+    assert sc.controller.method == "mpc"
+    top = 0.5 - sc.pipeline.reserve_for(0.5)
+    schedule = loop_setup(sc).controller.schedule
+    assert len(schedule) >= 5  # the ladder: T − reserve, then powers of two
+    assert max(d for d, _ in schedule) == pytest.approx(top)
+    r = simulate_scenario(sc)
+    for rec in r.records:
+        if rec.stalled:
+            continue
+        assert rec.decision.duration <= top + 1e-12
+        assert rec.decision.predicted_objective < rec.decision.current_objective
+    assert r.rms_history[-1] < r.rms_history[0]
