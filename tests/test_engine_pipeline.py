@@ -147,3 +147,20 @@ def test_pipelined_mpc_keeps_its_dose_ladder_within_the_reserve():
         assert rec.decision.duration <= top + 1e-12
         assert rec.decision.predicted_objective < rec.decision.current_objective
     assert r.rms_history[-1] < r.rms_history[0]
+
+
+def test_pipelined_mpc_budget_shrinks_only_the_defaults():
+    from tvflow.engine._setup import pipelined_mpc_budget
+
+    sc = parse_scenario(
+        MPC_TEXT.format(v=6.0, v_true=6.0, steps=1, tau=0.3, extra="pipeline = true"),
+        source="p.toml",
+    )
+    base = replace(sc.controller, max_candidates=None, segments=None)
+    short = pipelined_mpc_budget(base, 0.18)
+    assert (short.max_candidates, short.segments) == (256, 3)
+    assert pipelined_mpc_budget(base, 0.45).max_candidates == 512
+    assert pipelined_mpc_budget(base, 1.62).max_candidates == 2048
+    assert pipelined_mpc_budget(base, 1.62).segments is None
+    mine = replace(base, max_candidates=4096, segments=4)
+    assert pipelined_mpc_budget(mine, 0.18) == mine
