@@ -54,6 +54,18 @@ def make():
     field_table = flow.field_table
 
     @ti.func
+    def to_path_frame(co, sn, cx, cy, x, y):
+        """A lab point in the frame of a path with centre (cx, cy) and angle (cos, sin)."""
+        dx = x - cx
+        dy = y - cy
+        return co * dx + sn * dy, -sn * dx + co * dy
+
+    @ti.func
+    def to_lab_frame(co, sn, cx, cy, qx, qy):
+        """The inverse of `to_path_frame`."""
+        return cx + co * qx - sn * qy, cy + sn * qx + co * qy
+
+    @ti.func
     def grid_of(index: ti.template(), meta: ti.template(), m, x, ay):
         """The grid serving (x, |y|) in map m of a set: the index cell's inside the box,
         the outer ring's beyond it, −1 beyond every grid."""
@@ -361,14 +373,14 @@ def make():
         for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
             co = ti.cos(paths[c, 2])
             sn = ti.sin(paths[c, 2])
-            dx = particles[i, 0] - paths[c, 0]
-            dy = particles[i, 1] - paths[c, 1]
-            qx = co * dx + sn * dy
-            qy = -sn * dx + co * dy
+            qx, qy = to_path_frame(
+                co, sn, paths[c, 0], paths[c, 1], particles[i, 0], particles[i, 1]
+            )
             for _ in range(repeats):
                 qx, qy = apply(coef, grids, index, meta, 0, scans, qx, qy, mp, far)
-            out[c, i, 0] = paths[c, 0] + co * qx - sn * qy
-            out[c, i, 1] = paths[c, 1] + sn * qx + co * qy
+            lx, ly = to_lab_frame(co, sn, paths[c, 0], paths[c, 1], qx, qy)
+            out[c, i, 0] = lx
+            out[c, i, 1] = ly
 
     @ti.kernel
     def jacobians(
@@ -387,10 +399,9 @@ def make():
         for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
             co = ti.cos(paths[c, 2])
             sn = ti.sin(paths[c, 2])
-            dx = particles[i, 0] - paths[c, 0]
-            dy = particles[i, 1] - paths[c, 1]
-            qx = co * dx + sn * dy
-            qy = -sn * dx + co * dy
+            qx, qy = to_path_frame(
+                co, sn, paths[c, 0], paths[c, 1], particles[i, 0], particles[i, 1]
+            )
             j = jacobian(coef, grids, index, meta, 0, scans, qx, qy, mp, far)
             rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)
             lab = rot @ j @ rot.transpose()
@@ -438,13 +449,9 @@ def make():
             px = ti.Vector.zero(f64, max(capacity, 1))
             py = ti.Vector.zero(f64, max(capacity, 1))
             for i in range(n_part):
-                dx = particles[i, 0] - cx
-                dy = particles[i, 1] - cy
-                qx = co * dx + sn * dy
-                qy = -sn * dx + co * dy
+                qx, qy = to_path_frame(co, sn, cx, cy, particles[i, 0], particles[i, 1])
                 qx, qy = apply(coef, grids, index, meta, m, scans[m], qx, qy, mp, far)
-                lx = cx + co * qx - sn * qy
-                ly = cy + sn * qx + co * qy
+                lx, ly = to_lab_frame(co, sn, cx, cy, qx, qy)
                 ex = lx - targets[i, 0]
                 ey = ly - targets[i, 1]
                 ss += ex * ex + ey * ey
