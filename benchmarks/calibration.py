@@ -267,7 +267,8 @@ def bar_pipeline(args, out):
 
 
 def bar_offline(args, out):
-    from tvflow.engine import fit_velocity_factor, flow_model, steps_from_records
+    from tvflow.engine import flow_model
+    from tvflow.engine.calibration import fit_velocity_factor, steps_from_records
     from tvflow.kernels import FlowParams
 
     print("\n4. Offline calibration (true v = 6, model 4, calibration off)")

@@ -131,13 +131,13 @@ def with_method(data: dict, method: str) -> dict:
 
 
 def run_case(name: str, data: dict, method: str, seed: int) -> dict:
-    from tvflow.engine import run_summary, scenario_from_dict, simulate_scenario
+    from tvflow.engine import scenario_from_dict, simulate_scenario
 
     sc = scenario_from_dict(with_method(data, method), source=f"{name}.toml", name=name)
     t0 = time.perf_counter()
     res = simulate_scenario(sc, seed=seed)
     wall = time.perf_counter() - t0
-    s = run_summary(res, seed=seed, scenario=name, method=method)
+    s = res.to_dict()
     rms = s["rms_history_um"]
     row = {
         "case": name,

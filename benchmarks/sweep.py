@@ -54,7 +54,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default="benchmarks/results/sweep.json")
     args = ap.parse_args()
-    from tvflow.engine import WALL_CLOCK_FIELDS
+    from tvflow.studies import WALL_CLOCK_FIELDS
 
     tmp = Path(tempfile.mkdtemp(prefix="tvflow-bench-sweep-"))
     files = {v: scenario_file(tmp, v) for v in VALUES}

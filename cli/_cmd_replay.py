@@ -48,9 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Replay; print the per-step comparison (with -v) and the summary."""
-    from tvflow.engine import load_scenario
-    from tvflow.engine._record import RecordedRun
-    from tvflow.engine._replay import replay_run
+    from tvflow.engine import RecordedRun, load_scenario, replay_run
 
     recorded = RecordedRun.read(args.recording)
     scenario = None if args.scenario is None else load_scenario(args.scenario)
@@ -80,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     )
     summary = result.to_dict()
     if args.calibrate:
-        from tvflow.engine import fit_recording
+        from tvflow.engine.calibration import fit_recording
 
         fit = fit_recording(recorded, arch=args.arch)
         summary.update(fit.to_dict())

@@ -165,8 +165,14 @@ def _calibration(args, hw, *, sim=None):
 def run(args: argparse.Namespace) -> int:
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow._validate import count, output_path
-    from tvflow.engine import NORMAL_ENDS, Runner, StopReason, loop_setup
-    from tvflow.engine._record import RunRecorder, recording_header
+    from tvflow.engine import (
+        NORMAL_ENDS,
+        Runner,
+        RunRecorder,
+        StopReason,
+        loop_setup,
+        recording_header,
+    )
     from tvflow.hardware import Detector, RigPlant, RigSettings
     from tvflow.hardware._config import HardwareKind
     from tvflow.hardware._setup import real_camera

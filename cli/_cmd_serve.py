@@ -115,7 +115,7 @@ def serve(
     )
     _warm_up(controller, targets)  # before any wrapper: nothing logs or learns from it
     if parts.calibration is not None:
-        from tvflow.engine import CalibratedProposer
+        from tvflow.engine.calibration import CalibratedProposer
 
         controller = CalibratedProposer(
             controller, parts.calibration, period=scenario.period, skip=0

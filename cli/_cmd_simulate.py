@@ -79,7 +79,7 @@ def _step_line(record) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; print a summary table; optionally write the JSON summary."""
     from tvflow._validate import count, output_path
-    from tvflow.engine import builtin_scenarios, load_scenario, run_summary, simulate_scenario
+    from tvflow.engine import builtin_scenarios, load_scenario, simulate_scenario
     from tvflow.viz import ProgressSink, print_summary, rerun_from_args
 
     from ._report import summary_rows
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
 
     sinks: list = []
     if args.record is not None:
-        from tvflow.engine._record import RunRecorder, recording_header
+        from tvflow.engine import RunRecorder, recording_header
 
         calibrate = args.calibrate or scenario.calibration.calibrate or "off"
         header = recording_header(
@@ -129,12 +129,7 @@ def run(args: argparse.Namespace) -> int:
             on_step=on_step,
             sinks=[*sinks, *rerun.sinks()],
         )
-    summary = run_summary(
-        result,
-        seed=seed,
-        scenario=scenario.name,
-        method=scenario.controller.method,
-    )
+    summary = result.to_dict()
     state = "converged" if result.converged else f"not converged ({result.stop_reason})"
     print(
         f"{scenario.name} (seed {seed}, {scenario.controller.method}): {state} after "

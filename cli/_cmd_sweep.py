@@ -150,7 +150,7 @@ def write_csv(path: str, rows: list[dict], grid_keys: list[str]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the sweep; print the aggregate; write the outputs (also after Ctrl-C)."""
-    from tvflow.engine import load_sweep, run_sweep
+    from tvflow.studies import load_sweep, run_sweep
 
     check_ray_arguments(args)
     for flag in ("json", "csv", "png"):

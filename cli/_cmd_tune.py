@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Tune; print each trial on standard error and the best settings as TOML."""
-    from tvflow.engine import load_tune, run_tune, scenario_snippet
+    from tvflow.studies import load_tune, run_tune, scenario_snippet
 
     check_ray_arguments(args)
     if args.trials is not None and args.trials < 1:

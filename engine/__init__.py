@@ -33,8 +33,8 @@ from ._decision import (
     ScanSegment,
 )
 from ._geometry import nearest_distance, segment_distances
-from ._loop import MEASURED, Runner, RunParams, run_loop
-from ._models import DEFAULT_MODE, flow_model, make_models, true_flow_params
+from ._loop import MEASURED, Runner, RunParams
+from ._models import DEFAULT_MODE, clear_flow_models, flow_model, make_models, true_flow_params
 from ._mpc import ModelPredictive, dose_ladder
 from ._objective import (
     ObjectiveParams,
@@ -44,31 +44,25 @@ from ._objective import (
     repulsion_energy,
     rms_distance,
 )
-from ._online_calibration import (
-    CalibratedProposer,
-    CalibrateMode,
-    CalibrationParams,
-    OnlineCalibration,
-    ScanPredictor,
-    model_with_velocity_factor,
-)
 from ._pipeline import DecisionPipeline, PipelineParams
 from ._plant import ActOutcome, Observation, Plant
 from ._reach import action_prefactor, path_distance_cap
-from ._record import RecordedRun, RecordError, RunRecorder, recording_header, scenario_to_dict
-from ._records import (
+from ._recording import RecordedRun, RecordError, RunRecorder, recording_header, scenario_to_dict
+from ._replay import ReplayPlant, ReplayResult, ReplayStep, replay_run
+from ._results import (
     NORMAL_ENDS,
     MemorySink,
-    RunResult,
     RunStart,
     RunSummary,
     Sink,
     StepRecord,
     StopReason,
 )
-from ._replay import ReplayPlant, ReplayResult, ReplayStep, replay_run
+from ._sample import PlantParams, SimulatedSample, StepOutcome
 from ._sampling import CandidateSampler
 from ._scenario import (
+    LAYOUT_FIELDS,
+    SCENARIO_FIELDS,
     LayoutGrid,
     LayoutRandom,
     Scenario,
@@ -81,55 +75,25 @@ from ._scenario import (
 )
 from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
-from ._simulation import PlantParams, SimulatedSample, StepOutcome
-from ._summary import run_summary
-from ._sweep import (
-    WALL_CLOCK_FIELDS,
-    SweepError,
-    SweepMetrics,
-    SweepRun,
-    SweepSpec,
-    aggregate_rows,
-    apply_overrides,
-    load_sweep,
-    parse_sweep,
-)
-from ._sweep_run import SweepProgress, SweepResult, run_one, run_sweep
 from ._temperature import peak_rise
-from ._tune import TuneParam, TuneResult, TuneSpec, load_tune, run_tune, scenario_snippet
-from ._velocity_estimator import EstimatorUpdate, VelocityEstimator
-from ._velocity_fit import (
-    CalibrationError,
-    CalibrationStep,
-    VelocityFit,
-    fit_recording,
-    fit_velocity_factor,
-    steps_from_recording,
-    steps_from_records,
-)
 
 __all__ = [
     "DEFAULT_METHOD",
     "DEFAULT_MODE",
+    "LAYOUT_FIELDS",
     "MEASURED",
     "MUNKRES_MAX_COUNT",
     "NORMAL_ENDS",
-    "WALL_CLOCK_FIELDS",
+    "SCENARIO_FIELDS",
     "ActOutcome",
     "AssignmentSolver",
     "BestOfBatch",
-    "CalibrateMode",
-    "CalibratedProposer",
-    "CalibrationError",
-    "CalibrationParams",
-    "CalibrationStep",
     "CandidateSampler",
     "Controller",
     "ControllerMethod",
     "ControllerParams",
     "Decision",
     "DecisionPipeline",
-    "EstimatorUpdate",
     "LayoutGrid",
     "LayoutRandom",
     "LoopSetup",
@@ -137,7 +101,6 @@ __all__ = [
     "ModelPredictive",
     "ObjectiveParams",
     "Observation",
-    "OnlineCalibration",
     "PipelineParams",
     "Plant",
     "PlantParams",
@@ -149,11 +112,9 @@ __all__ = [
     "ReplayStep",
     "RunParams",
     "RunRecorder",
-    "RunResult",
     "RunStart",
     "RunSummary",
     "Runner",
-    "ScanPredictor",
     "ScanSegment",
     "Scenario",
     "ScenarioError",
@@ -162,60 +123,34 @@ __all__ = [
     "StepOutcome",
     "StepRecord",
     "StopReason",
-    "SweepError",
-    "SweepMetrics",
-    "SweepProgress",
-    "SweepResult",
-    "SweepRun",
-    "SweepSpec",
     "TargetAssignment",
-    "TuneParam",
-    "TuneResult",
-    "TuneSpec",
-    "VelocityEstimator",
-    "VelocityFit",
     "action_prefactor",
-    "aggregate_rows",
-    "apply_overrides",
     "assign",
     "assignment_cost",
     "builtin_scenarios",
+    "clear_flow_models",
     "dose_ladder",
-    "fit_recording",
-    "fit_velocity_factor",
     "flow_model",
     "layout_positions",
     "load_scenario",
-    "load_sweep",
-    "load_tune",
     "loop_setup",
     "make_controller",
     "make_models",
     "min_pair_distance",
-    "model_with_velocity_factor",
     "nearest_distance",
     "objective",
     "pair_distances",
     "parse_scenario",
-    "parse_sweep",
     "path_distance_cap",
     "peak_rise",
     "recording_header",
     "replay_run",
     "repulsion_energy",
     "rms_distance",
-    "run_loop",
-    "run_one",
-    "run_summary",
-    "run_sweep",
-    "run_tune",
     "scenario_from_dict",
-    "scenario_snippet",
     "scenario_to_dict",
     "segment_distances",
     "simulate_scenario",
     "simulated_sample",
-    "steps_from_recording",
-    "steps_from_records",
     "true_flow_params",
 ]

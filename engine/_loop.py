@@ -34,7 +34,7 @@ from ._assignment import TargetAssignment, assign
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
 from ._plant import ActOutcome, Observation, Plant
-from ._records import WARNINGS_KEPT, RunStart, RunSummary, StepRecord, StopReason
+from ._results import WARNINGS_KEPT, RunStart, RunSummary, StepRecord, StopReason
 
 MEASURED = "measured"
 """`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
@@ -568,8 +568,3 @@ class Runner:
                 first = first or exc
         if first is not None and reason not in (StopReason.ERROR, StopReason.INTERRUPTED):
             raise first
-
-
-def run_loop(plant, controller, targets, **options) -> RunSummary:
-    """``Runner(plant, controller, targets, **options).run()`` (the former entry point)."""
-    return Runner(plant, controller, targets, **options).run()

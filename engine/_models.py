@@ -68,3 +68,8 @@ def flow_model(flow: FlowParams, *, mode: str, arch: str = "cpu"):
     if key not in _MODELS:
         _MODELS[key] = FlowModel(flow, arch=arch, mode=mode)
     return _MODELS[key]
+
+
+def clear_flow_models() -> None:
+    """Forget this process's shared flow models (before `tvflow.kernels.shutdown`)."""
+    _MODELS.clear()

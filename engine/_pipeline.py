@@ -175,7 +175,7 @@ class DecisionPipeline:
     def _rescore_as_is(self, p, goal, plan, sigma_now: float, w0: float):
         """A multi-segment plan (or a controller without a candidate evaluator): the plan
         itself, re-predicted from the observation, if it still passes the acceptance rule."""
-        from ._online_calibration import scan_program
+        from .calibration import scan_program
 
         c = self.controller
         x = p

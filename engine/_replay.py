@@ -11,7 +11,7 @@ another scenario's, and reports per step:
 - ``match``: the re-decision is identical to the recorded one (its segments: centre,
   angle, duration and scan count exactly equal, or both idle). With the recorded scenario
   and seed every step matches: the controller's random stream is one continuous stream
-  from the seed, consumed in the same order (see `_record.py`).
+  from the seed, consumed in the same order (see `_recording.py`).
 - ``residual``: the model's residual, observed positions at step k+1 minus the positions
   the replay controller's model predicts for step k's recorded (applied) scan from step k's
   observation [µm] (N, 2); None where no scan ran or the next observation is unknown.
@@ -30,8 +30,8 @@ import numpy as np
 
 from ._loop import Runner, RunParams
 from ._plant import ActOutcome, Observation
-from ._record import RecordedRun, RecordError
-from ._records import RunSummary, StepRecord
+from ._recording import RecordedRun, RecordError
+from ._results import RunSummary, StepRecord
 
 
 class ReplayPlant:

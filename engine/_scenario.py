@@ -24,9 +24,9 @@ from ._decision import DEFAULT_METHOD, ControllerParams
 from ._loop import MEASURED, RunParams
 from ._models import DEFAULT_MODE, true_flow_params
 from ._objective import ObjectiveParams
-from ._online_calibration import CalibrateMode, CalibrationParams
 from ._pipeline import PipelineParams
-from ._simulation import PlantParams
+from ._sample import PlantParams
+from .calibration import CalibrateMode, CalibrationParams
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -147,7 +147,9 @@ class Scenario:
 
 
 # ------------------------------------------------------------------ schema helpers
-_SECTIONS = {
+# The keys each [section] of a scenario file accepts (sweeps and tuning check their dotted
+# field names against these).
+SCENARIO_FIELDS = {
     "flow": {f.name for f in fields(FlowParams)},
     "step": {"duration"},
     "objective": {f.name for f in fields(ObjectiveParams)},
@@ -179,8 +181,9 @@ _SECTIONS = {
         "estimate_drift",
     },
 }
-_TOP = {"seed", "name", "description", *_SECTIONS}
-_LAYOUT_KEYS = {
+_TOP = {"seed", "name", "description", *SCENARIO_FIELDS}
+# The sub-keys of a `random = {...}` or `grid = {...}` layout of [particles]/[targets].
+LAYOUT_FIELDS = {
     "random": {"count", "window", "min_distance"},
     "grid": {"rows", "cols", "spacing", "centre"},
 }
@@ -258,7 +261,9 @@ class _Reader:
             raise self.fail(msg) from None
 
     def layout(self, table: dict, where: str):
-        self.keys(table, _SECTIONS[where] - ({"assign"} if where == "particles" else set()), where)
+        self.keys(
+            table, SCENARIO_FIELDS[where] - ({"assign"} if where == "particles" else set()), where
+        )
         given = [k for k in ("positions", "random", "grid") if k in table]
         if len(given) != 1:
             raise self.fail(
@@ -277,7 +282,7 @@ class _Reader:
             return pts
         if not isinstance(value, dict):
             raise self.fail(f"{field} must be an inline table, got {value!r}")
-        self.keys(value, _LAYOUT_KEYS[kind], field)
+        self.keys(value, LAYOUT_FIELDS[kind], field)
         if kind == "random":
             for key in ("count", "window"):
                 if key not in value:
@@ -320,14 +325,14 @@ def scenario_from_dict(
     description = r.string(data.get("description", ""), "description")
 
     flow_t = r.table(data, "flow")
-    r.keys(flow_t, _SECTIONS["flow"], "flow")
+    r.keys(flow_t, SCENARIO_FIELDS["flow"], "flow")
     for key, value in flow_t.items():
         if key != "amplitude":
             r.number(value, f"flow.{key}")
     flow = r.build(FlowParams, flow_t, "flow")
 
     step_t = r.table(data, "step")
-    r.keys(step_t, _SECTIONS["step"], "step")
+    r.keys(step_t, SCENARIO_FIELDS["step"], "step")
     period = r.number(step_t.get("duration", 3.35), "step.duration", lo=0.0, lo_open=True)
     if flow.scan_count(period) < 1:
         raise r.fail(
@@ -335,13 +340,13 @@ def scenario_from_dict(
         )
 
     obj_t = r.table(data, "objective")
-    r.keys(obj_t, _SECTIONS["objective"], "objective")
+    r.keys(obj_t, SCENARIO_FIELDS["objective"], "objective")
     for key, value in obj_t.items():
         r.number(value, f"objective.{key}")
     objective = r.build(ObjectiveParams, obj_t, "objective")
 
     ctl_t = dict(r.table(data, "controller"))
-    r.keys(ctl_t, _SECTIONS["controller"], "controller")
+    r.keys(ctl_t, SCENARIO_FIELDS["controller"], "controller")
     if "method" in ctl_t:
         r.string(ctl_t["method"], "controller.method")
     else:
@@ -397,7 +402,7 @@ def scenario_from_dict(
         raise r.fail(f"particles and targets differ in count: {n_p} particles, {n_t} targets")
 
     run_t = r.table(data, "run")
-    r.keys(run_t, _SECTIONS["run"], "run")
+    r.keys(run_t, SCENARIO_FIELDS["run"], "run")
     run_kw: dict[str, object] = {}
     plant_kw: dict[str, object] = {}
     for key in ("max_steps", "max_stalled_steps"):
@@ -454,7 +459,7 @@ def scenario_from_dict(
         raise r.fail(str(exc).replace("FlowParams.amplitude", "run.true_amplitude")) from None
 
     model_t = r.table(data, "model")
-    r.keys(model_t, _SECTIONS["model"], "model")
+    r.keys(model_t, SCENARIO_FIELDS["model"], "model")
     mode = r.string(model_t.get("mode", DEFAULT_MODE), "model.mode")
     if mode not in {m.value for m in Mode}:
         choices = ", ".join(repr(m.value) for m in Mode)

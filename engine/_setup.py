@@ -21,10 +21,10 @@ from tvflow._validate import count
 from ._controllers import Controller, make_controller
 from ._decision import MPC_PATHS, ControllerMethod
 from ._models import flow_model, make_models
-from ._online_calibration import CalibrateMode, OnlineCalibration
 from ._pipeline import DecisionPipeline, pipelined_controller_params
+from ._sample import SimulatedSample
 from ._scenario import Scenario, layout_positions
-from ._simulation import SimulatedSample
+from .calibration import CalibrateMode, OnlineCalibration
 
 
 def check_seed(seed) -> int:

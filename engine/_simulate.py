@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from ._loop import Runner
-from ._online_calibration import CalibrateMode
-from ._records import RunSummary, StepRecord
+from ._results import RunSummary, StepRecord
 from ._scenario import Scenario
 from ._setup import loop_setup, simulated_sample
+from .calibration import CalibrateMode
 
 SIMULATE_CALIBRATE = CalibrateMode.OFF.value
 """`[model] calibrate` of `tvflow simulate` where the scenario does not say: "off".

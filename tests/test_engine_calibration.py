@@ -11,17 +11,14 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import (
-    CalibrationError,
+from tvflow.engine import PlantParams, SimulatedSample, parse_scenario, simulate_scenario
+from tvflow.engine.calibration import (
     CalibrationParams,
     CalibrationStep,
     OnlineCalibration,
-    PlantParams,
     ScanPredictor,
-    SimulatedSample,
+    VelocityCalibrationError,
     fit_velocity_factor,
-    parse_scenario,
-    simulate_scenario,
     steps_from_records,
 )
 from tvflow.kernels import FlowParams
@@ -89,7 +86,7 @@ def test_offline_fit_recovers_the_true_v_and_agrees_with_scipy(models):
 
 def test_offline_fit_refuses_runs_without_scans(models):
     x = np.zeros((3, 2))
-    with pytest.raises(CalibrationError, match="no step with a scan"):
+    with pytest.raises(VelocityCalibrationError, match="no step with a scan"):
         fit_velocity_factor([CalibrationStep(start=x, end=x, program=())], models[4.0])
 
 

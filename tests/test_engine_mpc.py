@@ -11,14 +11,13 @@ from tvflow.engine import (
     ControllerParams,
     ObjectiveParams,
     PlantParams,
+    Runner,
     ScenarioError,
     SimulatedSample,
     flow_model,
     make_controller,
     parse_scenario,
     rms_distance,
-    run_loop,
-    run_summary,
     segment_distances,
     simulate_scenario,
 )
@@ -195,8 +194,8 @@ def test_temperature_limit_in_a_run_is_reported_and_kept(model):
     sample = SimulatedSample(model, start, period=PERIOD, params=PlantParams(frames_per_step=16))
     from tvflow.engine import RunParams
 
-    res = run_loop(sample, ctl, goal, params=RunParams(max_steps=8, stop_rms=0.0))
-    summary = run_summary(res, seed=0, scan_length=FLOW.scan_length)
+    res = Runner(sample, ctl, goal, params=RunParams(max_steps=8, stop_rms=0.0)).run()
+    summary = res.to_dict()
     assert summary["max_particle_temperature_rise_k"] is not None
     assert summary["max_particle_temperature_rise_k"] <= 1.0 + 0.05
     assert len(summary["segments_history"]) == res.steps
@@ -213,9 +212,9 @@ def test_fixed_assignment_sends_particle_i_to_target_i(model):
     for how, want in (("fixed", [0, 1]), ("hungarian", [1, 0])):
         ctl = _controller(model, max_candidates=64)
         sample = SimulatedSample(model, start, period=PERIOD)
-        res = run_loop(
+        res = Runner(
             sample, ctl, targets, params=RunParams(max_steps=1, stop_rms=0.0), assignment_mode=how
-        )
+        ).run()
         assert res.records[0].assignment.tolist() == want
 
 
@@ -298,7 +297,7 @@ def test_a_recording_keeps_the_fixed_assignment_and_every_segment():
     from types import SimpleNamespace
 
     from tvflow.engine import ScanSegment, load_scenario, scenario_from_dict
-    from tvflow.engine._record import scenario_to_dict, segments
+    from tvflow.engine._recording import scenario_to_dict, segments
     from tvflow.engine._replay import _same_decision
 
     swap = load_scenario("swap")

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 from tvflow.engine import parse_scenario
-from tvflow.engine._record import RecordedRun, RecordError, scenario_to_dict
+from tvflow.engine._recording import RecordedRun, RecordError, scenario_to_dict
 
 SCENARIO = """
 name = "two"

@@ -16,7 +16,6 @@ from tvflow.engine import (
     Runner,
     RunParams,
     StopReason,
-    run_summary,
 )
 
 TARGETS = np.array([[0.0, 0.0], [10.0, 0.0]])
@@ -252,7 +251,7 @@ def test_summary_dict_is_json_without_nan_and_has_the_contract_keys():
     assert CONTRACT_KEYS <= set(d)
     json.dumps(d, allow_nan=False)
     assert d["candidates_median"] is None and d["detection_ms_median"] is None
-    assert run_summary(s, seed=7)["seed"] == 7 and run_summary(s, seed=7)["steps"] == 2
+    assert d["steps"] == 2
 
 
 SCENARIO = """

@@ -8,16 +8,15 @@ import sys
 from pathlib import Path
 
 import pytest
-from tvflow.engine import (
+from tvflow.engine import load_scenario, scenario_from_dict
+from tvflow.studies import (
     SweepError,
     SweepMetrics,
     aggregate_rows,
     apply_overrides,
-    load_scenario,
     load_sweep,
     load_tune,
     parse_sweep,
-    scenario_from_dict,
     scenario_snippet,
 )
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import VelocityEstimator
+from tvflow.engine.calibration import VelocityEstimator
 
 
 def _synthetic(rng, *, steps, n=9, v_true=6.0, v_lin=4.0, noise=0.05, drift=(0.0, 0.0), dt=1.0):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hardware_fakes import FakeController, FakeDecision
 from tvflow.engine import MemorySink, Runner, RunParams
-from tvflow.engine._record import RunRecorder
+from tvflow.engine._recording import RunRecorder
 from tvflow.hardware import (
     Detector,
     HardwareError,

@@ -13,14 +13,8 @@ import pytest
 ray = pytest.importorskip("ray", reason="the sweep extra (ray[tune]) is not installed")
 
 from sweep_scenarios import TINY  # noqa: E402
-from tvflow.engine import (  # noqa: E402
-    WALL_CLOCK_FIELDS,
-    load_scenario,
-    load_sweep,
-    run_summary,
-    run_sweep,
-    simulate_scenario,
-)
+from tvflow.engine import load_scenario, simulate_scenario  # noqa: E402
+from tvflow.studies import WALL_CLOCK_FIELDS, load_sweep, run_sweep  # noqa: E402
 
 
 def test_sweep_runs_on_both_nodes(tmp_path):
@@ -42,12 +36,7 @@ def test_sweep_runs_on_both_nodes(tmp_path):
         assert {i.node_id for i in result.info} == node_ids  # both nodes ran runs
         scenario = load_scenario(tmp_path / "tiny.toml")
         for row in result.rows:
-            ref = run_summary(
-                simulate_scenario(scenario, seed=row["seed"]),
-                seed=row["seed"],
-                scenario=scenario.name,
-                method=scenario.controller.method,
-            )
+            ref = simulate_scenario(scenario, seed=row["seed"]).to_dict()
             got = {k: v for k, v in row["summary"].items() if k not in WALL_CLOCK_FIELDS}
             assert got == {k: v for k, v in ref.items() if k not in WALL_CLOCK_FIELDS}
     finally:

@@ -19,16 +19,8 @@ ray = pytest.importorskip("ray", reason="the sweep extra (ray[tune]) is not inst
 
 from sweep_scenarios import TINY  # noqa: E402
 from tvflow._cli import main  # noqa: E402
-from tvflow.engine import (  # noqa: E402
-    WALL_CLOCK_FIELDS,
-    load_scenario,
-    load_sweep,
-    load_tune,
-    run_summary,
-    run_sweep,
-    run_tune,
-    simulate_scenario,
-)
+from tvflow.engine import load_scenario, simulate_scenario  # noqa: E402
+from tvflow.studies import WALL_CLOCK_FIELDS, load_sweep, load_tune, run_sweep, run_tune  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +39,7 @@ def direct_summary(tmp_path: Path, p: float, seed: int) -> dict:
     path.write_text(TINY.replace("required_improvement = 0.02", f"required_improvement = {p}"))
     scenario = load_scenario(path)
     result = simulate_scenario(scenario, seed=seed)
-    return run_summary(result, seed=seed, scenario=scenario.name, method=scenario.controller.method)
+    return result.to_dict()
 
 
 def without_wall_clock(summary: dict) -> dict:

@@ -98,8 +98,8 @@ def assert_contract(ents: dict[str, Entity], steps: int) -> None:
 
 # ------------------------------------------------------------------ a fake run
 def _records(n_steps: int = 4, *, stall_last: bool = True):
-    """RunStart, StepRecords and RunResult of a made-up 3-particle run."""
-    from tvflow.engine import RunResult, RunStart, StepRecord
+    """RunStart, StepRecords and RunSummary of a made-up 3-particle run."""
+    from tvflow.engine import RunStart, RunSummary, StepRecord
     from tvflow.engine._decision import Decision
 
     targets = np.array([[-10.0, 0.0], [0.0, 0.0], [10.0, 0.0]])
@@ -154,7 +154,7 @@ def _records(n_steps: int = 4, *, stall_last: bool = True):
         )
         if not stalled:
             pos = nxt
-    result = RunResult(
+    result = RunSummary(
         converged=False,
         stop_reason="max-steps",
         steps=n_steps,

@@ -40,7 +40,7 @@ from typing import IO
 
 import numpy as np
 
-from ._records import RunStart, RunSummary, StepRecord
+from ._results import RunStart, RunSummary, StepRecord
 
 FORMAT = "tvflow-run"
 VERSION = 1

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from ._scenario import _LAYOUT_KEYS, _SECTIONS, builtin_scenarios
+from tvflow.engine import LAYOUT_FIELDS, SCENARIO_FIELDS, builtin_scenarios
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -219,14 +219,14 @@ def check_dotted_key(key: str, *, source: str, where: str) -> None:
         raise _fail(
             source,
             f"[{where}] {key!r} must be a dotted scenario field such as "
-            f"'controller.required_improvement' (sections: {', '.join(sorted(_SECTIONS))})",
+            f"'controller.required_improvement' (sections: {', '.join(sorted(SCENARIO_FIELDS))})",
         )
     section, name, rest = parts[0], parts[1], parts[2:]
-    if section not in _SECTIONS:
-        raise refuse(section, _SECTIONS, "section")
-    if name not in _SECTIONS[section]:
-        raise refuse(name, _SECTIONS[section], f"key of [{section}]")
-    layout = _LAYOUT_KEYS.get(name) if section in ("particles", "targets") else None
+    if section not in SCENARIO_FIELDS:
+        raise refuse(section, SCENARIO_FIELDS, "section")
+    if name not in SCENARIO_FIELDS[section]:
+        raise refuse(name, SCENARIO_FIELDS[section], f"key of [{section}]")
+    layout = LAYOUT_FIELDS.get(name) if section in ("particles", "targets") else None
     if rest:
         if layout is None or len(rest) != 1:
             raise _fail(source, f"[{where}] {key!r}: {section}.{name} has no sub-fields")

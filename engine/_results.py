@@ -388,10 +388,6 @@ class RunSummary:
         return out
 
 
-RunResult = RunSummary
-"""The former name of `RunSummary` (kept so existing callers do not break)."""
-
-
 class Sink(Protocol):
     """Receives the run as it happens (a logger, a viewer, a recorder). Every method is
     optional. `on_end` is called however the run ends, once `on_start` was called."""

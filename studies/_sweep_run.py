@@ -97,9 +97,7 @@ def run_one(
     The summary is what `tvflow simulate --seed SEED --json` writes for the same document.
     Any exception (a bad override value, a fault in the run) gives an error row instead.
     """
-    from ._scenario import scenario_from_dict
-    from ._simulate import simulate_scenario
-    from ._summary import run_summary
+    from tvflow.engine import scenario_from_dict, simulate_scenario
 
     row: dict = {"seed": int(seed), "overrides": dict(overrides)}
     try:
@@ -107,9 +105,7 @@ def run_one(
             apply_overrides(base.document, overrides), source=base.source, name=base.name
         )
         result = simulate_scenario(scenario, seed=seed, arch=arch, mode=mode)
-        row["summary"] = run_summary(
-            result, seed=seed, scenario=scenario.name, method=scenario.controller.method
-        )
+        row["summary"] = result.to_dict()
     except Exception as exc:
         row["error"] = f"{type(exc).__name__}: {exc}"
     return row
@@ -157,11 +153,10 @@ class SweepWorker:
 
 def close_worker_runtime() -> None:
     """Drop this process's flow models and finalise Taichi (see `tvflow.kernels.shutdown`)."""
+    from tvflow.engine import clear_flow_models
     from tvflow.kernels import shutdown
 
-    from ._models import _MODELS
-
-    _MODELS.clear()
+    clear_flow_models()
     shutdown()
 
 

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._online_calibration import ScanPredictor
+from ._errors import VelocityCalibrationError
+from ._predictor import ScanPredictor
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,10 +79,6 @@ class VelocityFit:
         }
 
 
-class CalibrationError(ValueError):
-    """A recorded run holds nothing to fit v to (no scans, no measurable motion)."""
-
-
 def fit_velocity_factor(
     steps: Iterable[CalibrationStep],
     model,
@@ -106,7 +103,7 @@ def fit_velocity_factor(
     """
     data = [s for s in steps if s.program]
     if not data:
-        raise CalibrationError("the recording has no step with a scan: nothing to fit v to")
+        raise VelocityCalibrationError("the recording has no step with a scan: nothing to fit v to")
     v: float = float(model.params.velocity_factor if initial is None else initial)
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"initial velocity factor must be > 0, got {initial!r}")
@@ -133,7 +130,7 @@ def fit_velocity_factor(
             moved[ok] = np.hypot(*(p - x0[ok]).T) >= min_displacement
             masks[k] = ok & moved
     if not any(m.any() for m in masks):
-        raise CalibrationError(
+        raise VelocityCalibrationError(
             f"no particle was moved by at least {min_displacement:g} µm by a scan: "
             "nothing to fit v to"
         )
@@ -144,7 +141,7 @@ def fit_velocity_factor(
         r, sens, _ = _gated(res, sens, owner, gate)
         info = float(sens @ sens)
         if info <= 0:
-            raise CalibrationError("the recorded scans carry no information on v")
+            raise VelocityCalibrationError("the recorded scans carry no information on v")
         v_new: float = max(v + float(sens @ r) / info, 0.2 * v)
         change = abs(v_new - v)
         v = v_new
@@ -244,7 +241,7 @@ def _get(obj, attr: str, key: str | None):
 
 
 def _program_of(record) -> list[tuple[np.ndarray, int]]:
-    from ._online_calibration import scan_program
+    from ._predictor import scan_program
 
     if not isinstance(record, dict):
         return scan_program(record.decision)
@@ -294,7 +291,7 @@ def fit_recording(recorded, *, arch: str = "cpu") -> VelocityFit:
     --calibrate`); the recorded model's v is the starting point."""
     from tvflow.kernels import FlowParams
 
-    from ._models import flow_model
+    from .._models import flow_model
 
     flow = FlowParams(**recorded.header["flow"])
     model = flow_model(flow, mode="table", arch=arch)
