@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import tvflow.engine
 import tvflow.hardware
 
 HARDWARE = Path(tvflow.hardware.__file__).parent
@@ -23,6 +24,22 @@ def _modules_after(code: str) -> set[str]:
         timeout=120,
     ).stdout
     return set(out.split())
+
+
+def imported_names(paths) -> list[tuple[str, str]]:
+    """("file:line", module) of every import statement in `paths`, lazy ones included;
+    a relative module keeps its dots ("..engine"), `import a, b` gives "a,b"."""
+    out = []
+    for path in paths:
+        for node in ast.walk(ast.parse(Path(path).read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                name = ("." * node.level) + (node.module or "")
+            elif isinstance(node, ast.Import):
+                name = ",".join(a.name for a in node.names)
+            else:
+                continue
+            out.append((f"{Path(path).name}:{node.lineno}", name))
+    return out
 
 
 def test_engine_imports_neither_rerun_nor_hardware():
@@ -40,15 +57,17 @@ def test_hardware_and_all_its_modules_import_nothing_from_the_engine():
 
 def test_no_hardware_source_names_the_engine():
     """Also the lazy imports inside functions, which an import test cannot see."""
-    offenders = []
-    for path in sorted(HARDWARE.glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom):
-                name = ("." * node.level) + (node.module or "")
-            elif isinstance(node, ast.Import):
-                name = ",".join(a.name for a in node.names)
-            else:
-                continue
-            if "tvflow.engine" in name or name.startswith("..engine"):
-                offenders.append(f"{path.name}:{node.lineno}: {name}")
+    offenders = [
+        f"{where}: {name}"
+        for where, name in imported_names(sorted(HARDWARE.glob("*.py")))
+        if "tvflow.engine" in name or name.startswith("..engine")
+    ]
     assert offenders == []
+
+
+def test_the_engine_never_imports_studies():
+    """Studies (sweeps, tuning) import the engine; the engine, lazily included, never them."""
+    engine = Path(tvflow.engine.__file__).parent
+    offenders = [f"{w}: {n}" for w, n in imported_names(engine.rglob("*.py")) if "studies" in n]
+    assert offenders == []
+    assert not {m for m in _modules_after("import tvflow.engine") if m.startswith("tvflow.studies")}
