@@ -1,3 +1,4 @@
 from tvflow._cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # `python -m tvflow`; importing this module (the API docs) runs nothing
+    raise SystemExit(main())

@@ -1,5 +1,6 @@
-"""Import directions (design.md): the engine imports neither rerun nor the hardware, and the
-hardware imports nothing from the engine (it satisfies the `Plant` protocol by shape)."""
+"""Import directions (docs/architecture.md, the house): the engine imports neither rerun nor
+the hardware, and the hardware imports nothing from the engine (it satisfies the `Plant`
+protocol by shape)."""
 
 from __future__ import annotations
 
