@@ -80,5 +80,7 @@ nav:
       - api/index.md
       - tvflow.kernels: api/kernels.md
       - tvflow.engine: api/engine.md
+      - tvflow.engine.calibration: api/calibration.md
+      - tvflow.studies: api/studies.md
       - tvflow.hardware: api/hardware.md
       - tvflow.viz: api/viz.md

@@ -46,9 +46,13 @@ def build_tree(root: Path = ROOT, tree: Path = TREE) -> Path:
     for path in sorted((root / package_dir[top]).iterdir()):
         if path.suffix == ".py":
             _link(path, base / path.name)
-    for name, folder in sorted(package_dir.items()):
-        if name.count(".") == 1 and name.startswith(top + "."):
-            _link(root / folder, base / name.split(".", 1)[1])
+    # Outer packages first; a nested one (tvflow.engine.calibration) usually lies inside
+    # its parent's folder and is then already there.
+    for name, folder in sorted(package_dir.items(), key=lambda item: item[0].count(".")):
+        if name.startswith(top + "."):
+            link = base.joinpath(*name.split(".")[1:])
+            if not link.exists():
+                _link(root / folder, link)
     return tree
 
 
