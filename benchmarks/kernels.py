@@ -18,6 +18,9 @@ Sections (``--sections``, default all):
   median), one duration (n = 3340, v = 9), N ∈ {9, 25, 100} particles × C ∈ {10⁴, 10⁵}
   candidates in one batch: the fused kernel against today's path (look-up, then numpy σ)
   in the same run, with the chosen candidates' σ compared.
+* ``fused``: the fused-decision bars of issue 18: best-of-batch decision_ms for
+  (N, C) ∈ {(9, 10⁵), (25, 10⁵), (100, 10⁴)} as a ratio to the paper's numpy Euler-3 at
+  1024 × 9 in the same run, interleaved (bars 0.05, 0.125, 0.125).
 
     python benchmarks/kernels.py [--arch cpu|cuda] [--json OUT] [--quick] [--sections ...]
 """
@@ -254,7 +257,92 @@ def run_decisions(arch: str, quick: bool) -> list[dict]:
     return rows
 
 
-def run(arch: str, quick: bool, sections=("kernels", "builds", "decisions")) -> dict:
+FUSED_CASES = [(9, 10**5, 0.05), (25, 10**5, 0.125), (100, 10**4, 0.125)]
+"""(particles, candidates, bar): the fused decision's time as a ratio to the paper's numpy
+Euler-3 at 1024 candidates × 9 particles, in the same run (issue 18, item 4)."""
+
+
+def run_fused(arch: str, quick: bool) -> dict:
+    """Best-of-batch decisions on the fused kernel (the engine's decision_ms, and the
+    kernel alone) as ratios to the paper's numpy method (1024 × 9, 3340 scans), measured
+    interleaved so that load changes hit both."""
+    from tvflow.engine import ControllerParams, ObjectiveParams, make_controller
+    from tvflow.kernels import FlowModel, FlowParams, StepMapOptions
+
+    params = FlowParams(velocity_factor=9.0)
+    model = FlowModel(
+        params, arch=arch, mode="map", map_options=StepMapOptions(disk_cache=False, progress=False)
+    )
+    n = params.scan_count(PERIOD_S)
+    model.step_map(n)
+    o = ObjectiveParams()
+    cases = FUSED_CASES[:1] if quick else FUSED_CASES
+    rounds = 1 if quick else 3
+    paper: list[float] = []
+    times: dict[tuple[int, int], dict[str, list[float]]] = {}
+    particles, paths = _problem(1024)
+    for _ in range(rounds):
+        t = time.perf_counter()
+        paper_euler_numpy(params, particles, paths, n)
+        paper.append(time.perf_counter() - t)
+        for N, C, _bar in cases:
+            rng = np.random.default_rng(N)
+            side = math.ceil(math.sqrt(N))
+            g = (np.arange(side) - (side - 1) / 2) * 10.0
+            targets = np.array([[x, y] for x in g for y in g])[:N]
+            positions = targets + rng.normal(0, 6.0, (N, 2))
+            ctl = make_controller(
+                ControllerParams(method="best-of-batch", max_candidates=C, batch=C),
+                model=model,
+                objective=o,
+                period=PERIOD_S,
+                rng=0,
+            )
+            ctl.propose(positions, targets)  # warm-up
+            got = times.setdefault((N, C), {"decision": [], "kernel": []})
+            got["decision"].append(
+                min(ctl.propose(positions, targets).decision_ms for _ in range(3))
+            )
+            cand = np.column_stack([rng.uniform(-60, 60, (C, 2)), rng.uniform(0, 2 * np.pi, C)])
+            kernel = []
+            for _ in range(3):
+                t = time.perf_counter()
+                model.score_candidates(
+                    positions,
+                    cand,
+                    scan_counts=n,
+                    targets=targets,
+                    rms_weight=o.rms_weight,
+                    repulsion_weight=o.repulsion_weight,
+                    critical_distance=o.critical_distance,
+                    well_depth=o.well_depth,
+                )
+                kernel.append(1e3 * (time.perf_counter() - t))
+            got["kernel"].append(min(kernel))
+    paper_ms = 1e3 * float(np.median(paper))
+    print(f"# paper's numpy Euler-3, 1024 × 9, {n} scans: {paper_ms:.0f} ms (median of {rounds})")
+    print(f"{'N':>4s} {'C':>7s} {'decision ms':>11s} {'ratio':>7s} {'bar':>6s} {'kernel ms':>9s}")
+    rows = []
+    for N, C, bar in cases:
+        d = float(np.median(times[(N, C)]["decision"]))
+        k = float(np.median(times[(N, C)]["kernel"]))
+        rows.append(
+            {
+                "particles": N,
+                "candidates": C,
+                "decision_ms": d,
+                "kernel_ms": k,
+                "ratio": d / paper_ms,
+                "kernel_ratio": k / paper_ms,
+                "bar": bar,
+                "meets_bar": d / paper_ms <= bar,
+            }
+        )
+        print(f"{N:4d} {C:7d} {d:11.1f} {d / paper_ms:7.3f} {bar:6.3f} {k:9.1f}", flush=True)
+    return {"paper_ms": paper_ms, "scan_count": n, "rounds": rounds, "rows": rows}
+
+
+def run(arch: str, quick: bool, sections=("kernels", "builds", "decisions", "fused")) -> dict:
     from tvflow.kernels import init
 
     info = init(arch)
@@ -277,6 +365,9 @@ def run(arch: str, quick: bool, sections=("kernels", "builds", "decisions")) -> 
     if "decisions" in sections:
         print("# best-of-batch decisions, decision_ms as the engine reports it")
         result["decisions"] = run_decisions(arch, quick)
+    if "fused" in sections:
+        print("# fused decisions as ratios to the paper's numpy method (issue 18, item 4)")
+        result["fused"] = run_fused(arch, quick)
     result["load_average_1min_end"] = os.getloadavg()[0]
     return result
 
@@ -412,8 +503,8 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--sections",
         nargs="+",
-        default=["kernels", "builds", "decisions"],
-        choices=["kernels", "builds", "decisions"],
+        default=["kernels", "builds", "decisions", "fused"],
+        choices=["kernels", "builds", "decisions", "fused"],
         help="which parts to run (default all)",
     )
     args = ap.parse_args(argv)

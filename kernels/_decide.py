@@ -42,6 +42,36 @@ def _weight(name: str, value, *, positive: bool) -> float:
     return v
 
 
+LOCALITY_MIN_CANDIDATES = 4096
+"""Fewest candidates whose look-ups are reordered by `locality_order` (below it the
+tables' working set stays in cache anyway)."""
+_CELLS = 32
+"""Cells per axis of the candidates' centre box, and angle sectors, of the ordering key
+(32³ keys fit a uint16, which numpy sorts by radix in linear time)."""
+
+
+def locality_order(paths: np.ndarray) -> np.ndarray | None:
+    """An order of the candidates with similar centres and angles next to each other, or
+    None for small batches.
+
+    A particle lands at R(θ)(p − c) in a candidate's frame, so candidates close in (c, θ)
+    read the same table cells: consecutive look-ups then hit the cache. The scores are
+    put back in the candidates' order afterwards, so nothing else changes.
+
+    Args:
+        paths: candidate paths [cx µm, cy µm, θ rad], shape (C, 3).
+    """
+    if len(paths) < LOCALITY_MIN_CANDIDATES:
+        return None
+    lo = paths[:, :2].min(axis=0)
+    span = np.maximum(paths[:, :2].max(axis=0) - lo, 1e-9)
+    cell = ((paths[:, :2] - lo) * ((_CELLS - 1e-6) / span)).astype(np.uint16)
+    sector = (np.mod(paths[:, 2], 2 * math.pi) * (_CELLS / (2 * math.pi))).astype(np.uint16)
+    sector = np.minimum(sector, _CELLS - 1)
+    key = (cell[:, 0] * _CELLS + cell[:, 1]) * _CELLS + sector
+    return np.argsort(key.astype(np.uint16), kind="stable")
+
+
 def score_candidates(
     cache,
     particles: np.ndarray,
@@ -88,11 +118,14 @@ def score_candidates(
         capacity = next(c for c in _CAPACITIES if c >= N)
     distinct, which = np.unique(counts, return_inverse=True)
     arrays, scans = cache.map_set(tuple(int(n) for n in distinct))
+    order = locality_order(paths)
+    if order is not None:
+        paths, which = paths[order], which[order]
     sigma = np.empty(C)
     c = cache.constants
     tsm.make().score(
-        particles,
-        paths,
+        np.ascontiguousarray(particles),
+        np.ascontiguousarray(paths),
         np.ascontiguousarray(which, dtype=np.int32),
         targets,
         *arrays,
@@ -103,5 +136,9 @@ def score_candidates(
         capacity,
         sigma,
     )
+    if order is not None:
+        unsorted = np.empty_like(sigma)
+        unsorted[order] = sigma
+        sigma = unsorted
     safe = np.where(np.isnan(sigma), np.inf, sigma)
     return CandidateScores(sigma, int(np.argmin(safe)))

@@ -450,15 +450,18 @@ class StepMapCache:
         return m._device
 
     def map_set(self, counts: tuple[int, ...]) -> tuple[tuple, np.ndarray]:
-        """The maps of `counts` as one set on the device, for one kernel call:
-        ((coefficients, grids, index (J, ny, nx), meta (J, 5)), scan counts (J,))."""
+        """The maps of `counts` as one set on the device, for one scoring kernel call:
+        ((coefficients f32, grids, index (J, ny, nx), meta (J, 5)), scan counts (J,))."""
         maps = [self.get(n) for n in counts]
         ident = tuple(id(m) for m in maps)
         held = self._sets.get(counts)
         if held is not None and held[0] == ident:
             return held[1], held[2]
         if len(maps) == 1:
-            arrays = self.device(maps[0])
+            m = maps[0]
+            arrays = _upload_set(
+                m.coefficients, m.grids, m.index[None], m.meta[None], coef_dtype=np.float32
+            )
         else:
             from . import _ti_stepmap as tsm
 
@@ -476,7 +479,11 @@ class StepMapCache:
                 coef_base += len(m.coefficients)
                 grid_base += len(r)
             arrays = _upload_set(
-                np.concatenate(coefs), np.concatenate(rows), np.stack(idxs), np.stack(metas)
+                np.concatenate(coefs),
+                np.concatenate(rows),
+                np.stack(idxs),
+                np.stack(metas),
+                coef_dtype=np.float32,
             )
         scans = np.array([float(n) for n in counts])
         if len(self._sets) > 8:
@@ -520,13 +527,22 @@ class StepMapCache:
         return out
 
 
-def _upload_set(coef: np.ndarray, grids: np.ndarray, index: np.ndarray, meta: np.ndarray):
-    """Device copies of a map set's arrays, as the kernels take them."""
+def _upload_set(
+    coef: np.ndarray,
+    grids: np.ndarray,
+    index: np.ndarray,
+    meta: np.ndarray,
+    *,
+    coef_dtype=np.float64,
+):
+    """Device copies of a map set's arrays, as the kernels take them (the coefficients
+    as `coef_dtype`: f64 for trajectories and Jacobians, f32 for the scoring kernel)."""
     import taichi as ti
 
     out = []
-    for a in (coef, grids, index, meta):
-        nd = ti.ndarray(dtype=ti.i32 if a.dtype == np.int32 else ti.f64, shape=a.shape)
+    for a in (coef.astype(coef_dtype, copy=False), grids, index, meta):
+        kind = {np.dtype(np.int32): ti.i32, np.dtype(np.float32): ti.f32}.get(a.dtype, ti.f64)
+        nd = ti.ndarray(dtype=kind, shape=a.shape)
         nd.from_numpy(np.ascontiguousarray(a))
         out.append(nd)
     return tuple(out)

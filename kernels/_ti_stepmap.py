@@ -37,6 +37,7 @@ META_HALF, META_INV_S, META_OUTER_X, META_OUTER_Y, META_OUTER_G = range(5)
 META_SIZE = 5
 
 nd1 = ti.types.ndarray(dtype=f64, ndim=1)
+nd1f = ti.types.ndarray(dtype=ti.f32, ndim=1)
 nd2 = ti.types.ndarray(dtype=f64, ndim=2)
 nd3 = ti.types.ndarray(dtype=f64, ndim=3)
 nd4 = ti.types.ndarray(dtype=f64, ndim=4)
@@ -416,7 +417,7 @@ def make():
         paths: nd2,
         which: ind1,
         targets: nd2,
-        coef: nd1,
+        coef: nd1f,
         grids: nd2,
         index: ind3,
         meta: nd2,
@@ -429,7 +430,9 @@ def make():
     ):
         """σ = γ·L + δ·V_LJ per candidate c after Φ of map which[c] (paper eqs. 5–7).
 
-        weights = [γ, δ, 2d, ε]; targets[i] is particle i's (assigned) target. With
+        The coefficients are f32 (half the memory traffic of the look-ups; the sums and
+        positions stay f64): their rounding moves a position by < 0.01 nm, far below the
+        map's 1 nm. weights = [γ, δ, 2d, ε]; targets[i] is particle i's (assigned) target. With
         capacity = 0, L only (δ is ignored); else the final positions stay in a local
         array of `capacity` >= N entries for the pair term. Nothing of shape (C, N, 2)
         is written.
@@ -439,6 +442,7 @@ def make():
         delta = weights[1]
         cd = weights[2]
         eps = weights[3]
+        cd2 = cd * cd
         for c in range(paths.shape[0]):
             m = which[c]
             co = ti.cos(paths[c, 2])
@@ -465,12 +469,13 @@ def make():
                     for k in range(i + 1, n_part):
                         rx = px[i] - px[k]
                         ry = py[i] - py[k]
-                        r = ti.sqrt(rx * rx + ry * ry)
-                        if r < cd:
-                            if r == 0.0:
+                        r2 = rx * rx + ry * ry
+                        if r2 < cd2:  # pairs beyond 2d add nothing: no root, no powers
+                            if r2 == 0.0:
                                 v = ti.math.inf
                             else:
-                                x6 = (cd / r) ** 6
+                                x2 = cd2 / r2
+                                x6 = x2 * x2 * x2
                                 v += 4.0 * eps * (x6 * x6 - x6)
                 s += delta * v
             sigma[c] = s

@@ -62,6 +62,7 @@ def test_fused_and_numpy_paths_choose_the_same(method, repulsion):
         assert fused.scan_count == ref.scan_count
         np.testing.assert_array_equal(fused.path, ref.path)
         assert fused.accepted_index == ref.accepted_index
-        np.testing.assert_allclose(fused.predicted_objective, ref.predicted_objective, rtol=1e-12)
+        # the fused kernel reads f32 tables (positions within 0.01 nm; V_LJ is steep)
+        np.testing.assert_allclose(fused.predicted_objective, ref.predicted_objective, rtol=1e-5)
         np.testing.assert_allclose(fused.predicted_positions, ref.predicted_positions, atol=1e-12)
         assert fused.candidates_evaluated == ref.candidates_evaluated

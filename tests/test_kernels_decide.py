@@ -42,6 +42,25 @@ def _reference_sigma(final, targets, gamma, delta, cd, eps):
     return sigma
 
 
+POSITION_ERROR_UM = 1e-5
+"""The fused kernel's f32 tables move a position by at most this (0.01 nm: coefficients
+of up to ~50 µm rounded to 2⁻²⁴ relative, B-spline weights summing to 1)."""
+
+
+def _sigma_sensitivity(final, gamma, delta, cd, eps):
+    """An upper bound of |∂σ/∂x| summed over every coordinate, per candidate: γ for the RMS
+    (1-Lipschitz in any one position), plus δ·2·Σ|dV/dr| over the pairs within 2d."""
+    bound = np.full(len(final), gamma * final.shape[1])
+    n = final.shape[1]
+    for i in range(n):
+        for k in range(i + 1, n):
+            r = np.linalg.norm(final[:, i] - final[:, k], axis=-1)
+            x6 = (cd / np.maximum(r, 1e-12)) ** 6
+            dv = np.abs(4 * eps * (-12 * x6 * x6 + 6 * x6) / np.maximum(r, 1e-12))
+            bound += np.where(r < cd, 2 * 2 * delta * dv, 0.0)
+    return bound
+
+
 @pytest.mark.parametrize(("n_particles", "delta"), [(9, 0.0), (25, 0.0), (9, 0.5), (40, 0.02)])
 def test_fused_sigma_matches_numpy(n_particles, delta):
     model = _model()
@@ -58,7 +77,11 @@ def test_fused_sigma_matches_numpy(n_particles, delta):
         sel = counts == n
         final[sel] = model.trajectories(particles, paths[sel], scan_count=int(n))
     ref = _reference_sigma(final, targets, 0.023, delta, 8.8, 1.0)
-    np.testing.assert_allclose(got.sigma, ref, rtol=1e-12, atol=0)
+    # f32 tables: every position within 0.01 nm of the f64 look-up, so σ within that
+    # times its sensitivity (and far closer than 1 nm would allow)
+    tolerance = POSITION_ERROR_UM * _sigma_sensitivity(final, 0.023, delta, 8.8, 1.0)
+    assert np.all(np.abs(got.sigma - ref) <= tolerance + 1e-12 * np.abs(ref))
+    np.testing.assert_allclose(got.sigma, ref, rtol=1e-4)
     assert got.best == int(np.argmin(ref))
 
 
@@ -98,3 +121,31 @@ def test_fused_edge_cases_and_errors():
         FlowModel(PAPER, mode="table").score_candidates(
             particles, paths, scan_counts=5, targets=particles, rms_weight=1.0
         )
+
+
+def test_large_batches_score_in_cache_order_without_changing_any_score():
+    # Above LOCALITY_MIN_CANDIDATES the look-ups run in `locality_order`; each score must
+    # be what the same candidate gets in a small (unordered) call.
+    from tvflow.kernels._decide import LOCALITY_MIN_CANDIDATES, locality_order
+
+    model = _model()
+    rng = np.random.default_rng(3)
+    particles = rng.uniform(-20, 20, (9, 2))
+    targets = rng.uniform(-20, 20, (9, 2))
+    C = LOCALITY_MIN_CANDIDATES + 500
+    paths = np.column_stack([rng.uniform(-60, 60, (C, 2)), rng.uniform(-7, 7, C)])
+    order = locality_order(paths)
+    assert order is not None and sorted(order.tolist()) == list(range(C))
+    assert not np.array_equal(order, np.arange(C))
+    weights = {"rms_weight": 0.023, "repulsion_weight": 0.3, "critical_distance": 8.8}
+    big = model.score_candidates(particles, paths, scan_counts=1670, targets=targets, **weights)
+    small = np.concatenate(
+        [
+            model.score_candidates(
+                particles, paths[i : i + 1000], scan_counts=1670, targets=targets, **weights
+            ).sigma
+            for i in range(0, C, 1000)
+        ]
+    )
+    np.testing.assert_array_equal(big.sigma, small)
+    assert big.best == int(np.argmin(small))
