@@ -40,8 +40,8 @@ def default_json(arch: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tvflow._validate import output_path
     from tvflow.benchmarks import kernels
+    from tvflow.core import output_path
 
     out = output_path("--json", args.json or default_json(args.arch))
     argv = ["--arch", args.arch, "--json", str(out), "--sections", *args.sections]

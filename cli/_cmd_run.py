@@ -144,7 +144,8 @@ def _calibration(args, hw, *, sim=None):
     A calibration file is read before anything is built (`sim` None), "auto" and "true"
     once the simulated microscope exists.
     """
-    from tvflow.hardware import CalibrationError, HardwareValueError
+    from tvflow.core import CalibrationError
+    from tvflow.hardware import HardwareValueError
     from tvflow.hardware._setup import rig_calibration
 
     where = f"{args.config}: hardware.calibration = {hw.calibration!r}"
@@ -164,15 +165,8 @@ def _calibration(args, hw, *, sim=None):
 
 def run(args: argparse.Namespace) -> int:
     from tvflow._rig_setup import read_config, sim_rig
-    from tvflow._validate import count, output_path
-    from tvflow.engine import (
-        NORMAL_ENDS,
-        Runner,
-        RunRecorder,
-        StopReason,
-        loop_setup,
-        recording_header,
-    )
+    from tvflow.core import NORMAL_ENDS, StopReason, count, output_path
+    from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
     from tvflow.hardware import Detector, RigPlant, RigSettings
     from tvflow.hardware._config import HardwareKind
     from tvflow.hardware._setup import real_camera

@@ -86,7 +86,7 @@ def serve(
     to rerun); `skip` is the number of warm-up decisions it should not log.
     """
     from tvflow._safety import safe_field_for, within_safe_field
-    from tvflow._validate import count
+    from tvflow.core import count
     from tvflow.engine import loop_setup
     from tvflow.hardware import BridgeServer, DecisionService
     from tvflow.hardware._bridge import check_host, check_token

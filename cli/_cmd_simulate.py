@@ -78,7 +78,7 @@ def _step_line(record) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; print a summary table; optionally write the JSON summary."""
-    from tvflow._validate import count, output_path
+    from tvflow.core import count, output_path
     from tvflow.engine import builtin_scenarios, load_scenario, simulate_scenario
     from tvflow.viz import ProgressSink, print_summary, rerun_from_args
 

@@ -30,7 +30,6 @@ from ._decision import (
     ControllerMethod,
     ControllerParams,
     Decision,
-    ScanSegment,
 )
 from ._geometry import nearest_distance, segment_distances
 from ._loop import MEASURED, Runner, RunParams
@@ -45,20 +44,17 @@ from ._objective import (
     rms_distance,
 )
 from ._pipeline import DecisionPipeline, PipelineParams
-from ._plant import ActOutcome, Observation, Plant
 from ._reach import action_prefactor, path_distance_cap
 from ._recording import RecordedRun, RecordError, RunRecorder, recording_header, scenario_to_dict
 from ._replay import ReplayPlant, ReplayResult, ReplayStep, replay_run
 from ._results import (
-    NORMAL_ENDS,
     MemorySink,
     RunStart,
     RunSummary,
     Sink,
     StepRecord,
-    StopReason,
 )
-from ._sample import PlantParams, SimulatedSample, StepOutcome
+from ._sample import PlantParams, SimulatedSample
 from ._sampling import CandidateSampler
 from ._scenario import (
     LAYOUT_FIELDS,
@@ -83,9 +79,7 @@ __all__ = [
     "LAYOUT_FIELDS",
     "MEASURED",
     "MUNKRES_MAX_COUNT",
-    "NORMAL_ENDS",
     "SCENARIO_FIELDS",
-    "ActOutcome",
     "AssignmentSolver",
     "BestOfBatch",
     "CandidateSampler",
@@ -100,9 +94,7 @@ __all__ = [
     "MemorySink",
     "ModelPredictive",
     "ObjectiveParams",
-    "Observation",
     "PipelineParams",
-    "Plant",
     "PlantParams",
     "RandomSearch",
     "RecordError",
@@ -115,14 +107,11 @@ __all__ = [
     "RunStart",
     "RunSummary",
     "Runner",
-    "ScanSegment",
     "Scenario",
     "ScenarioError",
     "SimulatedSample",
     "Sink",
-    "StepOutcome",
     "StepRecord",
-    "StopReason",
     "TargetAssignment",
     "action_prefactor",
     "assign",

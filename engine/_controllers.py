@@ -19,7 +19,7 @@ from collections.abc import Callable
 from functools import reduce
 
 import numpy as np
-from tvflow._validate import finite_real
+from tvflow.core import finite_real
 
 from ._assignment import assign
 from ._decision import CANDIDATE_SAMPLE, ControllerMethod, ControllerParams, Decision

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow._validate import count, finite_real, plain
+from tvflow.core import ScanSegment, count, finite_real, plain
 
 
 class ControllerMethod(str, enum.Enum):
@@ -193,26 +193,6 @@ def _frozen(a: np.ndarray | None) -> np.ndarray | None:
     a = np.array(a, dtype=np.float64)
     a.setflags(write=False)
     return a
-
-
-@dataclass(frozen=True, eq=False)
-class ScanSegment:
-    """One scan path of a step's program.
-
-    Attributes:
-        path: [centre_x µm, centre_y µm, angle rad], shape (3,).
-        duration: how long this path is scanned [s].
-        scan_count: scans of this path, round(f · duration).
-    """
-
-    path: np.ndarray
-    duration: float
-    scan_count: int
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "path", _frozen(self.path))
-        object.__setattr__(self, "duration", float(self.duration))
-        object.__setattr__(self, "scan_count", int(self.scan_count))
 
 
 CANDIDATE_SAMPLE = 256

@@ -4,7 +4,8 @@
 controller (`propose(positions, targets, assignment=...)`), and hands every step to the
 sinks as a `StepRecord`. It owns the clock (each step lasts max(period, decision + scan);
 a longer one is an overrun, counted), cancellation (`cancel()`), the glitch policy (a
-plant's `glitch_errors` skip the step; `max_glitches` in a row end the run) and the sinks.
+`PlantGlitch` or a plant's `glitch_errors` skip the step; `max_glitches` in a row end the
+run) and the sinks.
 
 One step, at the plant's time t:
 
@@ -28,13 +29,12 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from tvflow._validate import count, finite_real
+from tvflow.core import Observation, Plant, PlantGlitch, StopReason, count, finite_real
 
 from ._assignment import TargetAssignment, assign
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
-from ._plant import ActOutcome, Observation, Plant
-from ._results import WARNINGS_KEPT, RunStart, RunSummary, StepRecord, StopReason
+from ._results import WARNINGS_KEPT, RunStart, RunSummary, StepRecord
 
 MEASURED = "measured"
 """`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
@@ -97,17 +97,6 @@ class RunParams:
             )
         if self.pipeline is not None:
             object.__setattr__(self, "pipeline", bool(self.pipeline))
-
-
-def _takes_during(plant) -> bool:
-    """Whether `plant.act` takes the optional ``during=`` callable."""
-    import inspect
-
-    try:
-        params = inspect.signature(plant.act).parameters
-    except (TypeError, ValueError):
-        return False
-    return "during" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
 
 
 class _StepCallback:
@@ -232,7 +221,10 @@ class Runner:
         self.summary: RunSummary | None = None
         """The summary of the last run (set however it ended)."""
         self._cancel = threading.Event()
-        self._glitch_types = tuple(getattr(plant, "glitch_errors", ()) or ())
+        self._glitch_types: tuple[type[BaseException], ...] = (
+            PlantGlitch,
+            *(getattr(plant, "glitch_errors", ()) or ()),
+        )
 
     # -- control ------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -314,11 +306,11 @@ class Runner:
         while True:
             t = self.plant.now()
             try:
-                raw = self.plant.observe()
+                obs = self.plant.observe()
             except self._glitch_types as exc:
                 self._glitch(tally, exc)
                 continue
-            return Observation.of(raw), t
+            return obs, t
 
     def _glitch(self, tally: _Tally, exc: BaseException) -> None:
         tally.glitches += 1
@@ -441,16 +433,9 @@ class Runner:
                 obs.positions, decision, record_every=p.record_every
             )
         try:
-            if during is None or not _takes_during(plant):
-                out = ActOutcome.of(plant.act(decision, decision_time=wait))
-                if during is not None:  # a plant that cannot overlap: plan after the scan
-                    during()
-            else:
-                # `during` is optional in the Plant protocol: plants that overlap support it.
-                overlapping: Any = plant
-                out = ActOutcome.of(overlapping.act(decision, decision_time=wait, during=during))
-                if not planned[0]:  # it did not call it: plan after the scan
-                    during()
+            out = plant.act(decision, decision_time=wait, during=during)
+            if during is not None and not planned[0]:  # it did not overlap: plan after it
+                during()
         except self._glitch_types as exc:
             self._glitch(tally, exc)
             return None

@@ -32,9 +32,10 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from tvflow.core import ScanSegment
 
 from ._controllers import Controller
-from ._decision import ControllerMethod, Decision, ScanSegment
+from ._decision import ControllerMethod, Decision
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, objective, rms_distance
 from ._stall import explain_stall

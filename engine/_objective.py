@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
-from tvflow._validate import finite_real
+from tvflow.core import finite_real
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import IO
 
 import numpy as np
+from tvflow.core import TvflowValueError, segments_json
 
 from ._results import RunStart, RunSummary, StepRecord
 
@@ -164,32 +165,6 @@ def recording_header(
     }
 
 
-def segments(decision, *, length: float) -> list[dict]:
-    """A decision as its list of scan segments (empty when idle).
-
-    Each is {centre [µm, µm], angle [rad], length [µm], duration [s], scan_count}.
-    """
-    path = getattr(decision, "path", None)
-    if path is None:
-        return []
-    program = tuple(getattr(decision, "segments", ()) or ())
-    if len(program) <= 1:
-        program = (decision,)  # one path: the decision's own fields
-    out = []
-    for seg in program:
-        p = np.asarray(seg.path, dtype=np.float64).reshape(3)
-        out.append(
-            {
-                "centre": [float(p[0]), float(p[1])],
-                "angle": float(p[2]),
-                "length": float(length),
-                "duration": float(getattr(seg, "duration", 0.0) or 0.0),
-                "scan_count": int(getattr(seg, "scan_count", 0) or 0),
-            }
-        )
-    return out
-
-
 def step_line(record: StepRecord, *, length: float) -> dict:
     """One step of a recording (see the module docstring)."""
     d = record.decision
@@ -203,7 +178,7 @@ def step_line(record: StepRecord, *, length: float) -> dict:
             "fresh": record.fresh,
             "assignment": record.assignment,
             "decision": {
-                "segments": segments(d, length=length),
+                "segments": segments_json(d, length=length),
                 "applied": record.applied,
                 "predicted_objective": getattr(d, "predicted_objective", None),
                 "current_objective": getattr(d, "current_objective", None),
@@ -280,7 +255,7 @@ class RunRecorder:
         self._fh.flush()
 
 
-class RecordError(ValueError):
+class RecordError(TvflowValueError):
     """A recording cannot be read; the message names the file and the line."""
 
 

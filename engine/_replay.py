@@ -27,9 +27,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import ActOutcome, Observation, segments_json
 
 from ._loop import Runner, RunParams
-from ._plant import ActOutcome, Observation
 from ._recording import RecordedRun, RecordError
 from ._results import RunSummary, StepRecord
 
@@ -77,7 +77,7 @@ class ReplayPlant:
         end_truth = None if r.end is None else r.end.get("final_positions_um")
         return Observation(positions=last, true_positions=end_truth)
 
-    def act(self, decision, *, decision_time: float) -> ActOutcome:
+    def act(self, decision, *, decision_time: float, during=None) -> ActOutcome:
         r, k = self.recorded, self._k
         s = r.steps[k]
         self._k += 1
@@ -90,26 +90,10 @@ class ReplayPlant:
 
 def _same_decision(decision, recorded: dict) -> bool:
     """The re-decision equals the recorded one (every segment exactly, or both idle)."""
-    segs = recorded["decision"]["segments"]
-    path = getattr(decision, "path", None)
-    if path is None or not segs:
-        return path is None and not segs
-    program = tuple(getattr(decision, "segments", ()) or ())
-    if len(program) <= 1:
-        program = (decision,)  # one path: the decision's own fields
-    if len(segs) != len(program):
-        return False
-    for seg, g in zip(program, segs, strict=True):
-        p = np.asarray(seg.path, dtype=np.float64).reshape(3)
-        if not (
-            float(p[0]) == g["centre"][0]
-            and float(p[1]) == g["centre"][1]
-            and float(p[2]) == g["angle"]
-            and float(getattr(seg, "duration", math.nan)) == g["duration"]
-            and int(getattr(seg, "scan_count", -1)) == g["scan_count"]
-        ):
-            return False
-    return True
+    keys = ("centre", "angle", "duration", "scan_count")
+    mine = [{k: g[k] for k in keys} for g in segments_json(decision, length=math.nan)]
+    theirs = [{k: g.get(k) for k in keys} for g in recorded["decision"]["segments"]]
+    return mine == theirs
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,52 +1,18 @@
 """The one vocabulary of a run, for the simulated sample, a rig and a replay alike:
-`StopReason`, `RunStart`, `StepRecord`, `RunSummary` (whose `to_dict()` is every
+`RunStart`, `StepRecord`, `RunSummary` (whose `to_dict()` is every
 command's `--json`), the `Sink` protocol and a `MemorySink`."""
 
 from __future__ import annotations
 
-import enum
 import math
 import statistics
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from tvflow.core import StopReason, segments_json
 
 from ._objective import min_pair_distance
-
-
-class StopReason(str, enum.Enum):
-    """Why a run ended."""
-
-    CONVERGED = "converged"
-    """The observed RMS distance fell below `stop_rms`."""
-    MAX_STEPS = "max-steps"
-    """`max_steps` steps were taken."""
-    STALLED = "stalled"
-    """`max_stalled_steps` consecutive steps applied no scan."""
-    TIMEOUT = "timeout"
-    """The wall-clock `timeout` passed."""
-    CANCELLED = "cancelled"
-    """`Runner.cancel()` was called (another thread, a signal handler)."""
-    INTERRUPTED = "interrupted"
-    """Ctrl-C (KeyboardInterrupt) ended the run; it propagates after the cleanup."""
-    ERROR = "error"
-    """An error ended the run; it propagates after the cleanup."""
-    END_OF_RECORD = "end-of-record"
-    """A replayed run has no more recorded steps."""
-
-
-NORMAL_ENDS = frozenset(
-    {
-        StopReason.CONVERGED,
-        StopReason.MAX_STEPS,
-        StopReason.STALLED,
-        StopReason.TIMEOUT,
-        StopReason.CANCELLED,
-        StopReason.END_OF_RECORD,
-    }
-)
-"""Stop reasons of a run that ended as asked (exit status 0 on the command line)."""
 
 
 def _frozen(a, dtype=np.float64):
@@ -199,30 +165,6 @@ def _finite(x) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def _segments(record, length: float) -> list[dict]:
-    """The scan program a step applied, as JSON: one dict per segment."""
-    if not record.applied:
-        return []
-    d = record.decision
-    segs = tuple(getattr(d, "segments", ()) or ())
-    if not segs:
-        if getattr(d, "path", None) is None:
-            return []
-        segs = (d,)
-    out = []
-    for s in segs:
-        c = np.asarray(s.path, dtype=np.float64).reshape(3)
-        out.append(
-            {
-                "centre": [float(c[0]), float(c[1])],
-                "angle": float(c[2]),
-                "length": _finite(length),
-                "duration": float(s.duration),
-            }
-        )
-    return out
-
-
 def _median(values) -> float | None:
     values = [v for v in values if v is not None and math.isfinite(v)]
     return statistics.median(values) if values else None
@@ -364,7 +306,10 @@ class RunSummary:
             "period_median_s": _median([r.elapsed for r in recs]),
             "busy_median_s": _median([r.busy for r in recs]),
             "redecisions": int(self.redecisions),
-            "segments_history": [_segments(r, self.scan_length) for r in recs],
+            "segments_history": [
+                segments_json(r.decision, length=self.scan_length) if r.applied else []
+                for r in recs
+            ],
             "max_particle_temperature_rise_k": _finite(
                 max(
                     (

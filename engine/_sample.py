@@ -1,4 +1,4 @@
-"""A simulated sample: the engine's `Plant` (see `_plant.py`).
+"""A simulated sample: a `tvflow.core.Plant`.
 
 Positions are advanced by the kernels' full scan-by-scan trajectories under the TRUE flow
 model, which may differ from the controller's (another velocity factor, the constant
@@ -20,13 +20,12 @@ max(period, τ_d + max(d, τ_o)), τ_d being only the check of the plan.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-from tvflow._validate import count, finite_real
+from tvflow.core import ActOutcome, Observation, count, finite_real, scan_segments
 
 from ._objective import min_pair_distance
-from ._plant import ActOutcome, Observation
 
 
 @dataclass(frozen=True)
@@ -53,27 +52,6 @@ class PlantParams:
             object.__setattr__(self, name, v)
         for name, lo in (("diffusion_substeps", 1), ("frames_per_step", 0)):
             object.__setattr__(self, name, count(f"PlantParams.{name}", getattr(self, name), lo=lo))
-
-
-@dataclass(frozen=True, eq=False)
-class StepOutcome:
-    """What happened to the sample during one step.
-
-    Attributes:
-        elapsed: step duration [s], max(period, decision time + max(scan duration,
-            overlapping computation)).
-        trajectory: true positions during the step [µm], shape (N, K, 2); frame 0 is at the
-            observation, the last frame at the end of the step.
-        min_pair_distance: the smallest pair distance over those frames [µm].
-        peak_temperature_rise: the largest temperature rise [K] of any particle at those
-            frames, each under the path scanned then (the heat spot's peak over a scan);
-            0 when no scan was applied.
-    """
-
-    elapsed: float
-    trajectory: np.ndarray
-    min_pair_distance: float
-    peak_temperature_rise: float = 0.0
 
 
 class SimulatedSample:
@@ -127,8 +105,8 @@ class SimulatedSample:
         return Observation(positions=self.observed_positions(), true_positions=true)
 
     def act(self, decision, *, decision_time: float = 0.0, during=None) -> ActOutcome:
-        """`advance` by one decision (its `.path`, `.scan_count`, `.duration`, and its
-        `.segments` when it holds several paths).
+        """`advance` by one decision's scan program (`scan_segments`: its `.segments`, or
+        its `.path`, `.scan_count` and `.duration`).
 
         Args:
             decision: the decision to apply.
@@ -137,28 +115,20 @@ class SimulatedSample:
                 step's decision); it returns the seconds it is charged, and the next frame
                 waits for max(scan, that).
         """
-        path = getattr(decision, "path", None)
-        count = int(getattr(decision, "scan_count", 0) or 0)
+        program = scan_segments(decision)
+        if sum(s.scan_count for s in program) <= 0:
+            program = ()  # nothing to scan: an idle step
         overlap = 0.0 if during is None else float(during())
-        program = tuple(getattr(decision, "segments", ()) or ())
         out = self.advance(
-            path,
-            scan_count=count,
-            duration=float(getattr(decision, "duration", 0.0) or 0.0),
+            None,
+            scan_count=0,
+            duration=0.0,
             decision_time=decision_time,
             overlap_time=overlap,
-            segments=program if len(program) > 1 and path is not None else None,
+            segments=program,
         )
-        applied = path is not None and count > 0
-        busy = decision_time + max(float(decision.duration) if applied else 0.0, overlap)
-        return ActOutcome(
-            applied=applied,
-            elapsed=out.elapsed,
-            busy=busy,
-            trajectory=out.trajectory,
-            min_pair_distance=out.min_pair_distance,
-            peak_temperature_rise=out.peak_temperature_rise,
-        )
+        scan = float(decision.duration) if program else 0.0
+        return replace(out, busy=decision_time + max(scan, overlap))
 
     def sleep_until(self, t: float) -> None:
         """Rest (laser off, diffusing) until time `t` [s]; `act` already rests to the
@@ -206,7 +176,7 @@ class SimulatedSample:
         decision_time: float = 0.0,
         overlap_time: float = 0.0,
         segments=None,
-    ) -> StepOutcome:
+    ) -> ActOutcome:
         """Run one step: wait for the decision, scan `path`, rest until the next frame.
 
         Args:
@@ -216,8 +186,16 @@ class SimulatedSample:
             decision_time: how long the decision took [s]; the laser is off meanwhile.
             overlap_time: how long the computation running during the scan took [s]
                 (pipelined: the next step's decision); the next frame waits for it.
-            segments: a multi-path program, `ScanSegment`s (path, duration, scan_count)
-                scanned one after another; replaces `path`, `scan_count` and `duration`.
+            segments: a program of `ScanSegment`s (path, duration, scan_count) scanned one
+                after another; replaces `path`, `scan_count` and `duration`.
+
+        Returns:
+            an `ActOutcome`: `applied` (a scan ran), `elapsed` max(period, decision time +
+            max(scan duration, overlapping computation)) [s], `trajectory` the true
+            positions during the step [µm] (N, K, 2) (frame 0 at the observation, the last
+            at the end of the step), `min_pair_distance` over those frames [µm], and
+            `peak_temperature_rise` [K] of any particle at those frames, each under the
+            path scanned then (0 when no scan was applied).
         """
         if not (math.isfinite(decision_time) and decision_time >= 0):
             raise ValueError(f"decision_time must be >= 0 s, got {decision_time!r}")
@@ -246,7 +224,8 @@ class SimulatedSample:
         frames.append(self._positions[:, None, :])
         self.time += elapsed
         traj = np.concatenate(frames, axis=1)
-        return StepOutcome(
+        return ActOutcome(
+            applied=bool(segments),
             elapsed=elapsed,
             trajectory=traj,
             min_pair_distance=float(np.min(min_pair_distance(np.swapaxes(traj, 0, 1)))),

@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from tvflow._validate import COORDINATE_LIMIT_UM, ValidationError, count, finite_real
+from tvflow.core import COORDINATE_LIMIT_UM, TvflowValueError, ValidationError, count, finite_real
 from tvflow.kernels import FlowParams, Mode
 
 from ._assignment import TargetAssignment
@@ -34,7 +34,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 
-class ScenarioError(ValueError):
+class ScenarioError(TvflowValueError):
     """A scenario file or mapping is invalid; the message names the file and the field."""
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from tvflow._validate import count
+from tvflow.core import count
 
 from ._controllers import Controller, make_controller
 from ._decision import MPC_PATHS, ControllerMethod

@@ -14,7 +14,6 @@ from ._camera import Camera, Frame
 from ._clock import ClockMode, RealClock, VirtualClock
 from ._detect import Detection, DetectionSettings, Detector, detect
 from ._errors import (
-    CalibrationError,
     DeviceStateError,
     DriverError,
     FieldError,
@@ -23,6 +22,7 @@ from ._errors import (
     HardwareTimeout,
     HardwareValueError,
     ProtocolError,
+    ScannerCalibrationError,
 )
 from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
@@ -39,7 +39,7 @@ from ._protocol import (
 )
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._render import SimCameraSettings
-from ._rig import RigObservation, RigOutcome, RigPlant, RigSettings
+from ._rig import RigPlant, RigSettings
 from ._safe_field import SafeField
 from ._scanner import Scanner
 from ._sim import SimCamera, SimMicroscope, SimSample, SimScanner
@@ -56,7 +56,6 @@ __all__ = [
     "AffineFit",
     "BridgeServer",
     "Calibration",
-    "CalibrationError",
     "Camera",
     "ClientMessageType",
     "ClockMode",
@@ -80,13 +79,12 @@ __all__ = [
     "PylonCamera",
     "PylonEmulatorCamera",
     "RealClock",
-    "RigObservation",
-    "RigOutcome",
     "RigPlant",
     "RigSettings",
     "SafeField",
     "ScanProgram",
     "Scanner",
+    "ScannerCalibrationError",
     "ServerMessageType",
     "SimCamera",
     "SimCameraSettings",

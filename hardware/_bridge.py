@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from tvflow._validate import points as checked_points
+from tvflow.core import points as checked_points
 
 from ._bridge_io import BoundedCaller, CallBusy, CallTimeout, Closer, FrameReader, PeerClosed
 from ._errors import HardwareValueError, ProtocolError

@@ -14,7 +14,7 @@ import numpy as np
 
 from ._calibration import Affine2D, AffineFit, Calibration, fit_affine
 from ._detect import DetectionSettings, detect
-from ._errors import CalibrationError
+from ._errors import ScannerCalibrationError
 from ._validate import count, points, positive
 
 SPOT_SETTINGS = DetectionSettings(
@@ -59,13 +59,13 @@ def calibrate_camera(
         match_distance = 0.4 * float(gaps.min()) if len(known) > 1 else 2.0
     det = detect(camera.snap(), calibration=None, settings=settings)
     if det.count < 3:
-        raise CalibrationError(f"camera calibration: found {det.count} beads on the slide")
+        raise ScannerCalibrationError(f"camera calibration: found {det.count} beads on the slide")
     guessed = guess.apply(det.pixels)
     d = np.linalg.norm(guessed[:, None, :] - known[None, :, :], axis=2)
     r, c = linear_sum_assignment(d)
     ok = d[r, c] <= match_distance
     if ok.sum() < 3:
-        raise CalibrationError(
+        raise ScannerCalibrationError(
             f"camera calibration: only {int(ok.sum())} of {det.count} beads lie within "
             f"{match_distance:g} µm of a slide point under the guessed map"
         )
@@ -100,7 +100,7 @@ def calibrate_drive(
         scanner.blank()
     good = np.isfinite(seen).all(axis=1)
     if good.sum() < 3:
-        raise CalibrationError(
+        raise ScannerCalibrationError(
             f"drive calibration: the spot was seen at {int(good.sum())} of {len(volts)} points"
         )
     return fit_affine(seen[good], volts[good]), seen
@@ -180,7 +180,7 @@ def estimate_drive_scale(
     fit_pts = np.array([[0.0, 0.0], [step, 0.0], [0.0, step]])
     _, seen = calibrate_drive(camera, scanner, camera_to_sample, fit_pts, power=power)
     if not np.isfinite(seen).all():
-        raise CalibrationError("drive calibration: the spot is not in view near 0 V")
+        raise ScannerCalibrationError("drive calibration: the spot is not in view near 0 V")
     scale = 0.5 * (np.linalg.norm(seen[1] - seen[0]) + np.linalg.norm(seen[2] - seen[0])) / step
     return seen[0], float(scale)
 
@@ -223,7 +223,9 @@ def calibrate_sim(
                 centre, um_per_v = estimate_drive_scale(cam, microscope.scanner, cam_fit.transform)
                 room = fill * half_view - float(np.abs(centre).max())
                 if room <= 0:
-                    raise CalibrationError("drive calibration: 0 V is at the edge of the view")
+                    raise ScannerCalibrationError(
+                        "drive calibration: 0 V is at the edge of the view"
+                    )
                 drive_span = room / um_per_v
             return calibrate_drive_only(
                 cam, microscope.scanner, cam_fit, drive_span=drive_span, drive_count=drive_count

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import CalibrationError, FieldError, HardwareValueError
+from ._errors import FieldError, HardwareValueError, ScannerCalibrationError
 from ._validate import in_range, pair, positive
 from ._validate import points as as_points
 
@@ -129,10 +129,10 @@ def fit_affine(src, dst, *, outlier_threshold: float | None = None) -> AffineFit
     if len(s) != len(d):
         raise HardwareValueError(f"src and dst differ in length: {len(s)} vs {len(d)}")
     if len(s) < 3:
-        raise CalibrationError(f"an affine fit needs >= 3 points, got {len(s)}")
+        raise ScannerCalibrationError(f"an affine fit needs >= 3 points, got {len(s)}")
     centred = s - s.mean(axis=0)
     if np.linalg.matrix_rank(centred, tol=1e-9 * max(1.0, np.abs(centred).max())) < 2:
-        raise CalibrationError("calibration points are collinear: cannot fit an affine map")
+        raise ScannerCalibrationError("calibration points are collinear: cannot fit an affine map")
     if outlier_threshold is None:
         method, threshold = cv2.LMEDS, 3.0  # LMEDS ignores the threshold
     else:
@@ -147,7 +147,7 @@ def fit_affine(src, dst, *, outlier_threshold: float | None = None) -> AffineFit
         refineIters=20,
     )
     if m is None:
-        raise CalibrationError("cv2.estimateAffine2D found no affine map for these points")
+        raise ScannerCalibrationError("cv2.estimateAffine2D found no affine map for these points")
     inliers = mask.ravel().astype(bool)
     if outlier_threshold is None:
         inliers[:] = True  # a clean grid: every point counts
@@ -159,7 +159,7 @@ def fit_affine(src, dst, *, outlier_threshold: float | None = None) -> AffineFit
     try:
         t = Affine2D(m)
     except HardwareValueError as exc:
-        raise CalibrationError(f"the fitted map is degenerate: {exc}") from None
+        raise ScannerCalibrationError(f"the fitted map is degenerate: {exc}") from None
     r = np.linalg.norm(t.apply(s[inliers]) - d[inliers], axis=1)
     return AffineFit(t, float(np.sqrt(np.mean(r**2))), float(r.max()), len(s), int(inliers.sum()))
 
@@ -250,13 +250,15 @@ class Calibration:
     @classmethod
     def from_dict(cls, data: dict) -> Calibration:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise CalibrationError(
+            raise ScannerCalibrationError(
                 f"not a {FORMAT} file (format = {data.get('format')!r})"
                 if isinstance(data, dict)
                 else f"not a {FORMAT} object"
             )
         if data.get("version") != VERSION:
-            raise CalibrationError(f"calibration version {data.get('version')!r} is not {VERSION}")
+            raise ScannerCalibrationError(
+                f"calibration version {data.get('version')!r} is not {VERSION}"
+            )
         known = {
             "camera_to_sample",
             "sample_to_drive",
@@ -267,10 +269,10 @@ class Calibration:
         }
         unknown = set(data) - known - {"format", "version"}
         if unknown:
-            raise CalibrationError(f"unknown calibration field(s): {sorted(unknown)}")
+            raise ScannerCalibrationError(f"unknown calibration field(s): {sorted(unknown)}")
         missing = {"camera_to_sample", "sample_to_drive", "drive_low", "drive_high"} - set(data)
         if missing:
-            raise CalibrationError(f"calibration lacks field(s): {sorted(missing)}")
+            raise ScannerCalibrationError(f"calibration lacks field(s): {sorted(missing)}")
         try:
             return cls(
                 camera_to_sample=Affine2D(data["camera_to_sample"]),
@@ -281,7 +283,7 @@ class Calibration:
                 drive_residual_um=data.get("drive_residual_um", 0.0),
             )
         except (HardwareValueError, TypeError) as exc:
-            raise CalibrationError(f"bad calibration: {exc}") from None
+            raise ScannerCalibrationError(f"bad calibration: {exc}") from None
 
     def save(self, path: str | os.PathLike) -> None:
         """Write JSON (floats round-trip exactly)."""
@@ -295,5 +297,5 @@ class Calibration:
             with open(path, encoding="utf-8") as fh:
                 data = json.load(fh)
         except json.JSONDecodeError as exc:
-            raise CalibrationError(f"{path}: not valid JSON: {exc}") from None
+            raise ScannerCalibrationError(f"{path}: not valid JSON: {exc}") from None
         return cls.from_dict(data)

@@ -65,7 +65,7 @@ import enum
 import math
 from dataclasses import dataclass, field, fields
 
-from tvflow._validate import count, finite_real, plain
+from tvflow.core import count, finite_real, plain
 
 from ._errors import HardwareValueError
 from ._faults import SimFaults

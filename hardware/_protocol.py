@@ -37,7 +37,7 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow._validate import COORDINATE_LIMIT_UM
+from tvflow.core import COORDINATE_LIMIT_UM
 
 from ._errors import ProtocolError
 

@@ -1,9 +1,9 @@
 """`RigPlant`: a rig (camera, detector, tracker, scanner) as a closed-loop plant.
 
-It has the shape of the engine's `Plant` protocol (`observe`, `act`, `now`,
-`sleep_until`, `period`, optional `start`, `stop`, `glitch_errors`) without importing the
-engine: devices know no controller. The engine's `Runner` drives it and owns the timing,
-the glitch and overrun policy, cancellation and the sinks.
+It is a `tvflow.core.Plant` (`observe`, `act`, `now`, `sleep_until`, `period`, optional
+`start`, `stop`, `glitch_errors`) and returns core's `Observation` and `ActOutcome`; it
+never imports the engine: devices know no controller. The engine's `Runner` drives it and
+owns the timing, the glitch and overrun policy, cancellation and the sinks.
 
 One step on the rig's clock:
 
@@ -29,9 +29,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import ActOutcome, Observation
 
 from ._camera import Camera
-from ._detect import Detection, Detector
+from ._detect import Detector
 from ._errors import FieldError, HardwareGlitch, HardwareTimeout
 from ._program import ScanProgram
 from ._safe_field import SafeField
@@ -74,52 +75,6 @@ class RigSettings:
         )
         if self.safe_field is not None:
             object.__setattr__(self, "safe_field", SafeField.of(self.safe_field))
-
-
-@dataclass(frozen=True, eq=False)
-class RigObservation:
-    """One frame of the rig (the engine's `Observation` attributes, and the detection).
-
-    Attributes:
-        positions: tracked positions [µm] (N, 2).
-        true_positions: the sample's true positions (simulated rigs) [µm] (N, 2), or None;
-            row i is the true bead paired with tracked bead i (optimal assignment).
-        fresh: per bead, found in this frame (N,) bool.
-        frame: the camera image (H, W) uint16.
-        pixel_to_sample: the detector's pixel → µm affine (2, 3).
-        warnings: detection and tracking warnings.
-        detection_ms: detection wall time [ms].
-        detection: the full `Detection`.
-    """
-
-    positions: np.ndarray
-    true_positions: np.ndarray | None
-    fresh: np.ndarray
-    frame: np.ndarray
-    pixel_to_sample: np.ndarray
-    warnings: tuple[str, ...]
-    detection_ms: float
-    detection: Detection
-
-
-@dataclass(frozen=True, eq=False)
-class RigOutcome:
-    """What the rig did with one decision (the engine's `ActOutcome` attributes).
-
-    Attributes:
-        applied: a scan ran.
-        busy: decision plus scan time from the moment the frame was in [s].
-        warnings: e.g. "scan refused: ... outside the safe field".
-        program: the `ScanProgram` applied, or None.
-    """
-
-    applied: bool
-    busy: float
-    warnings: tuple[str, ...] = ()
-    program: ScanProgram | None = None
-    elapsed: float | None = None
-    trajectory: np.ndarray | None = None
-    min_pair_distance: float | None = None
 
 
 class RigPlant:
@@ -222,7 +177,7 @@ class RigPlant:
     def sleep_until(self, t: float) -> None:
         self.clock.sleep_until(t)
 
-    def observe(self) -> RigObservation:
+    def observe(self) -> Observation:
         """Snap, detect, track; the decision and scan are timed from here."""
         frame = self.camera.snap()
         self._t_seen = self.clock.now()
@@ -232,7 +187,7 @@ class RigPlant:
         if truth is not None and len(truth) == len(positions):
             truth = truth[_pairing(positions, truth)]
         self._fresh_count = int(np.count_nonzero(~np.asarray(stale, dtype=bool)))
-        return RigObservation(
+        return Observation(
             positions=positions,
             true_positions=truth,
             fresh=~np.asarray(stale, dtype=bool),
@@ -240,10 +195,9 @@ class RigPlant:
             pixel_to_sample=np.asarray(self.detector.affine.array, dtype=np.float64),
             warnings=tuple(detection.warnings) + tuple(track_warnings),
             detection_ms=float(detection.elapsed_ms),
-            detection=detection,
         )
 
-    def act(self, decision, *, decision_time: float, during=None) -> RigOutcome:
+    def act(self, decision, *, decision_time: float, during=None) -> ActOutcome:
         """Charge `decision_time` [s], then scan the decision's path for its duration.
 
         `during`, if given, is called once the scan has started (pipelined loops decide
@@ -313,7 +267,7 @@ class RigPlant:
         predicted = getattr(decision, "predicted_positions", None)
         self._expected = predicted if program is not None and predicted is not None else None
         t_seen = self._t_seen if math.isfinite(self._t_seen) else self.clock.now()
-        return RigOutcome(
+        return ActOutcome(
             applied=program is not None,
             busy=float(self.clock.now() - t_seen),
             warnings=refused,

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow._validate import COORDINATE_LIMIT_UM
+from tvflow.core import COORDINATE_LIMIT_UM
 
 from ._errors import HardwareValueError
 from ._validate import finite

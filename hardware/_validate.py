@@ -1,6 +1,6 @@
 """Input checks at the hardware boundary; every error names the bad field and value.
 
-Thin names over `tvflow._validate` (the one validator module) that raise
+Thin names over `tvflow.core` (the one validator module) that raise
 `HardwareValueError` (a `ValueError`), with the hardware layer's argument order
 (value, name).
 """
@@ -8,9 +8,9 @@ Thin names over `tvflow._validate` (the one validator module) that raise
 from __future__ import annotations
 
 import numpy as np
-from tvflow._validate import count as _count
-from tvflow._validate import finite_real, plain
-from tvflow._validate import points as _points
+from tvflow.core import count as _count
+from tvflow.core import finite_real, plain
+from tvflow.core import points as _points
 
 from ._errors import HardwareValueError
 

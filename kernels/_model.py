@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-from tvflow._validate import finite_real
+from tvflow.core import finite_real
 
 from . import _quadrature as quad
 from ._params import FlowParams

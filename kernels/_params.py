@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, fields
 
-from tvflow._validate import finite_real
+from tvflow.core import finite_real
 
 
 class Amplitude(str, enum.Enum):

@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvflow._validate import finite_real
+from tvflow.core import finite_real
 
 FORMAT_VERSION = 4
 """Bumped whenever the build or the stored layout changes: older files are never read."""

@@ -1,6 +1,6 @@
 """Input checks at the kernel boundary: shapes, finiteness and counts, with named errors.
 
-Thin names over `tvflow._validate` (the one validator module), kept for the kernels'
+Thin names over `tvflow.core` (the one validator module), kept for the kernels'
 call sites. Kernel inputs are not bounded in magnitude here: the physical coordinate limit
 is applied where positions enter the program (scenarios, the rig, the bridge).
 """
@@ -8,7 +8,7 @@ is applied where positions enter the program (scenarios, the rig, the bridge).
 from __future__ import annotations
 
 import numpy as np
-from tvflow._validate import count, points
+from tvflow.core import count, points
 
 
 def as_array(value, name: str, shape_tail: tuple[int, ...], what: str) -> np.ndarray:

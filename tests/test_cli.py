@@ -185,7 +185,7 @@ def test_output_paths_are_checked_before_the_run(tmp_path, capsys, nothing_runs)
 
 
 def test_output_path_checks():
-    from tvflow._validate import ValidationError, output_path
+    from tvflow.core import ValidationError, output_path
 
     with pytest.raises(ValidationError, match="is a folder"):
         output_path("--json", ".")

@@ -7,10 +7,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from tvflow.core import StopReason
 from tvflow.engine import (
     ObjectiveParams,
     RunParams,
-    StopReason,
     assign,
     objective,
     parse_scenario,

@@ -200,7 +200,7 @@ def test_temperature_limit_in_a_run_is_reported_and_kept(model):
     assert summary["max_particle_temperature_rise_k"] <= 1.0 + 0.05
     assert len(summary["segments_history"]) == res.steps
     seg = summary["segments_history"][0][0]
-    assert set(seg) == {"centre", "angle", "length", "duration"}
+    assert set(seg) == {"centre", "angle", "length", "duration", "scan_count"}
     assert seg["length"] == FLOW.scan_length
 
 
@@ -296,8 +296,9 @@ max_steps = 120
 def test_a_recording_keeps_the_fixed_assignment_and_every_segment():
     from types import SimpleNamespace
 
-    from tvflow.engine import ScanSegment, load_scenario, scenario_from_dict
-    from tvflow.engine._recording import scenario_to_dict, segments
+    from tvflow.core import ScanSegment, segments_json
+    from tvflow.engine import load_scenario, scenario_from_dict
+    from tvflow.engine._recording import scenario_to_dict
     from tvflow.engine._replay import _same_decision
 
     swap = load_scenario("swap")
@@ -307,7 +308,7 @@ def test_a_recording_keeps_the_fixed_assignment_and_every_segment():
         ScanSegment(np.array([-3.0, 4.0, 1.0]), 0.125, 250),
     )
     d = SimpleNamespace(path=segs[0].path, duration=0.375, scan_count=750, segments=segs)
-    rows = segments(d, length=15.54)
+    rows = segments_json(d, length=15.54)
     assert [r["scan_count"] for r in rows] == [500, 250]
     assert rows[1]["centre"] == [-3.0, 4.0] and rows[1]["duration"] == 0.125
     assert _same_decision(d, {"decision": {"segments": rows}})

@@ -9,14 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from tvflow.engine import (
-    ActOutcome,
-    MemorySink,
-    Observation,
-    Runner,
-    RunParams,
-    StopReason,
-)
+from tvflow.core import ActOutcome, Observation, StopReason
+from tvflow.engine import MemorySink, Runner, RunParams
 
 TARGETS = np.array([[0.0, 0.0], [10.0, 0.0]])
 
@@ -91,7 +85,7 @@ class Plant:
             raise Glitch(f"frame {self.observations} dropped")
         return Observation(positions=self.p + 0.0, fresh=np.ones(len(self.p), bool))
 
-    def act(self, decision, *, decision_time):
+    def act(self, decision, *, decision_time, during=None):
         self.acts += 1
         if self.acts in self.act_glitch_at:
             raise Glitch("scanner hiccup")

@@ -87,7 +87,7 @@ def test_scan_reply_is_the_contract(client):
 def test_scan_reply_carries_every_segment_of_a_program():
     from types import SimpleNamespace
 
-    from tvflow.engine import ScanSegment
+    from tvflow.core import ScanSegment
     from tvflow.hardware import DecisionService
 
     segs = (

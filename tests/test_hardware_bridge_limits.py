@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 from hardware_fakes import FakeController, FakeLabVIEW
-from tvflow._validate import COORDINATE_LIMIT_UM
+from tvflow.core import COORDINATE_LIMIT_UM
 from tvflow.hardware import (
     MAX_ERROR_BYTES,
     MAX_MESSAGE_BYTES,

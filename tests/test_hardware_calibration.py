@@ -10,9 +10,9 @@ import pytest
 from tvflow.hardware import (
     Affine2D,
     Calibration,
-    CalibrationError,
     FieldError,
     HardwareValueError,
+    ScannerCalibrationError,
     ScanProgram,
     SimCameraSettings,
     SimMicroscope,
@@ -61,9 +61,9 @@ def test_fit_affine_drops_outliers_with_a_threshold():
 
 
 def test_fit_affine_refuses_degenerate_input():
-    with pytest.raises(CalibrationError, match=">= 3"):
+    with pytest.raises(ScannerCalibrationError, match=">= 3"):
         fit_affine([[0, 0], [1, 1]], [[0, 0], [1, 1]])
-    with pytest.raises(CalibrationError, match="collinear"):
+    with pytest.raises(ScannerCalibrationError, match="collinear"):
         fit_affine([[0, 0], [1, 1], [2, 2], [3, 3]], [[0, 0], [1, 1], [2, 2], [3, 3]])
     with pytest.raises(HardwareValueError, match="differ"):
         fit_affine([[0, 0], [1, 0], [0, 1]], [[0, 0], [1, 0]])
@@ -105,14 +105,14 @@ def test_calibration_load_names_what_is_wrong(tmp_path, edit, match):
     edit(data)
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(data))
-    with pytest.raises(CalibrationError, match=match):
+    with pytest.raises(ScannerCalibrationError, match=match):
         Calibration.load(path)
 
 
 def test_calibration_load_refuses_bad_json(tmp_path):
     path = tmp_path / "bad.json"
     path.write_text("{not json")
-    with pytest.raises(CalibrationError, match="JSON"):
+    with pytest.raises(ScannerCalibrationError, match="JSON"):
         Calibration.load(path)
 
 

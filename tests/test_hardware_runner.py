@@ -346,7 +346,7 @@ def test_a_multi_segment_decision_scans_every_segment_in_order():
     """Issue 11: a program of several paths becomes one ScanProgram per segment."""
     from types import SimpleNamespace
 
-    from tvflow.engine import ScanSegment
+    from tvflow.core import ScanSegment
 
     scope = _rig(diffusion=0.0)
     segs = (

@@ -1,4 +1,4 @@
-"""`tvflow._validate`: the one set of finite-real, count and point-array checks."""
+"""`tvflow.core`: the one set of finite-real, count and point-array checks."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from tvflow._validate import (
+from tvflow.core import (
     COORDINATE_LIMIT_UM,
     ValidationError,
     count,
@@ -124,8 +124,9 @@ def test_points_finite_and_bounded_with_the_index():
 
 def test_module_is_a_leaf():
     code = (
-        "import sys; import tvflow._validate; "
-        "bad = [m for m in sys.modules if m.startswith('tvflow.')]; "
-        "assert bad == ['tvflow._validate'], bad"
+        "import sys; import tvflow.core._validate; "
+        "bad = [m for m in sys.modules if m.startswith('tvflow.') and "
+        "not m.startswith('tvflow.core')]; "
+        "assert bad == [], bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

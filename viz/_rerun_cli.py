@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tvflow._validate import count, output_path
+from tvflow.core import count, output_path
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "tvflow"

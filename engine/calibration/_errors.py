@@ -1,9 +1,11 @@
 """The error of velocity calibration (the rig's camera/drive calibration has its own,
-`tvflow.hardware.CalibrationError`)."""
+`tvflow.hardware.ScannerCalibrationError`; both are a `tvflow.core.CalibrationError`)."""
 
 from __future__ import annotations
 
+from tvflow.core import CalibrationError
 
-class VelocityCalibrationError(ValueError):
+
+class VelocityCalibrationError(CalibrationError, ValueError):
     """A recorded run holds nothing to fit the velocity factor v to (no scans, no
     measurable motion)."""

@@ -1,10 +1,11 @@
 """Input checks shared by every layer: finite reals in a range, counts and point arrays.
 
-A leaf module (numpy only, no tvflow imports), so that `tvflow.kernels`, `tvflow.engine`,
+Part of `tvflow.core` (numpy only), so that `tvflow.kernels`, `tvflow.engine`,
 `tvflow.hardware` and the command line can all use it without breaking the import
 directions. Every error is a `ValueError` subclass (`ValidationError` by default; pass
 `error=` to raise a package's own subclass, e.g. `HardwareValueError`) whose message names
 the field and shows the bad value as plain text: ``nan``, not ``np.float64(nan)``.
+`did_you_mean` is the one "did you mean" hint for a misspelt key or name.
 
     finite_real("period", 1.67, lo=0, lo_open=True)    -> 1.67
     count("max_candidates", 10**12, lo=1, hi=10**7)    -> ValidationError: max_candidates
@@ -18,6 +19,7 @@ sign mistake, not a position.
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
 import os
@@ -29,10 +31,13 @@ from typing import Any
 
 import numpy as np
 
+from ._errors import TvflowValueError
+
 __all__ = [
     "COORDINATE_LIMIT_UM",
     "ValidationError",
     "count",
+    "did_you_mean",
     "finite_real",
     "output_path",
     "plain",
@@ -43,8 +48,18 @@ COORDINATE_LIMIT_UM = 5000.0
 """|x|, |y| [µm] of any position, target or path centre: 5 mm, past every field of view."""
 
 
-class ValidationError(ValueError):
+class ValidationError(TvflowValueError):
     """A value outside its documented domain: wrong type, not finite, out of range, bad shape."""
+
+
+def did_you_mean(name: str, choices) -> str:
+    """The hint for a misspelt `name`: `` (did you mean 'x'?)`` with the closest of
+    `choices` (any iterable of strings), or "" when none is close.
+
+        f"unknown key {key!r}{did_you_mean(key, allowed)}; allowed: ..."
+    """
+    near = difflib.get_close_matches(str(name), sorted(str(c) for c in choices), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""
 
 
 _repr = reprlib.Repr()

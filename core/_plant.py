@@ -2,14 +2,15 @@
 
 A plant observes (positions, true positions where known, the camera frame where there is
 one, which beads were freshly seen, warnings), acts on a decision (scans, or idles), and
-keeps a clock. Three plants implement it: the engine's `SimulatedSample`, the hardware's
-`RigPlant` (structurally: the hardware package never imports the engine, so its
-observations are its own classes with the same attribute names) and `ReplayPlant`.
+keeps a clock. The engine's `SimulatedSample` and `ReplayPlant` and the hardware's
+`RigPlant` and `BridgePlant` implement it; all of them return these very classes (engine
+and hardware both import `tvflow.core`, never each other).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -72,21 +73,6 @@ class Observation:
             return len(self.positions)
         return int(np.count_nonzero(self.fresh))
 
-    @classmethod
-    def of(cls, obs: Any) -> Observation:
-        """An `Observation` from any object with the same attributes (a hardware one)."""
-        if isinstance(obs, cls):
-            return obs
-        return cls(
-            positions=obs.positions,
-            true_positions=getattr(obs, "true_positions", None),
-            fresh=getattr(obs, "fresh", None),
-            frame=getattr(obs, "frame", None),
-            pixel_to_sample=getattr(obs, "pixel_to_sample", None),
-            warnings=tuple(getattr(obs, "warnings", ()) or ()),
-            detection_ms=getattr(obs, "detection_ms", None),
-        )
-
 
 @dataclass(frozen=True, eq=False)
 class ActOutcome:
@@ -119,23 +105,10 @@ class ActOutcome:
     def __post_init__(self) -> None:
         object.__setattr__(self, "trajectory", _frozen(self.trajectory))
         object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
-
-    @classmethod
-    def of(cls, out: Any) -> ActOutcome:
-        """An `ActOutcome` from any object with the same attributes (a hardware one)."""
-        if isinstance(out, cls):
-            return out
-        mpd = getattr(out, "min_pair_distance", None)
-        return cls(
-            applied=bool(out.applied),
-            elapsed=getattr(out, "elapsed", None),
-            busy=getattr(out, "busy", None),
-            trajectory=getattr(out, "trajectory", None),
-            min_pair_distance=None if mpd is None or not math.isfinite(mpd) else float(mpd),
-            warnings=tuple(getattr(out, "warnings", ()) or ()),
-            program=getattr(out, "program", None),
-            peak_temperature_rise=getattr(out, "peak_temperature_rise", None),
-        )
+        mpd = self.min_pair_distance
+        if mpd is not None:
+            mpd = float(mpd)
+            object.__setattr__(self, "min_pair_distance", mpd if math.isfinite(mpd) else None)
 
 
 class Plant(Protocol):
@@ -144,8 +117,9 @@ class Plant(Protocol):
     Optional members, used where present:
         start(), stop(): called once before the first observation and once however the
             run ends (blank the laser, stop the camera); `stop` must be safe to call twice.
-        glitch_errors: a tuple of exception types that mark a recoverable glitch (a
-            dropped frame): the `Runner` skips the step and observes again.
+        glitch_errors: a tuple of exception types that, besides `PlantGlitch` (always),
+            mark a recoverable glitch (a dropped frame): the `Runner` skips the step and
+            observes again.
         half_length: l [µm], when the controller has no flow model to say.
         exhausted: True when the plant has nothing more to show (a replay at the end of
             its recording): the `Runner` stops with `StopReason.END_OF_RECORD`.
@@ -166,16 +140,23 @@ class Plant(Protocol):
         """Take one frame and say where the beads are (may raise a glitch)."""
         ...
 
-    def act(self, decision, *, decision_time: float) -> ActOutcome:
+    def act(
+        self,
+        decision: Any,
+        *,
+        decision_time: float,
+        during: Callable[[], float] | None = None,
+    ) -> ActOutcome:
         """Charge `decision_time` [s] (laser off), then apply `decision` (may raise a glitch).
 
         `decision` has `.path` ((3,) [cx µm, cy µm, θ rad] or None), `.duration` [s] and
-        `.scan_count`, and usually `.predicted_positions` (N, 2).
+        `.scan_count`, `.segments` (`ScanSegment`s, read with `scan_segments`) and usually
+        `.predicted_positions` (N, 2).
 
-        Plants that can overlap computation with the scan also take ``during=``: a
-        callable they run once the scan has started (a pipelined `Runner` decides the next
-        step there) and whose returned seconds they charge, the next frame waiting for
-        max(scan, those). The `Runner` passes it only with a `DecisionPipeline`, and runs
-        it itself after `act` where a plant does not call it.
+        `during` (the `Runner` always passes it, None unless pipelined): a callable that a
+        plant which can overlap computation with the scan runs once the scan has started
+        (a pipelined `Runner` decides the next step there); it returns the seconds it is
+        charged, and the next frame waits for max(scan, those). A plant that cannot
+        overlap ignores it, and the `Runner` then runs it itself after `act`.
         """
         ...

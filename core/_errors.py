@@ -1,0 +1,35 @@
+"""The roots of every error tvflow raises on purpose; each layer subclasses them.
+
+TvflowError                    root: ``except TvflowError`` catches every one
+├── TvflowValueError           a bad argument or input (also a `ValueError`)
+│   └── ValidationError        (the validator's, `_validate.py`)
+├── CalibrationError           a calibration could not be fitted, read or trusted
+│                              (the hardware's scanner calibration and the engine's
+│                              velocity calibration both subclass it)
+└── PlantGlitch                a recoverable glitch of a plant (a dropped frame): the
+                               `Runner` skips the step and observes again
+"""
+
+from __future__ import annotations
+
+
+class TvflowError(Exception):
+    """Root of every error raised by tvflow on purpose."""
+
+
+class TvflowValueError(TvflowError, ValueError):
+    """A bad argument or input: out of range, wrong shape, wrong type, not finite.
+
+    Also a `ValueError`, so the command line reports it as a usage error (exit 2).
+    """
+
+
+class CalibrationError(TvflowError):
+    """A calibration (scanner affine, velocity factor) could not be fitted, read or trusted."""
+
+
+class PlantGlitch(TvflowError):
+    """A recoverable glitch of a plant (a dropped frame, one failed detection).
+
+    The `Runner` skips the step and observes again; `max_glitches` in a row end the run.
+    """
