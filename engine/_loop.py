@@ -26,7 +26,6 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from tvflow.core import Observation, Plant, PlantGlitch, StopReason, count, finite_real

@@ -111,9 +111,8 @@ def _modules_after(code: str) -> set[str]:
 def test_the_graph_sees_the_library():
     assert {"tvflow.core", "tvflow.engine._loop", "tvflow.hardware._rig"} <= set(MODULES)
     assert any(_in(t, "tvflow.core") for t, _ in GRAPH["tvflow.engine._loop"])
-    assert ("tvflow.engine._records", 30) in GRAPH["tvflow.engine._loop"] or any(
-        t == "tvflow.engine._records" for t, _ in GRAPH["tvflow.engine._loop"]
-    )
+    assert any(t == "tvflow.engine._results" for t, _ in GRAPH["tvflow.engine._loop"])
+    assert "tvflow.engine.calibration._online" in MODULES  # subpackages too
 
 
 def test_core_imports_nothing_of_tvflow_but_itself():
