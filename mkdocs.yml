@@ -78,6 +78,7 @@ nav:
   - Architecture: architecture.md
   - API reference:
       - api/index.md
+      - tvflow.core: api/core.md
       - tvflow.kernels: api/kernels.md
       - tvflow.engine: api/engine.md
       - tvflow.engine.calibration: api/calibration.md
