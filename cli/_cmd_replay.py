@@ -1,5 +1,8 @@
-"""`tvflow replay RUN.jsonl [--scenario S.toml] [--json OUT] [rerun flags]`: re-decide a
-recorded run (`tvflow simulate|run --record`) and report how the model did."""
+"""`tvflow replay RUN.jsonl [--scenario S.toml] [--frames RUN.zarr [--detector tvflow|trackpy]]
+[--json OUT] [rerun flags]`: re-decide a recorded run (`tvflow simulate|run --record`) and
+report how the model did; with `--frames` (`tvflow run --frames`), also detect the beads
+again on the recorded frames and report how far they are from the recorded positions
+(``redetect_rms_um``, ``redetect_missing``)."""
 
 from __future__ import annotations
 
@@ -37,6 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also fit the velocity factor v to the recorded steps and print v ± sd "
         "(--json: velocity_factor_fit, velocity_factor_fit_sd)",
     )
+    parser.add_argument(
+        "--frames",
+        default=None,
+        metavar="RUN.zarr",
+        help="the run's frames (tvflow run --frames): detect the beads on them again",
+    )
+    parser.add_argument(
+        "--detector",
+        choices=("tvflow", "trackpy"),
+        default="tvflow",
+        help="the detector for --frames (trackpy needs tvflow[trackpy]; default tvflow)",
+    )
     parser.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="kernels' arch")
     parser.add_argument(
         "-v", "--verbose", action="store_true", help="print one line per step to standard error"
@@ -51,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from tvflow.engine import RecordedRun, load_scenario, replay_run
 
     recorded = RecordedRun.read(args.recording)
+    frames = None if args.frames is None else _read_frames(args.frames)
     scenario = None if args.scenario is None else load_scenario(args.scenario)
     if args.json not in (None, "-"):
         folder = Path(args.json).resolve().parent
@@ -77,6 +93,17 @@ def run(args: argparse.Namespace) -> int:
         file=out,
     )
     summary = result.to_dict()
+    if frames is not None:
+        found = _redetect(recorded, frames, args.detector)
+        summary.update(found.to_dict())
+        rms = found.rms_um
+        print(
+            f"re-detected with {found.detector} on {found.frames} frames of {args.frames}: "
+            + ("no bead compared" if math.isnan(rms) else f"RMS {rms:.4f} µm")
+            + f" from the recorded positions, {found.missing} missing "
+            f"({found.ms_per_frame:.1f} ms per frame)",
+            file=out,
+        )
     if args.calibrate:
         from tvflow.engine.calibration import fit_recording
 
@@ -96,3 +123,36 @@ def run(args: argparse.Namespace) -> int:
         else:
             Path(args.json).write_text(text + "\n", encoding="utf-8")
     return 0
+
+
+def _read_frames(path: str):
+    """The frames store, or a usage error naming it."""
+    from tvflow.viz import RecordedFrames
+
+    from ._cli import UsageError
+
+    try:
+        return RecordedFrames.read(path)
+    except (ValueError, ImportError) as exc:
+        raise UsageError(f"--frames {path}: {exc}") from None
+
+
+def _redetect(recorded, frames, detector: str):
+    """Detect again on each stored frame; compare with its step's recorded positions."""
+    import numpy as np
+    from tvflow.hardware import redetect
+
+    row = {int(s["step"]): j for j, s in enumerate(recorded.steps)}
+    use = [i for i in range(frames.count) if int(frames.step[i]) in row]
+    lines = [row[int(frames.step[i])] for i in use]
+    n = len(recorded.targets)
+    fresh = np.array(
+        [
+            np.ones(n, bool)
+            if recorded.steps[j].get("fresh") is None
+            else np.array(recorded.steps[j]["fresh"], dtype=bool)
+            for j in lines
+        ]
+    ).reshape(len(lines), n)
+    pairs = ((frames.image(i), frames.pixel_to_sample[i]) for i in use)
+    return redetect(pairs, recorded.observed[lines], fresh, detector=detector)

@@ -33,6 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="override max_steps")
     parser.add_argument("--record", default=None, help="write one JSON line per cycle here")
     parser.add_argument("--json", default=None, help="write the run summary here")
+    parser.add_argument(
+        "--frames",
+        default=None,
+        metavar="RUN.zarr",
+        help="write every camera frame to this OME-Zarr image (needs tvflow[frames])",
+    )
     parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
     parser.add_argument(
         "--quiet", action="store_true", help="no per-step lines and no progress bar"
@@ -191,6 +197,11 @@ def run(args: argparse.Namespace) -> int:
         output_path("hardware.save_calibration", hw.save_calibration)
     if getattr(args, "rrd", None) and not args.no_rerun:
         output_path("--rrd", args.rrd)
+    if args.frames:
+        store = Path(args.frames)
+        if store.is_dir() and any(store.iterdir()) and not (store / "zarr.json").exists():
+            raise UsageError(f"--frames {args.frames!r} is a folder but not a zarr store")
+        output_path("--frames", store / "zarr.json")
     # A calibration file is checked now, before the loop's parts are built.
     file_calibration = None
     if kind is HardwareKind.NIDAQ or (
@@ -296,6 +307,15 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout, max_steps=params.max_steps, lines=not args.quiet and bar is None, bar=bar
     )
     sinks: list = [printer]
+    frames = None
+    if args.frames:  # before the recorder: its step lines name the frame index
+        from tvflow.viz import FrameRecorder
+
+        sim_clock = kind is HardwareKind.SIM and hw.clock == "virtual"
+        delay = hw.sim.faults.slow_writer_s if kind is HardwareKind.SIM else 0.0
+        # On a virtual clock waiting for the disk costs wall time, not simulated time.
+        frames = FrameRecorder(args.frames, write_delay=delay, drop_when_full=not sim_clock)
+        sinks.append(frames)
     if hw.record:
         header = recording_header(
             scenario,
@@ -306,7 +326,8 @@ def run(args: argparse.Namespace) -> int:
             pipeline=setup.pipeline is not None,
             hardware=kind.value,
         )
-        sinks.append(RunRecorder(hw.record, header=header))
+        index = None if frames is None else frames.frame_index
+        sinks.append(RunRecorder(hw.record, header=header, frame_index=index))
     rerun = rerun_from_args(args, scenario.name)
     sinks += rerun.rig_sinks()
     # While logging, records carry the model's predicted trajectory (every 100 scans).

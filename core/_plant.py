@@ -39,6 +39,9 @@ class Observation:
             shape (2, 3), for drawing `frame` under the positions; None without a camera.
         warnings: detection and tracking problems, human-readable.
         detection_ms: detection wall time [ms], or None where nothing was detected.
+        frame_time: when `frame` was exposed, on the plant's clock [s]: the camera's
+            hardware or driver timestamp where it gives one; None without a camera.
+        exposure: the exposure time of `frame` [s], or None.
     """
 
     positions: np.ndarray
@@ -48,6 +51,8 @@ class Observation:
     pixel_to_sample: np.ndarray | None = None
     warnings: tuple[str, ...] = ()
     detection_ms: float | None = None
+    frame_time: float | None = None
+    exposure: float | None = None
 
     def __post_init__(self) -> None:
         p = np.array(self.positions, dtype=np.float64)

@@ -156,7 +156,8 @@ class Runner:
             `Controller`); its optional `.predicted_trajectory(...)` serves `record_every`.
         targets: target positions [µm], shape (N, 2).
         params: stopping, timing and recording (`RunParams`).
-        sinks: objects with optional `on_start`, `on_step`, `on_end` methods.
+        sinks: objects with optional `on_start`, `on_step`, `on_end` methods, and an
+            optional `summary_extra()` whose keys join the summary's (`RunSummary.extra`).
         on_step: a plain callback, called after the sinks for every record.
         hooks: objects with optional ``after_observe(runner, observation, last_record)``
             (called after every observation, before the stop checks and the decision:
@@ -489,6 +490,8 @@ class Runner:
             overrun=bool(overrun),
             rms_observed=float(rms_distance(obs.positions, self.targets[assignment])),
             frame=obs.frame,
+            frame_time=obs.frame_time,
+            exposure=obs.exposure,
             pixel_to_sample=obs.pixel_to_sample,
             program=out.program,
             velocity_factor=v_now,
@@ -523,7 +526,7 @@ class Runner:
             scenario=self.scenario,
             method=getattr(ctl, "method", None),
             final_observed=tally.observed,
-            extra=self._plant_extra(),
+            extra={**self._plant_extra(), **self._sink_extra()},
             velocity_factor_final=self._velocity_state()[0],
             velocity_factor_sd_final=self._velocity_state()[1],
             redecisions=0 if self.pipeline is None else int(self.pipeline.redecisions),
@@ -539,6 +542,20 @@ class Runner:
             return dict(fn())
         except Exception as exc:  # a summary must not fail on a plant's extras
             return {"summary_extra_error": f"{type(exc).__name__}: {exc}"}
+
+    def _sink_extra(self) -> dict:
+        """The sinks' own summary keys (`summary_extra()`, e.g. frames_dropped), asked
+        before any `on_end`, so that every sink's end sees them."""
+        out: dict = {}
+        for sink in self.sinks:
+            fn = getattr(sink, "summary_extra", None)
+            if fn is None:
+                continue
+            try:
+                out.update(fn())
+            except Exception as exc:  # a summary must not fail on a sink's extras
+                out[f"{type(sink).__name__}_extra_error"] = f"{type(exc).__name__}: {exc}"
+        return out
 
     def _end(self, started: list, reason) -> None:
         first: Exception | None = None

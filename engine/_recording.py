@@ -9,7 +9,8 @@ nothing already done):
   parameters, velocity factor included), ``velocity_factor``, ``controller``,
   ``objective``, ``period_s``, ``run``, ``targets_um``, ``initial_positions_um``,
   ``initial_observed_um``, ``half_length_um``, ``window_um``, ``method``, ``command``,
-  ``rng`` (how the controller's stream is seeded) and ``info``.
+  ``rng`` (how the controller's stream is seeded), ``info`` and ``pixel_to_sample`` (the
+  camera's pixel → µm affine (2, 3), null without a camera).
 - one ``{"type": "step", ...}`` per step: ``step``, ``time_s``, ``observed_um`` (what the
   decision was made on), ``true_positions_um`` (null where unknown), ``fresh`` (null: all
   fresh), ``assignment``, ``decision`` (``segments``: a list of {``centre``, ``angle``,
@@ -19,7 +20,8 @@ nothing already done):
   chosen path should take the particles, in the order of ``observed_um``), ``rms_um``,
   ``rms_observed_um``, ``objective``, ``path_distance_um``, ``min_pair_distance_um``,
   ``elapsed_s``, ``decision_ms``, ``decision_time_s``, ``detection_ms``, ``busy_s``,
-  ``overrun``, ``warnings``.
+  ``overrun``, ``warnings``; with a frames store (`tvflow run --frames`) also
+  ``frame_index``, the step's frame in it (null: dropped).
 - ``{"type": "end", ...}``: the `RunSummary.to_dict()` keys, plus ``final_observed_um``.
 
 Non-finite numbers are written as null.
@@ -35,6 +37,7 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import IO
 
@@ -208,11 +211,21 @@ class RunRecorder:
     Args:
         path: the file to write (truncated).
         header: settings for the header line (`recording_header`).
+        frame_index: where the step's camera frame was stored (a frames store's
+            ``frame_index(step)``, e.g. `tvflow.viz.FrameRecorder`): each step line then
+            has ``frame_index`` (null: no frame, or it was dropped).
     """
 
-    def __init__(self, path: str | os.PathLike, *, header: dict | None = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        header: dict | None = None,
+        frame_index: Callable[[int], int | None] | None = None,
+    ) -> None:
         self.path = os.fspath(path)
         self.header = dict(header or {})
+        self.frame_index = frame_index
         self._fh: IO[str] | None = None
         self._length = math.nan
 
@@ -232,13 +245,17 @@ class RunRecorder:
             "window_um": start.window,
             "method": start.method,
             "time_s": start.time,
+            "pixel_to_sample": start.pixel_to_sample,
         }
         line.setdefault("info", {})
         line["info"] = {**_clean(start.info), **line["info"]}
         self._write(line)
 
     def on_step(self, record: StepRecord) -> None:
-        self._write(step_line(record, length=self._length))
+        line = step_line(record, length=self._length)
+        if self.frame_index is not None:
+            line["frame_index"] = self.frame_index(record.step)
+        self._write(line)
 
     def on_end(self, summary: RunSummary) -> None:
         if self._fh is None:

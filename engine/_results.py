@@ -103,6 +103,9 @@ class StepRecord:
         velocity_factor_sd: the standard deviation of that estimate (NaN when fixed).
         peak_temperature_rise: the largest temperature rise [K] any particle saw during
             the step, from the plant (NaN where the plant does not say).
+        frame_time: when `frame` was exposed, on the plant's clock [s] (a camera's
+            hardware or driver timestamp where it gives one), or None.
+        exposure: the exposure time of `frame` [s], or None.
     """
 
     step: int
@@ -137,6 +140,8 @@ class StepRecord:
     velocity_factor: float = math.nan
     velocity_factor_sd: float = math.nan
     peak_temperature_rise: float = math.nan
+    frame_time: float | None = None
+    exposure: float | None = None
 
     def __post_init__(self) -> None:
         for name in (

@@ -38,6 +38,7 @@ from ._protocol import (
     send_message,
 )
 from ._pylon import PylonCamera, PylonEmulatorCamera
+from ._redetect import DetectorKind, Redetection, redetect
 from ._render import SimCameraSettings
 from ._rig import RigPlant, RigSettings
 from ._safe_field import SafeField
@@ -63,6 +64,7 @@ __all__ = [
     "Detection",
     "DetectionSettings",
     "Detector",
+    "DetectorKind",
     "DeviceStateError",
     "DriverError",
     "FieldError",
@@ -79,6 +81,7 @@ __all__ = [
     "PylonCamera",
     "PylonEmulatorCamera",
     "RealClock",
+    "Redetection",
     "RigPlant",
     "RigSettings",
     "SafeField",
@@ -104,5 +107,6 @@ __all__ = [
     "fit_affine",
     "grid",
     "read_message",
+    "redetect",
     "send_message",
 ]

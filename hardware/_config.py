@@ -32,6 +32,7 @@ blank_frame_rate = 0.0     # the frame comes back blank (no beads visible)
 lost_bead_rate = 0.0       # each bead is missing from the frame
 scanner_error_rate = 0.0   # apply() raises a glitch (the laser stays blanked)
 seed = 0                   # the faults' own random stream
+slow_writer_s = 0.0        # s added to every frame write (--frames): a slow disk
 
 [hardware.nidaq]
 x = "Dev1/ao0"
@@ -176,6 +177,7 @@ _NUMBERS: dict[str, tuple[float, float, bool, str]] = {
     "blank_frame_rate": (0.0, 1.0, False, ""),
     "lost_bead_rate": (0.0, 1.0, False, ""),
     "scanner_error_rate": (0.0, 1.0, False, ""),
+    "slow_writer_s": (0.0, math.inf, False, "s"),
 }
 # key -> (lo, hi)
 _INTS: dict[str, tuple[int, int | None]] = {

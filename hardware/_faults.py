@@ -9,6 +9,10 @@ noise are the same as without faults:
 - `lost_bead_rate`: each bead is left out of the frame on its own (out of focus, merged);
 - `scanner_error_rate`: applying a program raises `HardwareGlitch`; the scanner blanks.
 
+and one delay, not a rate: `slow_writer_s`, seconds added to every frame write of
+`tvflow run --frames` (a slow disk: the writer falls behind and frames are dropped, never
+the loop slowed).
+
 Faults apply from the first frame a rig takes once they are set (`tvflow run` sets them
 after calibrating on the clean rig). A rig whose first frames show too few beads cannot
 start tracking: that is a glitch, and `max_glitches` of them end the run (exit 1).
@@ -17,6 +21,7 @@ start tracking: that is a glitch, and `max_glitches` of them end the run (exit 1
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +49,7 @@ class SimFaults:
         lost_bead_rate: per bead and snap, the bead is missing from the frame.
         scanner_error_rate: per applied program, a `HardwareGlitch` (laser blanked).
         seed: the faults' random stream; None derives it from the microscope's seed.
+        slow_writer_s: seconds added to every frame write (`--frames`), ≥ 0.
     """
 
     camera_error_rate: float = 0.0
@@ -51,6 +57,7 @@ class SimFaults:
     lost_bead_rate: float = 0.0
     scanner_error_rate: float = 0.0
     seed: int | None = None
+    slow_writer_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -64,6 +71,11 @@ class SimFaults:
             )
         if self.seed is not None:
             object.__setattr__(self, "seed", count(self.seed, "faults.seed"))
+        object.__setattr__(
+            self,
+            "slow_writer_s",
+            in_range(self.slow_writer_s, "faults.slow_writer_s", 0.0, math.inf),
+        )
 
     @property
     def active(self) -> bool:

@@ -195,6 +195,8 @@ class RigPlant:
             pixel_to_sample=np.asarray(self.detector.affine.array, dtype=np.float64),
             warnings=tuple(detection.warnings) + tuple(track_warnings),
             detection_ms=float(detection.elapsed_ms),
+            frame_time=float(frame.timestamp),
+            exposure=float(frame.exposure),
         )
 
     def act(self, decision, *, decision_time: float, during=None) -> ActOutcome:

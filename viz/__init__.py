@@ -14,6 +14,7 @@ Typical use, in a command::
         result = simulate_scenario(out.prepare(scenario), sinks=out.sinks())
 """
 
+from ._frames import FrameRecorder, RecordedFrames
 from ._plots import (
     histogram_view,
     log_histogram,
@@ -32,7 +33,9 @@ from ._sweep_plot import png_sweep
 
 __all__ = [
     "Check",
+    "FrameRecorder",
     "ProgressSink",
+    "RecordedFrames",
     "RerunOutput",
     "RerunProposer",
     "RerunRigSink",
