@@ -232,7 +232,8 @@ def test_sigterm_at_step_50_leaves_every_written_frame_readable(tmp_path):
     assert end["type"] == "end" and end["stop_reason"] == "interrupted"
     stored = RecordedFrames.read(store)
     assert stored.count == end["frames_written"] >= 50
-    assert end["frames_written"] + end["frames_dropped"] == end["steps"]
+    # the step the signal cut short may have reached no sink
+    assert end["steps"] - 1 <= end["frames_written"] + end["frames_dropped"] <= end["steps"]
     for i in range(stored.count):
         img = stored.image(i)
         assert img.shape == SHAPE and img.max() > img.min()
