@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    from tvflow._validate import output_path
+    from tvflow.core import output_path
     from tvflow.engine import RecordedRun
 
     recorded = RecordedRun.read(args.recording)

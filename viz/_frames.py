@@ -108,7 +108,7 @@ class FrameRecorder:
         drain_timeout: float = 60.0,
         drop_when_full: bool = True,
     ) -> None:
-        from tvflow._validate import count, finite_real
+        from tvflow.core import count, finite_real
 
         self.path = os.fspath(path)
         self.queue_size = count("queue_size", queue_size, lo=1)
