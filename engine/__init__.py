@@ -31,7 +31,10 @@ from ._decision import (
     ControllerParams,
     Decision,
 )
+from ._constraints import Constraints, zone_peak_rise
 from ._geometry import nearest_distance, segment_distances
+from ._goal_spec import Goal, GoalSpecError, LayoutRing, PairSet, Placement, Stage, goal_from_dict
+from ._goals import GoalState, GoalTracker
 from ._loop import MEASURED, Runner, RunParams
 from ._models import DEFAULT_MODE, clear_flow_models, flow_model, make_models, true_flow_params
 from ._mpc import ModelPredictive, dose_ladder
@@ -44,10 +47,12 @@ from ._objective import (
     rms_distance,
 )
 from ._pipeline import DecisionPipeline, PipelineParams
+from ._placement import PlacedTargets, place, placed_points
 from ._reach import action_prefactor, path_distance_cap
 from ._recording import RecordedRun, RecordError, RunRecorder, recording_header, scenario_to_dict
 from ._replay import ReplayPlant, ReplayResult, ReplayStep, replay_run
 from ._results import (
+    GoalRecord,
     MemorySink,
     RunStart,
     RunSummary,
@@ -72,8 +77,28 @@ from ._scenario import (
 from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
 from ._temperature import peak_rise
+from ._transport import TransportPath, ring_positions
+from ._zones import Zone
 
 __all__ = [
+    "Constraints",
+    "Goal",
+    "GoalRecord",
+    "GoalSpecError",
+    "GoalState",
+    "GoalTracker",
+    "LayoutRing",
+    "PairSet",
+    "PlacedTargets",
+    "Placement",
+    "Stage",
+    "TransportPath",
+    "Zone",
+    "goal_from_dict",
+    "place",
+    "placed_points",
+    "ring_positions",
+    "zone_peak_rise",
     "DEFAULT_METHOD",
     "DEFAULT_MODE",
     "LAYOUT_FIELDS",

@@ -33,7 +33,7 @@ from tvflow.core import Observation, Plant, PlantGlitch, StopReason, count, fini
 from ._assignment import TargetAssignment, assign
 from ._geometry import nearest_distance
 from ._objective import min_pair_distance, rms_distance
-from ._results import WARNINGS_KEPT, RunStart, RunSummary, StepRecord
+from ._results import WARNINGS_KEPT, GoalRecord, RunStart, RunSummary, StepRecord
 
 MEASURED = "measured"
 """`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
@@ -146,6 +146,43 @@ class _Tally:
             self.closest = min(self.closest, float(min_pair_distance(positions)))
 
 
+@dataclass(frozen=True, eq=False)
+class _Aim:
+    """One observation's goal (a `GoalTracker`'s `GoalState`), in place of an assignment."""
+
+    state: Any
+
+    @classmethod
+    def of(cls, tracker, controller, positions, t_obs: float, period: float) -> _Aim:
+        state = tracker.observe(positions, t_obs, period=period)
+        constrain = getattr(controller, "set_constraints", None)
+        if constrain is not None:
+            constrain(state.constraints)
+        elif state.constraints.active:
+            raise ValueError(
+                "apart pairs and zones need a controller with set_constraints "
+                f"(method 'mpc'), got {type(controller).__name__}"
+            )
+        return cls(state)
+
+    def record(self, decision, applied: bool, controller) -> GoalRecord:
+        """What the step's record keeps of the goal."""
+        s = self.state
+        rise = math.nan
+        if applied and s.constraints.zones:
+            segs = getattr(decision, "segments", None) or ()
+            paths = [seg.path for seg in segs] or [decision.path]
+            rise = s.constraints.zone_rise(np.array(paths), controller.model.params)
+        return GoalRecord(
+            stage=s.stage,
+            placed=s.placed,
+            centre=s.centre,
+            rotation=s.rotation,
+            tracking_error=s.tracking_error,
+            zone_temperature_rise=rise,
+        )
+
+
 class Runner:
     """The closed loop (see the module docstring).
 
@@ -166,6 +203,11 @@ class Runner:
             e.g. an idle one when too few beads are fresh).
         seed, scenario: the run's seed and scenario name, for the summary.
         info: JSON-ready settings handed to the sinks in `RunStart.info`.
+        goal: a `GoalTracker` (placement, pairs, paths, stages, zones): every observation
+            gets its own targets from it (the controller steers to where they are at the
+            end of the step), the run converges when its last stage is held, and the
+            controller gets the stage's hard constraints (`set_constraints`); `targets`
+            is then ignored (None allowed).
         calibration: an `OnlineCalibration` (a hook: it learns v after every observation
             and keeps the controller's model near it); each record carries its estimate.
         pipeline: a `DecisionPipeline`: each step's decision is the plan made during the
@@ -193,11 +235,15 @@ class Runner:
         scenario: str | None = None,
         info: dict | None = None,
         assignment_mode: str = "hungarian",
+        goal=None,
     ) -> None:
         if not callable(getattr(controller, "propose", None)):
             raise ValueError(
                 f"controller must have propose(positions, targets), got {type(controller).__name__}"
             )
+        self.goal = goal
+        if goal is not None and targets is None:
+            targets = np.zeros((goal.n, 2))
         tgt = np.array(targets, dtype=np.float64)
         if tgt.ndim != 2 or tgt.shape[1] != 2 or not np.isfinite(tgt).all():
             raise ValueError(f"targets must be finite, shape (N, 2), got shape {tgt.shape}")
@@ -253,13 +299,15 @@ class Runner:
             t0 = plant.now()
             obs, t_obs = self._observe(tally)
             tally.observed = obs.positions
-            if len(obs.positions) != len(self.targets):
+            if self.goal is None and len(obs.positions) != len(self.targets):
                 raise ValueError(
                     f"the plant shows {len(obs.positions)} particles but there are "
                     f"{len(self.targets)} targets"
                 )
-            assignment = self._assign(obs.positions)
+            assignment = self._assign(obs.positions, t_obs)
             tally.seen(*self._truth(obs, assignment))
+            if isinstance(assignment, _Aim):
+                self._first_targets = assignment.state.targets
             run_start = self._run_start(obs, t_obs)
             for sink in self.sinks:
                 fn = getattr(sink, "on_start", None)
@@ -280,7 +328,7 @@ class Runner:
                             fn(record)
                 obs, t_obs = self._observe(tally)
                 tally.observed = obs.positions
-                assignment = self._assign(obs.positions)
+                assignment = self._assign(obs.positions, t_obs)
                 tally.seen(*self._truth(obs, assignment))
         except KeyboardInterrupt:
             reason = StopReason.INTERRUPTED
@@ -319,8 +367,11 @@ class Runner:
         if tally.glitches_in_row >= self.params.max_glitches:
             raise exc
 
-    def _assign(self, positions: np.ndarray) -> np.ndarray:
-        """Particle i's target index: Hungarian, or i itself under "fixed" assignment."""
+    def _assign(self, positions: np.ndarray, t_obs: float = math.nan):
+        """Particle i's target index: Hungarian, or i itself under "fixed" assignment;
+        with a goal, the `_Aim` of this observation."""
+        if self.goal is not None:
+            return _Aim.of(self.goal, self.controller, positions, t_obs, float(self.plant.period))
         if self.fixed_assignment:
             if len(positions) != len(self.targets):
                 raise ValueError(
@@ -330,9 +381,15 @@ class Runner:
             return np.arange(len(positions))
         return assign(positions, self.targets)
 
+    def _targets(self, assignment) -> np.ndarray:
+        """Each particle's target now [µm], (N, 2)."""
+        if isinstance(assignment, _Aim):
+            return assignment.state.targets
+        return self.targets[assignment]
+
     def _truth(self, obs: Observation, assignment) -> tuple[np.ndarray, float]:
         positions = obs.positions if obs.true_positions is None else obs.true_positions
-        return positions, float(rms_distance(positions, self.targets[assignment]))
+        return positions, float(rms_distance(positions, self._targets(assignment)))
 
     def _hook(self, name: str, *args):
         result = None
@@ -345,7 +402,10 @@ class Runner:
 
     def _stop_reason(self, obs, assignment, tally: _Tally, wall0: float) -> StopReason | None:
         p = self.params
-        if float(rms_distance(obs.positions, self.targets[assignment])) < p.stop_rms:
+        if isinstance(assignment, _Aim):
+            if self.goal.done:
+                return StopReason.CONVERGED
+        elif float(rms_distance(obs.positions, self.targets[assignment])) < p.stop_rms:
             return StopReason.CONVERGED
         if p.max_stalled_steps and tally.stalled_run >= p.max_stalled_steps:
             return StopReason.STALLED
@@ -367,7 +427,7 @@ class Runner:
         if self.scenario is not None:
             info.setdefault("scenario", self.scenario)
         return RunStart(
-            targets=self.targets,
+            targets=self.targets if self.goal is None else self._first_targets,
             positions=obs.positions if obs.true_positions is None else obs.true_positions,
             observed=obs.positions,
             period=float(self.plant.period),
@@ -399,14 +459,18 @@ class Runner:
         measured = p.decision_time == MEASURED
         fixed = 0.0 if measured else float(p.decision_time)
         pipe = self.pipeline
+        aim = assignment if isinstance(assignment, _Aim) else None
+        targets = self.targets if aim is None else aim.state.plan_targets
+        if aim is not None:
+            assignment = np.arange(len(targets))
         w0 = time.perf_counter()
         if pipe is not None:
             redecided, had_plan = pipe.redecisions, pipe.plan is not None
-            decision, serial = pipe.decide(obs.positions, self.targets, assignment=assignment)
+            decision, serial = pipe.decide(obs.positions, targets, assignment=assignment)
             full = (not had_plan) or pipe.redecisions > redecided
             decision_ms = 1e3 * serial
         else:
-            decision = ctl.propose(obs.positions, self.targets, assignment=assignment)
+            decision = ctl.propose(obs.positions, targets, assignment=assignment)
             measured_ms = 1e3 * (time.perf_counter() - w0)
             decision_ms = float(getattr(decision, "decision_ms", None) or measured_ms)
             full = True
@@ -424,7 +488,7 @@ class Runner:
 
             def during() -> float:
                 planned[0] = True
-                seconds = pipe.plan_next(chosen, self.targets, assignment=assignment)
+                seconds = pipe.plan_next(chosen, targets, assignment=assignment)
                 return seconds if measured else fixed
 
         predicted_traj = None
@@ -445,7 +509,8 @@ class Runner:
         plant.sleep_until(t_obs + elapsed)
         busy = out.busy if out.busy is not None else t_after - t_obs
         overrun = busy > period * (1 + 1e-9)
-        positions, rms = self._truth(obs, assignment)
+        positions, rms = self._truth(obs, aim if aim is not None else assignment)
+        now = targets[assignment] if aim is None else aim.state.targets
         path = getattr(decision, "path", None)
         applied = bool(out.applied)
         half = _half_length(ctl, plant)
@@ -467,8 +532,8 @@ class Runner:
             time=t_obs,
             positions=positions,
             observed=obs.positions,
-            targets=self.targets[assignment],
-            assignment=assignment,
+            targets=now,
+            assignment=assignment if aim is None else aim.state.assignment,
             rms=rms,
             objective=float(getattr(decision, "current_objective", math.nan)),
             decision=decision,
@@ -488,7 +553,7 @@ class Runner:
             detection_ms=obs.detection_ms,
             busy=float(busy),
             overrun=bool(overrun),
-            rms_observed=float(rms_distance(obs.positions, self.targets[assignment])),
+            rms_observed=float(rms_distance(obs.positions, now)),
             frame=obs.frame,
             frame_time=obs.frame_time,
             exposure=obs.exposure,
@@ -499,6 +564,7 @@ class Runner:
             peak_temperature_rise=(
                 math.nan if out.peak_temperature_rise is None else float(out.peak_temperature_rise)
             ),
+            goal=None if aim is None else aim.record(decision, applied, ctl),
         )
         tally.records.append(record if record.frame is None else replace(record, frame=None))
         return record

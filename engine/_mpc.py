@@ -22,7 +22,11 @@ each on the predicted outcome of the ones before (the AOD switches paths between
 
 Constraints: path centres stay in the window; `min_path_distance`; and
 `max_temperature_rise`, checked at the particles' positions at the start, at frames
-during, and at the end of every segment (`_temperature`).
+during, and at the end of every segment (`_temperature`). The hard constraints of
+`set_constraints` (`Constraints`: apart pairs and protected zones) reject a candidate
+whose path touches or heats a zone, or whose predicted trajectory, sampled every
+n / `CONSTRAINT_FRAMES` scans, brings an apart pair too close or a bead into a keep-out
+zone.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tvflow.core import ScanSegment
 
+from ._constraints import Constraints
 from ._controllers import Controller
 from ._decision import ControllerMethod, Decision
 from ._geometry import nearest_distance
@@ -93,6 +98,9 @@ TEMPERATURE_POOL = 48
 TEMPERATURE_FRAMES = 8
 """Frames per segment (besides start and end) where the temperature limit is checked."""
 
+CONSTRAINT_FRAMES = 32
+"""Frames per segment (besides the start) where the hard constraints are checked."""
+
 HORIZON_AUTO = 2
 """Steps of lookahead tried when the greedy step stalls and `horizon` is left out."""
 
@@ -151,8 +159,34 @@ class ModelPredictive(Controller):
         self._t_safe = math.inf if self.t_max is None else safe_distance(flow, self.t_max)
         self._blocked = False
         self._evaluated = 0
+        self.constraints = Constraints()
 
     # ------------------------------------------------------------------ public
+    def set_constraints(self, constraints: Constraints) -> None:
+        """The hard constraints (apart pairs, protected zones) of the next decisions."""
+        if not isinstance(constraints, Constraints):
+            raise ValueError(f"constraints must be Constraints, got {type(constraints).__name__}")
+        self.constraints = constraints
+
+    def feasible(self, p, plans) -> np.ndarray:
+        """Mask (len(plans),): each plan's trajectory from p (N, 2), sampled every
+        n / `CONSTRAINT_FRAMES` scans, keeps the frame constraints (`Constraints`)."""
+        ok = np.ones(len(plans), dtype=bool)
+        if not self.constraints.on_frames or not len(plans):
+            return ok
+        for j in {pl.rung for pl in plans}:
+            idx = [k for k, pl in enumerate(plans) if pl.rung == j]
+            n = self.schedule[j][1]
+            paths = np.array([plans[k].path for k in idx])
+            _, hist = self.model.trajectories(
+                p, paths, scan_count=n, record_every=max(1, n // CONSTRAINT_FRAMES)
+            )
+            frames = np.concatenate(
+                [np.swapaxes(hist, 1, 2), np.stack([plans[k].final for k in idx])[:, None]], axis=1
+            )
+            ok[idx] = self.constraints.frames_allowed(frames, p)
+        return ok
+
     def propose(self, positions, targets, *, assignment=None) -> Decision:
         """Plan this period's scan program (see `Controller.propose`)."""
         start = time.perf_counter()
@@ -243,6 +277,8 @@ class ModelPredictive(Controller):
             if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
                 return None
             if self.t_max is not None and not self._segment_cool(q, pl):
+                return None
+            if not self.feasible(q, [pl])[0]:
                 return None
             plans.append(pl)
             q = pl.final
@@ -337,6 +373,12 @@ class ModelPredictive(Controller):
                 if self._segment_cool(p, plan):
                     best = plan
                     break
+        # The hard constraints along the trajectory: the best plan that keeps them.
+        if best is not None and self.constraints.on_frames and not self.feasible(p, [best])[0]:
+            raw = [_Plan(path, j, sigma, self._final(p, path, j)) for sigma, path, j in pool]
+            rest = [pl for pl in [*plans, *raw] if pl is not best]
+            ok = self.feasible(p, rest)
+            best = rest[int(np.argmax(ok))] if ok.any() else None
         return best
 
     # ------------------------------------------------------------------ batch
@@ -407,6 +449,8 @@ class ModelPredictive(Controller):
             ok &= nearest_distance(paths, p, l) >= self.params.min_path_distance
         if self.t_max is not None:
             ok &= self._cool(p, paths)
+        if self.constraints.zones:
+            ok &= self.constraints.paths_allowed(paths, self.model.params)
         return ok
 
     def _cool(self, positions, paths) -> np.ndarray:
@@ -463,6 +507,8 @@ class ModelPredictive(Controller):
                 sigma[short[~cool]] = np.inf
                 if not cool.all():
                     self._blocked = True
+            if self.constraints.on_frames:
+                sigma[~self.constraints.frames_allowed(final[:, None], p)] = np.inf
             top = np.argsort(sigma)[:keep]
             self._track(sigma[top], j)
             here = float(sigma[top[0]]) if len(top) else math.inf
@@ -577,6 +623,8 @@ class ModelPredictive(Controller):
                 f_new = self.model.trajectories(p, flat[ok], scan_count=n)
                 self._evaluated += int(ok.sum())
                 s_new = objective(f_new, goal, self.objective)
+                if self.constraints.on_frames:
+                    s_new[~self.constraints.frames_allowed(f_new[:, None], p)] = np.inf
                 sig[ok] = np.where(np.isfinite(s_new), s_new, np.inf)
             grid = sig.reshape(len(idx), L)
             pick = np.argmin(grid, axis=1)

@@ -56,4 +56,6 @@ def plan_horizon(controller, p, goal, sigma_now: float, *, horizon: int):
     first = best[2]
     if controller.t_max is not None and not controller._segment_cool(p, first):
         return None
+    if not controller.feasible(p, [first])[0]:
+        return None
     return first

@@ -73,8 +73,12 @@ def _fields(obj) -> dict:
 
 
 def _layout(layout) -> dict:
-    from ._scenario import LayoutGrid, LayoutRandom
+    from ._scenario import LayoutGrid, LayoutRandom, LayoutRing
 
+    if layout is None:
+        return {}
+    if isinstance(layout, LayoutRing):
+        return {"ring": _fields(layout)}
     if isinstance(layout, LayoutGrid):
         return {"grid": _fields(layout)}
     if isinstance(layout, LayoutRandom):
@@ -121,13 +125,26 @@ def scenario_to_dict(scenario) -> dict:
         "seed": int(scenario.seed),
         "flow": _fields(scenario.flow),
         "step": {"duration": float(scenario.period)},
-        "objective": _fields(scenario.objective),
+        "objective": {
+            **_fields(scenario.objective),
+            **_clean(scenario.goal_keys.get("objective", {})),
+        },
         "controller": _fields(scenario.controller),
         "particles": _layout(scenario.particles),
-        "targets": {**_layout(scenario.targets), "assign": scenario.assign},
+        "targets": {
+            **_layout(scenario.targets),
+            "assign": scenario.assign,
+            **scenario.goal_keys.get("targets", {}),
+        },
         "run": run,
         "model": model,
+        **_goal_keys(scenario.goal_keys),
     }
+
+
+def _goal_keys(keys: dict) -> dict:
+    """The goal's top-level keys (stages, zones) and [objective] pairs, as given."""
+    return {k: _clean(v) for k, v in keys.items() if k not in ("targets", "objective")}
 
 
 def recording_header(
@@ -161,7 +178,10 @@ def recording_header(
         "true_flow": _fields(scenario.true_flow),
         "velocity_factor": float(scenario.flow.velocity_factor),
         "controller": _fields(scenario.controller),
-        "objective": _fields(scenario.objective),
+        "objective": {
+            **_fields(scenario.objective),
+            **_clean(scenario.goal_keys.get("objective", {})),
+        },
         "run": _fields(scenario.run),
         "rng": "sequential",
         "info": _clean(info),

@@ -57,6 +57,43 @@ class RunStart:
 
 
 @dataclass(frozen=True, eq=False)
+class GoalRecord:
+    """What a step's record keeps of a goal beyond fixed targets (`GoalTracker`).
+
+    Attributes:
+        stage: the stage index the step was steered to.
+        placed: the placed pattern [µm], shape (M, 2) (M = 0 without a pattern).
+        centre: the pattern's placed centre [µm] (2,), NaN without a pattern.
+        rotation: its rotation [rad].
+        tracking_error: per transport path, the bead's distance to its target [µm].
+        zone_temperature_rise: the largest rise at the protected zones under the applied
+            scans [K] (NaN without zones or without a scan).
+    """
+
+    stage: int
+    placed: np.ndarray
+    centre: np.ndarray
+    rotation: float
+    tracking_error: tuple[float, ...] = ()
+    zone_temperature_rise: float = math.nan
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "placed", _frozen(self.placed))
+        object.__setattr__(self, "centre", _frozen(self.centre))
+
+    def to_dict(self) -> dict:
+        """The placement as JSON: {"centre_um", "rotation_rad", "points_um"}, or None
+        without a pattern."""
+        if not len(self.placed):
+            return {}
+        return {
+            "centre_um": [float(v) for v in self.centre],
+            "rotation_rad": float(self.rotation),
+            "points_um": self.placed.tolist(),
+        }
+
+
+@dataclass(frozen=True, eq=False)
 class StepRecord:
     """One step of the loop, as the sinks see it.
 
@@ -106,6 +143,8 @@ class StepRecord:
         frame_time: when `frame` was exposed, on the plant's clock [s] (a camera's
             hardware or driver timestamp where it gives one), or None.
         exposure: the exposure time of `frame` [s], or None.
+        goal: stage, placement, tracking errors and zone heating (`GoalRecord`) when the
+            run has a goal beyond fixed targets; else None.
     """
 
     step: int
@@ -142,6 +181,7 @@ class StepRecord:
     peak_temperature_rise: float = math.nan
     frame_time: float | None = None
     exposure: float | None = None
+    goal: GoalRecord | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -266,7 +306,12 @@ class RunSummary:
         "duration" s}, [] when no scan), max_particle_temperature_rise_k (the hottest any
         particle got, from the plant; null where it does not say), stall_reason (when the
         run stopped stalled: why, and what to change; else null) and
-        stall_reasons_history (per step, null when a scan ran); plus `extra`.
+        stall_reasons_history (per step, null when a scan ran); stage_history (per step,
+        the stage index steered to; null without a goal), tracking_error_history_um (per
+        step, each transport path's bead-to-target distance), placement_history (per step,
+        {"centre_um", "rotation_rad", "points_um"} of the placed pattern, {} without one),
+        max_zone_temperature_rise_k (the hottest a protected zone got under the applied
+        scans; null without zones); plus `extra`.
         """
         recs = self.records
         decision_ms = [float(r.decision_ms) for r in recs]
@@ -334,8 +379,25 @@ class RunSummary:
                 None if r.applied else getattr(r.decision, "stall_reason", None) for r in recs
             ],
         }
+        out.update(_goal_keys(recs))
         out.update(self.extra)
         return out
+
+
+def _goal_keys(recs) -> dict:
+    """The JSON keys of goals beyond fixed targets (`GoalRecord`)."""
+    goals = [r.goal for r in recs]
+    rises = [g.zone_temperature_rise for g in goals if g is not None]
+    return {
+        "stage_history": [None if g is None else int(g.stage) for g in goals],
+        "tracking_error_history_um": [
+            [] if g is None else [float(e) for e in g.tracking_error] for g in goals
+        ],
+        "placement_history": [{} if g is None else g.to_dict() for g in goals],
+        "max_zone_temperature_rise_k": _finite(
+            max((x for x in rises if math.isfinite(x)), default=math.nan)
+        ),
+    }
 
 
 class Sink(Protocol):

@@ -20,12 +20,23 @@ from tvflow.core import COORDINATE_LIMIT_UM, TvflowValueError, ValidationError, 
 from tvflow.kernels import FlowParams, Mode
 
 from ._assignment import TargetAssignment
-from ._decision import DEFAULT_METHOD, ControllerParams
+from ._decision import DEFAULT_METHOD, ControllerMethod, ControllerParams
+from ._goal_spec import (
+    OBJECTIVE_KEYS,
+    TARGET_KEYS,
+    TOP_KEYS,
+    Goal,
+    GoalSpecError,
+    LayoutRing,
+    goal_from_dict,
+    ring_from_table,
+)
 from ._loop import MEASURED, RunParams
 from ._models import DEFAULT_MODE, true_flow_params
 from ._objective import ObjectiveParams
 from ._pipeline import PipelineParams
 from ._sample import PlantParams
+from ._transport import grid_positions
 from .calibration import CalibrateMode, CalibrationParams
 
 if sys.version_info >= (3, 11):
@@ -58,10 +69,7 @@ class LayoutGrid:
 
     def positions(self) -> np.ndarray:
         """Grid points [µm], shape (rows · cols, 2), row by row."""
-        ix = (np.arange(self.cols) - (self.cols - 1) / 2) * self.spacing + self.centre[0]
-        iy = (np.arange(self.rows) - (self.rows - 1) / 2) * self.spacing + self.centre[1]
-        yy, xx = np.meshgrid(iy, ix, indexing="ij")
-        return np.column_stack([xx.ravel(), yy.ravel()])
+        return grid_positions(self.rows, self.cols, self.spacing, self.centre)
 
 
 RANDOM_PLACEMENT_TRIES = 10_000
@@ -74,7 +82,7 @@ where a decision's memory and the assignment's time run away."""
 
 def layout_positions(layout, rng: np.random.Generator) -> np.ndarray:
     """Concrete positions [µm], shape (N, 2), for a layout (random ones drawn from `rng`)."""
-    if isinstance(layout, LayoutGrid):
+    if isinstance(layout, (LayoutGrid, LayoutRing)):
         return layout.positions()
     if isinstance(layout, LayoutRandom):
         x0, y0, x1, y1 = layout.window
@@ -98,7 +106,7 @@ def layout_count(layout) -> int:
     """How many positions a layout holds."""
     if isinstance(layout, LayoutGrid):
         return layout.rows * layout.cols
-    if isinstance(layout, LayoutRandom):
+    if isinstance(layout, (LayoutRandom, LayoutRing)):
         return layout.count
     return len(layout)
 
@@ -126,6 +134,9 @@ class Scenario:
         assign: how particles are matched to targets, a `TargetAssignment` value:
             "hungarian" (optimal, recomputed every step) or "fixed" (particle i goes to
             target i, for labelled particles).
+        goal: placement, pair objectives, paths, stages and zones (`Goal`), or None for
+            plain fixed targets; `targets` is then None when the goal needs no layout.
+        goal_keys: the goal's keys as given (for recordings), {} without a goal.
     """
 
     name: str
@@ -144,6 +155,8 @@ class Scenario:
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
     pipeline: PipelineParams = field(default_factory=PipelineParams)
     assign: str = TargetAssignment.HUNGARIAN.value
+    goal: Goal | None = None
+    goal_keys: dict = field(default_factory=dict)
 
 
 # ------------------------------------------------------------------ schema helpers
@@ -152,10 +165,10 @@ class Scenario:
 SCENARIO_FIELDS = {
     "flow": {f.name for f in fields(FlowParams)},
     "step": {"duration"},
-    "objective": {f.name for f in fields(ObjectiveParams)},
+    "objective": {f.name for f in fields(ObjectiveParams)} | OBJECTIVE_KEYS,
     "controller": {f.name for f in fields(ControllerParams)},
-    "particles": {"positions", "random", "grid"},
-    "targets": {"positions", "random", "grid", "assign"},
+    "particles": {"positions", "random", "grid", "ring"},
+    "targets": {"positions", "random", "grid", "ring", "assign"} | TARGET_KEYS,
     "run": {
         "max_steps",
         "stop_rms",
@@ -181,7 +194,7 @@ SCENARIO_FIELDS = {
         "estimate_drift",
     },
 }
-_TOP = {"seed", "name", "description", *SCENARIO_FIELDS}
+_TOP = {"seed", "name", "description", *SCENARIO_FIELDS, *TOP_KEYS}
 # The sub-keys of a `random = {...}` or `grid = {...}` layout of [particles]/[targets].
 LAYOUT_FIELDS = {
     "random": {"count", "window", "min_distance"},
@@ -260,14 +273,14 @@ class _Reader:
             msg = re.sub(rf"\b{cls.__name__}\.", f"{section}.", str(exc))
             raise self.fail(msg) from None
 
-    def layout(self, table: dict, where: str):
-        self.keys(
-            table, SCENARIO_FIELDS[where] - ({"assign"} if where == "particles" else set()), where
-        )
-        given = [k for k in ("positions", "random", "grid") if k in table]
+    def layout(self, table: dict, where: str, *, optional: bool = False):
+        self.keys(table, SCENARIO_FIELDS[where], where)
+        given = [k for k in ("positions", "random", "grid", "ring") if k in table]
+        if optional and not given:
+            return None
         if len(given) != 1:
             raise self.fail(
-                f"[{where}] needs exactly one of positions, random or grid, got "
+                f"[{where}] needs exactly one of positions, random, grid or ring, got "
                 f"{', '.join(given) or 'none'}"
             )
         kind = given[0]
@@ -282,6 +295,11 @@ class _Reader:
             return pts
         if not isinstance(value, dict):
             raise self.fail(f"{field} must be an inline table, got {value!r}")
+        if kind == "ring":
+            try:
+                return ring_from_table(value, field)
+            except GoalSpecError as exc:
+                raise self.fail(str(exc)) from None
         self.keys(value, LAYOUT_FIELDS[kind], field)
         if kind == "random":
             for key in ("count", "window"):
@@ -341,6 +359,7 @@ def scenario_from_dict(
 
     obj_t = r.table(data, "objective")
     r.keys(obj_t, SCENARIO_FIELDS["objective"], "objective")
+    obj_t = {k: v for k, v in obj_t.items() if k not in OBJECTIVE_KEYS}
     for key, value in obj_t.items():
         r.number(value, f"objective.{key}")
     objective = r.build(ObjectiveParams, obj_t, "objective")
@@ -385,20 +404,26 @@ def scenario_from_dict(
         )
     controller = r.build(ControllerParams, ctl_t, "controller")
 
-    for where in ("particles", "targets"):
-        if where not in data:
-            raise r.fail(f"[{where}] is required")
+    if "particles" not in data:
+        raise r.fail("[particles] is required")
     particles = r.layout(r.table(data, "particles"), "particles")
     targets_t = r.table(data, "targets")
-    targets = r.layout(targets_t, "targets")
+    goal_given = bool(TOP_KEYS & set(data)) or bool(
+        OBJECTIVE_KEYS & set(r.table(data, "objective"))
+    )
+    if "targets" not in data and not goal_given:
+        raise r.fail("[targets] is required (unless pair objectives or stages give the goal)")
+    goal_given = goal_given or bool(TARGET_KEYS & set(targets_t))
+    targets = r.layout(targets_t, "targets", optional=goal_given)
     assign_mode = r.string(
         targets_t.get("assign", TargetAssignment.HUNGARIAN.value), "targets.assign"
     )
     if assign_mode not in {a.value for a in TargetAssignment}:
         choices = ", ".join(repr(a.value) for a in TargetAssignment)
         raise r.fail(f"targets.assign must be one of {choices}, got {assign_mode!r}")
-    n_p, n_t = layout_count(particles), layout_count(targets)
-    if n_p != n_t:
+    n_p = layout_count(particles)
+    if not goal_given and n_p != layout_count(targets):
+        n_t = layout_count(targets)
         raise r.fail(f"particles and targets differ in count: {n_p} particles, {n_t} targets")
 
     run_t = r.table(data, "run")
@@ -446,6 +471,14 @@ def scenario_from_dict(
     if "frames_per_step" in run_t:
         plant_kw["frames_per_step"] = r.integer(run_t["frames_per_step"], "run.frames_per_step")
     run = r.build(RunParams, run_kw, "run")
+    goal, goal_keys = _goal(r, data, targets, n_p, run.stop_rms, assign_mode)
+    if goal is not None and controller.method != ControllerMethod.MPC.value:
+        hard = goal.zones or any(st.apart for st in goal.stages)
+        if hard:
+            raise r.fail(
+                f"objective.apart and [[zones]] need controller.method = 'mpc', "
+                f"got {controller.method!r}"
+            )
     plant = r.build(PlantParams, plant_kw, "run")
     tv = run_t.get("true_velocity_factor")
     if tv is not None:
@@ -503,7 +536,41 @@ def scenario_from_dict(
         calibration=calibration,
         pipeline=pipeline,
         assign=assign_mode,
+        goal=goal,
+        goal_keys=goal_keys,
     )
+
+
+def _goal(r: _Reader, data: dict, targets, count: int, stop_rms: float, assign_mode: str):
+    """(Goal or None, the goal's keys as given) of a scenario mapping."""
+    if isinstance(targets, LayoutRandom) and goal_given_keys(data):
+        raise r.fail(
+            "targets.random cannot carry placement, paths or pairs: use positions, grid or ring"
+        )
+    pattern = None if targets is None else layout_positions(targets, np.random.default_rng(0))
+    try:
+        goal = goal_from_dict(
+            data,
+            particle_count=count,
+            pattern=pattern,
+            stop_rms=stop_rms,
+            fixed_assignment=assign_mode == TargetAssignment.FIXED.value,
+        )
+    except GoalSpecError as exc:
+        raise r.fail(str(exc)) from None
+    return goal, goal_given_keys(data)
+
+
+def goal_given_keys(data: dict) -> dict:
+    """The goal's keys of a scenario mapping (empty without any)."""
+    out: dict = {k: data[k] for k in TOP_KEYS if k in data}
+    tgt = {k: v for k, v in (data.get("targets") or {}).items() if k in TARGET_KEYS}
+    obj = {k: v for k, v in (data.get("objective") or {}).items() if k in OBJECTIVE_KEYS}
+    if tgt:
+        out["targets"] = tgt
+    if obj:
+        out["objective"] = obj
+    return out
 
 
 def parse_scenario(text: str, *, source: str = "<string>", name: str | None = None) -> Scenario:

@@ -20,6 +20,7 @@ from tvflow.core import count
 
 from ._controllers import Controller, make_controller
 from ._decision import MPC_PATHS, ControllerMethod
+from ._goals import GoalTracker
 from ._models import flow_model, make_models
 from ._pipeline import DecisionPipeline, pipelined_controller_params
 from ._sample import SimulatedSample
@@ -48,6 +49,8 @@ class LoopSetup:
         mode: the kernels' mode used.
         calibration: the `OnlineCalibration` hook (`[model] calibrate = "online"`), or None.
         pipeline: the `DecisionPipeline` (`[run] pipeline`), or None for the serial loop.
+        goal: the `GoalTracker` of a scenario with placement, pairs, paths, stages or
+            zones (hand it to `Runner(goal=...)`), or None for fixed targets.
     """
 
     seed: int
@@ -61,6 +64,7 @@ class LoopSetup:
     mode: str
     calibration: OnlineCalibration | None = None
     pipeline: DecisionPipeline | None = None
+    goal: GoalTracker | None = None
 
 
 def loop_setup(
@@ -101,7 +105,13 @@ def loop_setup(
     layout_ss, controller_ss, plant_ss = np.random.SeedSequence(seed).spawn(3)
     layout_rng = np.random.default_rng(layout_ss)
     positions = np.asarray(layout_positions(scenario.particles, layout_rng), dtype=np.float64)
-    targets = np.asarray(layout_positions(scenario.targets, layout_rng), dtype=np.float64)
+    if scenario.targets is None:
+        targets = positions.copy()  # no layout: the goal's stages say where to go
+    else:
+        targets = np.asarray(layout_positions(scenario.targets, layout_rng), dtype=np.float64)
+    goal = None
+    if scenario.goal is not None:
+        goal = GoalTracker(scenario.goal, particle_count=len(positions))
     model, plant_model = make_models(scenario.flow, scenario.true_flow, mode=mode, arch=arch)
     cal = scenario.calibration.resolve(calibrate_default)
     if calibrate is not None:
@@ -157,6 +167,7 @@ def loop_setup(
         mode=mode,
         calibration=calibration,
         pipeline=pipeline,
+        goal=goal,
     )
 
 

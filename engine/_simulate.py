@@ -64,5 +64,6 @@ def simulate_scenario(
         calibration=setup.calibration,
         pipeline=setup.pipeline,
         assignment_mode=scenario.assign,
+        goal=setup.goal,
     )
     return runner.run()

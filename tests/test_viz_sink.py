@@ -290,3 +290,37 @@ def test_proposer_logs_every_decision(tmp_path):
     rec.disconnect()
     verify(f)
     assert_contract(read_recording(f), steps=len(records))
+
+
+def test_goal_runs_log_the_placed_pattern_and_the_stage_changes(tmp_path):
+    from dataclasses import replace
+
+    from tvflow.engine import GoalRecord
+    from tvflow.viz._rerun_sink import RerunSink
+
+    start, records, result = _records()
+    placed = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    stages = [0, 0, 1, 1]
+    goal_records = [
+        replace(r, goal=GoalRecord(stage=s, placed=placed + k, centre=placed.mean(0), rotation=0.1))
+        for k, (r, s) in enumerate(zip(records, stages, strict=True))
+    ]
+    f = tmp_path / "goal.rrd"
+    rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
+    rec.save(str(f))
+    sink = RerunSink(rec)
+    sink.on_start(start)
+    for r in goal_records:
+        sink.on_step(r)
+    sink.on_end(result)
+    rec.flush()
+    rec.disconnect()
+    verify(f)
+    ents = read_recording(f)
+    assert ents["/targets/placed"].rows == 4
+    last = [p for p in ents["/targets/placed"].values["Points2D:positions"] if p][-1]
+    np.testing.assert_allclose(np.array(last), placed + 3)
+    # One line at the first step and one where stage 0 gives way to stage 1.
+    assert sorted(ents["/stages"].steps) == [0, 2]
+    texts = [t for t in ents["/stages"].values["TextLog:text"] if t]
+    assert [t[0] for t in texts] == ["stage 0", "stage 1"]

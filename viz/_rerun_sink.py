@@ -6,6 +6,9 @@ camera image does):
     particles            Points2D   true positions at each observation, radius = bead radius,
                                     one stable colour per particle (index order of the sample)
     targets              Points2D   static, translucent green disks of the bead radius
+    targets/placed       Points2D   the placed pattern of each step (runs with a goal beyond
+                                    fixed targets: placement, paths, stages), one row a step
+    stages               TextLog    "stage k" at the first step and wherever the stage changes
     assignment           LineStrips2D  particle → its assigned target
     scan/path            LineStrips2D + Arrows2D  the chosen segment (length 2l) and the scan
                                     direction; empty when the step is stalled
@@ -252,6 +255,7 @@ class RerunSink:
         self._t0 = 0.0
         self._image_scale: tuple[float, float] | None = None
         self._image_placed = False
+        self._stage: int | None = None
 
     # -- tvflow.engine Sink protocol ---------------------------------------------------
     def on_start(self, start) -> None:
@@ -300,6 +304,25 @@ class RerunSink:
                 "velocity_factor_sd": getattr(record, "velocity_factor_sd", None),
             },
         )
+        goal = getattr(record, "goal", None)
+        if goal is not None:
+            self.log_goal(goal, targets=record.targets)
+
+    def log_goal(self, goal, *, targets) -> None:
+        """`targets/placed` (the placed pattern, else this step's targets) and a `stages`
+        line where the stage changes, from a `GoalRecord` (on the current step's time)."""
+        import rerun as rr
+
+        placed = np.asarray(goal.placed if len(goal.placed) else targets, dtype=np.float64)
+        self.recording.log(
+            "targets/placed",
+            rr.Points2D.from_fields(
+                positions=placed.reshape(-1, 2), radii=self.bead_radius, colors=TARGET_COLOR
+            ),
+        )
+        if goal.stage != self._stage:
+            self.recording.log("stages", rr.TextLog(f"stage {goal.stage}", level="INFO"))
+            self._stage = int(goal.stage)
 
     def on_end(self, summary) -> None:
         """A text summary at `log` (from a `RunSummary`), then flush."""

@@ -1,0 +1,521 @@
+"""The shapes of goals beyond fixed targets, validated: placement, contact and apart
+pairs, transport paths, stages and protected zones (scenario keys and the bridge's
+``targets`` message alike).
+
+`goal_from_dict` reads them from a parsed mapping (the scenario TOML as a dict, or a bridge
+message) and raises `GoalSpecError`, a ValueError whose one-line message names the key
+(``stages[1].targets.path[0].speed``). Nothing here depends on a controller: the
+stateful side is `GoalTracker`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._transport import TransportPath, grid_positions, ring_positions
+from ._zones import Zone
+
+__all__ = [
+    "BEAD_RADIUS_DEFAULT",
+    "Goal",
+    "GoalSpecError",
+    "LayoutRing",
+    "PairSet",
+    "Placement",
+    "Stage",
+]
+
+
+class Placement(str, enum.Enum):
+    """How a pattern may be placed (scenario ``[targets] placement``)."""
+
+    FIXED = "fixed"
+    """Where the layout puts it (the default)."""
+    TRANSLATE = "translate"
+    """Moved as a whole to where it fits the particles best."""
+    RIGID = "rigid"
+    """Moved and rotated as a whole (a proper rotation: no mirror images)."""
+
+
+BEAD_RADIUS_DEFAULT = 1.5
+"""[µm] A bead's radius where the sample does not say (3 µm polystyrene beads)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PairSet:
+    """Pairs of beads of a contact or apart objective.
+
+    Attributes:
+        pairs: bead index pairs, shape (P, 2), i ≠ j.
+        distance: contact: the gap [µm] added to the sum of the radii (≥ 0);
+            apart: `min_distance` [µm] (> 0).
+    """
+
+    pairs: np.ndarray
+    distance: float = 0.0
+
+    def __post_init__(self) -> None:
+        p = np.array(self.pairs, dtype=np.int64).reshape(-1, 2)
+        if np.any(p[:, 0] == p[:, 1]):
+            i = int(p[np.flatnonzero(p[:, 0] == p[:, 1])[0], 0])
+            raise ValueError(f"pairs: bead {i} is paired with itself")
+        if np.any(p < 0):
+            raise ValueError(f"pairs: bead indices must be >= 0, got {int(p.min())}")
+        p.setflags(write=False)
+        object.__setattr__(self, "pairs", p)
+
+
+@dataclass(frozen=True, eq=False)
+class Stage:
+    """One target set of the run (a ``[[stages]]`` entry, or the scenario's own goal).
+
+    Attributes:
+        pattern: the layout's points [µm], shape (M, 2), for the beads no path or contact
+            drives; None: those beads hold their positions.
+        placement: a `Placement` value.
+        anchor: the preferred centre of a placed pattern [µm] (2,); None: its layout's.
+        anchor_weight: w ≥ 0, the pull of the centre towards the anchor.
+        contact: the contact pairs (gap each).
+        apart: the apart pairs (min_distance each): hard constraints.
+        paths: the transport paths.
+        hold_steps: steps the stage is held after it is reached.
+        stop_rms: [µm] the RMS below which the stage counts as reached.
+    """
+
+    pattern: np.ndarray | None = None
+    placement: str = Placement.FIXED.value
+    anchor: tuple[float, float] | None = None
+    anchor_weight: float = 0.0
+    contact: tuple[PairSet, ...] = ()
+    apart: tuple[PairSet, ...] = ()
+    paths: tuple[TransportPath, ...] = ()
+    hold_steps: int = 0
+    stop_rms: float = 0.5
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "placement", Placement(self.placement).value)
+        except ValueError:
+            choices = ", ".join(repr(m.value) for m in Placement)
+            raise ValueError(
+                f"placement must be one of {choices}, got {self.placement!r}"
+            ) from None
+        if self.pattern is not None:
+            pts = np.array(self.pattern, dtype=np.float64).reshape(-1, 2)
+            pts.setflags(write=False)
+            object.__setattr__(self, "pattern", pts)
+        if not (math.isfinite(self.anchor_weight) and self.anchor_weight >= 0):
+            raise ValueError(f"anchor_weight must be >= 0, got {self.anchor_weight!r}")
+
+    def driven(self) -> set[int]:
+        """Beads a path or a contact pair drives (not the pattern)."""
+        out = {p.particle for p in self.paths}
+        for c in self.contact:
+            out.update(int(i) for i in c.pairs.ravel())
+        return out
+
+    def check(self, particle_count: int, where: str = "targets") -> None:
+        """Raise a one-line ValueError naming the key for beads out of range, a bead on
+        two paths, or a pattern of the wrong size."""
+        n = particle_count
+        for key, sets in (("objective.contact", self.contact), ("objective.apart", self.apart)):
+            for s in sets:
+                bad = s.pairs[(s.pairs >= n).any(axis=1)]
+                if len(bad):
+                    raise ValueError(
+                        f"{key}.pairs: unknown bead {int(bad.max())} (beads are 0..{n - 1})"
+                    )
+        seen: set[int] = set()
+        for p in self.paths:
+            if not 0 <= p.particle < n:
+                raise ValueError(
+                    f"{where}.path.particle: unknown bead {p.particle} (beads are 0..{n - 1})"
+                )
+            if p.particle in seen:
+                raise ValueError(f"{where}.path.particle: bead {p.particle} has two paths")
+            seen.add(p.particle)
+        free = n - len(self.driven())
+        if self.pattern is not None and len(self.pattern) != free:
+            raise ValueError(
+                f"{where}: the layout has {len(self.pattern)} points for {free} beads "
+                f"({n} beads, {n - free} driven by paths or contacts)"
+            )
+        if self.pattern is None and not (self.contact or self.apart or self.paths):
+            raise ValueError(f"{where}: needs a layout, a path or a pair objective")
+
+
+@dataclass(frozen=True, eq=False)
+class Goal:
+    """What a run steers to: stages in order, and the protected zones.
+
+    Attributes:
+        stages: at least one `Stage`.
+        zones: the protected zones.
+        radii: each bead's radius [µm], shape (N,), or one number for all.
+        fixed_assignment: patterns are assigned by label (bead i → point i).
+    """
+
+    stages: tuple[Stage, ...]
+    zones: tuple[Zone, ...] = ()
+    radii: object = BEAD_RADIUS_DEFAULT
+    fixed_assignment: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.stages:
+            raise ValueError("a goal needs at least one stage")
+
+    def bead_radii(self, n: int) -> np.ndarray:
+        """Each bead's radius [µm], shape (n,)."""
+        return np.broadcast_to(np.asarray(self.radii, dtype=np.float64), (n,)).copy()
+
+    def check(self, particle_count: int) -> None:
+        """Validate every stage against the bead count, and that no target (of a fixed
+        pattern) nor path lies in a zone; one-line ValueErrors naming the key."""
+        for k, stage in enumerate(self.stages):
+            where = "targets" if len(self.stages) == 1 else f"stages[{k}].targets"
+            stage.check(particle_count, where)
+            for z, zone in enumerate(self.zones):
+                r = float(np.max(self.bead_radii(particle_count)))
+                if stage.pattern is not None and stage.placement == Placement.FIXED.value:
+                    hit = np.flatnonzero(zone.distance(stage.pattern) < r)
+                    if len(hit):
+                        raise ValueError(
+                            f"zones[{z}] overlaps {where} point {int(hit[0])} "
+                            f"{stage.pattern[hit[0]].tolist()}"
+                        )
+                for p in stage.paths:
+                    if p.crossing(zone):
+                        raise ValueError(f"{where}.path of bead {p.particle} crosses zones[{z}]")
+
+
+class GoalSpecError(ValueError):
+    """A goal key is invalid; the one-line message names it."""
+
+
+@dataclass(frozen=True)
+class LayoutRing:
+    """`count` points evenly round a circle of `radius` [µm] about `centre` [µm], the
+    first on +x (``ring = { count, radius, centre }``)."""
+
+    count: int
+    radius: float
+    centre: tuple[float, float] = (0.0, 0.0)
+
+    def positions(self) -> np.ndarray:
+        """The ring's points [µm], shape (count, 2)."""
+        return ring_positions(self.count, self.radius, self.centre)
+
+
+TARGET_KEYS = {"placement", "anchor", "anchor_weight", "path"}
+"""Keys of ``[targets]`` beyond the layout and ``assign``."""
+
+OBJECTIVE_KEYS = {"contact", "apart"}
+"""Array-of-tables keys of ``[objective]`` (pair objectives)."""
+
+TOP_KEYS = {"stages", "zones"}
+"""Top-level array-of-tables keys."""
+
+_PATH_KEYS = {"particle", "points", "speed", "loop"}
+_STAGE_KEYS = {"targets", "objective", "hold_steps", "stop_rms"}
+_ZONE_KEYS = {"circle", "polygon", "max_temperature_rise", "keep_out"}
+_STAGE_LAYOUTS = {"positions", "grid", "ring"}
+
+
+def _fail(msg: str) -> GoalSpecError:
+    return GoalSpecError(msg)
+
+
+def _num(value, key: str, *, lo=-math.inf, lo_open=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _fail(f"{key} must be a finite number, got {value!r}")
+    if value < lo or (lo_open and value == lo):
+        raise _fail(f"{key} must be {'>' if lo_open else '>='} {lo:g}, got {value!r}")
+    return float(value)
+
+
+def _int(value, key: str, *, lo: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise _fail(f"{key} must be an integer >= {lo}, got {value!r}")
+    return int(value)
+
+
+def _flag(value, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise _fail(f"{key} must be true or false, got {value!r}")
+    return value
+
+
+def _points(value, key: str, *, least: int = 1) -> np.ndarray:
+    if not isinstance(value, list) or len(value) < least:
+        raise _fail(f"{key} must be a list of at least {least} [x, y] points in µm")
+    return np.array([_vec(v, f"{key}[{i}]") for i, v in enumerate(value)])
+
+
+def _vec(value, key: str) -> tuple[float, float]:
+    if not isinstance(value, list) or len(value) != 2:
+        raise _fail(f"{key} must be [x, y] in µm, got {value!r}")
+    return (_num(value[0], f"{key}[0]"), _num(value[1], f"{key}[1]"))
+
+
+def _tables(value, key: str) -> list[dict]:
+    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+        raise _fail(f"{key} must be an array of tables ([[{key}]])")
+    return value
+
+
+def _keys(table: dict, allowed: set[str], key: str) -> None:
+    for k in table:
+        if k not in allowed:
+            raise _fail(f"unknown key {k!r} in {key}; allowed: {', '.join(sorted(allowed))}")
+
+
+def _pairs(table: dict, key: str, *, count: int, allow_all: bool) -> np.ndarray:
+    if allow_all and table.get("all", False) is not False:
+        _flag(table["all"], f"{key}.all")
+        if "pairs" in table:
+            raise _fail(f"{key} takes pairs or all = true, not both")
+        i, j = np.triu_indices(count, k=1)
+        return np.column_stack([i, j])
+    if "pairs" not in table:
+        raise _fail(f"{key}.pairs is required" + (" (or all = true)" if allow_all else ""))
+    raw = table["pairs"]
+    if not isinstance(raw, list) or not raw:
+        raise _fail(f"{key}.pairs must be a non-empty list of [i, j] bead pairs")
+    out = []
+    for k, pr in enumerate(raw):
+        if not isinstance(pr, list) or len(pr) != 2:
+            raise _fail(f"{key}.pairs[{k}] must be [i, j], got {pr!r}")
+        a, b = (_int(v, f"{key}.pairs[{k}]") for v in pr)
+        if a == b:
+            raise _fail(f"{key}.pairs[{k}] pairs bead {a} with itself")
+        if max(a, b) >= count:
+            raise _fail(f"{key}.pairs[{k}]: unknown bead {max(a, b)} (beads are 0..{count - 1})")
+        out.append((a, b))
+    return np.array(out, dtype=np.int64)
+
+
+def _pair_sets(objective: dict, key: str, count: int) -> tuple[tuple, tuple]:
+    contact, apart = [], []
+    for k, t in enumerate(_tables(objective.get("contact", []), f"{key}.contact")):
+        where = f"{key}.contact[{k}]"
+        _keys(t, {"pairs", "gap"}, where)
+        gap = _num(t.get("gap", 0.0), f"{where}.gap", lo=0.0)
+        contact.append(PairSet(_pairs(t, where, count=count, allow_all=False), gap))
+    for k, t in enumerate(_tables(objective.get("apart", []), f"{key}.apart")):
+        where = f"{key}.apart[{k}]"
+        _keys(t, {"pairs", "all", "min_distance"}, where)
+        if "min_distance" not in t:
+            raise _fail(f"{where}.min_distance is required (µm)")
+        d = _num(t["min_distance"], f"{where}.min_distance", lo=0.0, lo_open=True)
+        apart.append(PairSet(_pairs(t, where, count=count, allow_all=True), d))
+    return tuple(contact), tuple(apart)
+
+
+def _paths(targets: dict, key: str, count: int) -> tuple[TransportPath, ...]:
+    out = []
+    for k, t in enumerate(_tables(targets.get("path", []), f"{key}.path")):
+        where = f"{key}.path[{k}]"
+        _keys(t, _PATH_KEYS, where)
+        for req in ("particle", "points", "speed"):
+            if req not in t:
+                raise _fail(f"{where}.{req} is required")
+        i = _int(t["particle"], f"{where}.particle")
+        if i >= count:
+            raise _fail(f"{where}.particle: unknown bead {i} (beads are 0..{count - 1})")
+        speed = _num(t["speed"], f"{where}.speed")
+        if speed <= 0:
+            raise _fail(f"{where}.speed must be > 0 µm/s, got {t['speed']!r}")
+        loop = _flag(t.get("loop", False), f"{where}.loop")
+        pts = _points(t["points"], f"{where}.points", least=2)
+        out.append(TransportPath(particle=i, points=pts, speed=speed, loop=loop))
+    return tuple(out)
+
+
+def _layout(targets: dict, key: str) -> np.ndarray | None:
+    """A stage's layout: positions, grid or ring (or none)."""
+    given = [k for k in _STAGE_LAYOUTS if k in targets]
+    if len(given) > 1:
+        raise _fail(f"{key} takes one of positions, grid or ring, got {', '.join(sorted(given))}")
+    if not given:
+        return None
+    kind = given[0]
+    value = targets[kind]
+    where = f"{key}.{kind}"
+    if kind == "positions":
+        return _points(value, where)
+    if not isinstance(value, dict):
+        raise _fail(f"{where} must be an inline table, got {value!r}")
+    if kind == "ring":
+        return ring_from_table(value, where).positions()
+    return _grid_points(value, where)
+
+
+def ring_from_table(value: dict, where: str) -> LayoutRing:
+    """A ``ring = { count, radius, centre }`` table as a `LayoutRing`."""
+    _keys(value, {"count", "radius", "centre"}, where)
+    for req in ("count", "radius"):
+        if req not in value:
+            raise _fail(f"{where}.{req} is required")
+    return LayoutRing(
+        count=_int(value["count"], f"{where}.count", lo=1),
+        radius=_num(value["radius"], f"{where}.radius", lo=0.0, lo_open=True),
+        centre=_vec(value.get("centre", [0.0, 0.0]), f"{where}.centre"),
+    )
+
+
+def _grid_points(value: dict, where: str) -> np.ndarray:
+    _keys(value, {"rows", "cols", "spacing", "centre"}, where)
+    for req in ("rows", "cols", "spacing"):
+        if req not in value:
+            raise _fail(f"{where}.{req} is required")
+    return grid_positions(
+        _int(value["rows"], f"{where}.rows", lo=1),
+        _int(value["cols"], f"{where}.cols", lo=1),
+        _num(value["spacing"], f"{where}.spacing", lo=0.0, lo_open=True),
+        _vec(value.get("centre", [0.0, 0.0]), f"{where}.centre"),
+    )
+
+
+def _placement(targets: dict, key: str) -> dict:
+    out: dict = {}
+    if "placement" in targets:
+        value = targets["placement"]
+        choices = {m.value for m in Placement}
+        if value not in choices:
+            names = ", ".join(repr(m.value) for m in Placement)
+            raise _fail(f"{key}.placement must be one of {names}, got {value!r}")
+        out["placement"] = value
+    if "anchor" in targets:
+        out["anchor"] = _vec(targets["anchor"], f"{key}.anchor")
+    if "anchor_weight" in targets:
+        out["anchor_weight"] = _num(targets["anchor_weight"], f"{key}.anchor_weight", lo=0.0)
+    return out
+
+
+def _zones(data: dict) -> tuple[Zone, ...]:
+    out = []
+    for k, t in enumerate(_tables(data.get("zones", []), "zones")):
+        where = f"zones[{k}]"
+        _keys(t, _ZONE_KEYS, where)
+        kw: dict = {"keep_out": _flag(t.get("keep_out", False), f"{where}.keep_out")}
+        if "max_temperature_rise" in t:
+            kw["max_temperature_rise"] = _num(
+                t["max_temperature_rise"], f"{where}.max_temperature_rise", lo=0.0, lo_open=True
+            )
+        if ("circle" in t) == ("polygon" in t):
+            raise _fail(f"{where} needs exactly one of circle or polygon")
+        if "circle" in t:
+            c = t["circle"]
+            if not isinstance(c, dict):
+                raise _fail(f"{where}.circle must be {{ centre = [x, y], radius = r }}")
+            _keys(c, {"centre", "radius"}, f"{where}.circle")
+            if "centre" not in c or "radius" not in c:
+                raise _fail(f"{where}.circle needs centre and radius")
+            kw["centre"] = _vec(c["centre"], f"{where}.circle.centre")
+            kw["radius"] = _num(c["radius"], f"{where}.circle.radius", lo=0.0, lo_open=True)
+        else:
+            kw["polygon"] = _points(t["polygon"], f"{where}.polygon", least=3)
+        if "max_temperature_rise" not in kw and not kw["keep_out"]:
+            raise _fail(f"{where} needs max_temperature_rise or keep_out = true (or both)")
+        out.append(Zone(**kw))
+    return tuple(out)
+
+
+def goal_from_dict(
+    data: dict,
+    *,
+    particle_count: int,
+    pattern: np.ndarray | None,
+    stop_rms: float,
+    fixed_assignment: bool = False,
+    radii=BEAD_RADIUS_DEFAULT,
+) -> Goal | None:
+    """The `Goal` of a parsed scenario or bridge message, or None when it has nothing
+    beyond fixed targets (then the plain loop runs, as before).
+
+    Args:
+        data: the mapping: ``targets`` (placement, anchor, anchor_weight, path),
+            ``objective`` (contact, apart), ``stages`` and ``zones``.
+        particle_count: N, the beads.
+        pattern: the top-level ``[targets]`` layout's points [µm] (M, 2), or None.
+        stop_rms: [µm] the stop RMS of a stage that does not give its own.
+        fixed_assignment: ``assign = "fixed"``.
+        radii: the beads' radii [µm].
+
+    Raises:
+        GoalSpecError: naming the key.
+    """
+    targets = data.get("targets", {}) or {}
+    objective = data.get("objective", {}) or {}
+    stages_raw = data.get("stages")
+    zones = _zones(data)
+    n = particle_count
+    if stages_raw is not None:
+        if pattern is not None or any(k in targets for k in TARGET_KEYS):
+            raise _fail("give each stage's layout in [stages.targets], not in [targets]")
+        if any(k in objective for k in OBJECTIVE_KEYS):
+            raise _fail("give each stage's pairs in [[stages.objective.contact]] / .apart")
+        stages = []
+        raw = _tables(stages_raw, "stages")
+        if not raw:
+            raise _fail("stages must hold at least one [[stages]] table")
+        for k, st in enumerate(raw):
+            stages.append(_stage(st, f"stages[{k}]", n, stop_rms))
+    else:
+        new = any(k in targets for k in TARGET_KEYS) or any(k in objective for k in OBJECTIVE_KEYS)
+        if not new and not zones:
+            return None
+        contact, apart = _pair_sets(objective, "objective", n)
+        stages = [
+            _build_stage(
+                "targets",
+                pattern=pattern,
+                contact=contact,
+                apart=apart,
+                paths=_paths(targets, "targets", n),
+                stop_rms=stop_rms,
+                **_placement(targets, "targets"),
+            )
+        ]
+    goal = Goal(stages=tuple(stages), zones=zones, radii=radii, fixed_assignment=fixed_assignment)
+    try:
+        goal.check(n)
+    except GoalSpecError:
+        raise
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    return goal
+
+
+def _stage(st: dict, key: str, n: int, stop_rms: float) -> Stage:
+    _keys(st, _STAGE_KEYS, key)
+    tgt = st.get("targets", {})
+    if not isinstance(tgt, dict):
+        raise _fail(f"{key}.targets must be a table")
+    _keys(tgt, _STAGE_LAYOUTS | TARGET_KEYS, f"{key}.targets")
+    obj = st.get("objective", {})
+    if not isinstance(obj, dict):
+        raise _fail(f"{key}.objective must be a table")
+    _keys(obj, OBJECTIVE_KEYS, f"{key}.objective")
+    contact, apart = _pair_sets(obj, f"{key}.objective", n)
+    return _build_stage(
+        f"{key}.targets",
+        pattern=_layout(tgt, f"{key}.targets"),
+        contact=contact,
+        apart=apart,
+        paths=_paths(tgt, f"{key}.targets", n),
+        hold_steps=_int(st.get("hold_steps", 0), f"{key}.hold_steps"),
+        stop_rms=_num(st.get("stop_rms", stop_rms), f"{key}.stop_rms", lo=0.0),
+        **_placement(tgt, f"{key}.targets"),
+    )
+
+
+def _build_stage(key: str, **kw) -> Stage:
+    try:
+        return Stage(**kw)
+    except ValueError as exc:
+        raise _fail(f"{key}: {exc}") from None

@@ -1,0 +1,133 @@
+"""Free placement against brute force: every permutation × scipy's Procrustes solutions."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from tvflow.engine import Placement, place, placed_points, ring_positions
+
+
+def _brute_translate(p, q, anchor, w):
+    """min over permutations and centres of the cost, centre by scipy's minimiser."""
+    from scipy.optimize import minimize
+
+    best = math.inf
+    for perm in itertools.permutations(range(len(p))):
+        qq = q[list(perm)] - q.mean(axis=0)
+
+        def cost(c, qq=qq):
+            d = p - qq - c
+            e = c - anchor
+            return float(np.sum(d * d) + w * len(p) * e @ e)
+
+        res = minimize(
+            cost,
+            p.mean(axis=0),
+            method="Nelder-Mead",
+            options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 4000},
+        )
+        best = min(best, float(res.fun))
+    return best
+
+
+def _brute_rigid(p, q):
+    """min over permutations of the proper-rotation Procrustes cost, each by scipy's
+    Rotation.align_vectors in 3-D (points lifted to z = 0, plus a z-axis pair so that an
+    in-plane mirror — a 3-D half turn about an in-plane axis — cannot win)."""
+    from scipy.spatial.transform import Rotation
+
+    pc = p - p.mean(axis=0)
+    best = math.inf
+    for perm in itertools.permutations(range(len(p))):
+        qc = q[list(perm)] - q.mean(axis=0)
+        a = np.column_stack([pc, np.zeros(len(p))])
+        b = np.column_stack([qc, np.zeros(len(p))])
+        # A heavy z vector pins the rotation axis to z.
+        a = np.vstack([a, [0.0, 0.0, 1.0]])
+        b = np.vstack([b, [0.0, 0.0, 1.0]])
+        weights = np.r_[np.ones(len(p)), 1e6]
+        rot, _ = Rotation.align_vectors(a, b, weights=weights)
+        placed = rot.apply(b[:-1])[:, :2]
+        best = min(best, float(np.sum((pc - placed) ** 2)))
+    return best
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rigid_placement_finds_the_brute_force_optimum(seed):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-10, 10, (5, 2))
+    p = rng.uniform(-30, 30, (5, 2))
+    got = place(p, q, placement="rigid")
+    assert got.cost == pytest.approx(_brute_rigid(p, q), rel=1e-9, abs=1e-9)
+    # The record is self-consistent: targets are the placed points in assigned order.
+    np.testing.assert_allclose(got.targets, got.points[got.assignment], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.points, placed_points(q, got.centre, got.rotation), atol=1e-12)
+    assert sorted(got.assignment.tolist()) == list(range(5))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_translate_placement_with_an_anchor_matches_brute_force(seed):
+    rng = np.random.default_rng(100 + seed)
+    q = rng.uniform(-10, 10, (4, 2))
+    p = rng.uniform(-30, 30, (4, 2))
+    anchor = rng.uniform(-20, 20, 2)
+    for w in (0.0, 0.7):
+        got = place(p, q, placement="translate", anchor=anchor, anchor_weight=w)
+        assert got.rotation == 0.0
+        assert got.cost == pytest.approx(_brute_translate(p, q, anchor, w), rel=1e-7)
+
+
+def test_kabsch_angle_agrees_with_orthogonal_procrustes():
+    from scipy.linalg import orthogonal_procrustes
+
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-10, 10, (9, 2))
+    theta = 1.234
+    rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    p = (q - q.mean(0)) @ rot.T + np.array([40.0, -5.0]) + rng.normal(0, 0.3, (9, 2))
+    got = place(p, q, placement="rigid", fixed_assignment=True)
+    r, _ = orthogonal_procrustes(q - q.mean(0), p - p.mean(0))  # q @ r ≈ p
+    assert np.linalg.det(r) > 0
+    assert got.rotation == pytest.approx(math.atan2(r[0, 1], r[0, 0]), abs=1e-12)
+    np.testing.assert_allclose(got.centre, p.mean(0), atol=1e-12)
+
+
+def test_a_moved_and_rotated_copy_is_recovered_exactly():
+    q = ring_positions(7, 12.0, (3.0, 4.0))
+    theta = -0.4
+    perm = np.random.default_rng(1).permutation(7)
+    p = placed_points(q, (50.0, 20.0), theta)[perm]
+    got = place(p, q, placement="rigid")
+    assert got.cost == pytest.approx(0.0, abs=1e-18)
+    np.testing.assert_allclose(got.targets, p, atol=1e-12)
+
+
+def test_fixed_placement_is_the_plain_assignment():
+    q = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    p = q[[2, 0, 1]] + 100.0
+    got = place(p, q, placement=Placement.FIXED)
+    np.testing.assert_allclose(got.points, q)
+    np.testing.assert_array_equal(got.assignment, [2, 0, 1])
+
+
+def test_the_anchor_pulls_the_centre_proportionally():
+    q = ring_positions(4, 5.0)
+    p = ring_positions(4, 5.0, (20.0, 0.0))
+    got = place(p, q, placement="translate", anchor=(0.0, 0.0), anchor_weight=1.0)
+    np.testing.assert_allclose(got.centre, [10.0, 0.0], atol=1e-12)
+
+
+def test_ring_positions_are_on_the_circle_and_evenly_spaced():
+    pts = ring_positions(6, 10.0, (1.0, -2.0))
+    np.testing.assert_allclose(np.hypot(pts[:, 0] - 1.0, pts[:, 1] + 2.0), 10.0, rtol=1e-14)
+    side = np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)
+    np.testing.assert_allclose(side, 10.0, rtol=1e-12)  # a hexagon's side is its radius
+    np.testing.assert_allclose(pts[0], [11.0, -2.0])
+
+
+def test_bad_placement_names_the_choices():
+    with pytest.raises(ValueError, match=r"placement must be one of 'fixed'"):
+        place(np.zeros((1, 2)), np.zeros((1, 2)), placement="mirror")
