@@ -80,7 +80,7 @@ def case_placement(seeds: int) -> dict:
     from tvflow.engine import LayoutGrid
 
     pattern = LayoutGrid(3, 3, 10.0).positions()
-    rows = {"rigid": [], "fixed": []}
+    rows: dict[str, list[dict]] = {"rigid": [], "fixed": []}
     for seed in range(seeds):
         starts = _starts(seed)
         centroid = np.mean(starts, axis=0)
@@ -91,8 +91,13 @@ def case_placement(seeds: int) -> dict:
             data = {**APPROACH, "particles": {"positions": starts}, "targets": tgt}
             s, wall = _run(data, seed=seed)
             rows[mode].append(
-                {"seed": seed, "converged": s.converged, "steps": s.steps,
-                 "travel_um": _travel(s), "wall_s": wall}
+                {
+                    "seed": seed,
+                    "converged": s.converged,
+                    "steps": s.steps,
+                    "travel_um": _travel(s),
+                    "wall_s": wall,
+                }
             )
             print(f"  placement {mode} seed {seed}: {rows[mode][-1]}", file=sys.stderr)
     med = {m: statistics.median(r["travel_um"] for r in rows[m]) for m in rows}
@@ -110,7 +115,7 @@ def case_placement(seeds: int) -> dict:
     }
 
 
-def case_contact(period: float = 1.0) -> dict:
+def case_contact(period: float = 0.5) -> dict:
     data = {
         "step": {"duration": period},
         "controller": {"method": "mpc"},
@@ -180,8 +185,10 @@ def case_transport(period: float = 1.0, duration: float = 600.0) -> dict:
     ]
     capture = next((k for k, e in enumerate(track) if e <= 1.0), None)
     after = slice(capture, None) if capture is not None else slice(0, 0)
-    rms_track = float(np.sqrt(np.mean(np.square(track[after])))) if capture is not None else math.nan
-    rms_held = float(np.sqrt(np.mean(np.square(held_err[after])))) if capture is not None else math.nan
+    rms_track = rms_held = math.nan
+    if capture is not None:
+        rms_track = float(np.sqrt(np.mean(np.square(track[after]))))
+        rms_held = float(np.sqrt(np.mean(np.square(held_err[after]))))
     return {
         "case": "transport",
         "period_s": period,
@@ -214,14 +221,15 @@ def case_stages(seed: int = 0) -> dict:
     ok, held = [], []
     for k in range(3):
         steps = [i for i, st in enumerate(hist) if st == k]
-        good = [rms[i] < 1.0 for i in steps]
         run = 0
-        best = 0
-        for g in good:
-            run = run + 1 if g else 0
-            best = max(best, run)
-        held.append(best - 1 if best else 0)
-        ok.append(best >= 21)
+        for i in steps:
+            run = run + 1 if rms[i] < 1.0 else 0
+        # The observation that ended the stage was below stop_rms too (the tracker moves on
+        # only then): it is the next stage's first record, or the converged final one.
+        ended = (k + 1 in hist) or (k == 2 and s.converged)
+        run += int(ended)
+        held.append(max(run - 1, 0))  # steps held after the one that reached it
+        ok.append(ended and run - 1 >= 20)
     in_order = hist == sorted(hist)
     return {
         "case": "stages",
@@ -245,8 +253,13 @@ def case_zone(seed: int = 0) -> dict:
         **APPROACH,
         "particles": {"positions": starts},
         "targets": {"grid": GRID},
-        "zones": [{"circle": {"centre": list(centre), "radius": radius},
-                   "max_temperature_rise": 0.5, "keep_out": True}],
+        "zones": [
+            {
+                "circle": {"centre": list(centre), "radius": radius},
+                "max_temperature_rise": 0.5,
+                "keep_out": True,
+            }
+        ],
     }
     s, wall = _run(data, seed=seed)
     flow = FlowParams(velocity_factor=9.0)
@@ -274,7 +287,7 @@ def case_zone(seed: int = 0) -> dict:
 
 CASES = {
     "placement": lambda a: case_placement(a.seeds),
-    "contact": lambda a: case_contact(),
+    "contact": lambda a: case_contact(a.contact_period),
     "apart": lambda a: case_apart(),
     "transport": lambda a: case_transport(),
     "stages": lambda a: case_stages(),
@@ -286,6 +299,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES))
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--contact-period", type=float, default=0.5)
     ap.add_argument("--json", default="benchmarks/results/objectives.json")
     a = ap.parse_args(argv)
     load = os.getloadavg()[0]
@@ -299,8 +313,9 @@ def main(argv=None) -> int:
     print(f"\n{'case':<10} {'bar met':<8} numbers (load at start {load:.1f})")
     for row in rows:
         nums = {k: v for k, v in row.items() if k not in ("case", "bar_met", "runs")}
-        text = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                         for k, v in nums.items())
+        text = ", ".join(
+            f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in nums.items()
+        )
         print(f"{row['case']:<10} {row['bar_met']!s:<8} {text}")
     out = Path(a.json)
     out.parent.mkdir(parents=True, exist_ok=True)

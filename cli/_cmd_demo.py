@@ -34,6 +34,11 @@ DEMOS: dict[str, tuple[str, str, str]] = {
         "beyond the paper",
         "two groups of labelled particles swap sides with repulsion on (simulation)",
     ),
+    "assemble": (
+        "tvflow.demos.assemble",
+        "stages",
+        "nine beads form a 3 x 3 grid, then a ring, then a line (stages; simulation)",
+    ),
     "closed-loop-few": (
         "tvflow.demos.closed_loop_few",
         "Fig. 3",

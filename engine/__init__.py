@@ -24,6 +24,7 @@ from ._assignment import (
     assign,
     assignment_cost,
 )
+from ._constraints import Constraints, zone_peak_rise
 from ._controllers import BestOfBatch, Controller, RandomSearch, make_controller
 from ._decision import (
     DEFAULT_METHOD,
@@ -31,7 +32,6 @@ from ._decision import (
     ControllerParams,
     Decision,
 )
-from ._constraints import Constraints, zone_peak_rise
 from ._geometry import nearest_distance, segment_distances
 from ._goal_spec import Goal, GoalSpecError, LayoutRing, PairSet, Placement, Stage, goal_from_dict
 from ._goals import GoalState, GoalTracker
@@ -81,24 +81,6 @@ from ._transport import TransportPath, ring_positions
 from ._zones import Zone
 
 __all__ = [
-    "Constraints",
-    "Goal",
-    "GoalRecord",
-    "GoalSpecError",
-    "GoalState",
-    "GoalTracker",
-    "LayoutRing",
-    "PairSet",
-    "PlacedTargets",
-    "Placement",
-    "Stage",
-    "TransportPath",
-    "Zone",
-    "goal_from_dict",
-    "place",
-    "placed_points",
-    "ring_positions",
-    "zone_peak_rise",
     "DEFAULT_METHOD",
     "DEFAULT_MODE",
     "LAYOUT_FIELDS",
@@ -108,18 +90,28 @@ __all__ = [
     "AssignmentSolver",
     "BestOfBatch",
     "CandidateSampler",
+    "Constraints",
     "Controller",
     "ControllerMethod",
     "ControllerParams",
     "Decision",
     "DecisionPipeline",
+    "Goal",
+    "GoalRecord",
+    "GoalSpecError",
+    "GoalState",
+    "GoalTracker",
     "LayoutGrid",
     "LayoutRandom",
+    "LayoutRing",
     "LoopSetup",
     "MemorySink",
     "ModelPredictive",
     "ObjectiveParams",
+    "PairSet",
     "PipelineParams",
+    "PlacedTargets",
+    "Placement",
     "PlantParams",
     "RandomSearch",
     "RecordError",
@@ -136,8 +128,11 @@ __all__ = [
     "ScenarioError",
     "SimulatedSample",
     "Sink",
+    "Stage",
     "StepRecord",
     "TargetAssignment",
+    "TransportPath",
+    "Zone",
     "action_prefactor",
     "assign",
     "assignment_cost",
@@ -145,6 +140,7 @@ __all__ = [
     "clear_flow_models",
     "dose_ladder",
     "flow_model",
+    "goal_from_dict",
     "layout_positions",
     "load_scenario",
     "loop_setup",
@@ -157,9 +153,12 @@ __all__ = [
     "parse_scenario",
     "path_distance_cap",
     "peak_rise",
+    "place",
+    "placed_points",
     "recording_header",
     "replay_run",
     "repulsion_energy",
+    "ring_positions",
     "rms_distance",
     "scenario_from_dict",
     "scenario_to_dict",
@@ -167,4 +166,5 @@ __all__ = [
     "simulate_scenario",
     "simulated_sample",
     "true_flow_params",
+    "zone_peak_rise",
 ]

@@ -28,6 +28,10 @@ __all__ = ["MARGIN", "Constraints", "zone_peak_rise"]
 MARGIN = 0.25
 """[µm] Kept in hand by the frame checks (apart distance, keep-out) between sampled frames."""
 
+RISE_MARGIN = 0.005
+"""Relative margin kept below a zone's `max_temperature_rise`: the rise is evaluated on
+boundary points 0.25 µm apart, which can miss the peak by about 1e-3 (measured: 5e-4)."""
+
 
 @dataclass(frozen=True, eq=False)
 class Constraints:
@@ -71,7 +75,8 @@ class Constraints:
             good = zone.scan_distance(pth[rows], flow.half_length) > 0.0
             if zone.max_temperature_rise is not None and good.any():
                 sub = rows[good]
-                good[good] = zone_peak_rise(zone, pth[sub], flow) <= zone.max_temperature_rise
+                limit = zone.max_temperature_rise * (1.0 - RISE_MARGIN)
+                good[good] = zone_peak_rise(zone, pth[sub], flow) <= limit
             ok[rows] = good
         return ok
 

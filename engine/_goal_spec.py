@@ -53,10 +53,19 @@ class PairSet:
         pairs: bead index pairs, shape (P, 2), i ≠ j.
         distance: contact: the gap [µm] added to the sum of the radii (≥ 0);
             apart: `min_distance` [µm] (> 0).
+        every: every pair of the run's beads (``all = true``); `pairs` is then empty.
     """
 
     pairs: np.ndarray
     distance: float = 0.0
+    every: bool = False
+
+    def pairs_for(self, count: int) -> np.ndarray:
+        """The pairs among `count` beads, shape (P, 2)."""
+        if self.every:
+            i, j = np.triu_indices(count, k=1)
+            return np.column_stack([i, j]).astype(np.int64)
+        return self.pairs
 
     def __post_init__(self) -> None:
         p = np.array(self.pairs, dtype=np.int64).reshape(-1, 2)
@@ -273,13 +282,14 @@ def _keys(table: dict, allowed: set[str], key: str) -> None:
             raise _fail(f"unknown key {k!r} in {key}; allowed: {', '.join(sorted(allowed))}")
 
 
-def _pairs(table: dict, key: str, *, count: int, allow_all: bool) -> np.ndarray:
+def _pairs(table: dict, key: str, *, count: int | None, allow_all: bool) -> np.ndarray | None:
+    """The [i, j] pairs (None for ``all = true``); indices checked against `count` beads
+    where it is known."""
     if allow_all and table.get("all", False) is not False:
         _flag(table["all"], f"{key}.all")
         if "pairs" in table:
             raise _fail(f"{key} takes pairs or all = true, not both")
-        i, j = np.triu_indices(count, k=1)
-        return np.column_stack([i, j])
+        return None
     if "pairs" not in table:
         raise _fail(f"{key}.pairs is required" + (" (or all = true)" if allow_all else ""))
     raw = table["pairs"]
@@ -292,30 +302,36 @@ def _pairs(table: dict, key: str, *, count: int, allow_all: bool) -> np.ndarray:
         a, b = (_int(v, f"{key}.pairs[{k}]") for v in pr)
         if a == b:
             raise _fail(f"{key}.pairs[{k}] pairs bead {a} with itself")
-        if max(a, b) >= count:
+        if count is not None and max(a, b) >= count:
             raise _fail(f"{key}.pairs[{k}]: unknown bead {max(a, b)} (beads are 0..{count - 1})")
         out.append((a, b))
     return np.array(out, dtype=np.int64)
 
 
-def _pair_sets(objective: dict, key: str, count: int) -> tuple[tuple, tuple]:
+def _pair_sets(objective: dict, key: str, count: int | None) -> tuple[tuple, tuple]:
     contact, apart = [], []
     for k, t in enumerate(_tables(objective.get("contact", []), f"{key}.contact")):
         where = f"{key}.contact[{k}]"
         _keys(t, {"pairs", "gap"}, where)
         gap = _num(t.get("gap", 0.0), f"{where}.gap", lo=0.0)
-        contact.append(PairSet(_pairs(t, where, count=count, allow_all=False), gap))
+        pairs = _pairs(t, where, count=count, allow_all=False)
+        assert pairs is not None
+        contact.append(PairSet(pairs, gap))
     for k, t in enumerate(_tables(objective.get("apart", []), f"{key}.apart")):
         where = f"{key}.apart[{k}]"
         _keys(t, {"pairs", "all", "min_distance"}, where)
         if "min_distance" not in t:
             raise _fail(f"{where}.min_distance is required (µm)")
         d = _num(t["min_distance"], f"{where}.min_distance", lo=0.0, lo_open=True)
-        apart.append(PairSet(_pairs(t, where, count=count, allow_all=True), d))
+        pairs = _pairs(t, where, count=count, allow_all=True)
+        if pairs is None:
+            apart.append(PairSet(np.zeros((0, 2), np.int64), d, every=True))
+        else:
+            apart.append(PairSet(pairs, d))
     return tuple(contact), tuple(apart)
 
 
-def _paths(targets: dict, key: str, count: int) -> tuple[TransportPath, ...]:
+def _paths(targets: dict, key: str, count: int | None) -> tuple[TransportPath, ...]:
     out = []
     for k, t in enumerate(_tables(targets.get("path", []), f"{key}.path")):
         where = f"{key}.path[{k}]"
@@ -324,7 +340,7 @@ def _paths(targets: dict, key: str, count: int) -> tuple[TransportPath, ...]:
             if req not in t:
                 raise _fail(f"{where}.{req} is required")
         i = _int(t["particle"], f"{where}.particle")
-        if i >= count:
+        if count is not None and i >= count:
             raise _fail(f"{where}.particle: unknown bead {i} (beads are 0..{count - 1})")
         speed = _num(t["speed"], f"{where}.speed")
         if speed <= 0:
@@ -428,7 +444,7 @@ def _zones(data: dict) -> tuple[Zone, ...]:
 def goal_from_dict(
     data: dict,
     *,
-    particle_count: int,
+    particle_count: int | None,
     pattern: np.ndarray | None,
     stop_rms: float,
     fixed_assignment: bool = False,
@@ -440,7 +456,8 @@ def goal_from_dict(
     Args:
         data: the mapping: ``targets`` (placement, anchor, anchor_weight, path),
             ``objective`` (contact, apart), ``stages`` and ``zones``.
-        particle_count: N, the beads.
+        particle_count: N, the beads; None where it is not known yet (a bridge's
+            `targets` before its first frame): `Goal.check` then runs when it is.
         pattern: the top-level ``[targets]`` layout's points [µm] (M, 2), or None.
         stop_rms: [µm] the stop RMS of a stage that does not give its own.
         fixed_assignment: ``assign = "fixed"``.
@@ -482,6 +499,8 @@ def goal_from_dict(
             )
         ]
     goal = Goal(stages=tuple(stages), zones=zones, radii=radii, fixed_assignment=fixed_assignment)
+    if n is None:
+        return goal
     try:
         goal.check(n)
     except GoalSpecError:
@@ -491,7 +510,7 @@ def goal_from_dict(
     return goal
 
 
-def _stage(st: dict, key: str, n: int, stop_rms: float) -> Stage:
+def _stage(st: dict, key: str, n: int | None, stop_rms: float) -> Stage:
     _keys(st, _STAGE_KEYS, key)
     tgt = st.get("targets", {})
     if not isinstance(tgt, dict):
@@ -519,3 +538,21 @@ def _build_stage(key: str, **kw) -> Stage:
         return Stage(**kw)
     except ValueError as exc:
         raise _fail(f"{key}: {exc}") from None
+
+
+MESSAGE_KEYS = TARGET_KEYS | OBJECTIVE_KEYS | TOP_KEYS | {"assign"}
+"""Keys a bridge ``targets`` message may carry beside ``positions``."""
+
+
+def message_goal_keys(message: dict) -> dict:
+    """A bridge ``targets`` message's goal keys in the scenario's layout: placement,
+    anchor, anchor_weight and path under ``targets``; contact and apart under
+    ``objective``; stages and zones at the top (see `goal_from_dict`)."""
+    out: dict = {k: message[k] for k in TOP_KEYS if k in message}
+    tgt = {k: message[k] for k in TARGET_KEYS if k in message}
+    obj = {k: message[k] for k in OBJECTIVE_KEYS if k in message}
+    if tgt:
+        out["targets"] = tgt
+    if obj:
+        out["objective"] = obj
+    return out

@@ -80,8 +80,8 @@ class GoalTracker:
 
     def constraints(self) -> Constraints:
         """The controller's constraints for the current stage."""
-        pairs = [s.pairs for s in self.current.apart]
-        dist = [np.full(len(s.pairs), s.distance) for s in self.current.apart]
+        pairs = [s.pairs_for(self.n) for s in self.current.apart]
+        dist = [np.full(len(p), s.distance) for p, s in zip(pairs, self.current.apart, strict=True)]
         return Constraints(
             pairs=np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64),
             min_distance=np.concatenate(dist) if dist else np.zeros(0),

@@ -17,6 +17,7 @@ from tvflow._cmd_demo import DEMOS
 PLOTS = {
     "grid3x3-repulsion": ["/plots/pair_distances"],
     "closed-loop-few": ["/plots/action_at_distance/points"],
+    "assemble": ["/targets/placed", "/stages"],
 }
 """Plot entities a tiny run already holds."""
 

@@ -54,7 +54,9 @@ def test_pair_objectives_need_no_targets_table():
 
 def test_apart_all_pairs():
     sc = _parse("[[objective.apart]]\nall = true\nmin_distance = 5.0\n")
-    np.testing.assert_array_equal(sc.goal.stages[0].apart[0].pairs, [[0, 1], [0, 2], [1, 2]])
+    (apart,) = sc.goal.stages[0].apart
+    assert apart.every
+    np.testing.assert_array_equal(apart.pairs_for(3), [[0, 1], [0, 2], [1, 2]])
 
 
 def test_a_path_with_the_other_beads_on_targets():
