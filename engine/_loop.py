@@ -32,6 +32,7 @@ from tvflow.core import Observation, Plant, PlantGlitch, StopReason, count, fini
 
 from ._assignment import TargetAssignment, assign
 from ._geometry import nearest_distance
+from ._goals import GoalState
 from ._objective import min_pair_distance, rms_distance
 from ._results import WARNINGS_KEPT, GoalRecord, RunStart, RunSummary, StepRecord
 
@@ -150,7 +151,7 @@ class _Tally:
 class _Aim:
     """One observation's goal (a `GoalTracker`'s `GoalState`), in place of an assignment."""
 
-    state: Any
+    state: GoalState
 
     @classmethod
     def of(cls, tracker, controller, positions, t_obs: float, period: float) -> _Aim:
