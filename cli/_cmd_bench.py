@@ -1,5 +1,6 @@
 """`tvflow bench [--arch cpu|cuda] [--json OUT] [--quick] [--sections ...]`: the kernel
-benchmark.
+benchmark; `tvflow bench latency --hardware sim|CONFIG [--cycles N] [--json L.json]`: the
+loop's latency on a running rig (`tvflow._latency`).
 
 The benchmark scripts install with the package (`tvflow.benchmarks`), so this works from
 a wheel as well as from a clone; it runs `benchmarks/kernels.py`, the same script as
@@ -17,6 +18,23 @@ SECTIONS = ("kernels", "builds", "decisions")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "what",
+        nargs="?",
+        default="kernels",
+        choices=("kernels", "latency"),
+        help="kernels (default): the kernel benchmark; latency: the loop's latency, stage "
+        "by stage, on a running rig",
+    )
+    parser.add_argument(
+        "--hardware",
+        default="sim",
+        metavar="sim|CONFIG",
+        help="latency: the simulated microscope (default) or a tvflow run config",
+    )
+    parser.add_argument(
+        "--cycles", type=int, default=100, help="latency: cycles measured (default 100)"
+    )
     parser.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--json", default=None, help="where to write the JSON results")
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
@@ -40,6 +58,10 @@ def default_json(arch: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.what == "latency":
+        from tvflow import _latency
+
+        return _latency.run(args)
     from tvflow.benchmarks import kernels
     from tvflow.core import output_path
 

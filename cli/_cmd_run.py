@@ -169,7 +169,9 @@ def _calibration(args, hw, *, sim=None):
         raise UsageError(f"{where}: {exc}") from None
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
+    """Run the loop on the rig; `extra_sinks(plant)`, if given, returns more sinks (the
+    latency bench reads the plant's `cycle_times` through one)."""
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow.core import NORMAL_ENDS, StopReason, count, output_path
     from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
@@ -328,6 +330,8 @@ def run(args: argparse.Namespace) -> int:
         )
         index = None if frames is None else frames.frame_index
         sinks.append(RunRecorder(hw.record, header=header, frame_index=index))
+    if extra_sinks is not None:
+        sinks += list(extra_sinks(plant))
     rerun = rerun_from_args(args, scenario.name)
     sinks += rerun.rig_sinks()
     # While logging, records carry the model's predicted trajectory (every 100 scans).

@@ -77,6 +77,28 @@ class RigSettings:
             object.__setattr__(self, "safe_field", SafeField.of(self.safe_field))
 
 
+@dataclass(frozen=True)
+class CycleTimes:
+    """When each stage of one cycle happened, on the rig clock [s] (`tvflow bench latency`).
+
+    Attributes:
+        exposure_start: the frame's exposure began (`exposure_end` minus the exposure).
+        exposure_end: the frame's timestamp (timestamps mark the end of the exposure).
+        frame_available: `Camera.snap` returned the frame.
+        positions: detection and tracking were done.
+        decision: the decision was in (`act` was called, less the charged decision time on
+            a virtual clock).
+        waveform_start: the scan's waveform started (`Scanner.started_at`); NaN: no scan.
+    """
+
+    exposure_start: float
+    exposure_end: float
+    frame_available: float
+    positions: float
+    decision: float
+    waveform_start: float
+
+
 class RigPlant:
     """A camera, a detector, a tracker and a calibrated scanner, as a `Plant`.
 
@@ -122,6 +144,10 @@ class RigPlant:
         self.tracker = Tracker(self.bead_count, max_jump=settings.max_jump)
         self._expected = None  # where the beads should be at the next frame
         self._t_seen = math.nan
+        self._t_positions = math.nan
+        self._frame = None
+        self.cycle_times: CycleTimes | None = None
+        """The stages of the last cycle (frame to waveform start), or None before one."""
         self._fresh_count = self.bead_count
         self.blind_steps = 0
         """Steps that applied no scan because too few beads were seen."""
@@ -181,12 +207,14 @@ class RigPlant:
         """Snap, detect, track; the decision and scan are timed from here."""
         frame = self.camera.snap()
         self._t_seen = self.clock.now()
+        self._frame = frame
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=np.float64)
         detection = self.detector.detect(frame)
         positions, stale, track_warnings = self.tracker.update(detection, self._expected)
         if truth is not None and len(truth) == len(positions):
             truth = truth[_pairing(positions, truth)]
         self._fresh_count = int(np.count_nonzero(~np.asarray(stale, dtype=bool)))
+        self._t_positions = self.clock.now()
         return Observation(
             positions=positions,
             true_positions=truth,
@@ -208,6 +236,8 @@ class RigPlant:
         """
         s = self.settings
         self.clock.charge(decision_time)
+        t_decision = self.clock.now()
+        t_start = math.nan
         path = getattr(decision, "path", None)
         program = None
         refused: tuple[str, ...] = ()
@@ -251,6 +281,8 @@ class RigPlant:
                     self.refused_programs += 1
                     refused = (f"scan refused: {exc}",)
                     break
+                if program is None:
+                    t_start = float(self.scanner.started_at)
                 program = program or prog
                 self.scans_applied += 1
                 if not self._inside(prog):
@@ -269,6 +301,16 @@ class RigPlant:
         predicted = getattr(decision, "predicted_positions", None)
         self._expected = predicted if program is not None and predicted is not None else None
         t_seen = self._t_seen if math.isfinite(self._t_seen) else self.clock.now()
+        frame = self._frame
+        if frame is not None:
+            self.cycle_times = CycleTimes(
+                exposure_start=float(frame.timestamp - frame.exposure),
+                exposure_end=float(frame.timestamp),
+                frame_available=float(t_seen),
+                positions=float(self._t_positions),
+                decision=float(t_decision),
+                waveform_start=t_start,
+            )
         return ActOutcome(
             applied=program is not None,
             busy=float(self.clock.now() - t_seen),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import math
 import threading
 
 import numpy as np
@@ -44,6 +45,9 @@ class Scanner(abc.ABC):
         self._deadline = 0.0
         self._parked = False
         self._closed = False
+        self.started_at = math.nan
+        """When the last program's waveform started [s, the scanner's clock]: for a
+        hardware-triggered start, the trigger edge where the driver knows it."""
         if calibration is not None:
             self.calibration = calibration
 
@@ -111,7 +115,8 @@ class Scanner(abc.ABC):
             self._call(self._do_apply, program)
             self._program = program
             self._parked = False
-            self._deadline = self._clock.now() + program.duration
+            self.started_at = self._clock.now()
+            self._deadline = self.started_at + program.duration
 
     def blank(self) -> None:
         """Laser off now and stop any program; idempotent, allowed when closed."""
