@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from tvflow.core import ActOutcome, Observation
 
-from ._camera import Camera
+from ._camera import Camera, Frame
 from ._detect import Detector
 from ._errors import FieldError, HardwareGlitch, HardwareTimeout
 from ._program import ScanProgram
@@ -145,7 +145,7 @@ class RigPlant:
         self._expected = None  # where the beads should be at the next frame
         self._t_seen = math.nan
         self._t_positions = math.nan
-        self._frame = None
+        self._frame: Frame | None = None
         self.cycle_times: CycleTimes | None = None
         """The stages of the last cycle (frame to waveform start), or None before one."""
         self._fresh_count = self.bead_count
