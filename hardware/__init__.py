@@ -12,7 +12,7 @@ from ._calibrate import calibrate, calibrate_camera, calibrate_drive, calibrate_
 from ._calibration import Affine2D, AffineFit, Calibration, fit_affine
 from ._camera import Camera, Frame
 from ._clock import ClockMode, RealClock, VirtualClock
-from ._detect import Detection, DetectionSettings, Detector, detect
+from ._detect import Detection, DetectionSettings, Detector, Prefilter, detect
 from ._errors import (
     DeviceStateError,
     DriverError,
@@ -76,6 +76,7 @@ __all__ = [
     "MicroManagerCamera",
     "NidaqChannels",
     "NidaqScanner",
+    "Prefilter",
     "Proposer",
     "ProtocolError",
     "PylonCamera",

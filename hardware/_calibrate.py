@@ -57,7 +57,8 @@ def calibrate_camera(
         gaps = np.linalg.norm(known[:, None, :] - known[None, :, :], axis=2)
         np.fill_diagonal(gaps, np.inf)
         match_distance = 0.4 * float(gaps.min()) if len(known) > 1 else 2.0
-    det = detect(camera.snap(), calibration=None, settings=settings)
+    # Detected in px; the guessed map only gives the bead's size in px.
+    det = detect(camera.snap(), calibration=guess, settings=settings)
     if det.count < 3:
         raise ScannerCalibrationError(f"camera calibration: found {det.count} beads on the slide")
     guessed = guess.apply(det.pixels)

@@ -1,19 +1,26 @@
-"""Bead detection with OpenCV: background, threshold, components, weighted centroids.
+"""Bead detection with OpenCV: background, a matched pre-filter, peaks, centroids.
 
 Steps, on a uint16 frame:
     1. background: morphological opening (a disk wider than a bead) on a 4× downsampled
        image, smoothed and upsampled; the residual's median is then removed;
-    2. noise σ from the residual's median absolute deviation; mask = residual > k σ;
-    3. connected components (8-connected) of the mask; components smaller than a fraction
-       of a bead's area are noise, much larger ones hold merged beads;
-    4. centroid of each component (dilated by `dilate` px) weighted by the residual
-       intensity, in px; then px -> µm by the camera calibration.
+    2. `Prefilter.MATCHED` (the default): the residual is low-passed by a Gaussian of half a
+       bead radius (a stand-in for the bead's disk as a matched filter), mask = filtered >
+       k σ of the filtered noise; beads are the filtered image's local maxima, each
+       refined by a masked centroid of the residual, touching neighbours' model disks
+       subtracted (`tvflow.hardware._localize`). Holds at a plateau of 30 e⁻/px over
+       100 e⁻ of background and on touching beads;
+    3. `Prefilter.NONE` (the detector before low-light work): mask = residual > k σ of the
+       residual's noise; each connected component's centroid (dilated by `dilate` px),
+       weighted by the residual; merged components split by k-means;
+    4. components smaller than a fraction of a bead's area are noise; positions px -> µm
+       by the camera calibration.
 
 Pixel coordinates are (column, row) with pixel centres at integers.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from dataclasses import dataclass
@@ -22,7 +29,17 @@ import numpy as np
 
 from ._calibration import Affine2D, Calibration
 from ._errors import HardwareValueError
+from ._localize import find_peaks, matched_filter, refine, split_overlapping
 from ._validate import count, positive
+
+
+class Prefilter(str, enum.Enum):
+    """How the residual is filtered before it is thresholded."""
+
+    MATCHED = "matched"
+    """Gaussian low-pass matched to the bead's disk, peaks and masked centroids."""
+    NONE = "none"
+    """Threshold the unfiltered residual; components' weighted centroids."""
 
 
 @dataclass(frozen=True)
@@ -31,13 +48,16 @@ class DetectionSettings:
 
     Attributes:
         bead_diameter: expected bead diameter [µm].
-        threshold: mask threshold, in noise standard deviations above the background.
+        threshold: mask threshold, in noise standard deviations above the background (of
+            the filtered image with `Prefilter.MATCHED`).
         min_area_fraction: components below this fraction of one bead's disk area are noise.
         merge_area_factor: components above this multiple of one bead's area are merged beads.
         split_merged: split a merged component into round(area / bead area) centroids
             (k-means on its pixels) instead of reporting one.
         dilate: pixels added around each component before centroiding [px].
         background_factor: background disk diameter / bead diameter (> 1).
+        prefilter: `Prefilter` (or its value).
+        psf_sigma: the optics' blur σ [µm], for touching neighbours' model disks.
     """
 
     bead_diameter: float = 3.0
@@ -47,8 +67,17 @@ class DetectionSettings:
     split_merged: bool = True
     dilate: int = 2
     background_factor: float = 2.0
+    prefilter: Prefilter = Prefilter.MATCHED
+    psf_sigma: float = 0.3
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "prefilter", Prefilter(self.prefilter))
+        except ValueError:
+            raise HardwareValueError(
+                f"prefilter must be one of {[p.value for p in Prefilter]}, got {self.prefilter!r}"
+            ) from None
+        object.__setattr__(self, "psf_sigma", positive(self.psf_sigma, "psf_sigma"))
         for name in ("bead_diameter", "threshold", "min_area_fraction", "merge_area_factor"):
             object.__setattr__(self, name, positive(getattr(self, name), name))
         object.__setattr__(self, "dilate", count(self.dilate, "dilate"))
@@ -148,8 +177,6 @@ def detect(
         settings: `DetectionSettings`.
         expected_count: how many beads should be visible; fewer are reported as missing.
     """
-    import cv2
-
     t0 = time.perf_counter()
     img = getattr(image, "image", image)
     if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint16:
@@ -165,17 +192,112 @@ def detect(
         expected_count = count(expected_count, "expected_count")
     px_per_unit = 1.0 / affine.scale
     bead_px = s.bead_diameter * px_per_unit
-    bead_area = math.pi * bead_px**2 / 4.0
 
     residual = img.astype(np.float32) - background(img, s.background_factor * bead_px)
     sample = residual[:: max(1, residual.shape[0] // 256), :: max(1, residual.shape[1] // 256)]
     med = float(np.median(sample))
     residual -= med
     noise = float(1.4826 * np.median(np.abs(sample - med))) or 1.0
+    if s.prefilter is Prefilter.MATCHED:
+        found = _beads_matched(residual, s, bead_px, s.psf_sigma * px_per_unit)
+    else:
+        found = _beads_components(residual, noise, s, bead_px)
+    pix, areas, merged, clipped, warnings = found
+    pos = affine.apply(pix) if len(pix) else pix.copy()
+    if expected_count is not None and len(pix) != expected_count:
+        if len(pix) < expected_count:
+            warnings.append(f"missing beads: found {len(pix)} of {expected_count}")
+        else:
+            warnings.append(f"extra beads: found {len(pix)}, expected {expected_count}")
+    return Detection(
+        positions=pos,
+        pixels=pix,
+        areas=np.array(areas, dtype=np.float64),
+        merged=np.array(merged, dtype=bool),
+        clipped=np.array(clipped, dtype=bool),
+        warnings=tuple(warnings),
+        expected_count=expected_count,
+        noise=noise,
+        elapsed_ms=(time.perf_counter() - t0) * 1e3,
+    )
+
+
+def _component_warnings(area, beads, box, edge, split: str) -> list[str]:
+    x, y, bw, bh = box
+    out = []
+    if beads > 1:
+        out.append(
+            f"merged beads: one component of {area} px (~{beads} beads) near px "
+            f"({x + bw / 2:.0f}, {y + bh / 2:.0f})" + split
+        )
+    if edge:
+        out.append(f"bead clipped by the image edge near px ({x + bw / 2:.0f}, {y + bh / 2:.0f})")
+    return out
+
+
+def _beads_matched(residual: np.ndarray, s: DetectionSettings, bead_px: float, psf_px: float):
+    """Matched pre-filter, peaks and centroids: (pixels (M, 2), areas, merged, clipped,
+    warnings). Beads closer than 1.25 diameters are merged (touching); a bead is clipped
+    when its disk reaches the image edge."""
+    import cv2
+
+    filtered, fnoise = matched_filter(residual, 0.5 * bead_px)
+    level = s.threshold * fnoise
+    mask = (filtered > level).astype(np.uint8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    bead_area = math.pi * bead_px**2 / 4.0
+    peaks = find_peaks(filtered, level, bead_px)
+    comp = labels[peaks[:, 1].astype(int), peaks[:, 0].astype(int)]
+    good = stats[comp, 4] >= s.min_area_fraction * bead_area
+    peaks, comp = peaks[good], comp[good]
+    if s.split_merged:
+        peaks, origin = split_overlapping(residual, peaks, 0.5 * bead_px)
+        comp = comp[origin]
+    centres, mass = refine(residual, peaks, 0.5 * bead_px, psf_px)
+    groups = _touching_groups(centres, 1.25 * bead_px)
+    h, w = residual.shape
+    out_px, areas, merged, clipped = [], [], [], []
+    warnings: list[str] = []
+    for sel in groups:
+        pts, wts = centres[sel], np.maximum(mass[sel], 1e-12)
+        if len(sel) > 1 and not s.split_merged:
+            pts = (wts @ pts / wts.sum())[None, :]
+        lo, hi = centres[sel].min(axis=0) - 0.5 * bead_px, centres[sel].max(axis=0) + 0.5 * bead_px
+        edge = bool(lo[0] <= 0 or lo[1] <= 0 or hi[0] >= w - 1 or hi[1] >= h - 1)
+        area = int(sum(stats[c, 4] / np.count_nonzero(comp == c) for c in comp[sel]))
+        for c in pts:
+            out_px.append(c)
+            areas.append(area / len(pts))
+            merged.append(len(sel) > 1)
+            clipped.append(edge)
+        box = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+        how = "; split at the filtered peaks" if s.split_merged else ""
+        warnings += _component_warnings(area, len(sel), box, edge, how)
+    pix = np.array(out_px, dtype=np.float64).reshape(-1, 2)
+    return pix, areas, merged, clipped, warnings
+
+
+def _touching_groups(centres: np.ndarray, distance: float) -> list[np.ndarray]:
+    """Indices of centres (K, 2) joined by chains of pairs closer than `distance` [px]."""
+    n = len(centres)
+    group = np.arange(n)
+    d = np.linalg.norm(centres[:, None] - centres[None], axis=2)
+    for i, j in zip(*np.nonzero(np.triu(d < distance, 1)), strict=True):
+        gi, gj = group[i], group[j]
+        if gi != gj:
+            group[group == gj] = gi
+    return [np.flatnonzero(group == g) for g in np.unique(group)]
+
+
+def _beads_components(residual: np.ndarray, noise: float, s: DetectionSettings, bead_px: float):
+    """Threshold, components and weighted centroids (`Prefilter.NONE`): (pixels (M, 2),
+    areas, merged, clipped, warnings)."""
+    import cv2
+
+    bead_area = math.pi * bead_px**2 / 4.0
     mask = (residual > s.threshold * noise).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-
-    h, w = img.shape
+    h, w = residual.shape
     grow = s.dilate
     keep = [i for i in range(1, n) if stats[i, 4] >= s.min_area_fraction * bead_area]
     # One bead's mask is wider than its disk (blur, threshold): take the median component
@@ -200,13 +322,11 @@ def detect(
             centres = _split(comp, weights, beads) + np.array([x0, y0])
         else:
             total = float(weights.sum()) or 1.0
-            cols = np.arange(x0, x1)
-            rows = np.arange(y0, y1)
             centres = np.array(
                 [
                     [
-                        float(weights.sum(axis=0) @ cols) / total,
-                        float(weights.sum(axis=1) @ rows) / total,
+                        float(weights.sum(axis=0) @ np.arange(x0, x1)) / total,
+                        float(weights.sum(axis=1) @ np.arange(y0, y1)) / total,
                     ]
                 ]
             )
@@ -215,34 +335,10 @@ def detect(
             areas.append(area / len(centres))
             merged.append(beads > 1)
             clipped.append(edge)
-        if beads > 1:
-            warnings.append(
-                f"merged beads: one component of {area} px (~{beads} beads) near px "
-                f"({x + bw / 2:.0f}, {y + bh / 2:.0f})"
-                + ("; split by k-means" if s.split_merged else "")
-            )
-        if edge:
-            warnings.append(
-                f"bead clipped by the image edge near px ({x + bw / 2:.0f}, {y + bh / 2:.0f})"
-            )
+        how = "; split by k-means" if s.split_merged else ""
+        warnings += _component_warnings(area, beads, (x, y, bw, bh), edge, how)
     pix = np.array(out_px, dtype=np.float64).reshape(-1, 2)
-    pos = affine.apply(pix) if len(pix) else pix.copy()
-    if expected_count is not None and len(pix) != expected_count:
-        if len(pix) < expected_count:
-            warnings.append(f"missing beads: found {len(pix)} of {expected_count}")
-        else:
-            warnings.append(f"extra beads: found {len(pix)}, expected {expected_count}")
-    return Detection(
-        positions=pos,
-        pixels=pix,
-        areas=np.array(areas, dtype=np.float64),
-        merged=np.array(merged, dtype=bool),
-        clipped=np.array(clipped, dtype=bool),
-        warnings=tuple(warnings),
-        expected_count=expected_count,
-        noise=noise,
-        elapsed_ms=(time.perf_counter() - t0) * 1e3,
-    )
+    return pix, areas, merged, clipped, warnings
 
 
 def _split(comp: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:

@@ -33,6 +33,8 @@ class SimCameraSettings:
         exact_shot_noise: draw Poisson shot noise at every pixel. False (default) draws
             it exactly only where fewer than 30 e⁻ are expected, and as N(λ, λ) elsewhere
             (same mean and variance; 8× faster on a 1024² frame).
+        motion_samples: positions sampled over an exposure while a scan runs: the frame
+            integrates the beads' motion (motion blur); 1 renders the end positions only.
     """
 
     shape: tuple[int, int] = (1024, 1024)
@@ -47,8 +49,12 @@ class SimCameraSettings:
     gain: float = 1.0
     offset: float = 100.0
     exact_shot_noise: bool = False
+    motion_samples: int = 8
 
     def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "motion_samples", count(self.motion_samples, "motion_samples", minimum=1)
+        )
         h, w = self.shape
         object.__setattr__(
             self, "shape", (count(h, "shape[0]", minimum=8), count(w, "shape[1]", minimum=8))
@@ -76,7 +82,8 @@ def expected_electrons(
     """Noise-free image [e⁻/px], float64 (H, W), pixel centres at integer (col, row).
 
     Args:
-        beads_px: bead centres (col, row) [px], shape (M, 2).
+        beads_px: bead centres (col, row) [px], shape (M, 2); or (M, K, 2), each bead at K
+            times evenly spread over the exposure, each holding 1/K of it (motion blur).
         px_per_um: camera scale [px/µm].
         exposure: [s]; signals scale as exposure / 10 ms.
         spot_px: parked laser spot (col, row) [px], or None.
@@ -90,17 +97,18 @@ def expected_electrons(
     radius = 0.5 * settings.bead_diameter * px_per_um
     blur = settings.blur * px_per_um
     reach = radius + 5.0 * blur + 2.0
-    for cx, cy in np.asarray(beads_px, dtype=np.float64).reshape(-1, 2):
-        c0, c1 = max(0, math.floor(cx - reach)), min(w, math.ceil(cx + reach) + 1)
-        r0, r1 = max(0, math.floor(cy - reach)), min(h, math.ceil(cy + reach) + 1)
+    beads = np.asarray(beads_px, dtype=np.float64)
+    beads = beads.reshape(-1, 1, 2) if beads.ndim < 3 else beads
+    share = settings.bead_signal * k / max(1, beads.shape[1])
+    for track in beads:
+        lo, hi = track.min(axis=0) - reach, track.max(axis=0) + reach
+        c0, c1 = max(0, math.floor(lo[0])), min(w, math.ceil(hi[0]) + 1)
+        r0, r1 = max(0, math.floor(lo[1])), min(h, math.ceil(hi[1]) + 1)
         if c0 >= c1 or r0 >= r1:
             continue
-        xx = np.arange(c0, c1) - cx
-        yy = np.arange(r0, r1) - cy
-        r = np.hypot(xx[None, :], yy[:, None])
-        img[r0:r1, c0:c1] += (
-            settings.bead_signal * k * 0.5 * erfc((r - radius) / (math.sqrt(2.0) * blur))
-        )
+        for cx, cy in track:
+            r = np.hypot(np.arange(c0, c1)[None, :] - cx, np.arange(r0, r1)[:, None] - cy)
+            img[r0:r1, c0:c1] += share * 0.5 * erfc((r - radius) / (math.sqrt(2.0) * blur))
     if spot_px is not None and spot_power > 0:
         sx, sy = (float(v) for v in np.reshape(spot_px, 2))
         sig = settings.spot_sigma * px_per_um

@@ -173,6 +173,24 @@ class SimSample:
             if scan is not None and self._t >= scan.t_end:
                 self._finish_scan(scan)
 
+    def exposure_positions(self, t: float, exposure: float, samples: int) -> np.ndarray:
+        """Advance to time t [s] and return the true positions over the exposure that ends
+        then [µm], shape (N, K, 2): K = `samples` evenly spread over [t − exposure, t]
+        while a scan runs during it (motion blur), else K = 1 (the positions at t). The
+        part of the exposure the state has already passed holds its present positions."""
+        with self._lock:
+            start = max(self._t, t - exposure)
+            scan = self._scan
+            if samples <= 1 or scan is None or scan.t_end <= start or start >= t:
+                self.advance_to(t)
+                return self._pos[:, None, :].copy()
+            frames = []
+            for k in range(samples):
+                self.advance_to(start + (k + 0.5) * (t - start) / samples)
+                frames.append(self._pos.copy())
+            self.advance_to(t)
+            return np.stack(frames, axis=1)
+
     # -- internals -------------------------------------------------------------------
     def _finish_scan(self, scan: _ActiveScan) -> None:
         self._flow(scan, scan.scan_count - self._scans_done)
@@ -197,7 +215,9 @@ class SimCamera(Camera):
 
     On a real clock a snap takes the exposure time; on a virtual clock it is an instant
     snapshot (as the engine's simulated observation is), so the loop's timing is the
-    decision plus the scan.
+    decision plus the scan. Either way the frame integrates the exposure that ends at its
+    time stamp: while a scan runs during it, beads are rendered at `motion_samples` times
+    over it (motion blur).
     """
 
     def __init__(self, microscope: SimMicroscope, *, exposure: float = 0.01) -> None:
@@ -205,6 +225,9 @@ class SimCamera(Camera):
         super().__init__(exposure=exposure)
         self.last_truth: np.ndarray | None = None
         """True bead positions [µm] (N, 2) when the last frame was taken."""
+        self.last_exposure_truth: np.ndarray | None = None
+        """True bead positions [µm] (N, 2) averaged over the last frame's exposure (what a
+        centroid of a motion-blurred bead measures)."""
 
     @property
     def settings(self) -> SimCameraSettings:
@@ -226,7 +249,7 @@ class SimCamera(Camera):
         t = scope.clock.now()
         sample = scope.sample
         with sample._lock:
-            sample.advance_to(t)
+            tracks = sample.exposure_positions(t, self.exposure, self.settings.motion_samples)
             truth = sample._pos.copy()
             spot = sample.spot
         injector = scope.injector
@@ -236,21 +259,22 @@ class SimCamera(Camera):
             if injector.camera_error():
                 self.last_truth = truth
                 raise HardwareGlitch("injected fault: the camera dropped a frame")
-            shown = truth[:0] if injector.blank_frame() else truth[injector.visible(len(truth))]
+            shown = tracks[:0] if injector.blank_frame() else tracks[injector.visible(len(truth))]
         else:
-            shown = truth
+            shown = tracks
         to_px = scope.true_camera_to_sample.inverse()
         px_per_um = to_px.scale
         spot_px = None if spot is None else to_px.apply(spot[0])
         e = expected_electrons(
             self.settings,
-            to_px.apply(shown) if len(shown) else shown,
+            to_px.apply(shown.reshape(-1, 2)).reshape(shown.shape) if len(shown) else shown,
             px_per_um,
             exposure=self.exposure,
             spot_px=spot_px,
             spot_power=0.0 if spot is None else spot[1],
         )
         self.last_truth = truth
+        self.last_exposure_truth = tracks.mean(axis=1)
         return add_noise(self.settings, e, scope.camera_rng), t
 
 
