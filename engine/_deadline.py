@@ -1,0 +1,156 @@
+"""Anytime decisions: the loop gives each decision a deadline, the controller sizes its
+work to meet it.
+
+A deadline is an instant on `time.perf_counter()`'s clock [s]. The loop sets it:
+
+- serially, from the period, the longest scan and the check reserve:
+  now + max(T − d_max − reserve, reserve);
+- pipelined, the plan made during a scan from that scan: now + d − `SCAN_MARGIN_S`
+  (now + T − reserve when the step idles), and a fresh decision at the frame from the
+  reserve: now + reserve;
+- in `serve`, from the period.
+
+`[controller] deadline` overrides it: a number of seconds from the start of each decision,
+"auto" (the default: the loop's deadline when decisions are charged their measured wall
+time, none when they are charged a fixed time, so seeded runs reproduce), or "off" (never:
+the fixed budgets `max_candidates` and `batch` alone).
+
+A controller does its work in chunks (`WorkBudget`): the first is small, the next ones as
+large as the measured cost per unit allows before the deadline, capped by the fixed
+budgets. Random candidates are independent, so any prefix of them is a fair sample and
+stopping early still leaves the best plan found so far.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+DEADLINE_AUTO = "auto"
+DEADLINE_OFF = "off"
+DEADLINE_MISS_S = 0.010
+"""A decision returned more than this past its deadline is a miss (`deadline_misses`)."""
+SCAN_MARGIN_S = 0.002
+"""Kept free at the end of a scan for handing the plan over [s]."""
+SAFETY = 1.25
+"""A chunk is sized for this many times its expected cost (noise, other processes)."""
+
+
+def deadline_setting(value) -> float | str:
+    """`[controller] deadline`: "auto", "off", or seconds > 0 (returned as a float)."""
+    if isinstance(value, str):
+        if value in (DEADLINE_AUTO, DEADLINE_OFF):
+            return value
+        raise ValueError(
+            f"ControllerParams.deadline must be seconds > 0, {DEADLINE_AUTO!r} or "
+            f"{DEADLINE_OFF!r}, got {value!r}"
+        )
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(
+            f"ControllerParams.deadline must be seconds > 0, {DEADLINE_AUTO!r} or "
+            f"{DEADLINE_OFF!r}, got {value!r}"
+        )
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"ControllerParams.deadline must be seconds > 0, got {value!r}")
+    return v
+
+
+def serial_deadline(now: float, *, period: float, scan: float, reserve: float) -> float:
+    """The deadline of a serial decision started at `now` [s]: the period less the longest
+    scan and the reserve, but at least the reserve."""
+    return now + max(period - scan - reserve, reserve)
+
+
+def scan_deadline(now: float, *, scan: float, period: float, reserve: float) -> float:
+    """The deadline of a plan made during a scan of `scan` seconds started at `now`
+    (an idle step: the period less the reserve)."""
+    if scan > 0:
+        return now + max(scan - SCAN_MARGIN_S, 0.0)
+    return now + max(period - reserve, 0.0)
+
+
+def effective_deadline(setting, loop_deadline: float | None, *, start: float) -> float | None:
+    """What a decision started at `start` must meet: the setting's seconds from `start`,
+    the loop's deadline under "auto", or None ("off", or no loop deadline)."""
+    if setting == DEADLINE_OFF:
+        return None
+    if setting == DEADLINE_AUTO or setting is None:
+        return loop_deadline
+    return start + float(setting)
+
+
+class WorkBudget:
+    """How many units of work (candidates, iterations) the next chunk may hold.
+
+    Args:
+        deadline: a `time.perf_counter()` instant, or None for no deadline (every chunk
+            gets what it asks for).
+        first: the size of the first chunk when there is no cost estimate yet.
+        seconds_per_unit: a cost estimate carried over from earlier decisions, or None.
+        clock: the clock (tests pass a fake one).
+    """
+
+    def __init__(
+        self,
+        deadline: float | None,
+        *,
+        first: int,
+        seconds_per_unit: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.deadline = deadline
+        self.first = max(1, int(first))
+        self.cost = seconds_per_unit
+        self.clock = clock
+        self.units = 0
+        """Units done so far."""
+        self.chunks = 0
+        self._t0 = math.nan
+        self._asked = 0
+
+    @property
+    def limited(self) -> bool:
+        return self.deadline is not None
+
+    def remaining(self) -> float:
+        """Seconds left until the deadline (+inf without one)."""
+        return math.inf if self.deadline is None else self.deadline - self.clock()
+
+    def next_chunk(self, want: int) -> int:
+        """Units the next chunk may hold (<= want; 0 = stop now). The first chunk always
+        runs (a decision evaluates something); later ones must fit before the deadline."""
+        want = int(want)
+        if want <= 0:
+            return 0
+        if self.deadline is None:
+            n = want
+        else:
+            left = self.remaining()
+            if self.chunks == 0:
+                n = self.first
+                if self.cost is not None and self.cost > 0:
+                    n = max(1, min(n, int(max(left, 0.0) / (SAFETY * self.cost))))
+            elif self.cost is None or left <= 0:
+                n = 0
+            else:
+                n = int(left / (SAFETY * self.cost))
+            n = min(want, n)
+        self._asked = n
+        self._t0 = self.clock()
+        return n
+
+    def done(self, units: int) -> None:
+        """The chunk just run held `units`: update the cost estimate from its wall time."""
+        seconds = self.clock() - self._t0
+        self.chunks += 1
+        self.units += int(units)
+        if units > 0 and seconds > 0:
+            c = seconds / units
+            # The largest recent cost wins quickly, a lower one slowly (a busy machine).
+            self.cost = c if self.cost is None or c > self.cost else 0.5 * (self.cost + c)
+
+    def missed(self) -> bool:
+        """Whether now is more than `DEADLINE_MISS_S` past the deadline."""
+        return self.deadline is not None and self.clock() - self.deadline > DEADLINE_MISS_S
