@@ -22,6 +22,7 @@ import numpy as np
 from tvflow.core import finite_real
 
 from ._assignment import assign
+from ._deadline import WorkBudget, effective_deadline
 from ._decision import CANDIDATE_SAMPLE, ControllerMethod, ControllerParams, Decision
 from ._geometry import nearest_distance
 from ._objective import ObjectiveParams, objective, repulsion_energy, rms_distance
@@ -29,6 +30,8 @@ from ._reach import path_distance_cap
 from ._sampling import DRAW_LIMIT_FACTOR, CandidateSampler
 from ._stall import explain_stall
 
+FIRST_CHUNK = 1024
+"""Candidates in a decision's first chunk under a deadline (before its cost is known)."""
 HISTORY_FRAMES_MAX = 64
 """Most recorded frames per trajectory for evaluating several durations in one pass."""
 
@@ -93,6 +96,8 @@ class Controller(abc.ABC):
         self.sampler = CandidateSampler(
             params.window, flow.half_length, self.rng, min_distance=params.min_path_distance
         )
+        self.work = WorkBudget(None, first=1)
+        """The last decision's `WorkBudget` (its cost estimate seeds the next one)."""
 
     def _prepare(self, positions, targets, assignment):
         """Validate; return (positions (N, 2), assigned goals (N, 2), σ now, distance cap)."""
@@ -121,7 +126,17 @@ class Controller(abc.ABC):
             )
         return p, goal, sigma_now, cap
 
-    def propose(self, positions, targets, *, assignment=None) -> Decision:
+    def start_work(self, deadline: float | None, start: float, *, first: int) -> WorkBudget:
+        """A decision's `WorkBudget`: `deadline` as `ControllerParams.deadline` makes it,
+        with the cost per unit measured in the decisions before."""
+        self.work = WorkBudget(
+            effective_deadline(self.params.deadline, deadline, start=start),
+            first=first,
+            seconds_per_unit=self.work.cost,
+        )
+        return self.work
+
+    def propose(self, positions, targets, *, assignment=None, deadline=None) -> Decision:
         """Choose the scan path for one step.
 
         Args:
@@ -129,15 +144,20 @@ class Controller(abc.ABC):
             targets: target positions [µm], shape (N, 2).
             assignment: particle i goes to ``targets[assignment[i]]``; None computes the
                 optimal (Hungarian) assignment here.
+            deadline: a `time.perf_counter()` instant [s] by which to return (the loop's;
+                `ControllerParams.deadline` may override it); None = no deadline. The
+                work stops at the chunk that would pass it, with the best plan so far.
 
         Returns:
             The `Decision`; its predicted positions are in the order of `positions`.
         """
         start = time.perf_counter()
+        self.start_work(deadline, start, first=min(self.params.batch, FIRST_CHUNK))
         p, goal, sigma_now, cap = self._prepare(positions, targets, assignment)
         self._candidate_sample = None
         self._best_seen = (math.inf, -1)  # (σ, schedule index) of the best outcome seen
         found, evaluated = self._search(p, goal, sigma_now, cap)
+        self.work.settle(evaluated)  # random search may stop inside a chunk
         ms = 1e3 * (time.perf_counter() - start)
         if found is None:
             return Decision(
@@ -150,7 +170,8 @@ class Controller(abc.ABC):
                 decision_ms=ms,
                 predicted_positions=p,
                 candidate_paths=self._candidate_sample,
-                stall_reason=self._stall_reason(p, sigma_now, evaluated),
+                stall_reason=self._stall_reason(p, sigma_now, evaluated)
+                + self._deadline_note(evaluated),
             )
         path, duration, n, sigma, predicted, index = found
         dist = float(nearest_distance(path[None], p, self.model.params.half_length)[0])
@@ -188,6 +209,13 @@ class Controller(abc.ABC):
             smallest_duration=self.schedule[shortest][0],
             method=self.params.method,
         )
+
+    def _deadline_note(self, evaluated: int) -> str:
+        """Said after a stall reason when the deadline, not the budget, ended the search."""
+        cap = int(self.params.max_candidates or 0)
+        if self.work.limited and evaluated < cap * len(self.schedule):
+            return f" (the deadline stopped the search after {evaluated} outcomes)"
+        return ""
 
     def _seen(self, sigma: np.ndarray, j: int) -> None:
         """Track the lowest σ seen this decision and its schedule index."""
@@ -296,7 +324,9 @@ class Controller(abc.ABC):
         draw_budget = DRAW_LIMIT_FACTOR * budget
         done = 0
         while done < budget and draw_budget > 0:
-            want = min(self.params.batch, budget - done)
+            want = self.work.next_chunk(min(self.params.batch, budget - done))
+            if want == 0:  # the deadline: the best found so far stands
+                return
             paths, used = self.sampler.draw(
                 want, particles, max_distance=cap, draw_budget=draw_budget
             )
@@ -306,6 +336,7 @@ class Controller(abc.ABC):
             if done == 0:
                 self._candidate_sample = paths[:CANDIDATE_SAMPLE, :3].copy()
             yield paths, done
+            self.work.done(len(paths))
             done += len(paths)
 
     @abc.abstractmethod

@@ -88,6 +88,8 @@ class WorkBudget:
         deadline: a `time.perf_counter()` instant, or None for no deadline (every chunk
             gets what it asks for).
         first: the size of the first chunk when there is no cost estimate yet.
+        least: the fewest units of the first chunk, however late (a decision always
+            looks at something).
         seconds_per_unit: a cost estimate carried over from earlier decisions, or None.
         clock: the clock (tests pass a fake one).
     """
@@ -97,11 +99,13 @@ class WorkBudget:
         deadline: float | None,
         *,
         first: int,
+        least: int = 64,
         seconds_per_unit: float | None = None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.deadline = deadline
         self.first = max(1, int(first))
+        self.least = max(1, min(int(least), self.first))
         self.cost = seconds_per_unit
         self.clock = clock
         self.units = 0
@@ -129,9 +133,11 @@ class WorkBudget:
         else:
             left = self.remaining()
             if self.chunks == 0:
-                n = self.first
+                n = self.first  # no estimate yet: a small first chunk measures the cost
                 if self.cost is not None and self.cost > 0:
-                    n = max(1, min(n, int(max(left, 0.0) / (SAFETY * self.cost))))
+                    # a carried estimate: half of what fits, so that the second chunk can
+                    # still correct it (another process may have started meanwhile)
+                    n = max(self.least, int(max(left, 0.0) / (2 * SAFETY * self.cost)))
             elif self.cost is None or left <= 0:
                 n = 0
             else:
@@ -144,6 +150,7 @@ class WorkBudget:
     def done(self, units: int) -> None:
         """The chunk just run held `units`: update the cost estimate from its wall time."""
         seconds = self.clock() - self._t0
+        self._t0 = math.nan
         self.chunks += 1
         self.units += int(units)
         if units > 0 and seconds > 0:
@@ -151,6 +158,25 @@ class WorkBudget:
             # The largest recent cost wins quickly, a lower one slowly (a busy machine).
             self.cost = c if self.cost is None or c > self.cost else 0.5 * (self.cost + c)
 
+    def settle(self, total: int) -> None:
+        """The decision ended with `total` units done: close a chunk its search left
+        open (random search stops inside a chunk), so its cost counts."""
+        if math.isfinite(self._t0) and self.units < total:
+            self.done(total - self.units)
+        self._t0 = math.nan
+
     def missed(self) -> bool:
         """Whether now is more than `DEADLINE_MISS_S` past the deadline."""
         return self.deadline is not None and self.clock() - self.deadline > DEADLINE_MISS_S
+
+
+def accepts_deadline(propose) -> bool:
+    """Whether a controller's `propose` takes ``deadline=`` (older plug-ins do not: they
+    are called without one and do their fixed work)."""
+    import inspect
+
+    try:
+        params = inspect.signature(propose).parameters
+    except (TypeError, ValueError):
+        return False
+    return "deadline" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())

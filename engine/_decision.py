@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 from tvflow.core import ScanSegment, count, finite_real, plain
 
+from ._deadline import deadline_setting
+
 
 class ControllerMethod(str, enum.Enum):
     """How a controller searches the scan paths."""
@@ -89,6 +91,11 @@ class ControllerParams:
             particles may not pass through each other during a scan. 0 (the paper) looks at
             the final positions only. Frames need scan-by-scan trajectories (slow in "map"
             mode).
+        deadline: when a decision must return: "auto" (the loop's deadline, from the
+            period and the scan, when decisions are charged their measured wall time;
+            none when they are charged a fixed time), "off" (never: `max_candidates` and
+            `batch` alone), or seconds from the start of each decision. Under a deadline,
+            `max_candidates` and `batch` stay caps (see `tvflow.engine` `WorkBudget`).
     """
 
     method: str = ControllerMethod.RANDOM_SEARCH.value
@@ -104,6 +111,7 @@ class ControllerParams:
     segments: int | None = None
     horizon: int | None = None
     max_temperature_rise: float | None = None
+    deadline: float | str = "auto"
 
     def __post_init__(self) -> None:
         try:
@@ -180,6 +188,7 @@ class ControllerParams:
                 f"got {plain(self.distance_cap)}"
             )
         set_(self, "distance_cap", bool(self.distance_cap))
+        set_(self, "deadline", deadline_setting(self.deadline))
         set_(
             self,
             "distance_cap_factor",

@@ -31,8 +31,17 @@ import numpy as np
 from tvflow.core import Observation, Plant, PlantGlitch, StopReason, count, finite_real
 
 from ._assignment import TargetAssignment, assign
+from ._deadline import (
+    DEADLINE_AUTO,
+    DEADLINE_MISS_S,
+    accepts_deadline,
+    effective_deadline,
+    scan_deadline,
+    serial_deadline,
+)
 from ._geometry import nearest_distance
 from ._goals import GoalState
+from ._history import RECORDS_KEPT, RMS_KEPT, Decimated
 from ._objective import min_pair_distance, rms_distance
 from ._results import WARNINGS_KEPT, GoalRecord, RunStart, RunSummary, StepRecord
 
@@ -120,11 +129,16 @@ def _half_length(controller, plant) -> float:
 
 
 class _Tally:
-    """What the run has done so far (records, histories, counters)."""
+    """What the run has done so far: bounded histories (`Decimated`: every step up to
+    their capacity, evenly decimated after) and counters; memory stays bounded however
+    long the run."""
 
     def __init__(self) -> None:
-        self.records: list[StepRecord] = []
-        self.rms_history: list[float] = []
+        self.steps = 0
+        self.records: Decimated[StepRecord] = Decimated(RECORDS_KEPT)
+        self.rms_history: Decimated[float] = Decimated(RMS_KEPT)
+        self.work: Decimated[int] = Decimated(RMS_KEPT)
+        self.deadline_misses = 0
         self.closest = math.inf
         self.positions = np.zeros((0, 2))
         self.observed: np.ndarray | None = None
@@ -272,6 +286,7 @@ class Runner:
             PlantGlitch,
             *(getattr(plant, "glitch_errors", ()) or ()),
         )
+        self._takes_deadline: bool | None = None
 
     # -- control ------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -364,7 +379,7 @@ class Runner:
     def _glitch(self, tally: _Tally, exc: BaseException) -> None:
         tally.glitches += 1
         tally.glitches_in_row += 1
-        tally.warn(len(tally.records), [f"glitch: {exc}"])
+        tally.warn(tally.steps, [f"glitch: {exc}"])
         if tally.glitches_in_row >= self.params.max_glitches:
             raise exc
 
@@ -412,7 +427,7 @@ class Runner:
             return StopReason.STALLED
         if getattr(self.plant, "exhausted", False):
             return StopReason.END_OF_RECORD
-        if len(tally.records) >= p.max_steps:
+        if tally.steps >= p.max_steps:
             return StopReason.MAX_STEPS
         if self._cancel.is_set():
             return StopReason.CANCELLED
@@ -455,7 +470,7 @@ class Runner:
     def _step(self, tally: _Tally, obs: Observation, t_obs: float, assignment):
         """Decide and act on one observation; the record, or None after a glitch."""
         p, plant, ctl = self.params, self.plant, self.controller
-        k = len(tally.records)
+        k = tally.steps
         v_now, v_sd = self._velocity_state()
         measured = p.decision_time == MEASURED
         fixed = 0.0 if measured else float(p.decision_time)
@@ -464,17 +479,27 @@ class Runner:
         targets = self.targets if aim is None else aim.state.plan_targets
         if aim is not None:
             assignment = np.arange(len(targets))
+        period = float(plant.period)
         w0 = time.perf_counter()
+        loop_deadline = self._deadline(w0, period) if measured else None
         if pipe is not None:
             redecided, had_plan = pipe.redecisions, pipe.plan is not None
-            decision, serial = pipe.decide(obs.positions, targets, assignment=assignment)
+            decision, serial = pipe.decide(
+                obs.positions, targets, assignment=assignment, deadline=loop_deadline
+            )
             full = (not had_plan) or pipe.redecisions > redecided
             decision_ms = 1e3 * serial
+            tally.work.append(pipe.work)
         else:
-            decision = ctl.propose(obs.positions, targets, assignment=assignment)
+            decision = ctl.propose(
+                obs.positions, targets, assignment=assignment, **self._dl(loop_deadline)
+            )
             measured_ms = 1e3 * (time.perf_counter() - w0)
             decision_ms = float(getattr(decision, "decision_ms", None) or measured_ms)
+            tally.work.append(int(getattr(decision, "candidates_evaluated", 0) or 0))
             full = True
+        if full:
+            self._late(tally, loop_deadline, w0)
         replaced = self._hook("before_act", obs, decision)
         if replaced is not None:
             decision = replaced
@@ -489,7 +514,14 @@ class Runner:
 
             def during() -> float:
                 planned[0] = True
-                seconds = pipe.plan_next(chosen, targets, assignment=assignment)
+                t = time.perf_counter()
+                scan = float(getattr(chosen, "duration", 0.0) or 0.0)
+                reserve = pipe.params.reserve_for(period)
+                dl: float | None = None
+                if measured:
+                    dl = scan_deadline(t, scan=scan, period=period, reserve=reserve)
+                seconds = pipe.plan_next(chosen, targets, assignment=assignment, deadline=dl)
+                self._late(tally, dl, t)
                 return seconds if measured else fixed
 
         predicted_traj = None
@@ -505,7 +537,6 @@ class Runner:
             self._glitch(tally, exc)
             return None
         t_after = plant.now()
-        period = float(plant.period)
         elapsed = out.elapsed if out.elapsed is not None else max(period, t_after - t_obs)
         plant.sleep_until(t_obs + elapsed)
         busy = out.busy if out.busy is not None else t_after - t_obs
@@ -568,19 +599,48 @@ class Runner:
             goal=None if aim is None else aim.record(decision, applied, ctl),
         )
         tally.records.append(record if record.frame is None else replace(record, frame=None))
+        tally.steps += 1
         return record
+
+    def _dl(self, deadline) -> dict:
+        """``deadline=`` for controllers whose `propose` takes it."""
+        if self._takes_deadline is None:
+            self._takes_deadline = accepts_deadline(self.controller.propose)
+        return {"deadline": deadline} if self._takes_deadline else {}
+
+    def _deadline(self, now: float, period: float) -> float:
+        """The loop's deadline for a decision at the frame (see `tvflow.engine` deadlines):
+        serially the period less the longest scan and the reserve; pipelined the reserve
+        (the plan made during the last scan is only checked; a fresh decision must fit)."""
+        from ._pipeline import PipelineParams
+
+        pipe = self.pipeline
+        reserve = (pipe.params if pipe is not None else PipelineParams()).reserve_for(period)
+        if pipe is not None:
+            return now + reserve
+        schedule = getattr(self.controller, "schedule", None) or [(period, 0)]
+        scan = max(float(d) for d, _ in schedule)
+        return serial_deadline(now, period=period, scan=scan, reserve=reserve)
+
+    def _late(self, tally: _Tally, loop_deadline: float | None, start: float) -> None:
+        """Count a deadline miss: the decision just made returned more than
+        `DEADLINE_MISS_S` past its effective deadline."""
+        setting = getattr(getattr(self.controller, "params", None), "deadline", DEADLINE_AUTO)
+        deadline = effective_deadline(setting, loop_deadline, start=start)
+        if deadline is not None and time.perf_counter() - deadline > DEADLINE_MISS_S:
+            tally.deadline_misses += 1
 
     def _summary(self, tally: _Tally, reason, error, sim_time, wall0) -> RunSummary:
         ctl = getattr(self.controller, "params", None)
         return RunSummary(
             converged=reason is StopReason.CONVERGED,
             stop_reason=StopReason(reason).value,
-            steps=len(tally.records),
+            steps=tally.steps,
             stalled_steps=tally.stalled,
             records=tuple(tally.records),
-            rms_history=np.array(tally.rms_history),
+            rms_history=np.array(tally.rms_history.to_list()),
             final_positions=tally.positions,
-            final_rms=tally.rms_history[-1] if tally.rms_history else math.nan,
+            final_rms=tally.rms_history[-1] if len(tally.rms_history) else math.nan,
             min_pair_distance=tally.closest if math.isfinite(tally.closest) else math.nan,
             sim_time=float(sim_time),
             wall_time=time.perf_counter() - wall0,
@@ -598,6 +658,10 @@ class Runner:
             velocity_factor_sd_final=self._velocity_state()[1],
             redecisions=0 if self.pipeline is None else int(self.pipeline.redecisions),
             scan_length=2.0 * _half_length(self.controller, self.plant),
+            deadline_misses=tally.deadline_misses,
+            work_history=tuple(tally.work),
+            history_stride=tally.records.stride,
+            rms_history_stride=tally.rms_history.stride,
         )
 
     def _plant_extra(self) -> dict:

@@ -187,9 +187,12 @@ class ModelPredictive(Controller):
             ok[idx] = self.constraints.frames_allowed(frames, p)
         return ok
 
-    def propose(self, positions, targets, *, assignment=None) -> Decision:
-        """Plan this period's scan program (see `Controller.propose`)."""
+    def propose(self, positions, targets, *, assignment=None, deadline=None) -> Decision:
+        """Plan this period's scan program (see `Controller.propose`). Under a deadline
+        the first segment's batch is sized to the measured cost, later segments are
+        planned only while time is left, and refinement stops at the deadline."""
         start = time.perf_counter()
+        self.start_work(deadline, start, first=min(self.params.max_candidates or 1, 1024))
         p, goal, sigma_now, _ = self._prepare(positions, targets, assignment)
         self._candidate_sample = None
         self._best_seen = (math.inf, -1)
@@ -331,9 +334,11 @@ class ModelPredictive(Controller):
             if not rungs:
                 break
             share = 1.0 if k == 0 else LATER_SEGMENT_SHARE
-            plan = self.best_segment(
-                q, goal, rungs, count=max(1, int(share * (self.params.max_candidates or 1)))
-            )
+            count = self.work.next_chunk(max(1, int(share * (self.params.max_candidates or 1))))
+            if count == 0:  # the deadline: the segments planned so far stand
+                break
+            plan = self.best_segment(q, goal, rungs, count=count)
+            self.work.done(count)
             if plan is None:
                 break
             need = sigma * (1.0 - (SEGMENT_GAIN if k else FIRST_GAIN))
@@ -588,7 +593,7 @@ class ModelPredictive(Controller):
         damp = np.asarray(LM_DAMPING)
         L = len(damp)
         for _ in range(REFINE_ITERATIONS):
-            if not active.any():
+            if not active.any() or self.work.remaining() <= 0:
                 break
             idx = np.flatnonzero(active)
             r = (final[idx] - goal).reshape(len(idx), -1)

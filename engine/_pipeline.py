@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ._deadline import accepts_deadline
 from ._decision import ControllerMethod, Decision
 from ._geometry import nearest_distance
 from ._objective import objective
@@ -115,17 +116,23 @@ class DecisionPipeline:
         """Frames whose plan missed by more than the tolerance (decided afresh)."""
         self.checked = 0
         """Frames whose plan was checked and re-scored."""
+        self.work = 0
+        """Candidates (or iterations) of the full decision behind the last `decide`: the
+        plan's, or the fresh decision's."""
+        self.plan_work = 0
+        self._takes_deadline: bool | None = None
 
     def reset(self) -> None:
         """Forget the plan (the next `decide` is a full decision)."""
         self.plan = None
         self.plan_from = None
 
-    def decide(self, observed, targets, *, assignment) -> tuple[Decision, float]:
+    def decide(self, observed, targets, *, assignment, deadline=None) -> tuple[Decision, float]:
         """The decision for the frame just observed, and its serial wall time [s].
 
         Uses the plan made during the last scan when it still fits the observation;
-        otherwise (no plan yet, or a miss) a full decision.
+        otherwise (no plan yet, or a miss) a full decision, by `deadline` (a
+        `time.perf_counter()` instant, or None).
         """
         w0 = time.perf_counter()
         obs = np.asarray(observed, dtype=np.float64)
@@ -142,21 +149,36 @@ class DecisionPipeline:
             else:
                 self.redecisions += 1
         if decision is None:
-            decision = self.controller.propose(obs, targets, assignment=assignment)
+            decision = self.controller.propose(
+                obs, targets, assignment=assignment, **self._dl(deadline)
+            )
+            self.work = int(getattr(decision, "candidates_evaluated", 0) or 0)
+        else:
+            self.work = self.plan_work
         return decision, time.perf_counter() - w0
 
-    def plan_next(self, decision: Decision, targets, *, assignment) -> float:
-        """Plan the next step from `decision`'s predicted end-of-scan positions.
+    def plan_next(self, decision: Decision, targets, *, assignment, deadline=None) -> float:
+        """Plan the next step from `decision`'s predicted end-of-scan positions, by
+        `deadline` (the end of the scan that runs meanwhile; None = none).
 
         Returns the wall time it took [s] (it overlaps the scan).
         """
         w0 = time.perf_counter()
         start = np.asarray(decision.predicted_positions, dtype=np.float64)
-        self.plan = self.controller.propose(start, targets, assignment=assignment)
+        self.plan = self.controller.propose(
+            start, targets, assignment=assignment, **self._dl(deadline)
+        )
         self.plan_from = start
+        self.plan_work = int(getattr(self.plan, "candidates_evaluated", 0) or 0)
         return time.perf_counter() - w0
 
     # ------------------------------------------------------------------ internals
+    def _dl(self, deadline) -> dict:
+        """``deadline=`` for controllers whose `propose` takes it."""
+        if self._takes_deadline is None:
+            self._takes_deadline = accepts_deadline(self.controller.propose)
+        return {"deadline": deadline} if self._takes_deadline else {}
+
     def _stalled(self, p, targets, assignment, seconds: float) -> Decision:
         c = self.controller
         goal = np.asarray(targets, dtype=np.float64)[np.asarray(assignment)]

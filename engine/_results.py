@@ -252,6 +252,13 @@ class RunSummary:
         velocity_factor_sd_final: its standard deviation (NaN when not estimated).
         redecisions: pipelined steps whose plan missed and were decided afresh.
         scan_length: 2l [µm], the scan path length (for `segments_history`), or NaN.
+        deadline_misses: decisions that returned more than 10 ms past their deadline.
+        work_history: candidates (or outcomes) of the full decision behind each step,
+            every `rms_history_stride`-th step.
+        history_stride: steps between the kept `records` (1 up to `RECORDS_KEPT` steps;
+            the per-step histories of `to_dict` come from them).
+        rms_history_stride: steps between the kept `rms_history` entries (1 up to
+            `RMS_KEPT` steps).
     """
 
     converged: bool
@@ -279,6 +286,10 @@ class RunSummary:
     velocity_factor_sd_final: float = math.nan
     redecisions: int = 0
     scan_length: float = math.nan
+    deadline_misses: int = 0
+    work_history: tuple[int, ...] = ()
+    history_stride: int = 1
+    rms_history_stride: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rms_history", _frozen(self.rms_history))
@@ -311,7 +322,12 @@ class RunSummary:
         step, each transport path's bead-to-target distance), placement_history (per step,
         {"centre_um", "rotation_rad", "points_um"} of the placed pattern, {} without one),
         max_zone_temperature_rise_k (the hottest a protected zone got under the applied
-        scans; null without zones); plus `extra`.
+        scans; null without zones); deadline_misses
+        (decisions more than 10 ms past their deadline), work_history (candidates or
+        outcomes of the full decision behind each step) and work_median; history_stride
+        and rms_history_stride (steps between kept history entries: 1 unless the run was
+        longer than the Runner keeps, then the histories are evenly decimated and the
+        JSONL holds every step); plus `extra`.
         """
         recs = self.records
         decision_ms = [float(r.decision_ms) for r in recs]
@@ -356,6 +372,11 @@ class RunSummary:
             "period_median_s": _median([r.elapsed for r in recs]),
             "busy_median_s": _median([r.busy for r in recs]),
             "redecisions": int(self.redecisions),
+            "deadline_misses": int(self.deadline_misses),
+            "work_history": [int(w) for w in self.work_history],
+            "work_median": _median(list(self.work_history)),
+            "history_stride": int(self.history_stride),
+            "rms_history_stride": int(self.rms_history_stride),
             "segments_history": [
                 segments_json(r.decision, length=self.scan_length) if r.applied else []
                 for r in recs

@@ -76,17 +76,22 @@ def test_work_budget_sizes_chunks_to_the_measured_cost():
 def test_work_budget_follows_a_slower_machine_at_once():
     clock = FakeClock()
     b = WorkBudget(clock.t + 1.0, first=100, seconds_per_unit=1e-4, clock=clock)
-    assert b.next_chunk(10_000) == 100
-    clock.t += 0.1  # ten times slower than the carried estimate
-    b.done(100)
-    assert b.cost == pytest.approx(1e-3)  # the larger cost wins at once
-    assert abs(b.next_chunk(10_000) - 0.9 / (SAFETY * 1e-3)) <= 1
+    n = b.next_chunk(100_000)
+    assert abs(n - 0.5 / (SAFETY * 1e-4)) <= 1  # a carried estimate: half of what fits
+    clock.t += n * 2e-4  # twice as slow as the carried estimate
+    b.done(n)
+    assert b.cost == pytest.approx(2e-4)  # the larger cost wins at once
+    assert abs(b.next_chunk(100_000) - (1.0 - n * 2e-4) / (SAFETY * 2e-4)) <= 1
 
 
 def test_work_budget_first_chunk_shrinks_to_a_short_deadline():
     clock = FakeClock()
-    b = WorkBudget(clock.t + 0.01, first=1000, seconds_per_unit=1e-4, clock=clock)
-    assert abs(b.next_chunk(10_000) - 0.01 / (SAFETY * 1e-4)) <= 1
+    b = WorkBudget(clock.t + 0.01, first=1000, least=8, seconds_per_unit=1e-4, clock=clock)
+    assert abs(b.next_chunk(10_000) - 0.01 / (2 * SAFETY * 1e-4)) <= 1
     b.done(0)
-    late = WorkBudget(clock.t - 1.0, first=1000, seconds_per_unit=1e-4, clock=clock)
-    assert late.next_chunk(10_000) == 1  # past due: the least work, never none
+    # with a known cost the first chunk is what fits, beyond `first`
+    wide = WorkBudget(clock.t + 1.0, first=10, least=8, seconds_per_unit=1e-4, clock=clock)
+    assert abs(wide.next_chunk(100_000) - 1.0 / (2 * SAFETY * 1e-4)) <= 1
+    b.done(0)
+    late = WorkBudget(clock.t - 1.0, first=1000, least=8, seconds_per_unit=1e-4, clock=clock)
+    assert late.next_chunk(10_000) == 8  # past due: the least work, never none
