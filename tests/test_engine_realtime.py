@@ -17,8 +17,8 @@ from test_engine_loop import small
 from tvflow.engine import (
     ActOutcome,
     ControllerParams,
-    Observation,
     ObjectiveParams,
+    Observation,
     Runner,
     RunParams,
     make_controller,
