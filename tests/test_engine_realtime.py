@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from conftest import PAPER
 from test_engine_loop import small
+from tvflow.core import ActOutcome, Observation
 from tvflow.engine import (
-    ActOutcome,
     ControllerParams,
     ObjectiveParams,
-    Observation,
     Runner,
     RunParams,
     make_controller,
