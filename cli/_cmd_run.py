@@ -223,9 +223,11 @@ def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
                 port=hw.labview.port,
                 seed=args.seed,
                 arch=args.arch,
-                wrap=rerun.proposer,
+                rerun=rerun,
                 token=token,
                 hw=hw,
+                record=hw.record,
+                json_out=args.json,
             )
     if hw.safe_field is not None:  # the controller samples only paths inside it
         from tvflow._safety import safe_field_for, within_safe_field

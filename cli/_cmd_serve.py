@@ -1,5 +1,10 @@
-"""`tvflow serve --port P [--scenario FILE] [--host H] [--token T | --token-file F]`:
-decisions for LabVIEW over TCP.
+"""`tvflow serve --port P [--scenario FILE] [--host H] [--token T | --token-file F]
+[--record RUN.jsonl] [--json OUT]`: decisions for LabVIEW over TCP.
+
+The LabVIEW client is a plant (`tvflow.hardware.BridgePlant`) that the one `Runner`
+drives, as `simulate` and `run` drive theirs: the same calibration hook, pipeline, rerun
+sink, JSONL recorder (`--record`, replayable with `tvflow replay`) and `--json` summary,
+written at exit (Ctrl-C, SIGTERM and SIGHUP included; a signal exits 128 + its number).
 
 A host other than loopback needs a shared token; an empty host is refused (exit 2). The
 scenario file's `[hardware]` table may set `safe_field` and `[hardware.labview]`
@@ -8,8 +13,10 @@ scenario file's `[hardware]` table may set `safe_field` and `[hardware.labview]`
 from __future__ import annotations
 
 import argparse
+import json
 import socket
 import sys
+from typing import Any
 
 from ._cli import UsageError
 
@@ -56,6 +63,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="longest a decision may take [s] before the reply is `error` (default 5)",
     )
+    parser.add_argument(
+        "--record",
+        default=None,
+        metavar="RUN.jsonl",
+        help="write one JSON line per served frame here (replay it with `tvflow replay`)",
+    )
+    parser.add_argument(
+        "--json", default=None, metavar="OUT", help="write the session's summary here at exit"
+    )
     from tvflow.viz import add_rerun_args
 
     add_rerun_args(parser)
@@ -70,26 +86,29 @@ def serve(
     arch: str = "cpu",
     client_timeout: float | None = 60.0,
     with_targets: bool = True,
-    wrap=None,
+    rerun=None,
     token: str | None = None,
     hw=None,
     max_connections: int | None = None,
     decision_budget: float | None = None,
+    record: str | None = None,
+    json_out: str | None = None,
 ) -> int:
-    """Serve until Ctrl-C. Prints "listening on HOST:PORT" once it is ready to answer at
-    full speed: kernels compiled and step maps built (port 0 picks a free port).
+    """Serve until Ctrl-C or a signal. Prints "listening on HOST:PORT" once it is ready to
+    answer at full speed: kernels compiled and step maps built (port 0 picks a free port).
 
-    A port that is out of range, in use or not ours to bind is a usage error (exit 2),
-    found before the minutes a step-map build may take.
+    A port that is out of range, in use or not ours to bind, or an output that cannot be
+    written, is a usage error (exit 2), found before the minutes a step-map build may take.
 
-    `wrap(controller, skip=k)`, if given, wraps the controller (e.g. to log every decision
-    to rerun); `skip` is the number of warm-up decisions it should not log.
+    Args:
+        rerun: a `tvflow.viz.RerunOutput` whose sinks log every served frame; None: none.
+        record: the JSONL recording to write (`tvflow replay` re-decides every frame).
+        json_out: the summary (`RunSummary.to_dict()`) to write at exit.
     """
     from tvflow._safety import safe_field_for, within_safe_field
-    from tvflow.core import count
-    from tvflow.engine import loop_setup
-    from tvflow.hardware import BridgeServer, DecisionService
-    from tvflow.hardware._bridge import check_host, check_token
+    from tvflow.core import count, output_path
+    from tvflow.hardware import BridgePlant, BridgeServer
+    from tvflow.hardware._bridge_access import check_host, check_token
     from tvflow.hardware._validate import positive
 
     token = check_token(token)
@@ -98,6 +117,9 @@ def serve(
     _check_port(host, port)
     if client_timeout is not None:
         positive(client_timeout, "--client-timeout")
+    for flag, path in (("--json", json_out), ("--record", record)):
+        if path:
+            output_path(flag, path)
     labview = None if hw is None else hw.labview
     if max_connections is None:
         max_connections = 8 if labview is None else labview.max_connections
@@ -105,26 +127,14 @@ def serve(
         decision_budget = labview.decision_budget
     safe_field = safe_field_for(hw)
     scenario = within_safe_field(scenario, safe_field)
-    # [model] calibrate defaults to "online": every frame teaches the model v.
-    parts = loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
-    controller = parts.controller
-    targets = parts.targets if with_targets else None
     print(
         f"tvflow serve: preparing {scenario.controller.method} (kernels, step maps) ...",
         flush=True,
     )
-    _warm_up(controller, targets)  # before any wrapper: nothing logs or learns from it
-    if parts.calibration is not None:
-        from tvflow.engine.calibration import CalibratedProposer
-
-        controller = CalibratedProposer(
-            controller, parts.calibration, period=scenario.period, skip=0
-        )
-    if wrap is not None:
-        controller = wrap(controller, skip=0)
-    service = DecisionService(
-        controller,
-        targets=targets,
+    parts = _warm_parts(scenario, seed=seed, arch=arch, with_targets=with_targets)
+    plant = BridgePlant(
+        period=scenario.period,
+        targets=parts.targets if with_targets else None,
         scan_length=scenario.flow.scan_length,
         default_duration=scenario.period,
         safe_field=safe_field,
@@ -133,7 +143,7 @@ def serve(
     )
     try:
         server = BridgeServer(
-            service,
+            plant,
             host=host,
             port=port,
             client_timeout=client_timeout,
@@ -142,19 +152,114 @@ def serve(
         )
     except OSError as exc:
         raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    runner = _runner(plant, parts, scenario, rerun=rerun, record=record)
+    server.start()
     h, p = server.address
     print(
         f"tvflow serve: listening on {h}:{p} ({scenario.controller.method}, "
         f"period {scenario.period:g} s)",
         flush=True,
     )
+    from ._cli import SignalExit
+
     try:
-        server.serve_forever()
+        runner.run()
+    except SignalExit:
+        raise  # exit 128 + signum, once the files below are written
     except KeyboardInterrupt:
         print("tvflow serve: stopped", file=sys.stderr)
     finally:
         server.stop()
+        if json_out and runner.summary is not None:
+            with open(json_out, "w", encoding="utf-8") as fh:
+                json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
     return 0
+
+
+def _warm_parts(scenario, *, seed, arch: str, with_targets: bool):
+    """The loop's parts, after a throw-away decision on a twin built from the same seed:
+    kernels compiled and step maps built (shared through the flow-model cache), while the
+    served controller's random stream starts untouched, as a replay's does."""
+    from tvflow.engine import loop_setup
+
+    # [model] calibrate defaults to "online": every frame teaches the model v.
+    twin = loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
+    _warm_up(twin.controller, twin.targets if with_targets else None)
+    return loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
+
+
+def _runner(plant, parts, scenario, *, rerun, record):
+    """The one `Runner`, serving: it never stops by itself (no convergence, step or stall
+    limit); Ctrl-C, a signal or the server's stop end it."""
+    from dataclasses import replace
+
+    from tvflow.engine import MEASURED, Runner
+
+    sinks: list = [] if rerun is None else rerun.rig_sinks()
+    if record:
+        sinks.append(_SessionRecorder(record, scenario, parts))
+    run_p = scenario.run if rerun is None else rerun.prepare(scenario).run
+    params = replace(
+        run_p,
+        max_steps=SERVE_MAX_STEPS,
+        stop_rms=0.0,
+        max_stalled_steps=0,
+        timeout=None,
+        decision_time=MEASURED,
+    )
+    return Runner(
+        plant,
+        parts.controller,
+        None,  # the client's (or the scenario's), with every frame
+        params=params,
+        sinks=sinks,
+        seed=parts.seed,
+        scenario=scenario.name,
+        calibration=parts.calibration,
+        pipeline=parts.pipeline,
+        assignment_mode=scenario.assign,
+        info={"command": "serve"},
+    )
+
+
+SERVE_MAX_STEPS = 2**62
+"""A served session's step limit: none in practice."""
+
+
+class _SessionRecorder:
+    """`RunRecorder` for a served session, opened at the first frame: its header's scenario
+    holds the served targets (the client's), so that `tvflow replay` rebuilds the same
+    controller for the same beads."""
+
+    def __init__(self, path: str, scenario, parts) -> None:
+        self.path, self.scenario, self.parts = path, scenario, parts
+        self.recorder: Any = None
+
+    def on_start(self, start) -> None:
+        from dataclasses import replace
+
+        from tvflow.engine import RunRecorder, recording_header
+
+        served = replace(self.scenario, particles=start.observed, targets=start.targets)
+        header = recording_header(
+            served,
+            seed=self.parts.seed,
+            mode=self.parts.mode,
+            command="serve",
+            calibrate="online" if self.parts.calibration is not None else "off",
+            pipeline=self.parts.pipeline is not None,
+            hardware="labview",
+        )
+        self.recorder = RunRecorder(self.path, header=header)
+        self.recorder.on_start(start)
+
+    def on_step(self, record) -> None:
+        if self.recorder is not None:
+            self.recorder.on_step(record)
+
+    def on_end(self, summary) -> None:
+        if self.recorder is not None:
+            self.recorder.on_end(summary)
 
 
 def _check_port(host: str, port: int) -> None:
@@ -187,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
     token = resolve_token(
         token=args.token, token_file=args.token_file, labview=None if hw is None else hw.labview
     )
-    from tvflow.hardware._bridge import check_host, check_token
+    from tvflow.hardware._bridge_access import check_host, check_token
     from tvflow.hardware._validate import count, positive
 
     # refuse bad flags before building anything
@@ -210,9 +315,11 @@ def run(args: argparse.Namespace) -> int:
             arch=args.arch,
             client_timeout=args.client_timeout,
             with_targets=with_targets,
-            wrap=rerun.proposer,
+            rerun=rerun,
             token=token,
             hw=hw,
             max_connections=args.max_connections,
             decision_budget=args.decision_budget,
+            record=args.record,
+            json_out=args.json,
         )

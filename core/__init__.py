@@ -10,10 +10,17 @@ and never each other, so there are no mirror classes and no duck-typed glue:
   with `segments_json`;
 - the one validator (`count`, `finite_real`, `points`, `output_path`, `plain`,
   `did_you_mean`, `COORDINATE_LIMIT_UM`, `ValidationError`);
-- the error roots: `TvflowError`, `TvflowValueError`, `CalibrationError`, `PlantGlitch`.
+- the error roots: `TvflowError`, `TvflowValueError`, `CalibrationError`, `PlantGlitch`,
+  `PlantClosed`.
 """
 
-from ._errors import CalibrationError, PlantGlitch, TvflowError, TvflowValueError
+from ._errors import (
+    CalibrationError,
+    PlantClosed,
+    PlantGlitch,
+    TvflowError,
+    TvflowValueError,
+)
 from ._plant import ActOutcome, Observation, Plant
 from ._scan import ScanSegment, scan_segments, segments_json
 from ._stop import NORMAL_ENDS, StopReason
@@ -35,6 +42,7 @@ __all__ = [
     "CalibrationError",
     "Observation",
     "Plant",
+    "PlantClosed",
     "PlantGlitch",
     "ScanSegment",
     "StopReason",

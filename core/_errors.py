@@ -6,8 +6,10 @@ TvflowError                    root: ``except TvflowError`` catches every one
 ├── CalibrationError           a calibration could not be fitted, read or trusted
 │                              (the hardware's scanner calibration and the engine's
 │                              velocity calibration both subclass it)
-└── PlantGlitch                a recoverable glitch of a plant (a dropped frame): the
-                               `Runner` skips the step and observes again
+├── PlantGlitch                a recoverable glitch of a plant (a dropped frame): the
+│                              `Runner` skips the step and observes again
+└── PlantClosed                the plant will show nothing more (a server stopped):
+                               the `Runner` ends the run as cancelled
 """
 
 from __future__ import annotations
@@ -26,6 +28,11 @@ class TvflowValueError(TvflowError, ValueError):
 
 class CalibrationError(TvflowError):
     """A calibration (scanner affine, velocity factor) could not be fitted, read or trusted."""
+
+
+class PlantClosed(TvflowError):
+    """The plant was closed while the `Runner` waited for a frame (a decision server
+    stopped): nothing more will be observed, and the run ends as `StopReason.CANCELLED`."""
 
 
 class PlantGlitch(TvflowError):

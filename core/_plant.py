@@ -42,6 +42,11 @@ class Observation:
         frame_time: when `frame` was exposed, on the plant's clock [s]: the camera's
             hardware or driver timestamp where it gives one; None without a camera.
         exposure: the exposure time of `frame` [s], or None.
+        time: the plant's clock at this observation, where the step's timing starts [s]
+            (a served client's message arrived); None: the `Runner` reads `now()` just
+            before `observe`.
+        targets: the targets the plant was given with this frame [µm], (M, 2) (a LabVIEW
+            client's `targets` message); None: the `Runner`'s own.
     """
 
     positions: np.ndarray
@@ -53,6 +58,8 @@ class Observation:
     detection_ms: float | None = None
     frame_time: float | None = None
     exposure: float | None = None
+    time: float | None = None
+    targets: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         p = np.array(self.positions, dtype=np.float64)
@@ -62,6 +69,9 @@ class Observation:
         object.__setattr__(self, "positions", p)
         object.__setattr__(self, "true_positions", _frozen(self.true_positions))
         object.__setattr__(self, "fresh", _frozen(self.fresh, bool))
+        object.__setattr__(self, "targets", _frozen(self.targets))
+        if self.time is not None:
+            object.__setattr__(self, "time", float(self.time))
         if self.frame is not None:
             f = np.asarray(self.frame)
             if f.flags.writeable:

@@ -28,7 +28,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from tvflow.core import Observation, Plant, PlantGlitch, StopReason, count, finite_real
+from tvflow.core import (
+    Observation,
+    Plant,
+    PlantClosed,
+    PlantGlitch,
+    StopReason,
+    count,
+    finite_real,
+)
 
 from ._assignment import TargetAssignment, assign
 from ._deadline import (
@@ -106,6 +114,14 @@ class RunParams:
             )
         if self.pipeline is not None:
             object.__setattr__(self, "pipeline", bool(self.pipeline))
+
+
+def _checked_targets(targets) -> np.ndarray:
+    tgt = np.array(targets, dtype=np.float64)
+    if tgt.ndim != 2 or tgt.shape[1] != 2 or not np.isfinite(tgt).all():
+        raise ValueError(f"targets must be finite, shape (N, 2), got shape {tgt.shape}")
+    tgt.setflags(write=False)
+    return tgt
 
 
 class _StepCallback:
@@ -206,7 +222,9 @@ class Runner:
         controller: anything with ``propose(positions, targets, assignment=...)`` returning
             a decision with `.path` ((3,) or None) and `.duration` [s] (an engine
             `Controller`); its optional `.predicted_trajectory(...)` serves `record_every`.
-        targets: target positions [µm], shape (N, 2).
+        targets: target positions [µm], shape (N, 2); None: the first observation's
+            (`Observation.targets`, e.g. a served client's). An observation that carries
+            targets replaces them from that step on.
         params: stopping, timing and recording (`RunParams`).
         sinks: objects with optional `on_start`, `on_step`, `on_end` methods, and an
             optional `summary_extra()` whose keys join the summary's (`RunSummary.extra`).
@@ -238,7 +256,7 @@ class Runner:
         self,
         plant: Plant,
         controller,
-        targets,
+        targets=None,
         *,
         params=None,
         sinks: Sequence = (),
@@ -259,13 +277,10 @@ class Runner:
         self.goal = goal
         if goal is not None and targets is None:
             targets = np.zeros((goal.n, 2))
-        tgt = np.array(targets, dtype=np.float64)
-        if tgt.ndim != 2 or tgt.shape[1] != 2 or not np.isfinite(tgt).all():
-            raise ValueError(f"targets must be finite, shape (N, 2), got shape {tgt.shape}")
-        tgt.setflags(write=False)
         self.plant = plant
         self.controller = controller
-        self.targets = tgt
+        self.targets = _checked_targets(np.zeros((0, 2)) if targets is None else targets)
+        """The targets in force [µm] (M, 2); a plant's observation may bring new ones."""
         self.params = params or RunParams()
         self.sinks: list = [*sinks]
         if on_step is not None:
@@ -315,11 +330,6 @@ class Runner:
             t0 = plant.now()
             obs, t_obs = self._observe(tally)
             tally.observed = obs.positions
-            if self.goal is None and len(obs.positions) != len(self.targets):
-                raise ValueError(
-                    f"the plant shows {len(obs.positions)} particles but there are "
-                    f"{len(self.targets)} targets"
-                )
             assignment = self._assign(obs.positions, t_obs)
             tally.seen(*self._truth(obs, assignment))
             if isinstance(assignment, _Aim):
@@ -346,6 +356,8 @@ class Runner:
                 tally.observed = obs.positions
                 assignment = self._assign(obs.positions, t_obs)
                 tally.seen(*self._truth(obs, assignment))
+        except PlantClosed:  # a server stopped while the run waited for its next frame
+            reason = StopReason.CANCELLED
         except KeyboardInterrupt:
             reason = StopReason.INTERRUPTED
             raise
@@ -374,7 +386,20 @@ class Runner:
             except self._glitch_types as exc:
                 self._glitch(tally, exc)
                 continue
-            return obs, t
+            self._retarget(obs)
+            return obs, (t if obs.time is None else obs.time)
+
+    def _retarget(self, obs: Observation) -> None:
+        """Take the targets an observation carries (a served client's); check the count."""
+        if obs.targets is not None and not np.array_equal(obs.targets, self.targets):
+            self.targets = _checked_targets(obs.targets)
+        if len(self.targets) == 0:
+            raise ValueError("no targets: neither the Runner nor the plant's observation has any")
+        if self.goal is None and len(obs.positions) != len(self.targets):
+            raise ValueError(
+                f"the plant shows {len(obs.positions)} particles but there are "
+                f"{len(self.targets)} targets"
+            )
 
     def _glitch(self, tally: _Tally, exc: BaseException) -> None:
         tally.glitches += 1

@@ -7,7 +7,8 @@ Test doubles (the wire-level NI-DAQmx fake, `FakeNidaqmx`) live in `tvflow.hardw
 outside these exports.
 """
 
-from ._bridge import BridgeServer, DecisionService, Proposer
+from ._bridge import BridgeServer
+from ._bridge_plant import BridgePlant
 from ._calibrate import calibrate, calibrate_camera, calibrate_drive, calibrate_sim, grid
 from ._calibration import Affine2D, AffineFit, Calibration, fit_affine
 from ._camera import Camera, Frame
@@ -55,12 +56,12 @@ __all__ = [
     "MAX_POINT_COUNT",
     "Affine2D",
     "AffineFit",
+    "BridgePlant",
     "BridgeServer",
     "Calibration",
     "Camera",
     "ClientMessageType",
     "ClockMode",
-    "DecisionService",
     "Detection",
     "DetectionSettings",
     "Detector",
@@ -77,7 +78,6 @@ __all__ = [
     "NidaqChannels",
     "NidaqScanner",
     "Prefilter",
-    "Proposer",
     "ProtocolError",
     "PylonCamera",
     "PylonEmulatorCamera",

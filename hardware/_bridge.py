@@ -2,11 +2,13 @@
 
 `BridgeServer` accepts clients (one thread each, at most `max_connections` at once) on
 127.0.0.1 by default, reads framed messages (`_protocol`), and answers every `positions`
-message with one reply from a `DecisionService`. No peer can hang, crash or steer it:
+message with one reply from a `BridgePlant`, which the engine's `Runner` drives like any
+plant (`_bridge_plant.py`). No peer can hang, crash or steer it:
 
 - every input is bounded (coordinates within ±5 mm, at most `max_points` points, 1 MiB per
   message, 32 levels of nesting, 20-digit integers) and every decision runs against a time
-  budget on a worker thread, so no message can hold the decision lock;
+  budget (the client thread waits at most that long for the `Runner`), so no message can
+  hold the server;
 - each message has a total deadline (`message_timeout`, header to last byte); a client
   that misses it gets an `error` and is closed;
 - a malformed message gets an `error` of at most 1 KiB and the connection goes on; after
@@ -27,27 +29,20 @@ message with one reply from a `DecisionService`. No peer can hang, crash or stee
 from __future__ import annotations
 
 import errno
-import hmac
-import ipaddress
 import logging
-import math
 import os
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
-from typing import Protocol
 
-import numpy as np
-from tvflow.core import points as checked_points
-
-from ._bridge_io import BoundedCaller, CallBusy, CallTimeout, Closer, FrameReader, PeerClosed
+from ._bridge_access import Client, check_host, check_token, token_matches
+from ._bridge_io import Closer, FrameReader, PeerClosed
+from ._bridge_plant import BridgePlant
 from ._errors import HardwareValueError, ProtocolError
 from ._protocol import (
     FRAME_START,
     HEADER,
     MAX_MESSAGE_BYTES,
-    MAX_POINT_COUNT,
     HeartbeatMessage,
     PositionsMessage,
     TargetsMessage,
@@ -55,12 +50,8 @@ from ._protocol import (
     decode_json,
     encode,
     error_reply,
-    idle_reply,
     parse_client_message,
-    scan_reply,
-    short_repr,
 )
-from ._safe_field import SafeField
 from ._validate import count, finite, positive
 
 log = logging.getLogger("tvflow.hardware.bridge")
@@ -77,232 +68,13 @@ DEFAULT_MAX_CONNECTIONS = 8
 DEFAULT_BACKLOG = 512
 """Listen backlog: a storm of hundreds of simultaneous connects waits in the kernel."""
 
-DEFAULT_DECISION_BUDGET = 5.0
-"""Longest a `positions` message waits for its decision [s] (then `error`)."""
-
-
-class Proposer(Protocol):
-    """Anything with `propose(positions (N, 2), targets (M, 2))` returning an object with
-    `.path` ((3,) [cx µm, cy µm, θ rad] or None for no scan) and `.duration` [s]."""
-
-    def propose(self, positions, targets): ...
-
-
-def is_loopback(host: str) -> bool:
-    """Whether `host` names only this machine (127.0.0.0/8, ::1 or "localhost")."""
-    if host.lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.split("%", 1)[0]).is_loopback
-    except ValueError:
-        return False
-
-
-def check_host(host, *, token: str | None) -> str:
-    """The host to bind, refused when empty, or not loopback while there is no token."""
-    if not isinstance(host, str) or not host.strip():
-        raise HardwareValueError(
-            f"host must name an interface (e.g. 127.0.0.1), got {host!r}: an empty host "
-            "would bind every interface"
-        )
-    if not is_loopback(host) and not token:
-        raise HardwareValueError(
-            f"host {host!r} is not loopback: serving beyond this machine needs a shared "
-            "token (--token / --token-file / [hardware.labview] token)"
-        )
-    return host
-
-
-def check_token(token) -> str | None:
-    """A shared token: None, or a non-empty printable string without spaces."""
-    if token is None:
-        return None
-    if not isinstance(token, str) or not token or not token.isprintable() or " " in token:
-        raise HardwareValueError("token must be a non-empty printable string without spaces")
-    return token
-
-
-class DecisionService:
-    """Targets plus a controller; turns reported positions into a reply. Thread-safe.
-
-    Args:
-        controller: a `Proposer` (e.g. a `tvflow.engine` controller).
-        targets: initial targets [µm] (M, 2), or None until a `targets` message.
-        scan_length: the path length put in `scan` replies [µm] (the controller's 2l).
-        default_duration: used when a decision has no duration [s].
-        safe_field: no reply names a path outside it (default ±`COORDINATE_LIMIT_UM`).
-        decision_budget: longest wait for one decision [s]; an overrun answers `error`,
-            and while it runs on, later decisions answer `error` at once.
-        cold_budget: the budget until the controller has finished one decision or warm-up
-            (kernel compilation and step-map builds take seconds) [s].
-        max_points: most targets / positions accepted.
-    """
-
-    def __init__(
-        self,
-        controller: Proposer,
-        *,
-        targets=None,
-        scan_length: float = 15.54,
-        default_duration: float = 1.67,
-        safe_field: SafeField | None = None,
-        decision_budget: float = DEFAULT_DECISION_BUDGET,
-        cold_budget: float = 300.0,
-        max_points: int = MAX_POINT_COUNT,
-    ) -> None:
-        if not callable(getattr(controller, "propose", None)):
-            raise HardwareValueError(
-                f"controller must have propose(positions, targets), got {type(controller).__name__}"
-            )
-        self.controller = controller
-        self.max_points = count(max_points, "max_points", minimum=1)
-        self.safe_field = SafeField.limit() if safe_field is None else SafeField.of(safe_field)
-        self.targets = None if targets is None else self._points(targets, "targets")
-        self.scan_length = positive(scan_length, "scan_length")
-        self.default_duration = positive(default_duration, "default_duration")
-        self.decision_budget = positive(decision_budget, "decision_budget")
-        self.cold_budget = max(self.decision_budget, positive(cold_budget, "cold_budget"))
-        self._warm = False
-        self._lock = threading.Lock()
-        self._caller = BoundedCaller()
-        self.decision_ms: list[float] = []
-        """Wall time of every finished decision [ms], in order (the last 10⁴)."""
-        self.refused_scans = 0
-        """Decisions whose path left the safe field (answered `idle`)."""
-        self.overruns = 0
-        """Decisions answered `error` because they ran past the budget or were busy."""
-
-    def _points(self, value, name: str) -> np.ndarray:
-        arr = checked_points(name, value, min_rows=1, error=HardwareValueError)
-        if len(arr) > self.max_points:
-            raise HardwareValueError(f"{name} has {len(arr)} points (at most {self.max_points})")
-        return arr
-
-    def warm_up(self) -> None:
-        """One throw-away decision (kernel compilation, flow tables), so that the first
-        real frame is answered at full speed. Errors are ignored; needs targets."""
-        with self._lock:
-            targets = self.targets
-        if targets is None:
-            return
-        near = targets + 1.0  # 1 µm off every target: something to decide
-        try:
-            self._caller.call(lambda: self._timed(near, targets, record=False), self.cold_budget)
-        except Exception as exc:  # a warm-up must never stop the server
-            log.info("warm-up decision failed: %s", clip(str(exc), LOG_LIMIT))
-
-    def set_targets(self, targets) -> None:
-        arr = self._points(targets, "targets")
-        with self._lock:
-            self.targets = arr
-
-    def _timed(self, positions, targets, *, record: bool = True):
-        t0 = time.perf_counter()
-        try:
-            return self.controller.propose(positions, targets)
-        finally:
-            self._warm = True
-            if record:
-                self.decision_ms.append((time.perf_counter() - t0) * 1e3)
-                if len(self.decision_ms) > 20_000:
-                    del self.decision_ms[:10_000]
-
-    def decide(self, frame: int, positions) -> dict:
-        """The reply to one `positions` message (scan, idle or error)."""
-        with self._lock:
-            targets = self.targets
-        if targets is None:
-            return error_reply("no targets yet: send a 'targets' message first")
-        try:
-            positions = checked_points("positions", positions, error=HardwareValueError)
-        except HardwareValueError as exc:
-            return error_reply(f"cannot decide on frame {frame}: {exc}")
-        if len(positions) > self.max_points:
-            return error_reply(f"positions has {len(positions)} points (at most {self.max_points})")
-        budget = self.decision_budget if self._warm else self.cold_budget
-        try:
-            decision = self._caller.call(lambda: self._timed(positions, targets), budget)
-        except CallBusy as exc:
-            self.overruns += 1
-            return error_reply(f"cannot decide on frame {frame} within {budget:g} s: {exc}")
-        except CallTimeout:
-            self.overruns += 1
-            return error_reply(f"cannot decide on frame {frame}: over its {budget:g} s budget")
-        except (ValueError, ArithmeticError, HardwareValueError) as exc:
-            return error_reply(f"cannot decide on frame {frame}: {exc}")
-        path = getattr(decision, "path", None)
-        if path is None:
-            return idle_reply(frame)
-        try:
-            cx, cy, angle = (float(v) for v in np.asarray(path, dtype=np.float64).reshape(3))
-            duration = float(getattr(decision, "duration", None) or self.default_duration)
-        except (TypeError, ValueError):
-            return error_reply(f"controller returned an invalid path {short_repr(path)}")
-        if not all(map(math.isfinite, (cx, cy, angle, duration))) or duration <= 0:
-            return error_reply(f"controller returned an invalid path {short_repr(path)}")
-        angle %= 2 * math.pi
-        if not self.safe_field.contains_path((cx, cy), angle, self.scan_length):
-            self.refused_scans += 1
-            reason = (
-                f"scan refused: the path at ({cx:.3f}, {cy:.3f}) µm leaves the safe field "
-                f"{list(self.safe_field.bounds)} µm"
-            )
-            log.warning("frame %d: %s", frame, reason)
-            return idle_reply(frame, reason)
-        segments = None
-        program = tuple(getattr(decision, "segments", ()) or ())
-        if len(program) > 1:  # issue 11: several paths per period, each checked
-            segments = []
-            for k, seg in enumerate(program):
-                try:
-                    sx, sy, sa = (
-                        float(v) for v in np.asarray(seg.path, dtype=np.float64).reshape(3)
-                    )
-                    sd = float(seg.duration)
-                except (AttributeError, TypeError, ValueError):
-                    return error_reply(f"controller returned an invalid segment {k}")
-                if not all(map(math.isfinite, (sx, sy, sa, sd))) or sd <= 0:
-                    return error_reply(f"controller returned an invalid segment {k}")
-                sa %= 2 * math.pi
-                if not self.safe_field.contains_path((sx, sy), sa, self.scan_length):
-                    self.refused_scans += 1
-                    reason = (
-                        f"scan refused: segment {k} at ({sx:.3f}, {sy:.3f}) µm leaves the "
-                        f"safe field {list(self.safe_field.bounds)} µm"
-                    )
-                    log.warning("frame %d: %s", frame, reason)
-                    return idle_reply(frame, reason)
-                segments.append(
-                    {"centre": (sx, sy), "angle": sa, "length": self.scan_length, "duration": sd}
-                )
-            duration = float(program[0].duration)
-        return scan_reply(frame, (cx, cy), angle, self.scan_length, duration, segments=segments)
-
-
-@dataclass(eq=False)
-class _Client:
-    conn: socket.socket
-    peer: tuple
-    since: float = field(default_factory=time.monotonic)
-    pending: bool = True  # no complete message yet: may be evicted at the cap
-    evicted: bool = False
-    authenticated: bool = False
-    send_lock: threading.Lock = field(default_factory=threading.Lock)
-
-    @property
-    def host(self) -> str:
-        return str(self.peer[0])
-
-    @property
-    def name(self) -> str:
-        return f"{self.peer[0]}:{self.peer[1]}"
-
 
 class BridgeServer:
     """TCP server for the LabVIEW protocol.
 
     Args:
-        service: the `DecisionService` that answers positions.
+        plant: the `BridgePlant` that answers positions (a `Runner` drives it); `stop()`
+            closes it.
         host: interface to bind; 127.0.0.1 (loopback only) unless widened on purpose,
             which needs `token`. An empty host is refused.
         port: TCP port, 0..65535; 0 picks a free one (see `address`).
@@ -322,7 +94,7 @@ class BridgeServer:
 
     def __init__(
         self,
-        service: DecisionService,
+        plant: BridgePlant,
         *,
         host: str = "127.0.0.1",
         port: int = 0,
@@ -334,7 +106,7 @@ class BridgeServer:
         backlog: int = DEFAULT_BACKLOG,
         owner_grace: float = 10.0,
     ) -> None:
-        self.service = service
+        self.plant = plant
         self.token = check_token(token)
         host = check_host(host, token=self.token)
         port = count(port, "port")
@@ -359,9 +131,9 @@ class BridgeServer:
         self._sock.settimeout(0.1)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._clients: dict[_Client, threading.Thread] = {}
+        self._clients: dict[Client, threading.Thread] = {}
         self._lock = threading.Lock()
-        self._owner: _Client | None = None
+        self._owner: Client | None = None
         self._owner_host: str | None = None
         self._grace_until = 0.0
         self._closer = Closer()
@@ -422,8 +194,9 @@ class BridgeServer:
             self._close_all()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop accepting, close every connection, and join the threads."""
+        """Stop accepting, close every connection and the plant, and join the threads."""
         self._stop.set()
+        self.plant.close()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
         self._close_all()
@@ -494,8 +267,8 @@ class BridgeServer:
         time.sleep(0.02)
 
     def _admit(self, conn: socket.socket, peer) -> None:
-        client = _Client(conn, peer)
-        evict: _Client | None = None
+        client = Client(conn, peer)
+        evict: Client | None = None
         refuse = False
         with self._lock:
             live = [c for c in self._clients if not c.evicted]
@@ -533,7 +306,7 @@ class BridgeServer:
         t.start()
 
     # -- ownership -------------------------------------------------------------------
-    def _claim(self, client: _Client) -> bool:
+    def _claim(self, client: Client) -> bool:
         """Whether `client` owns the targets (taking them when they are free)."""
         with self._lock:
             if self._owner is client:
@@ -546,14 +319,14 @@ class BridgeServer:
             log.info("client %s owns the targets", client.name)
             return True
 
-    def _release(self, client: _Client) -> None:
+    def _release(self, client: Client) -> None:
         with self._lock:
             if self._owner is client:
                 self._owner = None
                 self._grace_until = time.monotonic() + self.owner_grace
 
     # -- one client ------------------------------------------------------------------
-    def _serve_client(self, client: _Client) -> None:
+    def _serve_client(self, client: Client) -> None:
         log.info("client %s connected", client.name)
         reader = FrameReader(client.conn)
         try:
@@ -574,7 +347,7 @@ class BridgeServer:
                 self._clients.pop(client, None)
             log.info("client %s disconnected", client.name)
 
-    def _serve_one(self, client: _Client, reader: FrameReader) -> bool:
+    def _serve_one(self, client: Client, reader: FrameReader) -> bool:
         """Read one message and answer it; False when the connection should end."""
         try:
             reader.wait_for_data(self.client_timeout)
@@ -618,7 +391,7 @@ class BridgeServer:
             self._reply(client, reply)
         return keep
 
-    def _resync(self, client: _Client, reader: FrameReader) -> bool:
+    def _resync(self, client: Client, reader: FrameReader) -> bool:
         try:
             return reader.hunt(time.monotonic() + self.message_timeout, self.resync_timeout)
         except TimeoutError:
@@ -627,9 +400,7 @@ class BridgeServer:
         except PeerClosed:
             return False
 
-    def _handle(
-        self, client: _Client, body: bytes, reader: FrameReader
-    ) -> tuple[dict | None, bool]:
+    def _handle(self, client: Client, body: bytes, reader: FrameReader) -> tuple[dict | None, bool]:
         """(reply or None, keep the connection)."""
         try:
             obj = decode_json(body)
@@ -640,19 +411,15 @@ class BridgeServer:
                 return error_reply(f"{exc} (framing lost: resynchronised on the next frame)"), True
             return error_reply(str(exc)), True
         if not client.authenticated:
-            if self.token is not None:
-                given = obj.get("token")
-                if not isinstance(given, str) or not hmac.compare_digest(
-                    given.encode("utf-8", "replace"), self.token.encode("utf-8")
-                ):
-                    log.warning("client %s: authentication failed", client.name)
-                    return error_reply(
-                        "authentication failed: the first message must carry the server's token"
-                    ), False
+            if self.token is not None and not token_matches(obj.get("token"), self.token):
+                log.warning("client %s: authentication failed", client.name)
+                return error_reply(
+                    "authentication failed: the first message must carry the server's token"
+                ), False
             client.authenticated = True
             self._claim(client)
         try:
-            msg = parse_client_message(obj, max_points=self.service.max_points)
+            msg = parse_client_message(obj, max_points=self.plant.max_points)
         except ProtocolError as exc:
             return error_reply(str(exc)), True
         if isinstance(msg, HeartbeatMessage):
@@ -664,21 +431,21 @@ class BridgeServer:
             ), True
         if isinstance(msg, TargetsMessage):
             try:
-                self.service.set_targets(msg.positions)
+                self.plant.set_targets(msg.positions)
             except HardwareValueError as exc:
                 return error_reply(str(exc)), True
             return None, True
         assert isinstance(msg, PositionsMessage)
-        return self.service.decide(msg.frame, msg.positions), True
+        return self.plant.reply_to(msg.frame, msg.positions), True
 
-    def _send(self, client: _Client, reply: dict) -> None:
+    def _send(self, client: Client, reply: dict) -> None:
         """Send one reply within `message_timeout` (OSError if the peer does not take it)."""
         data = encode(reply)
         with client.send_lock:
             client.conn.settimeout(self.message_timeout)
             client.conn.sendall(data)
 
-    def _reply(self, client: _Client, reply: dict) -> None:
+    def _reply(self, client: Client, reply: dict) -> None:
         if reply["type"] == "error":
             with self._lock:
                 self.errors += 1

@@ -4,20 +4,15 @@
   per read), and resynchronises on `FRAME_START` after the framing is lost.
 - `Closer` sends a refused connection its `error`, half-closes it and lets the peer read
   the reply before the socket is closed (a bounded number at a time).
-- `BoundedCaller` runs calls one at a time on a daemon thread and waits at most a budget
-  for each, so a runaway decision can never block the server.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import selectors
 import socket
 import threading
 import time
-from collections.abc import Callable
-from typing import Any
 
 from ._protocol import FRAME_START, HEADER
 
@@ -178,81 +173,3 @@ def _close(conn: socket.socket) -> None:
         conn.close()
     except OSError:
         pass
-
-
-class CallBusy(Exception):
-    """An earlier call overran its budget and is still running."""
-
-
-class CallTimeout(Exception):
-    """The call did not finish within its budget (it goes on; its result is dropped)."""
-
-
-class _Job:
-    __slots__ = ("done", "error", "fn", "result")
-
-    def __init__(self, fn: Callable[[], Any]) -> None:
-        self.fn = fn
-        self.done = threading.Event()
-        self.result: Any = None
-        self.error: BaseException | None = None
-
-
-class BoundedCaller:
-    """Runs callables one at a time on one daemon thread, waiting at most a budget each.
-
-    A call that overruns raises `CallTimeout` in the caller; until it ends, every later
-    call raises `CallBusy` at once (the server answers, it does not queue behind it).
-    """
-
-    def __init__(self, name: str = "tvflow-decisions") -> None:
-        self._queue: queue.SimpleQueue[_Job] = queue.SimpleQueue()
-        self._slot = threading.Lock()
-        self._overrun: _Job | None = None
-        self._name = name
-        self._thread: threading.Thread | None = None
-        self._start_lock = threading.Lock()
-
-    def _ensure_thread(self) -> None:
-        with self._start_lock:
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._loop, name=self._name, daemon=True)
-                self._thread.start()
-
-    def _loop(self) -> None:
-        while True:
-            job = self._queue.get()
-            try:
-                job.result = job.fn()
-            except BaseException as exc:  # handed to the caller
-                job.error = exc
-            finally:
-                job.done.set()
-                self._slot.release()
-
-    @property
-    def busy(self) -> bool:
-        """Whether an overrun call is still running."""
-        job = self._overrun
-        return job is not None and not job.done.is_set()
-
-    def call(self, fn: Callable[[], Any], budget: float | None) -> Any:
-        """fn() on the worker; its result, or its exception re-raised.
-
-        `budget` [s] bounds the wait for the worker and the call together (None: no bound).
-        """
-        if self.busy:
-            raise CallBusy("an earlier call is still running past its budget")
-        deadline = None if budget is None else time.monotonic() + budget
-        if not self._slot.acquire(timeout=-1 if budget is None else budget):
-            raise CallBusy("the worker stayed busy (a warm-up or another call) all along")
-        job = _Job(fn)
-        self._ensure_thread()
-        self._queue.put(job)
-        left = None if deadline is None else max(0.0, deadline - time.monotonic())
-        if not job.done.wait(left):
-            self._overrun = job
-            raise CallTimeout
-        if job.error is not None:
-            raise job.error
-        return job.result

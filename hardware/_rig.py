@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import ActOutcome, Observation
+from tvflow.core import ActOutcome, Observation, scan_segments
 
 from ._camera import Camera, Frame
 from ._detect import Detector
@@ -255,22 +255,18 @@ class RigPlant:
             # A multi-path decision (issue 11) is one ScanProgram per segment, each
             # checked against the safe field before any is applied, then scanned one
             # after another (the scanner blanks between them).
-            segments = tuple(getattr(decision, "segments", ()) or ())
-            if len(segments) > 1:
-                plan = [(seg.path, float(seg.duration)) for seg in segments]
-            else:
-                plan = [(path, float(getattr(decision, "duration", None) or s.period))]
             programs = [
-                ScanProgram.from_path(p_, duration=d_, params=self.flow, power=s.power)
-                for p_, d_ in plan
+                ScanProgram.from_path(g.path, duration=g.duration, params=self.flow, power=s.power)
+                for g in scan_segments(decision, default_duration=s.period)
             ]
-            try:
-                for prog in programs:
-                    self._check_safe(prog)
-            except FieldError as exc:  # refused, laser off: the loop goes on without it
+            field = s.safe_field
+            reason = None
+            if field is not None:  # the one gate, also the bridge's (`SafeField.refusal`)
+                reason = field.refusal([p_.path for p_ in programs], length=programs[0].length)
+            if reason is not None:  # refused, laser off: the loop goes on without it
                 self.scanner.blank()
                 self.refused_programs += 1
-                refused = (f"scan refused: {exc}",)
+                refused = (f"scan refused: {reason}",)
                 programs = []
             program = None
             for prog in programs:
@@ -317,15 +313,6 @@ class RigPlant:
             warnings=refused,
             program=program,
         )
-
-    def _check_safe(self, program: ScanProgram) -> None:
-        """FieldError if the program's sweep leaves the configured safe field."""
-        field = self.settings.safe_field
-        if field is not None and not field.contains(program.endpoints).all():
-            ends = np.asarray(program.endpoints).round(3).tolist()
-            raise FieldError(
-                f"path from {ends[0]} to {ends[1]} µm leaves the safe field {list(field.bounds)} µm"
-            )
 
     def _inside(self, program: ScanProgram) -> bool:
         """Whether an accepted program lies in the safe field and the calibrated field."""

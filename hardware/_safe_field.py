@@ -107,6 +107,25 @@ class SafeField:
         ends = self.path_ends(centre, angle, length)
         return bool(np.isfinite(ends).all() and self.contains(ends).all())
 
+    def refusal(self, paths, *, length: float) -> str | None:
+        """The one safe-field gate of the rig and the bridge: why a scan program must be
+        refused, or None when every path of it lies inside.
+
+        Args:
+            paths: the program's paths, rows [centre_x µm, centre_y µm, angle rad], (K, 3).
+            length: the full scan path length 2l [µm].
+        """
+        rows = np.asarray(paths, dtype=np.float64).reshape(-1, 3)
+        for k, (cx, cy, angle) in enumerate(rows):
+            if not self.contains_path((cx, cy), angle, length):
+                which = "the path" if len(rows) == 1 else f"segment {k}"
+                ends = self.path_ends((cx, cy), angle, length).round(3).tolist()
+                return (
+                    f"{which} at ({cx:.3f}, {cy:.3f}) µm, from {ends[0]} to {ends[1]} µm, "
+                    f"leaves the safe field {list(self.bounds)} µm"
+                )
+        return None
+
     def centre_window(self, half_length: float) -> tuple[float, float, float, float]:
         """The window of path centres whose path stays inside at any angle [µm]:
         the rectangle shrunk by `half_length`; HardwareValueError if nothing is left."""

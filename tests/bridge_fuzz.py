@@ -194,14 +194,14 @@ def check_session(server, payload: bytes, *, timeout: float = 10.0) -> str:
 
 def make_server(*, message_timeout: float = 0.5):
     """A started loopback server with a ±1000 µm controller and a ±SAFE µm safe field."""
-    from hardware_fakes import FakeDecision
-    from tvflow.hardware import BridgeServer, DecisionService, SafeField
+    from hardware_fakes import FakeDecision, driven
+    from tvflow.hardware import BridgeServer, SafeField
 
     class Wide:
         def __init__(self) -> None:
             self.rng = np.random.default_rng(0)
 
-        def propose(self, positions, targets):
+        def propose(self, positions, targets, **_):
             if len(positions) != len(targets):
                 raise ValueError(f"{len(positions)} positions but {len(targets)} targets")
             cx, cy = self.rng.uniform(-1000.0, 1000.0, 2)
@@ -209,7 +209,7 @@ def make_server(*, message_timeout: float = 0.5):
                 cx, cy = self.rng.uniform(-SAFE, SAFE, 2)
             return FakeDecision(np.array([cx, cy, self.rng.uniform(0.0, 7.0)]), 0.5)
 
-    service = DecisionService(
+    service = driven(
         Wide(), safe_field=SafeField(-SAFE, -SAFE, SAFE, SAFE), decision_budget=2.0
     )
     # One connection per example, closed at once: a cap well above what a busy machine

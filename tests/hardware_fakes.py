@@ -1,15 +1,17 @@
-"""Test doubles for the hardware tests: an analytic controller and a LabVIEW-like client."""
+"""Test doubles for the hardware tests: an analytic controller, a LabVIEW-like client, and
+`driven`, a `BridgePlant` that the engine's `Runner` drives on a thread."""
 
 from __future__ import annotations
 
 import math
 import socket
 import struct
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.hardware import read_message, send_message
+from tvflow.hardware import BridgePlant, read_message, send_message
 
 
 @dataclass(frozen=True)
@@ -84,3 +86,24 @@ class FakeLabVIEW:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def driven(controller, *, period: float = 1.0, **options) -> BridgePlant:
+    """A `BridgePlant` (`options` are its own) that the one engine `Runner` drives with
+    `controller` on a daemon thread, as `tvflow serve` does on its main thread, until the
+    plant is closed (`BridgeServer.stop()` closes it). The `Runner` is `plant.runner`."""
+    from tvflow.engine import MEASURED, Runner, RunParams
+
+    plant = BridgePlant(period=period, **options)
+    params = RunParams(max_steps=2**62, stop_rms=0.0, max_stalled_steps=0, decision_time=MEASURED)
+    runner = Runner(plant, controller, None, params=params)
+    plant.runner = runner  # type: ignore[attr-defined]
+    threading.Thread(target=_run_quietly, args=(runner,), daemon=True).start()
+    return plant
+
+
+def _run_quietly(runner) -> None:
+    try:
+        runner.run()
+    except Exception:  # a test's controller that raises: the test sees the replies
+        pass

@@ -15,12 +15,11 @@ import time
 
 import numpy as np
 import pytest
-from hardware_fakes import FakeController, FakeLabVIEW
+from hardware_fakes import FakeController, FakeLabVIEW, driven
 from tvflow import _cmd_serve
 from tvflow.hardware import (
     MAX_MESSAGE_BYTES,
     BridgeServer,
-    DecisionService,
     ProtocolError,
 )
 
@@ -31,7 +30,7 @@ FAR = [[-5.0, 3.0], [14.0, -2.0]]
 @pytest.fixture
 def server():
     srv = BridgeServer(
-        DecisionService(FakeController(duration=0.4)),
+        driven(FakeController(duration=0.4)),
         client_timeout=10.0,
         message_timeout=1.0,
         resync_timeout=0.3,
@@ -88,17 +87,16 @@ def test_scan_reply_carries_every_segment_of_a_program():
     from types import SimpleNamespace
 
     from tvflow.core import ScanSegment
-    from tvflow.hardware import DecisionService
 
     segs = (
         ScanSegment(np.array([1.0, 2.0, 0.5]), 0.25, 500),
         ScanSegment(np.array([-3.0, 4.0, 7.0]), 0.125, 250),
     )
     decision = SimpleNamespace(path=segs[0].path, duration=0.375, segments=segs)
-    controller = SimpleNamespace(propose=lambda positions, targets: decision)
-    service = DecisionService(controller, scan_length=15.54, default_duration=1.0)
+    controller = SimpleNamespace(propose=lambda positions, targets, **_: decision)
+    service = driven(controller, scan_length=15.54, default_duration=1.0)
     service.set_targets(np.zeros((1, 2)))
-    reply = service.decide(3, np.zeros((1, 2)))
+    reply = service.reply_to(3, np.zeros((1, 2)))
     assert reply["type"] == "scan" and len(reply["segments"]) == 2
     assert reply["segments"][1] == {
         "centre": [-3.0, 4.0],
@@ -108,6 +106,7 @@ def test_scan_reply_carries_every_segment_of_a_program():
     }
     # The top-level fields are the first segment, with its own duration.
     assert reply["centre"] == [1.0, 2.0] and reply["duration"] == 0.25
+    service.close()
 
 
 def test_idle_when_there_is_nothing_worth_scanning(client):
@@ -237,7 +236,7 @@ def test_dropped_clients_leave_the_server_ready(server):
 
 
 def test_a_slow_sender_mid_message_is_dropped_with_an_error():
-    srv = BridgeServer(DecisionService(FakeController(), targets=TARGETS), message_timeout=0.2)
+    srv = BridgeServer(driven(FakeController(), targets=TARGETS), message_timeout=0.2)
     with srv, FakeLabVIEW(srv.address) as c:
         c.send_raw(struct.pack(">I", 50) + b'{"type":')
         reply = c.recv()
@@ -248,7 +247,7 @@ def test_a_slow_sender_mid_message_is_dropped_with_an_error():
 
 
 def test_silent_clients_time_out_and_heartbeats_keep_them():
-    srv = BridgeServer(DecisionService(FakeController(), targets=TARGETS), client_timeout=0.3)
+    srv = BridgeServer(driven(FakeController(), targets=TARGETS), client_timeout=0.3)
     with srv:
         with FakeLabVIEW(srv.address) as c:
             for _ in range(4):
@@ -302,14 +301,11 @@ def test_serve_arguments_default_to_loopback():
     assert (args.host, args.scenario) == ("0.0.0.0", "x.toml")
 
 
-def test_warm_up_makes_one_quiet_decision():
+def test_warm_up_makes_one_throw_away_decision_with_or_without_targets():
+    """`tvflow serve` warms a twin of the served controller (same scenario and seed), so
+    the served one's random stream starts untouched (the record/replay test checks that)."""
     controller = FakeController()
-    service = DecisionService(controller)
-    service.warm_up()  # no targets yet: nothing to do
-    assert controller.calls == 0
-    service.set_targets(np.array(TARGETS))
-    service.warm_up()
+    _cmd_serve._warm_up(controller, None)  # no targets yet: one bead near the origin
     assert controller.calls == 1
-    broken = DecisionService(FakeController(), targets=[[0.0, 0.0]])
-    broken.controller.propose = lambda p, t: 1 / 0
-    broken.warm_up()  # swallowed: a warm-up never stops the server
+    _cmd_serve._warm_up(controller, np.array(TARGETS))
+    assert controller.calls == 2

@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from hardware_fakes import FakeController, FakeDecision, FakeLabVIEW
-from tvflow.hardware import BridgeServer, DecisionService, HardwareValueError, SafeField
-from tvflow.hardware._bridge import is_loopback
+from hardware_fakes import FakeController, FakeDecision, FakeLabVIEW, driven
+from tvflow.hardware import BridgeServer, HardwareValueError, SafeField
+from tvflow.hardware._bridge_access import is_loopback
 
 TARGETS = [[0.0, 0.0], [10.0, 0.0]]
 OTHER_TARGETS = [[-5.0, 3.0], [14.0, -2.0]]
@@ -24,13 +24,13 @@ def _positions(frame, pts, **extra):
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.168.10.7", "lab-pc.example"])
 def test_a_non_loopback_host_needs_a_token(host):
     with pytest.raises(HardwareValueError, match=r"not loopback.*token"):
-        BridgeServer(DecisionService(FakeController()), host=host)
+        BridgeServer(driven(FakeController()), host=host)
 
 
 @pytest.mark.parametrize("host", ["", "  "])
 def test_an_empty_host_is_refused(host):
     with pytest.raises(HardwareValueError, match="empty host would bind every interface"):
-        BridgeServer(DecisionService(FakeController()), host=host, token=TOKEN)
+        BridgeServer(driven(FakeController()), host=host, token=TOKEN)
 
 
 def test_loopback_names():
@@ -39,14 +39,14 @@ def test_loopback_names():
 
 
 def test_every_interface_with_a_token_binds():
-    with BridgeServer(DecisionService(FakeController()), host="0.0.0.0", token=TOKEN) as srv:
+    with BridgeServer(driven(FakeController()), host="0.0.0.0", token=TOKEN) as srv:
         assert srv.address[0] == "0.0.0.0"
 
 
 # -- the token -------------------------------------------------------------------------
 @pytest.fixture
 def guarded():
-    service = DecisionService(FakeController(duration=0.4), targets=TARGETS)
+    service = driven(FakeController(duration=0.4), targets=TARGETS)
     with BridgeServer(service, token=TOKEN, message_timeout=1.0) as srv:
         yield srv
 
@@ -92,7 +92,7 @@ def test_a_second_client_cannot_change_the_targets(guarded):
 
 
 def test_the_owner_may_reconnect_within_the_grace_and_others_wait():
-    service = DecisionService(FakeController(), targets=TARGETS)
+    service = driven(FakeController(), targets=TARGETS)
     with BridgeServer(service, owner_grace=30.0) as srv:
         with FakeLabVIEW(srv.address) as a:
             assert a.ask(_positions(1, OTHER_TARGETS))["type"] == "scan"
@@ -107,13 +107,13 @@ def test_the_owner_may_reconnect_within_the_grace_and_others_wait():
 
 
 def test_a_foreign_host_waits_out_the_grace():
-    srv = BridgeServer(DecisionService(FakeController(), targets=TARGETS), owner_grace=30.0)
+    srv = BridgeServer(driven(FakeController(), targets=TARGETS), owner_grace=30.0)
     with srv:
-        from tvflow.hardware._bridge import _Client  # the claim logic, without sockets
+        from tvflow.hardware._bridge_access import Client  # the claim logic, without sockets
 
-        first = _Client(None, ("10.0.0.1", 5000))  # type: ignore[arg-type]
-        foreign = _Client(None, ("10.0.0.2", 5001))  # type: ignore[arg-type]
-        same = _Client(None, ("10.0.0.1", 5002))  # type: ignore[arg-type]
+        first = Client(None, ("10.0.0.1", 5000))  # type: ignore[arg-type]
+        foreign = Client(None, ("10.0.0.2", 5001))  # type: ignore[arg-type]
+        same = Client(None, ("10.0.0.1", 5002))  # type: ignore[arg-type]
         assert srv._claim(first) and not srv._claim(foreign)
         srv._release(first)
         assert not srv._claim(foreign)  # within the grace
@@ -130,7 +130,7 @@ class WideController:
     def __init__(self, seed=0):
         self.rng = np.random.default_rng(seed)
 
-    def propose(self, positions, targets):
+    def propose(self, positions, targets, **_):
         cx, cy = self.rng.uniform(-1000.0, 1000.0, 2)
         if self.rng.random() < 0.2:  # now and then a path right at the edge of ±50
             cx, cy = self.rng.uniform(-50.0, 50.0, 2)
@@ -139,7 +139,7 @@ class WideController:
 
 def test_with_a_1000_um_window_and_a_50_um_safe_field_no_reply_leaves_the_field():
     field = SafeField(-50.0, -50.0, 50.0, 50.0)
-    service = DecisionService(WideController(), targets=TARGETS, safe_field=field)
+    service = driven(WideController(), targets=TARGETS, safe_field=field)
     scans = refused = 0
     with BridgeServer(service) as srv, FakeLabVIEW(srv.address) as c:
         for k in range(400):

@@ -20,13 +20,12 @@ import time
 
 import numpy as np
 import pytest
-from hardware_fakes import FakeController, FakeLabVIEW
+from hardware_fakes import FakeController, FakeLabVIEW, driven
 from tvflow.core import COORDINATE_LIMIT_UM
 from tvflow.hardware import (
     MAX_ERROR_BYTES,
     MAX_MESSAGE_BYTES,
     BridgeServer,
-    DecisionService,
     HardwareValueError,
 )
 from tvflow.hardware._protocol import recv_exact
@@ -43,7 +42,7 @@ class AssigningController(FakeController):
     """The fake, but every decision first runs the paper's munkres assignment: the code
     path that looped forever on 1e13 µm coordinates."""
 
-    def propose(self, positions, targets):
+    def propose(self, positions, targets, **_):
         from tvflow.engine._assignment import assign
 
         p, t = np.asarray(positions, float), np.asarray(targets, float)
@@ -55,7 +54,7 @@ class AssigningController(FakeController):
 @pytest.fixture
 def server():
     srv = BridgeServer(
-        DecisionService(AssigningController(duration=0.4), decision_budget=2.0),
+        driven(AssigningController(duration=0.4), decision_budget=2.0),
         client_timeout=10.0,
         message_timeout=1.0,
         resync_timeout=0.2,
@@ -108,12 +107,12 @@ def test_out_of_range_inputs_get_an_error_and_the_server_answers_next(owner, mes
 
 
 def test_the_api_bounds_targets_too():
-    service = DecisionService(FakeController(), max_points=3)
+    service = driven(FakeController(), max_points=3)
     with pytest.raises(HardwareValueError, match="±5000"):
         service.set_targets([[1e13, 0.0]])
     with pytest.raises(HardwareValueError, match="at most 3"):
         service.set_targets([[0.0, 0.0]] * 4)
-    reply = service.decide(1, [[COORDINATE_LIMIT_UM * 2, 0.0]])
+    reply = service.reply_to(1, [[COORDINATE_LIMIT_UM * 2, 0.0]])
     assert reply["type"] == "error"
 
 
@@ -123,14 +122,14 @@ class _Blocking:
     def __init__(self):
         self.release = threading.Event()
 
-    def propose(self, positions, targets):
+    def propose(self, positions, targets, **_):
         self.release.wait(30)
         return FakeController().propose(positions, targets)
 
 
 def test_a_runaway_decision_answers_error_and_never_blocks_the_server():
     ctl = _Blocking()
-    service = DecisionService(ctl, targets=TARGETS, decision_budget=0.3, cold_budget=0.3)
+    service = driven(ctl, targets=TARGETS, decision_budget=0.3, cold_budget=0.3)
     with BridgeServer(service, message_timeout=1.0) as srv, FakeLabVIEW(srv.address) as c:
         reply = c.ask(_positions(1))
         assert reply["type"] == "error" and "budget" in reply["message"]
@@ -252,7 +251,7 @@ def test_a_one_byte_per_second_client_is_closed_at_the_message_deadline(server, 
 
 
 def test_over_the_cap_the_newcomer_or_a_silent_connection_gets_an_error():
-    service = DecisionService(FakeController(), targets=TARGETS)
+    service = driven(FakeController(), targets=TARGETS)
     with BridgeServer(service, max_connections=2, message_timeout=1.0) as srv:
         with FakeLabVIEW(srv.address) as a, FakeLabVIEW(srv.address) as silent:
             assert a.ask(_positions(1))["type"] == "scan"  # a owns; `silent` sends nothing
@@ -277,9 +276,9 @@ _SERVER = textwrap.dedent(
     import resource, sys, time
     sys.path.insert(0, {tests!r})
     resource.setrlimit(resource.RLIMIT_NOFILE, ({nofile}, {nofile}))
-    from hardware_fakes import FakeController
-    from tvflow.hardware import BridgeServer, DecisionService
-    srv = BridgeServer(DecisionService(FakeController(), targets={targets!r}),
+    from hardware_fakes import FakeController, driven
+    from tvflow.hardware import BridgeServer
+    srv = BridgeServer(driven(FakeController(), targets={targets!r}),
                        max_connections={cap}, client_timeout=30.0, message_timeout=2.0)
     print(srv.address[1], flush=True)
     srv.start()

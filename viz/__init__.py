@@ -28,7 +28,7 @@ from ._plots import (
 from ._progress import ProgressSink
 from ._report import Check, checks_verdict, print_checks, print_summary
 from ._rerun_cli import RerunOutput, RerunTarget, add_rerun_args, rerun_from_args
-from ._rerun_sink import RerunProposer, RerunRigSink, RerunSink, default_blueprint
+from ._rerun_sink import RerunRigSink, RerunSink, default_blueprint
 from ._sweep_plot import png_sweep
 
 __all__ = [
@@ -37,7 +37,6 @@ __all__ = [
     "ProgressSink",
     "RecordedFrames",
     "RerunOutput",
-    "RerunProposer",
     "RerunRigSink",
     "RerunSink",
     "RerunTarget",

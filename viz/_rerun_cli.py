@@ -124,17 +124,6 @@ class RerunOutput:
         options.setdefault("log_candidates", self.log_candidates)
         return [RerunRigSink(self.recording, **options)]
 
-    def proposer(self, controller, **options):
-        """`controller` wrapped to log every decision (`tvflow serve`); as is when off.
-
-        Options go to `RerunProposer` (e.g. ``skip=1`` for a warm-up decision).
-        """
-        if self.recording is None:
-            return controller
-        from ._rerun_sink import RerunProposer
-
-        return RerunProposer(controller, self.recording, **options)
-
     def prepare(self, scenario, *, record_every: int = 100):
         """`scenario` with `run.record_every` set while logging (predicted trajectories)."""
         if self.recording is None or scenario.run.record_every is not None:

@@ -32,7 +32,6 @@ Three front ends share the logging primitives of `RerunSink`:
 - `RerunSink` itself is a `tvflow.engine` `Sink` (the `Runner`: `tvflow simulate`,
   `tvflow replay`), with camera frames where the records carry them;
 - `RerunRigSink` is the same for a rig (`tvflow run`): particles are the tracked positions;
-- `RerunProposer` wraps a controller and logs every decision it makes (`tvflow serve`).
 
 rerun is imported lazily: importing `tvflow.engine` never imports it.
 """
@@ -624,72 +623,3 @@ class RerunRigSink(RerunSink):
 
     def _particles(self, record) -> np.ndarray:
         return record.observed
-
-
-class RerunProposer:
-    """Wraps a controller (`propose(positions, targets)`) and logs every decision it makes.
-
-    For `tvflow serve`, where LabVIEW owns the loop: each call is one step, timed by the
-    wall clock since the first call. Thread-safe as far as the wrapped controller is (the
-    `DecisionService` serialises calls).
-
-    Args:
-        controller: the engine controller.
-        recording: where to log.
-        skip: the first `skip` calls are passed on but not logged (1 for the throw-away
-            warm-up decision `DecisionService.warm_up` makes when it has targets).
-        options: `RerunSink` options.
-    """
-
-    def __init__(self, controller, recording, *, skip: int = 0, **options) -> None:
-        import time
-
-        self.controller = controller
-        self.skip = int(skip)
-        self.sink = RerunSink(recording, **options)
-        self._clock = time.perf_counter
-        self._t0: float | None = None
-        self._targets_logged: np.ndarray | None = None
-
-    def __getattr__(self, name):  # model, params, period, ... of the wrapped controller
-        return getattr(self.controller, name)
-
-    def propose(self, positions, targets, **kwargs):
-        decision = self.controller.propose(positions, targets, **kwargs)
-        if self.skip > 0:
-            self.skip -= 1
-            return decision
-        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
-        tgt = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-        now = self._clock()
-        if self._t0 is None:
-            self._t0 = now
-        if self._targets_logged is None or not np.array_equal(self._targets_logged, tgt):
-            half = getattr(
-                getattr(getattr(self.controller, "model", None), "params", None),
-                "half_length",
-                7.77,
-            )
-            window = getattr(getattr(self.controller, "params", None), "window", None)
-            self.sink.log_start(tgt, pos, half_length=half, window=window)
-            self._targets_logged = tgt.copy()
-        goals = _goals(pos, tgt)
-        self.sink.log_step(
-            step=self.sink.steps_logged,
-            time=now - self._t0,
-            positions=pos,
-            goals=goals,
-            path=decision.path,
-            predicted=_predicted_strips(None, pos, decision),
-            candidates=getattr(decision, "candidate_paths", None),
-            metrics={
-                "rms": float(np.sqrt(np.mean(np.sum((pos - goals) ** 2, axis=1)))),
-                "objective": decision.current_objective,
-                "path_distance": decision.path_distance,
-                "min_pair_distance": _min_pair(pos),
-                "decision_ms": decision.decision_ms,
-                "candidates": decision.candidates_evaluated,
-            },
-        )
-        self.sink.recording.flush()
-        return decision

@@ -2,8 +2,8 @@
 
 - estimator: `VelocityEstimator`, a Kalman filter on v from observed displacements;
 - predictor: `ScanPredictor`, one path's scan-by-scan prediction at any v with ∂/∂v;
-- online: `OnlineCalibration` (v̂ after every step of a run, handed to the controller) and
-  `CalibratedProposer` (the same for a proposer without a `Runner`, e.g. `tvflow serve`);
+- online: `OnlineCalibration` (v̂ after every step of a run, handed to the controller; a
+  `Runner` hook, for every plant, `tvflow serve`'s LabVIEW client included);
 - offline: `fit_velocity_factor` / `fit_recording`, v fitted to a recorded run
   (`tvflow replay --calibrate`).
 
@@ -26,12 +26,11 @@ from ._offline import (
     steps_from_recording,
     steps_from_records,
 )
-from ._online import CalibratedProposer, CalibrateMode, CalibrationParams, OnlineCalibration
+from ._online import CalibrateMode, CalibrationParams, OnlineCalibration
 from ._predictor import ScanPredictor, model_with_velocity_factor, scan_program
 
 __all__ = [
     "CalibrateMode",
-    "CalibratedProposer",
     "CalibrationParams",
     "CalibrationStep",
     "EstimatorUpdate",
