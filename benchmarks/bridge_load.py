@@ -31,9 +31,9 @@ TOKEN = "bench-token-0123456789"
 SERVER = """
 import sys
 sys.path.insert(0, {tests!r})
-from hardware_fakes import FakeController
-from tvflow.hardware import BridgeServer, DecisionService
-srv = BridgeServer(DecisionService(FakeController(), targets=[[0.0, 0.0], [10.0, 0.0]]),
+from hardware_fakes import FakeController, driven
+from tvflow.hardware import BridgeServer
+srv = BridgeServer(driven(FakeController(), targets=[[0.0, 0.0], [10.0, 0.0]]),
                    token={token!r})
 print(srv.address[1], flush=True)
 srv.start()

@@ -209,9 +209,7 @@ def make_server(*, message_timeout: float = 0.5):
                 cx, cy = self.rng.uniform(-SAFE, SAFE, 2)
             return FakeDecision(np.array([cx, cy, self.rng.uniform(0.0, 7.0)]), 0.5)
 
-    service = driven(
-        Wide(), safe_field=SafeField(-SAFE, -SAFE, SAFE, SAFE), decision_budget=2.0
-    )
+    service = driven(Wide(), safe_field=SafeField(-SAFE, -SAFE, SAFE, SAFE), decision_budget=2.0)
     # One connection per example, closed at once: a cap well above what a busy machine
     # leaves lingering keeps the connection cap (tested on its own) out of the way.
     return BridgeServer(

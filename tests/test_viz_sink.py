@@ -261,35 +261,39 @@ def test_particle_colors_are_distinct_and_stable():
     np.testing.assert_array_equal(particle_colors(9), c[:9])
 
 
-def test_proposer_logs_every_decision(tmp_path):
-    """`tvflow serve`: the wrapped controller's decisions become steps of the recording."""
-    from tvflow.viz._rerun_sink import RerunProposer
-
-    _, records, _ = _records()
-
-    class Controller:
-        period = 1.67
-
-        def __init__(self):
-            self.calls = 0
-
-        def propose(self, positions, targets):
-            d = records[self.calls].decision
-            self.calls += 1
-            return d
+def test_a_served_session_logs_every_frame(tmp_path):
+    """`tvflow serve`: the one `Runner` drives the LabVIEW bridge with the rig's rerun
+    sink, so every served frame becomes a step of the recording (no wrapper of its own)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from hardware_fakes import FakeController, FakeLabVIEW
+    from tvflow.engine import MEASURED, Runner, RunParams
+    from tvflow.hardware import BridgePlant, BridgeServer
+    from tvflow.viz import RerunRigSink
 
     f = tmp_path / "serve.rrd"
     rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
     rec.save(str(f))
-    inner = Controller()
-    proposer = RerunProposer(inner, rec)
-    for r in records:
-        assert proposer.propose(r.observed, r.targets) is r.decision
-    assert proposer.period == 1.67  # attributes pass through to the controller
+    plant = BridgePlant(period=0.5, targets=[[0.0, 0.0], [10.0, 0.0]])
+    params = RunParams(max_steps=100, stop_rms=0.0, max_stalled_steps=0, decision_time=MEASURED)
+    runner = Runner(plant, FakeController(duration=0.25), None, params=params)
+    runner.sinks.append(RerunRigSink(rec))
+    with BridgeServer(plant) as srv:
+        import threading
+
+        t = threading.Thread(target=runner.run, daemon=True)
+        t.start()
+        with FakeLabVIEW(srv.address) as lab:
+            for k in range(4):
+                pts = [[-5.0 + k, 3.0], [14.0, -2.0 + k]]
+                reply = lab.ask({"type": "positions", "frame": k, "positions": pts})
+                assert reply["type"] == "scan" and reply["frame"] == k
+    t.join(10)
+    assert runner.summary is not None and runner.summary.steps == 4
+    assert runner.summary.stop_reason == "cancelled"
     rec.flush()
     rec.disconnect()
     verify(f)
-    assert_contract(read_recording(f), steps=len(records))
+    assert_contract(read_recording(f), steps=4)
 
 
 def test_goal_runs_log_the_placed_pattern_and_the_stage_changes(tmp_path):
