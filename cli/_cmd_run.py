@@ -260,6 +260,7 @@ def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
         calibration = file_calibration or _calibration(args, hw, sim=sim)
         sim.faults = hw.sim.faults  # injected only after calibrating on the clean rig
         scanner = sim.scanner
+        scanner.start_trigger = hw.nidaq.start_trigger  # the sim honours a start trigger
         scanner.calibration = calibration
         clock, truth = sim.clock, (lambda: sim.positions)
     else:
@@ -271,7 +272,13 @@ def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
             calibration=calibration,
             sample_rate=hw.nidaq.sample_rate,
             amplitude_full_scale=hw.nidaq.amplitude_full_scale,
+            start_trigger=hw.nidaq.start_trigger,
+            camera_trigger=hw.nidaq.camera_trigger,
+            camera_rate=1.0 / (hw.period or scenario.period),
         )
+        # A DAQ counter that triggers the camera pulses from now (the camera must be set
+        # to external trigger on that line in its own configuration).
+        scanner.start_camera_trigger()
         camera = real_camera(hw)
         clock, truth = None, None
     if hw.save_calibration:

@@ -50,6 +50,33 @@ class Frame:
         return self.image.shape  # type: ignore[return-value]
 
 
+class DriverTimebase:
+    """A driver's own frame timestamps (pylon's tick counter, Micro-Manager's
+    ``ElapsedTime-ms``) on the host's `time.monotonic()` clock.
+
+    Anchored at the first frame (the host time it arrived), then following the driver's
+    clock, so that frames keep their hardware spacing without the host's jitter; it
+    re-anchors when the driver clock jumps back or strays more than `max_drift` seconds
+    from the host's.
+    """
+
+    def __init__(self, *, max_drift: float = 0.5) -> None:
+        self.max_drift = positive(max_drift, "max_drift")
+        self._offset: float | None = None
+        self._last = float("-inf")
+
+    def to_monotonic(self, driver_s: float, host_s: float) -> float:
+        """`driver_s` [s, the driver's epoch] as host monotonic time [s]; `host_s`: when
+        the frame arrived (monotonic). A driver time that does not advance re-anchors."""
+        t = None if self._offset is None else driver_s + self._offset
+        stuck = driver_s <= self._last
+        self._last = driver_s
+        if t is None or stuck or t > host_s + 1e-3 or host_s - t > self.max_drift:
+            self._offset = host_s - driver_s
+            t = host_s
+        return float(t)
+
+
 class Camera(abc.ABC):
     """A camera. Public methods check state and input, then call the driver's `_do_*`.
 
@@ -62,6 +89,11 @@ class Camera(abc.ABC):
 
     max_exposure: float = 10.0
     """Longest exposure the driver accepts [s]."""
+
+    timestamp_clock: str = "monotonic"
+    """What `Frame.timestamp` counts: "monotonic" (`time.monotonic()`, real drivers:
+    hardware or driver timestamps mapped onto it by a `DriverTimebase`) or "rig" (the
+    rig's own clock: simulated cameras)."""
 
     def __init__(self, *, exposure: float = 0.01) -> None:
         self._running = False

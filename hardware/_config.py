@@ -40,6 +40,9 @@ y = "Dev1/ao1"
 amplitude = "Dev1/ao2"
 sample_rate = 500000.0
 amplitude_full_scale = 1.0
+start_trigger = "/Dev1/PFI0"   # optional: arm each scan on this edge (the camera's
+                           # exposure output); the simulated microscope honours it too
+camera_trigger = "ctr0"    # optional: a DAQ counter pulses at 1/period to trigger the camera
 
 [hardware.labview]
 host = "127.0.0.1"         # loopback; any other host needs a token. "" is refused
@@ -105,6 +108,8 @@ class NidaqConfig:
     amplitude: str = "Dev1/ao2"
     sample_rate: float = 500_000.0
     amplitude_full_scale: float = 1.0
+    start_trigger: str | None = None  # e.g. "/Dev1/PFI0": the AO task starts on its edge
+    camera_trigger: str | None = None  # e.g. "ctr0": a DAQ counter triggers the camera
 
 
 @dataclass(frozen=True)
@@ -201,6 +206,8 @@ _STRINGS = {
     "config",
     "token",
     "token_file",
+    "start_trigger",
+    "camera_trigger",
 }
 
 

@@ -10,7 +10,7 @@ import warnings
 
 import numpy as np
 
-from ._camera import Camera
+from ._camera import Camera, DriverTimebase
 from ._errors import DriverError
 
 
@@ -52,6 +52,7 @@ class MicroManagerCamera(Camera):
             raise
         except Exception as exc:
             raise DriverError(f"cannot set up Micro-Manager (config {config!r}): {exc}") from exc
+        self._timebase = DriverTimebase()
         super().__init__(exposure=exposure)
         self._call(self._do_set_exposure, self.exposure)
 
@@ -96,8 +97,13 @@ class MicroManagerCamera(Camera):
     def _do_snap(self) -> tuple[np.ndarray, float]:
         self.core.snapImage()
         t = time.monotonic()
-        img = self.core.getImage()
-        return np.array(img, dtype=np.uint16, copy=True), t
+        tagged = self.core.getTaggedImage()
+        # Micro-Manager's own time of the frame where the adapter gives it (sequence
+        # acquisitions: "ElapsedTime-ms"); else the time the snap returned.
+        elapsed = (getattr(tagged, "tags", None) or {}).get("ElapsedTime-ms")
+        if elapsed not in (None, ""):
+            t = self._timebase.to_monotonic(float(elapsed) / 1e3, t)
+        return np.array(tagged.pix, dtype=np.uint16, copy=True), t
 
     def _do_close(self) -> None:
         self._do_stop()

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._calibration import Calibration
-from ._errors import DriverError
+from ._errors import DriverError, HardwareValueError
 from ._program import ScanProgram
 from ._scanner import Scanner
 from ._validate import count, pair, positive
@@ -62,6 +62,13 @@ class NidaqScanner(Scanner):
         rest: X, Y drive while blanked [V].
         drive_limits: X, Y hardware limits [V] (the AO channels' min/max).
         min_buffer: smallest regeneration buffer per channel [samples] (whole periods).
+        start_trigger: a terminal (e.g. "/Dev1/PFI0", the camera's exposure output): each
+            program's AO task is armed and starts on that line's rising edge. None: it
+            starts in software, at once.
+        camera_trigger: a counter (e.g. "ctr0"): it pulses at `camera_rate` to trigger the
+            camera, from `start()` (or the first program) to `blank`-free `close()`; the AO
+            tasks then start on its output's edge unless `start_trigger` is set.
+        camera_rate: the counter's pulse rate [Hz] (frames per second).
         nidaqmx_module: the `nidaqmx` module or a fake with its API; default: import it.
     """
 
@@ -76,6 +83,9 @@ class NidaqScanner(Scanner):
         rest=(0.0, 0.0),
         drive_limits=((-10.0, 10.0), (-10.0, 10.0)),
         min_buffer: int = 4096,
+        start_trigger: str | None = None,
+        camera_trigger: str | None = None,
+        camera_rate: float = 10.0,
         nidaqmx_module=None,
     ) -> None:
         self._daq = nidaqmx_module if nidaqmx_module is not None else import_nidaqmx()
@@ -89,6 +99,10 @@ class NidaqScanner(Scanner):
             pair(drive_limits[1], "drive_limits[1]"),
         )
         self.min_buffer = count(min_buffer, "min_buffer", minimum=1)
+        self.start_trigger = _terminal(start_trigger, "start_trigger")
+        self.camera_trigger = _terminal(camera_trigger, "camera_trigger")
+        self.camera_rate = positive(camera_rate, "camera_rate")
+        self._counter = None
         self._task = None
         self._timer: threading.Timer | None = None
         self._token = 0
@@ -119,6 +133,11 @@ class NidaqScanner(Scanner):
                 samps_per_chan=data.shape[1],
             )
             task.out_stream.regen_mode = const.RegenerationMode.ALLOW_REGENERATION
+            source = self._trigger_source()
+            if source is not None:  # armed: the waveform starts on the edge
+                task.triggers.start_trigger.cfg_dig_edge_start_trig(
+                    trigger_source=source, trigger_edge=const.Edge.RISING
+                )
             task.write(np.ascontiguousarray(data), auto_start=False)
             task.start()
         except BaseException:
@@ -147,8 +166,51 @@ class NidaqScanner(Scanner):
 
     def _do_close(self) -> None:
         self._halt()
+        counter, self._counter = self._counter, None
+        if counter is not None:
+            try:
+                counter.stop()
+            finally:
+                counter.close()
+
+    def start_camera_trigger(self) -> None:
+        """Start the `camera_trigger` counter's pulse train (idempotent; no-op without one)."""
+        with self._lock:
+            if self.camera_trigger is None or self._counter is not None:
+                return
+            const = self._daq.constants
+            task = self._daq.Task("tvflow-camera-trigger")
+            try:
+                task.co_channels.add_co_pulse_chan_freq(
+                    self._counter_channel(), freq=self.camera_rate, duty_cycle=0.5
+                )
+                task.timing.cfg_implicit_timing(sample_mode=const.AcquisitionType.CONTINUOUS)
+                task.start()
+            except BaseException:
+                task.close()
+                raise
+            self._counter = task
 
     # -- internals -------------------------------------------------------------------
+    def _device(self) -> str:
+        return self.channels.x.split("/")[0]
+
+    def _counter_channel(self) -> str:
+        """ "ctr0" → "Dev1/ctr0" (the AO channels' device); a full name is kept."""
+        name = str(self.camera_trigger).lstrip("/")
+        return name if "/" in name else f"{self._device()}/{name}"
+
+    def _trigger_source(self) -> str | None:
+        """The AO start trigger's terminal: `start_trigger`, else the camera counter's
+        internal output ("/Dev1/Ctr0InternalOutput"), else None (software start)."""
+        if self.start_trigger is not None:
+            return self.start_trigger
+        if self.camera_trigger is None:
+            return None
+        self.start_camera_trigger()
+        dev, ctr = self._counter_channel().split("/")
+        return f"/{dev}/{ctr.capitalize()}InternalOutput"
+
     def _add_channels(self, task) -> None:
         (xl, xh), (yl, yh) = self.drive_limits
         ao = task.ao_channels
@@ -177,3 +239,12 @@ class NidaqScanner(Scanner):
                     self.blank()
                 except Exception:  # a timer thread has nobody to tell: the next
                     pass  # public call blanks again and raises
+
+
+def _terminal(value, name: str) -> str | None:
+    """A trigger terminal or counter name, or None; "" is refused."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise HardwareValueError(f"{name} must name a terminal (e.g. '/Dev1/PFI0'), got {value!r}")
+    return value.strip()

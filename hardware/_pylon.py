@@ -18,7 +18,7 @@ import warnings
 
 import numpy as np
 
-from ._camera import Camera, Frame
+from ._camera import Camera, DriverTimebase, Frame
 from ._errors import DriverError, HardwareGlitch
 
 
@@ -74,6 +74,12 @@ class PylonCamera(Camera):
             self._configure(pixel_format, roi)
         except Exception as exc:
             raise DriverError(f"cannot open the pylon camera (serial {serial!r}): {exc}") from exc
+        self._timebase = DriverTimebase()
+        tick = getattr(self._cam, "GevTimestampTickFrequency", None)  # GigE; USB3 counts ns
+        try:
+            self._tick_hz = float(tick.Value) if tick is not None else 1e9
+        except Exception:  # a node that is not readable on this model
+            self._tick_hz = 1e9
         super().__init__(exposure=exposure)
         self._call(self._do_set_exposure, self.exposure)
 
@@ -103,14 +109,19 @@ class PylonCamera(Camera):
         getattr(self._cam, node).Value = seconds * 1e6  # µs
 
     def _do_snap(self) -> tuple[np.ndarray, float]:
-        return self._grab(), time.monotonic()
+        image, ticks = self._grab()
+        t = time.monotonic()
+        if ticks > 0:  # the camera's own timestamp (ticks of GevTimestampTickFrequency, or ns)
+            t = self._timebase.to_monotonic(ticks / self._tick_hz, t)
+        return image, t
 
     def _do_close(self) -> None:
         if self._cam.IsGrabbing():
             self._cam.StopGrabbing()
         self._cam.Close()
 
-    def _grab(self) -> np.ndarray:
+    def _grab(self) -> tuple[np.ndarray, int]:
+        """(image, the grab result's camera timestamp in ticks; 0 where it has none)."""
         pylon = self._pylon
         ms = int(self.timeout * 1000)
         self._cam.WaitForFrameTriggerReady(ms, pylon.TimeoutHandling_ThrowException)
@@ -121,7 +132,8 @@ class PylonCamera(Camera):
                 raise HardwareGlitch(
                     f"pylon grab failed: {result.GetErrorCode()} {result.GetErrorDescription()}"
                 )
-            return np.array(result.Array, dtype=np.uint16, copy=True)
+            ticks = int(getattr(result, "TimeStamp", 0) or 0)
+            return np.array(result.Array, dtype=np.uint16, copy=True), ticks
         finally:
             result.Release()
 
@@ -147,6 +159,7 @@ class PylonEmulatorCamera(PylonCamera):
         probe = source.snap() if source.running else None
         self._shape = probe.shape if probe is not None else None
         super().__init__(pixel_format="Mono16", exposure=source.exposure, timeout=timeout)
+        self.timestamp_clock = source.timestamp_clock  # frames keep the source's timestamps
         if "Emu" not in self.device_class:
             raise DriverError(f"the first pylon device is a {self.device_class}, not the emulator")
 
@@ -187,7 +200,7 @@ class PylonEmulatorCamera(PylonCamera):
             raise DriverError(f"cannot write the emulator frame {path}")
         cam.ImageFilename.Value = path
         cam.StartGrabbing(self._pylon.GrabStrategy_OneByOne)
-        return self._grab(), frame.timestamp
+        return self._grab()[0], frame.timestamp
 
     def _do_close(self) -> None:
         super()._do_close()

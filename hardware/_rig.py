@@ -26,6 +26,7 @@ recoverable glitch; a scan that does not finish is a `HardwareTimeout` and ends 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,6 +147,7 @@ class RigPlant:
         self._t_seen = math.nan
         self._t_positions = math.nan
         self._frame: Frame | None = None
+        self._frame_time = math.nan
         self.cycle_times: CycleTimes | None = None
         """The stages of the last cycle (frame to waveform start), or None before one."""
         self._fresh_count = self.bead_count
@@ -206,8 +208,13 @@ class RigPlant:
     def observe(self) -> Observation:
         """Snap, detect, track; the decision and scan are timed from here."""
         frame = self.camera.snap()
+        age = time.monotonic() - frame.timestamp
         self._t_seen = self.clock.now()
         self._frame = frame
+        # the frame's time on the rig clock: its own timestamp (hardware or driver) when
+        # the camera counts on the rig clock, else as old as its monotonic timestamp says
+        rig_clock = self.camera.timestamp_clock == "rig"
+        self._frame_time = float(frame.timestamp) if rig_clock else self._t_seen - age
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=np.float64)
         detection = self.detector.detect(frame)
         positions, stale, track_warnings = self.tracker.update(detection, self._expected)
@@ -223,7 +230,7 @@ class RigPlant:
             pixel_to_sample=np.asarray(self.detector.affine.array, dtype=np.float64),
             warnings=tuple(detection.warnings) + tuple(track_warnings),
             detection_ms=float(detection.elapsed_ms),
-            frame_time=float(frame.timestamp),
+            frame_time=self._frame_time,
             exposure=float(frame.exposure),
         )
 
@@ -300,8 +307,8 @@ class RigPlant:
         frame = self._frame
         if frame is not None:
             self.cycle_times = CycleTimes(
-                exposure_start=float(frame.timestamp - frame.exposure),
-                exposure_end=float(frame.timestamp),
+                exposure_start=float(self._frame_time - frame.exposure),
+                exposure_end=float(self._frame_time),
                 frame_available=float(t_seen),
                 positions=float(self._t_positions),
                 decision=float(t_decision),

@@ -220,6 +220,8 @@ class SimCamera(Camera):
     over it (motion blur).
     """
 
+    timestamp_clock = "rig"
+
     def __init__(self, microscope: SimMicroscope, *, exposure: float = 0.01) -> None:
         self._scope = microscope
         super().__init__(exposure=exposure)
@@ -293,6 +295,12 @@ class SimScanner(Scanner):
         super().__init__(calibration=calibration, clock=microscope.clock)
         self.applied: list[ScanProgram] = []
         """Every program applied, in order."""
+        self.start_trigger: str | None = None
+        """As `NidaqScanner.start_trigger`: set, each program waits (armed) for the next
+        rising edge of the camera's exposure output, which streams frames back to back
+        (an edge every exposure time, from t = 0 on the rig clock)."""
+        self.trigger_log: list[tuple[float, float]] = []
+        """(armed, started) [s, rig clock] of each triggered program."""
 
     def actual_path(self, program: ScanProgram) -> np.ndarray:
         """Where the beam really sweeps [cx, cy, θ] in the sample for `program`."""
@@ -309,6 +317,13 @@ class SimScanner(Scanner):
         injector = self._scope.injector
         if injector is not None and injector.scanner_error():
             raise HardwareGlitch("injected fault: the scanner refused the program")
+        if self.start_trigger is not None:
+            clock = self._scope.clock
+            armed = clock.now()
+            period = self._scope.camera.exposure
+            edge = math.ceil(armed / period - 1e-9) * period
+            clock.sleep_until(edge)  # armed: the sweep starts on the edge
+            self.trigger_log.append((armed, clock.now()))
         self._scope.sample.start_scan(self.actual_path(program), program)
         self.applied.append(program)
 

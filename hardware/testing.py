@@ -12,7 +12,12 @@ right:
 - two started tasks cannot share a channel (DAQmx error -50103, "resource is reserved");
 - a closed task is invalid;
 - and, what matters for a laser: stopping a regenerating task leaves each output at the
-  sample it was generating when stopped, not at 0 V. Blanking must write 0 V explicitly.
+  sample it was generating when stopped, not at 0 V. Blanking must write 0 V explicitly;
+- triggers are recorded: a digital-edge start trigger (``triggers.start_trigger.
+  cfg_dig_edge_start_trig``) must name a PFI line or an internal counter output of the
+  device, and a started task's log entry says what it was armed on; counter output
+  tasks (``co_channels.add_co_pulse_chan_freq`` on "Dev1/ctr0" … "ctr3", implicit
+  timing) are logged as ``counter``.
 
 `FakeNidaqmx().wire` is the device side: the voltage on each channel now, the buffer a
 running task regenerates, and a log of what happened. Error codes and enum values are the
@@ -39,6 +44,7 @@ SUPPLIED_VOLTAGE_DATA_OUTSIDE_SPECIFIED_RANGE = -200075
 SAMP_RATE_TOO_HIGH = -200332
 CANT_PRIME_WITH_EMPTY_BUFFER = -201435
 RESOURCE_RESERVED = -50103
+INVALID_ROUTING_SOURCE = -89120
 
 
 class DaqError(Exception):
@@ -100,6 +106,10 @@ class Wire:
         self.dac_range = tuple(dac_range)
         self.max_rate = tuple(max_rate)
         self.log: list[tuple[str, dict]] = []
+        self.counters = [f"{device}/ctr{i}" for i in range(4)]
+        self.trigger_terminals = [f"/{device}/PFI{i}" for i in range(16)] + [
+            f"/{device}/Ctr{i}InternalOutput" for i in range(4)
+        ]
         self._held = dict.fromkeys(self.channels, 0.0)
         self._owner: dict[str, Task] = {}
         self._lock = threading.Lock()
@@ -223,9 +233,78 @@ class _Timing:
         task._mode = AcquisitionType(getattr(sample_mode, "value", sample_mode))
         task._samps_per_chan = int(samps_per_chan)
 
+    def cfg_implicit_timing(self, sample_mode=AcquisitionType.FINITE, samps_per_chan=1000):
+        task = self._task
+        task._check_open()
+        task._mode = AcquisitionType(getattr(sample_mode, "value", sample_mode))
+
     @property
     def samp_clk_rate(self) -> float:
         return self._task._rate
+
+
+class _StartTrigger:
+    def __init__(self, task: Task) -> None:
+        self._task = task
+
+    def cfg_dig_edge_start_trig(self, trigger_source, trigger_edge=Edge.RISING):
+        task = self._task
+        task._check_open()
+        wire = task._wire
+        source = str(trigger_source)
+        if source not in wire.trigger_terminals:
+            raise DaqError(
+                f"Terminal cannot be routed as a start trigger: {source}",
+                INVALID_ROUTING_SOURCE,
+                task.name,
+            )
+        task._trigger = (source, Edge(getattr(trigger_edge, "value", trigger_edge)).name)
+        wire.log.append(("start_trigger", {"task": task.name, "source": source}))
+
+
+class _Triggers:
+    def __init__(self, task: Task) -> None:
+        self.start_trigger = _StartTrigger(task)
+
+
+class COChannelCollection:
+    def __init__(self, task: Task) -> None:
+        self._task = task
+        self._chans: list[dict] = []
+
+    def add_co_pulse_chan_freq(
+        self,
+        counter,
+        name_to_assign_to_channel="",
+        units=None,
+        idle_state=None,
+        initial_delay=0.0,
+        freq=1.0,
+        duty_cycle=0.5,
+    ):
+        task = self._task
+        task._check_open()
+        if str(counter) not in task._wire.counters:
+            raise DaqError(
+                f"Physical channel specified does not exist on this device: {counter}",
+                PHYSICAL_CHAN_DOES_NOT_EXIST,
+                task.name,
+            )
+        if not (freq > 0 and 0 < duty_cycle < 1):
+            raise DaqError(
+                f"Invalid pulse: freq {freq} Hz, duty cycle {duty_cycle}",
+                INVALID_ATTRIBUTE_VALUE,
+                task.name,
+            )
+        chan = {"counter": str(counter), "freq": float(freq), "duty_cycle": float(duty_cycle)}
+        self._chans.append(chan)
+        return chan
+
+    def __len__(self) -> int:
+        return len(self._chans)
+
+    def __iter__(self):
+        return iter(self._chans)
 
 
 class _OutStream:
@@ -256,6 +335,9 @@ class Task:
         self._buffer: np.ndarray | None = None
         self._t_start = 0.0
         self._ao_channels = AOChannelCollection(self)
+        self._co_channels = COChannelCollection(self)
+        self._triggers = _Triggers(self)
+        self._trigger: tuple[str, str] | None = None
         self._timing = _Timing(self)
         self._out_stream = _OutStream(self)
 
@@ -263,6 +345,14 @@ class Task:
     @property
     def ao_channels(self) -> AOChannelCollection:
         return self._ao_channels
+
+    @property
+    def co_channels(self) -> COChannelCollection:
+        return self._co_channels
+
+    @property
+    def triggers(self) -> _Triggers:
+        return self._triggers
 
     @property
     def timing(self) -> _Timing:
@@ -363,9 +453,14 @@ class Task:
                     "mode": self._mode.name,
                     "samples": 0 if self._buffer is None else self._buffer.shape[1],
                     "regen": self.out_stream.regen_mode.name,
+                    "trigger": None if self._trigger is None else self._trigger[0],
                 },
             )
         )
+        if len(self.co_channels):
+            self._wire.log.append(
+                ("counter", {"task": self.name, "channels": list(self.co_channels)})
+            )
 
     def stop(self):
         self._check_open()
