@@ -82,6 +82,7 @@ nav:
       - tvflow.kernels: api/kernels.md
       - tvflow.engine: api/engine.md
       - tvflow.engine.calibration: api/calibration.md
+      - tvflow.engine.goals: api/goals.md
       - tvflow.studies: api/studies.md
       - tvflow.hardware: api/hardware.md
       - tvflow.viz: api/viz.md

@@ -243,7 +243,8 @@ def case_stages(seed: int = 0) -> dict:
 
 
 def case_zone(seed: int = 0) -> dict:
-    from tvflow.engine import Zone, peak_rise
+    from tvflow.engine import peak_rise
+    from tvflow.engine.goals import Zone
     from tvflow.kernels import FlowParams
 
     centre, radius = (30.0, 0.0), 10.0

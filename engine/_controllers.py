@@ -15,17 +15,16 @@ from __future__ import annotations
 import abc
 import math
 import time
-from collections.abc import Callable
 from functools import reduce
 
 import numpy as np
-from tvflow.core import finite_real
 
 from ._assignment import assign
+from ._controller import Controller
 from ._deadline import WorkBudget, effective_deadline
-from ._decision import CANDIDATE_SAMPLE, ControllerMethod, ControllerParams, Decision
+from ._decision import CANDIDATE_SAMPLE, Decision
 from ._geometry import nearest_distance
-from ._objective import ObjectiveParams, objective, repulsion_energy, rms_distance
+from ._objective import objective, repulsion_energy, rms_distance
 from ._reach import path_distance_cap
 from ._sampling import DRAW_LIMIT_FACTOR, CandidateSampler
 from ._stall import explain_stall
@@ -36,44 +35,12 @@ HISTORY_FRAMES_MAX = 64
 """Most recorded frames per trajectory for evaluating several durations in one pass."""
 
 
-def _as_rng(rng) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    return np.random.default_rng(rng)
+class SampledController(Controller):
+    """The built-ins' common machinery: validation, assignment, sampling, timing, and the
+    pipelined re-scoring of a plan's neighbourhood (see `Controller` for the arguments)."""
 
-
-class Controller(abc.ABC):
-    """Common machinery: validation, assignment, sampling, timing.
-
-    Args:
-        params: what the controller may do.
-        model: the controller's `tvflow.kernels.FlowModel` (its prediction of the sample).
-        objective: the objective weights.
-        period: the feedback period Δt [s]; the default scan duration.
-        rng: a numpy Generator, or a seed for one.
-    """
-
-    method: ControllerMethod
-
-    def __init__(
-        self,
-        params: ControllerParams,
-        *,
-        model,
-        objective: ObjectiveParams,
-        period: float,
-        rng=None,
-    ) -> None:
-        if not isinstance(params, ControllerParams):
-            raise ValueError(f"params must be a ControllerParams, got {type(params).__name__}")
-        if not isinstance(objective, ObjectiveParams):
-            raise ValueError(
-                f"objective must be an ObjectiveParams, got {type(objective).__name__}"
-            )
-        self.params = params
-        self.model = model
-        self.objective = objective
-        self.period = finite_real("period", period, lo=0, lo_open=True, unit="s")
+    def __init__(self, params, *, model, objective, period: float, rng=None) -> None:
+        super().__init__(params, model=model, objective=objective, period=period, rng=rng)
         flow = model.params
         durations = params.durations if params.durations is not None else (self.period,)
         # One entry per distinct scan count, in the order given.
@@ -92,7 +59,6 @@ class Controller(abc.ABC):
                 )
             if n not in (m for _, m in self.schedule):
                 self.schedule.append((float(d), n))
-        self.rng = _as_rng(rng)
         self.sampler = CandidateSampler(
             params.window, flow.half_length, self.rng, min_distance=params.min_path_distance
         )
@@ -200,11 +166,7 @@ class Controller(abc.ABC):
             evaluated=evaluated,
             sigma_now=sigma_now,
             best_sigma=best,
-            required_improvement=(
-                self.params.required_improvement
-                if self.method is ControllerMethod.RANDOM_SEARCH
-                else None
-            ),
+            required_improvement=self._required_improvement(),
             smallest_dose_best=len(self.schedule) > 1 and j == shortest,
             smallest_duration=self.schedule[shortest][0],
             method=self.params.method,
@@ -217,28 +179,16 @@ class Controller(abc.ABC):
             return f" (the deadline stopped the search after {evaluated} outcomes)"
         return ""
 
+    def _required_improvement(self) -> float | None:
+        """p where this controller needs σ to drop by a fraction p (for the stall line)."""
+        return None
+
     def _seen(self, sigma: np.ndarray, j: int) -> None:
         """Track the lowest σ seen this decision and its schedule index."""
         if len(sigma):
             m = float(np.min(sigma))
             if m < self._best_seen[0]:
                 self._best_seen = (m, j)
-
-    def predicted_trajectory(
-        self, positions, decision: Decision, *, record_every: int
-    ) -> np.ndarray:
-        """The model's trajectory of the chosen path [µm], shape (N, n // k + 1, 2).
-
-        Frame 0 is `positions`; frames are `record_every` scans apart. Stalled decisions give
-        the positions as a single frame.
-        """
-        p = np.asarray(positions, dtype=np.float64)
-        if decision.path is None:
-            return p[:, None, :].copy()
-        _, hist = self.model.trajectories(
-            p, decision.path[None], scan_count=decision.scan_count, record_every=record_every
-        )
-        return hist[0]
 
     def _evaluate(self, p, goal, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
         """σ (C,) and predicted final positions (C, N, 2) [µm] after `n` scans of each path.
@@ -343,8 +293,51 @@ class Controller(abc.ABC):
     def _search(self, p, goal, sigma_now: float, cap: float):
         """Return ((path, duration, n, σ, predicted (N,2), index) or None, evaluated)."""
 
+    def _refine_schedule(self, plan: Decision) -> list[tuple[float, int]]:
+        """The (duration s, scan count) pairs a plan's neighbours are scored at."""
+        return list(self.schedule)
 
-class RandomSearch(Controller):
+    def refine_plan(self, positions, goal, plan, *, sigma_now, pipeline, rng):
+        """The best of the planned path and `pipeline.neighbours` perturbations of it
+        (centre ± `spread` µm, angle ± `angle_spread` rad), scored on `positions`, if
+        `accepts` it; a multi-segment plan is re-predicted as it is (`Controller`)."""
+        if len(plan.segments) > 1:
+            return super().refine_plan(
+                positions, goal, plan, sigma_now=sigma_now, pipeline=pipeline, rng=rng
+            )
+        p = np.asarray(positions, dtype=np.float64)
+        k = pipeline.neighbours
+        paths = np.repeat(np.asarray(plan.path, dtype=np.float64)[None], k + 1, axis=0)
+        if k:
+            paths[1:, :2] += rng.normal(0.0, pipeline.spread, size=(k, 2))
+            paths[1:, 2] += rng.normal(0.0, pipeline.angle_spread, size=k)
+        best = None
+        evaluated = 0
+        for duration, n in self._refine_schedule(plan):
+            sigma, final = self._evaluate(p, goal, paths, n)
+            sigma = np.where(np.isnan(sigma), np.inf, sigma)
+            evaluated += len(paths)
+            i = int(np.argmin(sigma))
+            if best is None or sigma[i] < best[0]:
+                best = (float(sigma[i]), paths[i].copy(), duration, n, final[i].copy())
+        assert best is not None
+        sigma, path, duration, n, predicted = best
+        if not self.accepts(sigma, sigma_now):
+            return None
+        return Decision(
+            path=path,
+            duration=duration,
+            scan_count=n,
+            predicted_objective=sigma,
+            current_objective=sigma_now,
+            candidates_evaluated=evaluated,
+            decision_ms=0.0,
+            predicted_positions=predicted,
+            path_distance=float(nearest_distance(path[None], p, self.model.params.half_length)[0]),
+        )
+
+
+class RandomSearch(SampledController):
     """The paper's random search (Methods, Fig. 1c).
 
     Candidates are drawn in batches of `batch` and evaluated together; the first in sampling
@@ -355,7 +348,15 @@ class RandomSearch(Controller):
     is one more random parameter of a candidate, drawn uniformly from the list.
     """
 
-    method = ControllerMethod.RANDOM_SEARCH
+    def accepts(self, sigma: float, sigma_now: float) -> bool:
+        """σ ≤ (1 − p) σ_now."""
+        return sigma <= (1.0 - self.params.required_improvement) * sigma_now
+
+    def _required_improvement(self) -> float | None:
+        return self.params.required_improvement
+
+    def _refine_schedule(self, plan: Decision) -> list[tuple[float, int]]:
+        return [(plan.duration, plan.scan_count)]
 
     def _search(self, p, goal, sigma_now, cap):
         threshold = (1.0 - self.params.required_improvement) * sigma_now
@@ -397,15 +398,13 @@ class RandomSearch(Controller):
         return None, evaluated
 
 
-class BestOfBatch(Controller):
+class BestOfBatch(SampledController):
     """Greedy MPC: the best of `max_candidates` paths × every duration, if it lowers σ.
 
     Each candidate path is evaluated at each scan duration (one trajectories call per batch
     and distinct scan count); the laser scans for the chosen duration and then waits for the
     rest of the period.
     """
-
-    method = ControllerMethod.BEST_OF_BATCH
 
     def _search(self, p, goal, sigma_now, cap):
         best = None
@@ -437,19 +436,3 @@ class BestOfBatch(Controller):
             path, duration, n, sigma, _, index = best
             best = (path, duration, n, sigma, self._predict(p, path, n), index)
         return best, evaluated
-
-
-def make_controller(
-    params: ControllerParams, *, model, objective: ObjectiveParams, period: float, rng=None
-) -> Controller:  # "mpc" lives in _mpc.py (it imports this module)
-    """The controller for `params.method` (see `Controller` for the arguments)."""
-    from ._mpc import ModelPredictive
-
-    cls: dict[ControllerMethod, Callable[..., Controller]] = {
-        ControllerMethod.RANDOM_SEARCH: RandomSearch,
-        ControllerMethod.BEST_OF_BATCH: BestOfBatch,
-        ControllerMethod.MPC: ModelPredictive,
-    }
-    return cls[ControllerMethod(params.method)](
-        params, model=model, objective=objective, period=period, rng=rng
-    )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
@@ -10,22 +9,17 @@ import numpy as np
 from tvflow.core import ScanSegment, count, finite_real, plain
 
 from ._deadline import deadline_setting
+from ._registry import controller_names, resolve_controller
 
+DEFAULT_METHOD = "mpc"
+"""The method a scenario gets when its [controller] table names none: best of a batch of
+paths × a dose ladder, refined by Levenberg–Marquardt on the step map's Jacobian, several
+paths per period, a horizon when greedy stalls (`ModelPredictive`). The others built in:
+"best-of-batch" (greedy: the best of `max_candidates` × every duration, if σ drops) and
+"random-search" (the paper's: the first candidate improving σ by the fraction p)."""
 
-class ControllerMethod(str, enum.Enum):
-    """How a controller searches the scan paths."""
-
-    RANDOM_SEARCH = "random-search"
-    """The paper's random search: accept the first candidate improving σ by the fraction p."""
-    BEST_OF_BATCH = "best-of-batch"
-    """Greedy MPC: evaluate `max_candidates` (× every duration), apply the best if σ drops."""
-    MPC = "mpc"
-    """The default: best of a batch of paths × a dose ladder, refined by Levenberg–Marquardt
-    on the step map's Jacobian, several paths per period, a horizon when greedy stalls."""
-
-
-DEFAULT_METHOD = ControllerMethod.MPC.value
-"""The method a scenario gets when its [controller] table names none."""
+METHOD_OPTIONS = ("segments", "horizon", "max_temperature_rise")
+"""`ControllerParams` fields that only some controllers read (their `Controller.options`)."""
 
 MPC_PATHS = 2048
 """Default `max_candidates` of "mpc": candidate paths per segment (each at every dose)."""
@@ -66,7 +60,9 @@ class ControllerParams:
     """What a controller may do and how hard it searches.
 
     Attributes:
-        method: a `ControllerMethod` value, "random-search" or "best-of-batch".
+        method: the controller: a registered name ("mpc", "best-of-batch",
+            "random-search", or one added with `register_controller`) or a plug-in
+            "package.module:Class" (a `Controller` subclass on `PYTHONPATH`).
         required_improvement: p, the fraction by which random search must lower σ
             (σ_pred <= (1 − p) σ_now); also sets the distance cap. 0 < p <= 1.
         durations: scan durations [s] a step may use, each in (0, period]; None means
@@ -78,7 +74,8 @@ class ControllerParams:
             uniformly (the angle is uniform in [0, 2π)).
         max_candidates: the per-step budget of candidate paths evaluated by the model
             ("mpc": paths per segment, each tried at every dose of its ladder); None =
-            the method's default (`PAPER_CANDIDATES`, or `MPC_PATHS` for "mpc").
+            the controller's `default_max_candidates` (`PAPER_CANDIDATES`; "mpc":
+            `MPC_PATHS`).
         batch: candidates drawn and evaluated together (data-parallel).
         min_path_distance: [µm] every particle must be at least this far from the scan
             segment (paper Fig. S4); 0 = no constraint.
@@ -98,7 +95,7 @@ class ControllerParams:
             `max_candidates` and `batch` stay caps (see `tvflow.engine` `WorkBudget`).
     """
 
-    method: str = ControllerMethod.RANDOM_SEARCH.value
+    method: str = "random-search"
     required_improvement: float = 0.05
     durations: tuple[float, ...] | None = None
     window: tuple[float, float, float, float] = (-88.8, -88.8, 88.8, 88.8)
@@ -114,15 +111,8 @@ class ControllerParams:
     deadline: float | str = "auto"
 
     def __post_init__(self) -> None:
-        try:
-            method = ControllerMethod(self.method)
-        except ValueError:
-            choices = ", ".join(repr(m.value) for m in ControllerMethod)
-            raise ValueError(
-                f"ControllerParams.method must be one of {choices}, got {self.method!r}"
-            ) from None
+        cls = resolve_controller(self.method)  # one-line errors naming the method
         set_ = object.__setattr__
-        set_(self, "method", method.value)
         set_(
             self,
             "required_improvement",
@@ -156,16 +146,20 @@ class ControllerParams:
             )
         set_(self, "window", win)
         if self.max_candidates is None:
-            default = MPC_PATHS if method is ControllerMethod.MPC else PAPER_CANDIDATES
-            set_(self, "max_candidates", default)
+            set_(self, "max_candidates", getattr(cls, "default_max_candidates", PAPER_CANDIDATES))
         set_(self, "max_candidates", _count("max_candidates", self.max_candidates))
         set_(self, "segments", _optional_count("segments", self.segments, SEGMENTS_MAX))
         set_(self, "horizon", _optional_count("horizon", self.horizon, HORIZON_MAX))
-        for name in ("segments", "horizon", "max_temperature_rise"):
-            if getattr(self, name) is not None and method is not ControllerMethod.MPC:
+        for name in METHOD_OPTIONS:
+            if getattr(self, name) is not None and name not in getattr(cls, "options", ()):
+                takers = [
+                    repr(m)
+                    for m in controller_names()
+                    if name in getattr(resolve_controller(m), "options", ())
+                ]
                 raise ValueError(
-                    f"ControllerParams.{name} applies to method 'mpc' only, got "
-                    f"method {method.value!r}"
+                    f"ControllerParams.{name} applies to method {' or '.join(takers)} only, "
+                    f"got method {self.method!r}"
                 )
         if self.max_temperature_rise is not None:
             set_(

@@ -33,21 +33,29 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from tvflow.core import ScanSegment
 
 from ._constraints import Constraints
-from ._controllers import Controller
-from ._decision import ControllerMethod, Decision
+from ._controllers import SampledController
+from ._decision import METHOD_OPTIONS, MPC_PATHS, Decision
 from ._geometry import nearest_distance
-from ._objective import min_pair_distance, objective, rms_distance
+from ._mpc_checks import SegmentChecks
+from ._mpc_search import (
+    LM_DAMPING,
+    SegmentPlan,
+    aimed_candidates,
+    dose_ladder,
+    lm_trial_steps,
+    path_jacobians,
+    pipelined_mpc_budget,
+)
+from ._objective import objective, rms_distance
+from ._planner import plan_horizon
 from ._stall import explain_stall
-from ._temperature import peak_rise, safe_distance
-
-LADDER_MIN_FRACTION = 1.0 / 256.0
-"""The shortest dose of the default ladder, as a fraction of the period's scans."""
+from ._temperature import safe_distance
 
 SEGMENTS_DEFAULT = 4
 """Most segments per period when `segments` is left to the controller."""
@@ -64,21 +72,6 @@ REFINE_TOP = 4
 REFINE_ITERATIONS = 8
 """Levenberg–Marquardt iterations per refined candidate."""
 
-FD_STEP = 1e-3
-"""[µm] Finite-difference step of the path Jacobian where the model has no step map."""
-
-LM_DAMPING = (1.0, 8.0, 64.0, 512.0)
-"""Damping factors tried at once in every Levenberg–Marquardt iteration (× λ)."""
-
-MAX_SHIFT = 5.0
-"""[µm] Largest centre move of one refinement step."""
-
-MAX_TURN = 0.5
-"""[rad] Largest angle change of one refinement step."""
-
-TARGETED_FRACTION = 0.6
-"""Share of the batch aimed at the particles with the largest errors."""
-
 DOSE_PATIENCE = 2
 """Longer doses evaluated after the best so far before the rest of the ladder is skipped."""
 
@@ -88,54 +81,14 @@ LATER_SEGMENT_SHARE = 0.5
 REPULSION_SHORTLIST = 128
 """Per dose, how many candidates (best by the RMS term) get the full σ with repulsion."""
 
-PAIR_CLEARANCE = 3.5
-"""[µm] With repulsion on, no pair may come closer than this during a segment (a bead
-diameter is 3 µm), checked at the segment's frames."""
-
 TEMPERATURE_POOL = 48
 """Under a temperature limit: batch candidates kept per dose for the along-segment check."""
-
-TEMPERATURE_FRAMES = 8
-"""Frames per segment (besides start and end) where the temperature limit is checked."""
-
-CONSTRAINT_FRAMES = 32
-"""Frames per segment (besides the start) where the hard constraints are checked."""
 
 HORIZON_AUTO = 2
 """Steps of lookahead tried when the greedy step stalls and `horizon` is left out."""
 
-_S = np.array([[0.0, -1.0], [1.0, 0.0]])
 
-
-def dose_ladder(flow, period: float) -> list[tuple[float, int]]:
-    """The default doses: the period's n scans, then powers of two down to n / 256.
-
-    Returns [(duration s, scan count)], longest first. Powers of two are shared by every
-    period (their step maps are reused) and compose: a dose of 2^j scans is two of 2^(j−1).
-    """
-    n_full = flow.scan_count(period)
-    out = [(n_full / flow.scan_frequency, n_full)]
-    j = math.floor(math.log2(max(n_full * 0.75, 1)))
-    lo = max(1, math.ceil(n_full * LADDER_MIN_FRACTION))
-    while j >= 0 and 2**j >= lo:
-        n = 2**j
-        if n < n_full:
-            out.append((n / flow.scan_frequency, n))
-        j -= 1
-    return out
-
-
-@dataclass
-class _Plan:
-    """One planned segment: path (3,), rung index, σ after it, predicted positions (N, 2)."""
-
-    path: np.ndarray
-    rung: int
-    sigma: float
-    final: np.ndarray
-
-
-class ModelPredictive(Controller):
+class ModelPredictive(SegmentChecks, SampledController):
     """The default controller (method "mpc"); see the module docstring.
 
     `durations` replaces the dose ladder; `max_candidates` is the batch of paths per
@@ -144,7 +97,9 @@ class ModelPredictive(Controller):
     `required_improvement` is not used (any decrease of σ is taken).
     """
 
-    method = ControllerMethod.MPC
+    default_max_candidates = MPC_PATHS
+    options = frozenset(METHOD_OPTIONS)
+    hard_constraints = True
 
     def __init__(self, params, *, model, objective, period: float, rng=None) -> None:
         super().__init__(params, model=model, objective=objective, period=period, rng=rng)
@@ -162,31 +117,6 @@ class ModelPredictive(Controller):
         self.constraints = Constraints()
 
     # ------------------------------------------------------------------ public
-    def set_constraints(self, constraints: Constraints) -> None:
-        """The hard constraints (apart pairs, protected zones) of the next decisions."""
-        if not isinstance(constraints, Constraints):
-            raise ValueError(f"constraints must be Constraints, got {type(constraints).__name__}")
-        self.constraints = constraints
-
-    def feasible(self, p, plans) -> np.ndarray:
-        """Mask (len(plans),): each plan's trajectory from p (N, 2), sampled every
-        n / `CONSTRAINT_FRAMES` scans, keeps the frame constraints (`Constraints`)."""
-        ok = np.ones(len(plans), dtype=bool)
-        if not self.constraints.on_frames or not len(plans):
-            return ok
-        for j in {pl.rung for pl in plans}:
-            idx = [k for k, pl in enumerate(plans) if pl.rung == j]
-            n = self.schedule[j][1]
-            paths = np.array([plans[k].path for k in idx])
-            _, hist = self.model.trajectories(
-                p, paths, scan_count=n, record_every=max(1, n // CONSTRAINT_FRAMES)
-            )
-            frames = np.concatenate(
-                [np.swapaxes(hist, 1, 2), np.stack([plans[k].final for k in idx])[:, None]], axis=1
-            )
-            ok[idx] = self.constraints.frames_allowed(frames, p)
-        return ok
-
     def propose(self, positions, targets, *, assignment=None, deadline=None) -> Decision:
         """Plan this period's scan program (see `Controller.propose`). Under a deadline
         the first segment's batch is sized to the measured cost, later segments are
@@ -200,8 +130,6 @@ class ModelPredictive(Controller):
         self._evaluated = 0
         plans = self._plan_segments(p, goal, sigma_now)
         if not plans and (self.horizon is None or self.horizon > 1) and len(p):
-            from ._planner import plan_horizon
-
             first = plan_horizon(self, p, goal, sigma_now, horizon=self.horizon or HORIZON_AUTO)
             if first is not None:
                 plans = [first]
@@ -256,6 +184,25 @@ class ModelPredictive(Controller):
             peak_temperature_rise=peak,
         )
 
+    def refine_plan(self, positions, goal, plan, *, sigma_now, pipeline, rng):
+        """`refine_program`; where the plan does not fit, re-predicted as it is."""
+        refined = self.refine_program(positions, goal, plan, sigma_now)
+        if refined is not None:
+            return refined
+        return super().refine_plan(
+            positions, goal, plan, sigma_now=sigma_now, pipeline=pipeline, rng=rng
+        )
+
+    @classmethod
+    def pipelined_params(cls, params, *, period: float, reserve: float):
+        """With the dose ladder (no `durations`), the ladder and segments fill
+        T − reserve and the default batch is sized to it (`pipelined_mpc_budget`);
+        given durations are capped as for any controller."""
+        if params.durations is not None:
+            return super().pipelined_params(params, period=period, reserve=reserve)
+        scan_time = period - reserve
+        return pipelined_mpc_budget(params, scan_time), scan_time
+
     def refine_program(self, positions, goal, plan: Decision, sigma_now: float):
         """`plan` (made for other positions) refined segment by segment on `positions`.
 
@@ -274,12 +221,12 @@ class ModelPredictive(Controller):
         p = np.asarray(positions, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
         q = p
-        plans: list[_Plan] = []
+        plans: list[SegmentPlan] = []
         for s in segments:
             pl = self.refine(q, goal, s.path, rung[s.scan_count])
             if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
                 return None
-            if self.t_max is not None and not self._segment_cool(q, pl):
+            if self.t_max is not None and not self.segment_cool(q, pl):
                 return None
             if not self.feasible(q, [pl])[0]:
                 return None
@@ -305,27 +252,12 @@ class ModelPredictive(Controller):
             ),
         )
 
-    def predicted_trajectory(self, positions, decision: Decision, *, record_every: int):
-        """The model's trajectory through every segment [µm], shape (N, K, 2)."""
-        p = np.asarray(positions, dtype=np.float64)
-        if decision.path is None:
-            return p[:, None, :].copy()
-        frames = [p[:, None, :]]
-        q = p
-        for seg in decision.segments:
-            _, hist = self.model.trajectories(
-                q, seg.path[None], scan_count=seg.scan_count, record_every=record_every
-            )
-            frames.append(hist[0][:, 1:])
-            q = hist[0][:, -1]
-        return np.concatenate(frames, axis=1)
-
     def _search(self, p, goal, sigma_now, cap):  # pragma: no cover - propose is overridden
         raise NotImplementedError("ModelPredictive plans in propose()")
 
     # ------------------------------------------------------------------ segments
-    def _plan_segments(self, p, goal, sigma_now: float) -> list[_Plan]:
-        plans: list[_Plan] = []
+    def _plan_segments(self, p, goal, sigma_now: float) -> list[SegmentPlan]:
+        plans: list[SegmentPlan] = []
         q = p
         sigma = sigma_now
         left = self.period_scans
@@ -354,33 +286,33 @@ class ModelPredictive(Controller):
         pool = self.batch(p, goal, rungs, count=count)
         if not pool:
             return None
-        plans: list[_Plan] = []
+        plans: list[SegmentPlan] = []
         top = pool[:REFINE_TOP]
         for j in sorted({j for _, _, j in top}):
             group = np.array([path for _, path, jj in top if jj == j])
             plans.extend(self.refine_many(p, goal, group, j))
         plans.sort(key=lambda pl: pl.sigma)
-        best: _Plan | None = plans[0] if plans else None
+        best: SegmentPlan | None = plans[0] if plans else None
         if best is not None:
             best = self._dose_search(p, goal, best, rungs)
         # With repulsion on, beads must not pass through each other during the segment:
         # the best plan that keeps every pair PAIR_CLEARANCE apart at its frames.
         if best is not None and self.objective.repulsion_weight > 0 and not self._clear(p, best):
-            raw = [_Plan(path, j, sigma, self._final(p, path, j)) for sigma, path, j in pool]
+            raw = [SegmentPlan(path, j, sigma, self.final(p, path, j)) for sigma, path, j in pool]
             best = next((pl for pl in [*plans, *raw] if self._clear(p, pl)), None)
         # The temperature limit along the segment: the best plan that keeps it, refined
         # ones first, then the rest of the batch's pool in order of σ.
-        if best is not None and self.t_max is not None and not self._segment_cool(p, best):
+        if best is not None and self.t_max is not None and not self.segment_cool(p, best):
             self._blocked = True
             best = None
-            raw = [_Plan(path, j, sigma, self._final(p, path, j)) for sigma, path, j in pool]
+            raw = [SegmentPlan(path, j, sigma, self.final(p, path, j)) for sigma, path, j in pool]
             for plan in [*plans, *raw]:
-                if self._segment_cool(p, plan):
+                if self.segment_cool(p, plan):
                     best = plan
                     break
         # The hard constraints along the trajectory: the best plan that keeps them.
         if best is not None and self.constraints.on_frames and not self.feasible(p, [best])[0]:
-            raw = [_Plan(path, j, sigma, self._final(p, path, j)) for sigma, path, j in pool]
+            raw = [SegmentPlan(path, j, sigma, self.final(p, path, j)) for sigma, path, j in pool]
             rest = [pl for pl in [*plans, *raw] if pl is not best]
             ok = self.feasible(p, rest)
             best = rest[int(np.argmax(ok))] if ok.any() else None
@@ -389,95 +321,16 @@ class ModelPredictive(Controller):
     # ------------------------------------------------------------------ batch
     def candidates(self, p, goal, count: int) -> np.ndarray:
         """`count` candidate paths (≤ count after the constraints), shape (k, 3)."""
-        rng = self.rng
-        x0, y0, x1, y1 = self.params.window
-        l = self.model.params.half_length
-        err = p - goal
-        w = np.sum(err * err, axis=1)
-        aimed = round(TARGETED_FRACTION * count) if w.sum() > 0 else 0
-        uni = count - aimed
-        rows = [
-            np.column_stack(
-                [
-                    rng.uniform(x0, x1, uni),
-                    rng.uniform(y0, y1, uni),
-                    rng.uniform(0.0, 2.0 * math.pi, uni),
-                ]
-            )
-        ]
-        if aimed:
-            i = rng.choice(len(p), size=aimed, p=w / w.sum())
-            phi = np.arctan2(err[i, 1], err[i, 0]) + rng.normal(0.0, 0.35, aimed)
-            phi_e = phi.copy()  # along the error: a path along it pushes the particle back
-            u = np.column_stack([np.cos(phi), np.sin(phi)])
-            side = np.column_stack([-u[:, 1], u[:, 0]])
-            along = rng.uniform(-1.2 * l, 1.2 * l, aimed)
-            across = rng.normal(0.0, 2.0, aimed)
-            # A third use the return flow: a parallel path 7–14 µm beside the particle,
-            # scanned the other way.
-            ret = rng.random(aimed) < 1.0 / 3.0
-            across = np.where(
-                ret, rng.choice([-1.0, 1.0], aimed) * rng.uniform(7, 14, aimed), across
-            )
-            phi = np.where(ret, phi + math.pi, phi)
-            if self.t_max is not None and math.isfinite(self._t_safe):
-                # Under a temperature limit the path must keep d_safe from every particle:
-                # half the aimed paths sit on the particle's axis beyond it, on the far
-                # side from its target (the axial flow pushes it back), half beside it in
-                # the return flow, scanned against the error.
-                d = self._t_safe
-                axial = rng.random(aimed) < 0.5
-                phi = np.where(axial, phi_e, phi_e + math.pi)
-                u = np.column_stack([np.cos(phi_e), np.sin(phi_e)])
-                side = np.column_stack([-u[:, 1], u[:, 0]])
-                gap = rng.uniform(0.5, 10.0, aimed)
-                along = np.where(axial, l + d + gap, rng.uniform(-l, l, aimed))
-                across = np.where(
-                    axial,
-                    rng.normal(0.0, 1.5, aimed),
-                    rng.choice([-1.0, 1.0], aimed) * (d + gap),
-                )
-            c = p[i] + along[:, None] * u + across[:, None] * side
-            rows.append(np.column_stack([c, np.mod(phi, 2.0 * math.pi)]))
-        paths = np.concatenate(rows)
-        ok = (paths[:, 0] >= x0) & (paths[:, 0] <= x1) & (paths[:, 1] >= y0) & (paths[:, 1] <= y1)
-        paths = paths[ok]
+        paths = aimed_candidates(
+            self.rng,
+            self.params.window,
+            self.model.params.half_length,
+            p,
+            goal,
+            count,
+            safe_distance=self._t_safe,
+        )
         return paths[self._allowed(p, paths)]
-
-    def _allowed(self, p, paths) -> np.ndarray:
-        """Mask (C,): min_path_distance and the temperature limit at the start positions."""
-        ok = np.ones(len(paths), dtype=bool)
-        if not len(paths) or not len(p):
-            return ok
-        l = self.model.params.half_length
-        if self.params.min_path_distance > 0.0:
-            ok &= nearest_distance(paths, p, l) >= self.params.min_path_distance
-        if self.t_max is not None:
-            ok &= self._cool(p, paths)
-        if self.constraints.zones:
-            ok &= self.constraints.paths_allowed(paths, self.model.params)
-        return ok
-
-    def _cool(self, positions, paths) -> np.ndarray:
-        """Mask (C,): no particle above the limit at these positions ((N, 2) or (C, N, 2))."""
-        from ._geometry import segment_distances
-
-        pos = np.asarray(positions)
-        l = self.model.params.half_length
-        if pos.ndim == 2:
-            d = segment_distances(paths, pos, l)
-        else:
-            d = np.stack(
-                [segment_distances(paths[c : c + 1], pos[c], l)[0] for c in range(len(paths))]
-            )
-        near = d < self._t_safe
-        ok = np.ones(len(paths), dtype=bool)
-        rows = np.flatnonzero(near.any(axis=1))
-        if len(rows):
-            sub = pos if pos.ndim == 2 else pos[rows]
-            t = peak_rise(sub, paths[rows], self.model.params)
-            ok[rows] = np.max(t, axis=1) <= self.t_max
-        return ok
 
     def batch(self, p, goal, rungs: list[int], *, count: int | None = None):
         """Evaluate candidates at every rung; [(σ, path (3,), rung)] best first (≤ 4·top)."""
@@ -529,7 +382,8 @@ class ModelPredictive(Controller):
             self._best_seen = (float(np.min(sigma)), j)
 
     # ------------------------------------------------------------------ refinement
-    def _final(self, p, path, j: int) -> np.ndarray:
+    def final(self, p, path, j: int) -> np.ndarray:
+        """Predicted positions (N, 2) after the scans of rung j of `path`."""
         return self.model.trajectories(p, path[None], scan_count=self.schedule[j][1])[0]
 
     def _sigma(self, final, goal) -> float:
@@ -552,35 +406,13 @@ class ModelPredictive(Controller):
 
     def residual_jacobians(self, p, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
         """`residual_jacobian` for M paths at once: (M, N, 2) and (M, N, 2, 3)."""
-        M = len(paths)
-        if getattr(self.model, "mode", None) != "map":
-            # No step map to differentiate: central differences of the trajectories.
-            h = np.array([FD_STEP, FD_STEP, FD_STEP / 10.0])
-            probe = [paths]
-            for k in range(3):
-                e = np.zeros(3)
-                e[k] = h[k]
-                probe += [paths + e, paths - e]
-            out = self.model.trajectories(p, np.concatenate(probe), scan_count=n)
-            out = out.reshape(7, M, len(p), 2)
-            jac = np.stack(
-                [(out[1 + 2 * k] - out[2 + 2 * k]) / (2.0 * h[k]) for k in range(3)], axis=-1
-            )
-            return out[0], jac
-        final = self.model.trajectories(p, paths, scan_count=n)
-        jl = self.model.step_jacobian(p, paths, scan_count=n)
-        c = paths[:, None, :2]
-        out = np.empty((M, len(p), 2, 3))
-        out[..., :2] = np.eye(2) - jl
-        rel = (p[None] - c) @ _S.T
-        out[..., 2] = (final - c) @ _S.T - np.einsum("mnij,mnj->mni", jl, rel)
-        return final, out
+        return path_jacobians(self.model, p, paths, n)
 
-    def refine(self, p, goal, path, j: int, sigma: float | None = None) -> _Plan:
+    def refine(self, p, goal, path, j: int, sigma: float | None = None) -> SegmentPlan:
         """Levenberg–Marquardt on (cx, cy, θ) at dose rung j; σ never rises."""
         return self.refine_many(p, goal, np.asarray(path, dtype=np.float64)[None], j)[0]
 
-    def refine_many(self, p, goal, paths, j: int) -> list[_Plan]:
+    def refine_many(self, p, goal, paths, j: int) -> list[SegmentPlan]:
         """`refine` for M paths at one dose, batched: every iteration is one Jacobian
         call for the M paths and one trajectory call for M × len(LM_DAMPING) trials."""
         n = self.schedule[j][1]
@@ -596,28 +428,11 @@ class ModelPredictive(Controller):
             if not active.any() or self.work.remaining() <= 0:
                 break
             idx = np.flatnonzero(active)
-            r = (final[idx] - goal).reshape(len(idx), -1)
-            Mx = A[idx].reshape(len(idx), -1, 3)
-            H = np.einsum("mki,mkj->mij", Mx, Mx)
-            g = np.einsum("mki,mk->mi", Mx, r)
-            dH = np.einsum("mii->mi", H) + 1e-9
-            # Systems (len(idx), L, 3, 3): H + λ·f·diag(H).
-            sys_ = H[:, None] + (lam[idx, None, None] * damp[None, :, None])[..., None] * (
-                dH[:, None, :, None] * np.eye(3)
-            )
             try:
-                dx = -np.linalg.solve(
-                    sys_, np.broadcast_to(g[:, None, :, None], (*sys_.shape[:2], 3, 1))
-                )[..., 0]
+                step = lm_trial_steps(A[idx], final[idx] - goal, lam[idx], damp)
             except np.linalg.LinAlgError:
                 break
-            shrink = np.maximum(
-                1.0,
-                np.maximum(
-                    np.hypot(dx[..., 0], dx[..., 1]) / MAX_SHIFT, np.abs(dx[..., 2]) / MAX_TURN
-                ),
-            )
-            trial = x[idx, None, :] + dx / shrink[..., None]
+            trial = x[idx, None, :] + step
             trial[..., 2] = np.mod(trial[..., 2], 2.0 * math.pi)
             flat = trial.reshape(-1, 3)
             x0, y0, x1, y1 = self.params.window
@@ -644,55 +459,18 @@ class ModelPredictive(Controller):
             if len(moved):
                 final[moved], A[moved] = self.residual_jacobians(p, x[moved], n)
         final = self.model.trajectories(p, x, scan_count=n)
-        return [_Plan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
+        return [SegmentPlan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
 
-    def _dose_search(self, p, goal, plan: _Plan, rungs: list[int]) -> _Plan:
+    def _dose_search(self, p, goal, plan: SegmentPlan, rungs: list[int]) -> SegmentPlan:
         """Try the neighbouring doses with the refined path; refine again where better."""
         i = rungs.index(plan.rung) if plan.rung in rungs else -1
         for k in (i - 1, i + 1):
             if i < 0 or not (0 <= k < len(rungs)):
                 continue
             j = rungs[k]
-            final = self._final(p, plan.path, j)
+            final = self.final(p, plan.path, j)
             self._evaluated += 1
             s = self._sigma(final, goal)
             if s < plan.sigma:
                 plan = self.refine(p, goal, plan.path, j, s)
         return plan
-
-    # ------------------------------------------------------------------ temperature
-    def segment_frames(self, p, path, n: int) -> list[np.ndarray]:
-        """Positions (N, 2) at the start, at about `TEMPERATURE_FRAMES` points during, and
-        at the end of n scans of `path`, by composing the smallest ladder doses."""
-        small = [m for _, m in self.schedule if m <= max(1, n // TEMPERATURE_FRAMES)]
-        frames = [p]
-        if small:
-            m = max(small)
-            q = p
-            for _ in range(n // m):
-                q = self.model.trajectories(q, path[None], scan_count=m)[0]
-                frames.append(q)
-        frames.append(self.model.trajectories(p, path[None], scan_count=n)[0])
-        return frames
-
-    def _clear(self, p, plan: _Plan) -> bool:
-        """No pair closer than `PAIR_CLEARANCE` at the segment's frames (or than at the
-        start, where the beads already are closer)."""
-        frames = np.stack(self.segment_frames(p, plan.path, self.schedule[plan.rung][1]))
-        closest = float(np.min(min_pair_distance(frames)))
-        start = float(min_pair_distance(p))
-        return closest >= min(PAIR_CLEARANCE, start)
-
-    def _segment_peak(self, p, path, n: int) -> float:
-        frames = np.stack(self.segment_frames(p, path, n))
-        return float(np.max(peak_rise(frames.reshape(-1, 2), path[None], self.model.params)))
-
-    def _segment_cool(self, p, plan: _Plan) -> bool:
-        return self._segment_peak(p, plan.path, self.schedule[plan.rung][1]) <= self.t_max
-
-    def _program_peak(self, p, plans: list[_Plan]) -> float:
-        q, peak = p, 0.0
-        for pl in plans:
-            peak = max(peak, self._segment_peak(q, pl.path, self.schedule[pl.rung][1]))
-            q = pl.final
-        return peak

@@ -12,18 +12,17 @@ observation:
 - if some particle is farther than `tolerance` from where the plan assumed it (a model
   miss, a lost or jumped bead), the controller decides afresh on the observation (serial,
   the slow path);
-- otherwise, for a controller that can refine a plan (`mpc`: `refine_program`), every
-  planned segment is refined in turn by Levenberg–Marquardt on the observed positions
-  (the plan was made for predicted ones, so this corrects the diffusion of the last
-  period at the cost of a few Jacobians); for the others, the planned path and
-  `neighbours` perturbations of it (centre ± `spread` µm,
-  angle ± `angle_spread` rad, at each of the controller's scan durations) are scored on the
-  observed positions and the best is applied if it passes the controller's acceptance rule
-  (best-of-batch: σ drops; random search: σ ≤ (1 − p) σ). If none passes, the step applies
-  no scan.
+- otherwise the controller refines the plan on the observation (`Controller.refine_plan`):
+  "mpc" refines every planned segment in turn by Levenberg–Marquardt (the plan was made
+  for predicted positions, so this corrects the diffusion of the last period at the cost
+  of a few Jacobians); "best-of-batch" and "random-search" score the planned path and
+  `neighbours` perturbations of it (centre ± `spread` µm, angle ± `angle_spread` rad) and
+  keep the best if it passes their acceptance rule; a controller of one's own by default
+  re-predicts the plan as it is and keeps it if σ drops. If nothing passes, the step
+  applies no scan.
 
-Scan durations are capped at T − `reserve` (`pipeline_durations`), so that the check plus
-the longest scan fit in one period.
+Scan durations are capped at T − `reserve` (`Controller.pipelined_params`), so that the
+check plus the longest scan fit in one period.
 """
 
 from __future__ import annotations
@@ -35,8 +34,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ._deadline import accepts_deadline
-from ._decision import ControllerMethod, Decision
-from ._geometry import nearest_distance
+from ._decision import Decision
 from ._objective import objective
 
 
@@ -86,15 +84,6 @@ class PipelineParams:
     def reserve_for(self, period: float) -> float:
         """The check reserve [s] for a period T."""
         return min(0.1 * period, 0.05) if self.reserve is None else self.reserve
-
-
-def pipeline_durations(durations, period: float, reserve: float) -> tuple[float, ...]:
-    """Scan durations capped at T − reserve (None = the full period), in the given order."""
-    top = period - reserve
-    if top <= 0:
-        raise ValueError(f"pipeline reserve {reserve:g} s leaves no scan time in {period:g} s")
-    given = (period,) if durations is None else tuple(durations)
-    return tuple(min(float(d), top) for d in given)
 
 
 class DecisionPipeline:
@@ -194,96 +183,17 @@ class DecisionPipeline:
             predicted_positions=p,
         )
 
-    def _rescore_as_is(self, p, goal, plan, sigma_now: float, w0: float):
-        """A multi-segment plan (or a controller without a candidate evaluator): the plan
-        itself, re-predicted from the observation, if it still passes the acceptance rule."""
-        from .calibration import scan_program
-
-        c = self.controller
-        x = p
-        for path, n in scan_program(plan):
-            x = c.model.trajectories(x, path[None], scan_count=n)[0]
-        sigma = float(objective(x[None], goal, c.objective)[0])
-        if not _accepts(c, sigma, sigma_now):
-            return None
-        try:
-            return replace(
-                plan,
-                predicted_positions=x,
-                predicted_objective=sigma,
-                current_objective=sigma_now,
-                candidates_evaluated=1,
-                decision_ms=1e3 * (time.perf_counter() - w0),
-            )
-        except TypeError:  # not a dataclass Decision: apply it unchanged
-            return plan
-
     def _rescore(self, p, targets, plan: Decision, *, assignment) -> Decision | None:
-        """The best of the planned path and its neighbours on `p`, if acceptable."""
+        """The controller's `refine_plan` of `plan` on the observed `p`, if acceptable."""
         if plan.path is None:
             return None
         w0 = time.perf_counter()
         c = self.controller
-        q = self.params
         goal = np.asarray(targets, dtype=np.float64)[np.asarray(assignment)]
         sigma_now = float(objective(p, goal, c.objective))
-        segments = getattr(plan, "segments", ()) or ()
-        if hasattr(c, "refine_program"):
-            refined = c.refine_program(p, goal, plan, sigma_now)
-            if refined is not None:
-                return replace(refined, decision_ms=1e3 * (time.perf_counter() - w0))
-            return self._rescore_as_is(p, goal, plan, sigma_now, w0)
-        if len(segments) > 1 or not (hasattr(c, "_evaluate") and hasattr(c, "schedule")):
-            return self._rescore_as_is(p, goal, plan, sigma_now, w0)
-        k = q.neighbours
-        paths = np.repeat(np.asarray(plan.path, dtype=np.float64)[None], k + 1, axis=0)
-        if k:
-            paths[1:, :2] += self.rng.normal(0.0, q.spread, size=(k, 2))
-            paths[1:, 2] += self.rng.normal(0.0, q.angle_spread, size=k)
-        if c.params.method == ControllerMethod.BEST_OF_BATCH.value:
-            schedule = list(c.schedule)
-            threshold = sigma_now
-            strict = True
-        else:
-            schedule = [(plan.duration, plan.scan_count)]
-            threshold = (1.0 - c.params.required_improvement) * sigma_now
-            strict = False
-        best = None
-        evaluated = 0
-        for duration, n in schedule:
-            sigma, final = c._evaluate(p, goal, paths, n)
-            sigma = np.where(np.isnan(sigma), np.inf, sigma)
-            evaluated += len(paths)
-            i = int(np.argmin(sigma))
-            if best is None or sigma[i] < best[0]:
-                best = (float(sigma[i]), paths[i].copy(), duration, n, final[i].copy())
-        assert best is not None
-        sigma, path, duration, n, predicted = best
-        if not (sigma < threshold if strict else sigma <= threshold):
-            return None
-        return Decision(
-            path=path,
-            duration=duration,
-            scan_count=n,
-            predicted_objective=sigma,
-            current_objective=sigma_now,
-            candidates_evaluated=evaluated,
-            decision_ms=1e3 * (time.perf_counter() - w0),
-            predicted_positions=predicted,
-            path_distance=float(nearest_distance(path[None], p, c.model.params.half_length)[0]),
+        refined = c.refine_plan(
+            p, goal, plan, sigma_now=sigma_now, pipeline=self.params, rng=self.rng
         )
-
-
-def _accepts(controller, sigma: float, sigma_now: float) -> bool:
-    """The controller's acceptance rule: random search needs σ ≤ (1 − p) σ_now; every
-    other method σ < σ_now."""
-    params = controller.params
-    if getattr(params, "method", None) == ControllerMethod.RANDOM_SEARCH.value:
-        return sigma <= (1.0 - params.required_improvement) * sigma_now
-    return sigma < sigma_now
-
-
-def pipelined_controller_params(params, period: float, pipeline: PipelineParams):
-    """`ControllerParams` with scan durations capped for the pipeline's check reserve."""
-    durs = pipeline_durations(params.durations, period, pipeline.reserve_for(period))
-    return replace(params, durations=durs)
+        if refined is None:
+            return None
+        return replace(refined, decision_ms=1e3 * (time.perf_counter() - w0))

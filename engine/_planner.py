@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from ._mpc_search import SegmentPlan
+
 BEAM_WIDTH = 6
 """States kept per depth."""
 
@@ -20,7 +22,7 @@ PLAN_PATHS = 512
 
 
 def plan_horizon(controller, p, goal, sigma_now: float, *, horizon: int):
-    """The first segment (`_mpc._Plan`) of the best H-step sequence, or None.
+    """The first segment (`SegmentPlan`) of the best H-step sequence, or None.
 
     Args:
         controller: the `ModelPredictive` controller (its batch, schedule and model).
@@ -29,8 +31,6 @@ def plan_horizon(controller, p, goal, sigma_now: float, *, horizon: int):
         sigma_now: σ at p.
         horizon: H ≥ 2, steps of lookahead (one full-period segment budget each).
     """
-    from ._mpc import _Plan
-
     rungs = list(range(len(controller.schedule)))
     # A state: (σ, positions, first plan).
     beam: list[tuple[float, Any, Any]] = [(sigma_now, p, None)]
@@ -40,8 +40,8 @@ def plan_horizon(controller, p, goal, sigma_now: float, *, horizon: int):
         for _, q, first in beam:
             pool = controller.batch(q, goal, rungs, count=PLAN_PATHS)
             for sigma, path, j in pool[:BEAM_WIDTH]:
-                final = controller._final(q, path, j)
-                plan = _Plan(path, j, sigma, final)
+                final = controller.final(q, path, j)
+                plan = SegmentPlan(path, j, sigma, final)
                 children.append((sigma, final, first or plan))
         if not children:
             break
@@ -54,7 +54,7 @@ def plan_horizon(controller, p, goal, sigma_now: float, *, horizon: int):
     if best is None:
         return None
     first = best[2]
-    if controller.t_max is not None and not controller._segment_cool(p, first):
+    if controller.t_max is not None and not controller.segment_cool(p, first):
         return None
     if not controller.feasible(p, [first])[0]:
         return None

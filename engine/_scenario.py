@@ -20,7 +20,8 @@ from tvflow.core import COORDINATE_LIMIT_UM, TvflowValueError, ValidationError, 
 from tvflow.kernels import FlowParams, Mode
 
 from ._assignment import TargetAssignment
-from ._decision import DEFAULT_METHOD, ControllerMethod, ControllerParams
+from ._controller import controller_class
+from ._decision import DEFAULT_METHOD, ControllerParams
 from ._goal_spec import (
     OBJECTIVE_KEYS,
     TARGET_KEYS,
@@ -403,6 +404,10 @@ def scenario_from_dict(
             f"controller.distance_cap must be true or false, got {ctl_t['distance_cap']!r}"
         )
     controller = r.build(ControllerParams, ctl_t, "controller")
+    try:
+        controller_class(controller.method)  # a plug-in must be a Controller subclass
+    except ValueError as exc:
+        raise r.fail(str(exc)) from None
 
     if "particles" not in data:
         raise r.fail("[particles] is required")
@@ -472,12 +477,12 @@ def scenario_from_dict(
         plant_kw["frames_per_step"] = r.integer(run_t["frames_per_step"], "run.frames_per_step")
     run = r.build(RunParams, run_kw, "run")
     goal, goal_keys = _goal(r, data, targets, n_p, run.stop_rms, assign_mode)
-    if goal is not None and controller.method != ControllerMethod.MPC.value:
+    if goal is not None and not controller_class(controller.method).hard_constraints:
         hard = goal.zones or any(st.apart for st in goal.stages)
         if hard:
             raise r.fail(
-                f"objective.apart and [[zones]] need controller.method = 'mpc', "
-                f"got {controller.method!r}"
+                f"objective.apart and [[zones]] need controller.method = 'mpc' (a "
+                f"controller that keeps hard constraints), got {controller.method!r}"
             )
     plant = r.build(PlantParams, plant_kw, "run")
     tv = run_t.get("true_velocity_factor")

@@ -18,11 +18,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tvflow.core import count
 
-from ._controllers import Controller, make_controller
-from ._decision import MPC_PATHS, ControllerMethod
+from ._controller import Controller, controller_class, make_controller
 from ._goals import GoalTracker
 from ._models import flow_model, make_models
-from ._pipeline import DecisionPipeline, pipelined_controller_params
+from ._pipeline import DecisionPipeline
 from ._sample import SimulatedSample
 from ._scenario import Scenario, layout_positions
 from .calibration import CalibrateMode, OnlineCalibration
@@ -125,12 +124,9 @@ def loop_setup(
         pipelined = bool(pipeline_default)
     scan_time = scenario.period
     if pipelined:
-        if params.durations is None and params.method == ControllerMethod.MPC.value:
-            # mpc's dose ladder and segments then fill T − reserve, not one capped dose.
-            scan_time -= scenario.pipeline.reserve_for(scenario.period)
-            params = pipelined_mpc_budget(params, scan_time)
-        else:
-            params = pipelined_controller_params(params, scenario.period, scenario.pipeline)
+        params, scan_time = controller_class(params.method).pipelined_params(
+            params, period=scenario.period, reserve=scenario.pipeline.reserve_for(scenario.period)
+        )
     controller_rng = np.random.default_rng(controller_ss)
     controller = make_controller(
         params,
@@ -184,26 +180,3 @@ def simulated_sample(scenario: Scenario, setup: LoopSetup, *, plant=None) -> Sim
         params=scenario.plant if plant is None else plant,
         rng=np.random.default_rng(setup.plant_seed),
     )
-
-
-PIPELINED_MPC_MAX_CANDIDATES = (256, 2048)
-"""Range of mpc's default batch when pipelined (paths per segment)."""
-
-
-def pipelined_mpc_budget(params, scan_time: float):
-    """mpc's default budget sized so that planning the next step fits in one scan.
-
-    Only the defaults are changed (a scenario that sets another `max_candidates` than
-    mpc's default, or sets `segments`, keeps them): the batch is 2048 paths per second of
-    scan time, rounded down to a power of two within `PIPELINED_MPC_MAX_CANDIDATES`, and
-    below 0.5 s of scan time at most 3 segments. On a 2-core CPU this keeps 9 beads at
-    T = 0.2 s within the period (planning 4 segments of 2048 paths took 0.12–0.2 s there).
-    """
-    changes: dict = {}
-    if params.max_candidates in (None, MPC_PATHS):
-        lo, hi = PIPELINED_MPC_MAX_CANDIDATES
-        k = max(lo, min(hi, int(2048 * scan_time)))
-        changes["max_candidates"] = 1 << (k.bit_length() - 1)
-    if params.segments is None and scan_time < 0.5:
-        changes["segments"] = 3
-    return replace(params, **changes) if changes else params

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from ._decision import DEFAULT_METHOD
+
 WINDOW_REACH = 40.0
 """[µm] A particle farther than this (plus l) outside the centre window is out of reach."""
 
@@ -74,7 +76,7 @@ def explain_stall(
         gain = f" (best candidate: {100.0 * (sigma_now - best_sigma) / sigma_now:+.1f} %)"
     if required_improvement is not None:
         advice = "lower controller.required_improvement, add shorter controller.durations"
-        if method != "mpc":
+        if method != DEFAULT_METHOD:
             advice += ", or leave [controller] method out for the default 'mpc'"
         return (
             f"no candidate among {evaluated} lowers σ by p = {100 * required_improvement:g} %"

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tvflow.engine import goal_from_dict, parse_scenario
+from tvflow.engine import parse_scenario
 from tvflow.engine._goal_spec import MESSAGE_KEYS, message_goal_keys
+from tvflow.engine.goals import goal_from_dict
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "objectives.md"
 

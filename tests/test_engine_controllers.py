@@ -9,14 +9,14 @@ import pytest
 from tvflow.engine import (
     ControllerParams,
     ObjectiveParams,
-    RandomSearch,
     flow_model,
     make_controller,
     objective,
-    repulsion_energy,
     rms_distance,
-    segment_distances,
 )
+from tvflow.engine._controllers import RandomSearch
+from tvflow.engine._geometry import segment_distances
+from tvflow.engine._objective import repulsion_energy
 from tvflow.kernels import FlowParams
 
 FLOW = FlowParams(velocity_factor=9.0)

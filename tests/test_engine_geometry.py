@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import action_prefactor, nearest_distance, path_distance_cap, segment_distances
+from tvflow.engine import path_distance_cap
+from tvflow.engine._geometry import nearest_distance, segment_distances
+from tvflow.engine._reach import action_prefactor
 from tvflow.kernels import FlowParams
 
 

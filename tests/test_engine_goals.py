@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import (
+from tvflow.engine.goals import (
     Constraints,
     Goal,
     GoalTracker,

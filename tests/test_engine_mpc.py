@@ -16,11 +16,12 @@ from tvflow.engine import (
     SimulatedSample,
     flow_model,
     make_controller,
+    objective,
     parse_scenario,
     rms_distance,
-    segment_distances,
     simulate_scenario,
 )
+from tvflow.engine._geometry import segment_distances
 from tvflow.kernels import FlowParams
 
 FLOW = FlowParams(velocity_factor=9.0)
@@ -98,7 +99,7 @@ def test_path_jacobian_matches_finite_differences(model):
 
 
 def test_dose_ladder_reaches_a_two_hundredth_of_the_period():
-    from tvflow.engine._mpc import dose_ladder
+    from tvflow.engine._mpc_search import dose_ladder
 
     ladder = dose_ladder(FLOW, 3.35)
     counts = [n for _, n in ladder]
@@ -135,7 +136,7 @@ def test_refinement_lowers_sigma_monotonically_and_stays_in_the_window(model):
         path = np.array([*start, rng.uniform(0, 2 * math.pi)])
         if segment_distances(path[None], p, FLOW.half_length).min() < 1.0:
             continue
-        before = ctl._sigma(ctl._final(p, path, j), goal)
+        before = float(objective(ctl.final(p, path, j), goal, ctl.objective))
         plan = ctl.refine(p, goal, path, j)
         sigmas.append((before, plan.sigma))
         assert plan.sigma <= before
@@ -143,7 +144,7 @@ def test_refinement_lowers_sigma_monotonically_and_stays_in_the_window(model):
         assert x0 <= plan.path[0] <= x1 and y0 <= plan.path[1] <= y1
         assert segment_distances(plan.path[None], p, FLOW.half_length).min() >= 1.0
         # Its σ is the model's σ of the refined path.
-        again = ctl._sigma(ctl._final(p, plan.path, j), goal)
+        again = float(objective(ctl.final(p, plan.path, j), goal, ctl.objective))
         assert again == pytest.approx(plan.sigma, rel=1e-12)
     assert sigmas and any(after < 0.99 * before for before, after in sigmas)
 

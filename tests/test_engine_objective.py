@@ -7,16 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import (
-    MUNKRES_MAX_COUNT,
-    ObjectiveParams,
-    assign,
-    assignment_cost,
-    min_pair_distance,
-    objective,
-    repulsion_energy,
-    rms_distance,
-)
+from tvflow.engine import ObjectiveParams, assign, min_pair_distance, objective, rms_distance
+from tvflow.engine._assignment import MUNKRES_MAX_COUNT, assignment_cost
+from tvflow.engine._objective import repulsion_energy
 
 
 def _sigma_loops(pos, tgt, gamma, delta, two_d, eps):

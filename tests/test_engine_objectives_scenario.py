@@ -7,7 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import Placement, ScenarioError, parse_scenario, scenario_to_dict
+from tvflow.engine import ScenarioError, parse_scenario
+from tvflow.engine._recording import scenario_to_dict
+from tvflow.engine.goals import Placement
 
 HEAD = """
 [controller]

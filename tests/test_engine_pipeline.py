@@ -150,7 +150,7 @@ def test_pipelined_mpc_keeps_its_dose_ladder_within_the_reserve():
 
 
 def test_pipelined_mpc_budget_shrinks_only_the_defaults():
-    from tvflow.engine._setup import pipelined_mpc_budget
+    from tvflow.engine._mpc_search import pipelined_mpc_budget
 
     sc = parse_scenario(
         MPC_TEXT.format(v=6.0, v_true=6.0, steps=1, tau=0.3, extra="pipeline = true"),

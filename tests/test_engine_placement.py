@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine import Placement, place, placed_points, ring_positions
+from tvflow.engine.goals import Placement, place, placed_points, ring_positions
 
 
 def _brute_translate(p, q, anchor, w):

@@ -10,14 +10,13 @@ import math
 import numpy as np
 import pytest
 from tvflow.engine import (
-    LayoutGrid,
-    LayoutRandom,
     ScenarioError,
     builtin_scenarios,
     layout_positions,
     load_scenario,
     parse_scenario,
 )
+from tvflow.engine._scenario import LayoutGrid, LayoutRandom
 
 ISSUE_EXAMPLE = """
 seed = 1
