@@ -26,6 +26,10 @@ markdown_extensions:
   - pymdownx.details
   - pymdownx.highlight
   - pymdownx.superfences
+  # Includes files verbatim (the plug-in example of controllers.md is the tested file).
+  - pymdownx.snippets:
+      base_path: [docs/examples]
+      check_paths: true
 
 # Every broken page link or anchor fails the strict build.
 validation:
