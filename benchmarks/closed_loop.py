@@ -88,9 +88,7 @@ def run_rig(data, *, latency, shape, calibration_cache):
 
     from tvflow._rig_setup import sim_rig
     from tvflow.engine import MemorySink, Runner, loop_setup, scenario_from_dict
-    from tvflow.hardware import Detector, RigPlant, RigSettings
-    from tvflow.hardware._calibrate import calibrate_sim
-    from tvflow.hardware._config import hardware_config
+    from tvflow.hardware import Detector, RigPlant, RigSettings, calibrate_sim, hardware_config
 
     scenario = scenario_from_dict(data, source="<closed_loop>", name="closed_loop")
     hw = hardware_config({"sim": {"shape": list(shape)}})
@@ -173,7 +171,7 @@ def steady(args, cache):
         for period in args.periods:
             for method in ("random-search", "best-of-batch"):
                 if count == 9:
-                    from tvflow.hardware._calibrate import grid as _grid
+                    from tvflow.hardware import grid as _grid
 
                     start = {"positions": _grid(3, 10.0).tolist()}
                 else:

@@ -97,8 +97,7 @@ def _run(tmp: Path, name: str, steps: int, faults: str, every: int) -> dict:
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow._safety import safe_field_for, within_safe_field
     from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
-    from tvflow.hardware import Detector, RigPlant, RigSettings
-    from tvflow.hardware._setup import rig_calibration
+    from tvflow.hardware import Detector, RigPlant, RigSettings, rig_calibration
     from tvflow.viz import rerun_from_args
 
     cfg = tmp / f"{name}.toml"

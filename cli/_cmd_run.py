@@ -151,8 +151,7 @@ def _calibration(args, hw, *, sim=None):
     once the simulated microscope exists.
     """
     from tvflow.core import CalibrationError
-    from tvflow.hardware import HardwareValueError
-    from tvflow.hardware._setup import rig_calibration
+    from tvflow.hardware import HardwareValueError, rig_calibration
 
     where = f"{args.config}: hardware.calibration = {hw.calibration!r}"
     if hw.calibration not in ("auto", "true"):
@@ -175,9 +174,7 @@ def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow.core import NORMAL_ENDS, StopReason, count, output_path
     from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
-    from tvflow.hardware import Detector, RigPlant, RigSettings
-    from tvflow.hardware._config import HardwareKind
-    from tvflow.hardware._setup import real_camera
+    from tvflow.hardware import Detector, HardwareKind, RigPlant, RigSettings, real_camera
     from tvflow.viz import ProgressSink, print_summary, rerun_from_args
 
     from ._report import summary_rows

@@ -106,17 +106,23 @@ def serve(
         json_out: the summary (`RunSummary.to_dict()`) to write at exit.
     """
     from tvflow._safety import safe_field_for, within_safe_field
-    from tvflow.core import count, output_path
-    from tvflow.hardware import BridgePlant, BridgeServer
-    from tvflow.hardware._bridge_access import check_host, check_token
-    from tvflow.hardware._validate import positive
+    from tvflow.core import count, finite_real, output_path
+    from tvflow.hardware import (
+        BridgePlant,
+        BridgeServer,
+        HardwareValueError,
+        check_host,
+        check_token,
+    )
 
     token = check_token(token)
     check_host(host, token=token)  # before any model is built: refuse at once
     port = count("--port", port, lo=0, hi=65535)
     _check_port(host, port)
     if client_timeout is not None:
-        positive(client_timeout, "--client-timeout")
+        finite_real(
+            "--client-timeout", client_timeout, lo=0.0, lo_open=True, error=HardwareValueError
+        )
     for flag, path in (("--json", json_out), ("--record", record)):
         if path:
             output_path(flag, path)
@@ -292,18 +298,19 @@ def run(args: argparse.Namespace) -> int:
     token = resolve_token(
         token=args.token, token_file=args.token_file, labview=None if hw is None else hw.labview
     )
-    from tvflow.hardware._bridge_access import check_host, check_token
-    from tvflow.hardware._validate import count, positive
+    from tvflow.core import count, finite_real
+    from tvflow.hardware import HardwareValueError, check_host, check_token
 
     # refuse bad flags before building anything
     check_host(args.host, token=check_token(token))
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port must be in 0..65535, got {args.port}")
-    positive(args.client_timeout, "--client-timeout")
+    positive = {"lo": 0.0, "lo_open": True, "error": HardwareValueError}
+    finite_real("--client-timeout", args.client_timeout, **positive)
     if args.decision_budget is not None:
-        positive(args.decision_budget, "--decision-budget")
+        finite_real("--decision-budget", args.decision_budget, **positive)
     if args.max_connections is not None:
-        count(args.max_connections, "--max-connections", minimum=1)
+        count("--max-connections", args.max_connections, lo=1, error=HardwareValueError)
     from tvflow.viz import rerun_from_args
 
     with rerun_from_args(args, scenario.name) as rerun:

@@ -36,7 +36,7 @@ def read_config(source: str | Path) -> tuple[Any, Any]:
     A built-in scenario name works too (all hardware defaults).
     """
     from tvflow.engine import load_scenario, scenario_from_dict
-    from tvflow.hardware._config import hardware_config
+    from tvflow.hardware import hardware_config
 
     path = Path(source)
     if not (path.suffix == ".toml" or path.exists()):
@@ -55,7 +55,7 @@ def read_serve_config(source: str | Path) -> tuple[Any, Any, bool]:
     says whether the file gave targets.
     """
     from tvflow.engine import load_scenario, scenario_from_dict
-    from tvflow.hardware._config import hardware_config
+    from tvflow.hardware import hardware_config
 
     path = Path(source)
     if not (path.suffix == ".toml" or path.exists()):

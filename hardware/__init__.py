@@ -8,11 +8,13 @@ outside these exports.
 """
 
 from ._bridge import BridgeServer
+from ._bridge_access import check_host, check_token
 from ._bridge_plant import BridgePlant
-from ._calibrate import calibrate, calibrate_camera, calibrate_drive, calibrate_sim, grid
-from ._calibration import Affine2D, AffineFit, Calibration, fit_affine
+from ._calibrate import calibrate, calibrate_sim, grid
+from ._calibration import Affine2D, Calibration, fit_affine
 from ._camera import Camera, Frame
-from ._clock import ClockMode, RealClock, VirtualClock
+from ._clock import VirtualClock
+from ._config import HardwareKind, hardware_config
 from ._detect import Detection, DetectionSettings, Detector, Prefilter, detect
 from ._errors import (
     DeviceStateError,
@@ -28,40 +30,23 @@ from ._errors import (
 from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
 from ._program import ScanProgram
-from ._protocol import (
-    MAX_ERROR_BYTES,
-    MAX_MESSAGE_BYTES,
-    MAX_POINT_COUNT,
-    ClientMessageType,
-    ServerMessageType,
-    encode,
-    read_message,
-    send_message,
-)
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._redetect import DetectorKind, Redetection, redetect
 from ._render import SimCameraSettings
 from ._rig import RigPlant, RigSettings
 from ._safe_field import SafeField
 from ._scanner import Scanner
-from ._sim import SimCamera, SimMicroscope, SimSample, SimScanner
+from ._setup import real_camera, rig_calibration
+from ._sim import SimMicroscope
 from ._tracking import Tracker
-from ._waveform import DEFAULT_FLYBACK_SAMPLES, DEFAULT_SAMPLE_RATE, Waveform, compile_waveform
+from ._waveform import compile_waveform
 
 __all__ = [
-    "DEFAULT_FLYBACK_SAMPLES",
-    "DEFAULT_SAMPLE_RATE",
-    "MAX_ERROR_BYTES",
-    "MAX_MESSAGE_BYTES",
-    "MAX_POINT_COUNT",
     "Affine2D",
-    "AffineFit",
     "BridgePlant",
     "BridgeServer",
     "Calibration",
     "Camera",
-    "ClientMessageType",
-    "ClockMode",
     "Detection",
     "DetectionSettings",
     "Detector",
@@ -72,6 +57,7 @@ __all__ = [
     "Frame",
     "HardwareError",
     "HardwareGlitch",
+    "HardwareKind",
     "HardwareTimeout",
     "HardwareValueError",
     "MicroManagerCamera",
@@ -81,7 +67,6 @@ __all__ = [
     "ProtocolError",
     "PylonCamera",
     "PylonEmulatorCamera",
-    "RealClock",
     "Redetection",
     "RigPlant",
     "RigSettings",
@@ -89,25 +74,20 @@ __all__ = [
     "ScanProgram",
     "Scanner",
     "ScannerCalibrationError",
-    "ServerMessageType",
-    "SimCamera",
     "SimCameraSettings",
     "SimMicroscope",
-    "SimSample",
-    "SimScanner",
     "Tracker",
     "VirtualClock",
-    "Waveform",
     "calibrate",
-    "calibrate_camera",
-    "calibrate_drive",
     "calibrate_sim",
+    "check_host",
+    "check_token",
     "compile_waveform",
     "detect",
-    "encode",
     "fit_affine",
     "grid",
-    "read_message",
+    "hardware_config",
+    "real_camera",
     "redetect",
-    "send_message",
+    "rig_calibration",
 ]

@@ -18,8 +18,7 @@ import time
 
 import numpy as np
 from hypothesis import strategies as st
-from tvflow.hardware import MAX_ERROR_BYTES
-from tvflow.hardware._protocol import recv_exact
+from tvflow.hardware._protocol import MAX_ERROR_BYTES, recv_exact
 
 SAFE = 50.0
 """The fuzzed server's safe field is ±SAFE µm."""

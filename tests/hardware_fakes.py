@@ -11,7 +11,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.hardware import BridgePlant, read_message, send_message
+from tvflow.hardware import BridgePlant
+from tvflow.hardware._protocol import read_message, send_message
 
 
 @dataclass(frozen=True)

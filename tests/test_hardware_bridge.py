@@ -17,11 +17,8 @@ import numpy as np
 import pytest
 from hardware_fakes import FakeController, FakeLabVIEW, driven
 from tvflow import _cmd_serve
-from tvflow.hardware import (
-    MAX_MESSAGE_BYTES,
-    BridgeServer,
-    ProtocolError,
-)
+from tvflow.hardware import BridgeServer, ProtocolError
+from tvflow.hardware._protocol import MAX_MESSAGE_BYTES
 
 TARGETS = [[0.0, 0.0], [10.0, 0.0]]
 FAR = [[-5.0, 3.0], [14.0, -2.0]]
@@ -271,7 +268,7 @@ def test_two_clients_at_once_one_owns_the_targets(server):
 
 
 def test_client_helpers_refuse_oversized():
-    from tvflow.hardware import encode
+    from tvflow.hardware._protocol import encode
 
     with pytest.raises(ProtocolError, match="exceeds"):
         encode({"type": "heartbeat", "pad": "x" * MAX_MESSAGE_BYTES})

@@ -22,13 +22,8 @@ import numpy as np
 import pytest
 from hardware_fakes import FakeController, FakeLabVIEW, driven
 from tvflow.core import COORDINATE_LIMIT_UM
-from tvflow.hardware import (
-    MAX_ERROR_BYTES,
-    MAX_MESSAGE_BYTES,
-    BridgeServer,
-    HardwareValueError,
-)
-from tvflow.hardware._protocol import recv_exact
+from tvflow.hardware import BridgeServer, HardwareValueError
+from tvflow.hardware._protocol import MAX_ERROR_BYTES, MAX_MESSAGE_BYTES, recv_exact
 
 TARGETS = [[0.0, 0.0], [10.0, 0.0]]
 FAR = [[-5.0, 3.0], [14.0, -2.0]]

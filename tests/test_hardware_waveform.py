@@ -6,14 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.hardware import (
-    DEFAULT_SAMPLE_RATE,
-    Affine2D,
-    Calibration,
-    HardwareValueError,
-    ScanProgram,
-    compile_waveform,
-)
+from tvflow.hardware import Affine2D, Calibration, HardwareValueError, ScanProgram, compile_waveform
+from tvflow.hardware._waveform import DEFAULT_SAMPLE_RATE
 from tvflow.kernels import FlowParams
 
 # A deliberately skewed, rotated, offset drive map, so no identity can hide a bug.

@@ -19,7 +19,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 import tvflow.hardware
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -204,19 +203,10 @@ def _cycles() -> list[list[str]]:
     return found
 
 
-KNOWN_CIRCLES = [["tvflow.engine._controllers", "tvflow.engine._mpc", "tvflow.engine._planner"]]
-"""The one circle left on main when this test landed; issue 17 item 4 (controllers as
-plug-ins, a registry in its own module) removes it, and then this list must be empty."""
-
-
-def test_no_new_import_circle_among_library_modules():
-    """Module-level and function-level imports alike: a lazy import that closes a circle
-    still ties the two modules together."""
-    assert [c for c in _cycles() if c not in KNOWN_CIRCLES] == []
-
-
-@pytest.mark.xfail(strict=True, reason="controllers <-> mpc <-> planner: issue 17 item 4")
 def test_no_import_circle_among_library_modules():
+    """Module-level and function-level imports alike: a lazy import that closes a circle
+    still ties the two modules together. (The controller registry names the built-ins as
+    "module:Class" strings, imported on lookup like a plug-in, so it imports none of them.)"""
     assert _cycles() == []
 
 
@@ -224,3 +214,26 @@ def test_the_circle_finder_finds_a_circle(monkeypatch):
     monkeypatch.setitem(GRAPH, "tvflow.core._errors", [("tvflow.core._plant", 1)])
     monkeypatch.setitem(GRAPH, "tvflow.core._plant", [("tvflow.core._errors", 1)])
     assert ["tvflow.core._errors", "tvflow.core._plant"] in _cycles()
+
+
+def test_cli_benchmarks_and_demos_import_public_names_only():
+    """No `from tvflow.<package>._module import ...` in cli/, benchmarks/ or demos/: they
+    use each package's `__all__` (a name has one public import path). The package root's
+    own modules (`tvflow._cmd_run`: cli/) and relative imports within a folder are theirs."""
+    paths = [p for folder in ("cli", "benchmarks", "demos") for p in (ROOT / folder).glob("*.py")]
+    assert len(paths) > 20
+    offenders = []
+    for path in paths:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module or ""]
+            else:
+                continue
+            offenders += [
+                f"{path.relative_to(ROOT)}:{node.lineno}: {n}"
+                for n in names
+                if n.startswith("tvflow.") and any(p.startswith("_") for p in n.split(".")[2:])
+            ]
+    assert offenders == []
