@@ -127,3 +127,22 @@ def test_register_controller_makes_a_name_and_keeps_the_built_ins():
         register_controller("mpc", _Still)
     with pytest.raises(ValueError, match="without ':'"):
         register_controller("a:b", _Still)
+
+
+def test_a_sweep_run_takes_a_plug_in_method(tmp_path, monkeypatch):
+    """A sweep's grid may name a plug-in: its run (no Ray here: `run_one`, what each worker
+    calls) is the plug-in's run, with the row's summary naming it."""
+    from tvflow.studies import parse_sweep, run_one
+
+    shutil.copy(EXAMPLE, tmp_path / "my_controller.py")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "base.toml").write_text(SCENARIO.replace("max_steps = 12", "max_steps = 2"))
+    spec = parse_sweep(
+        'scenario = "base.toml"\nseeds = 1\n[grid]\n'
+        '"controller.method" = ["my_controller:FewPaths", "random-search"]\n',
+        relative_to=tmp_path,
+    )
+    rows = [run_one(spec.base, run.overrides, run.seed) for run in spec.runs()]
+    assert [r.get("error") for r in rows] == [None, None]
+    assert [r["summary"]["method"] for r in rows] == ["my_controller:FewPaths", "random-search"]
+    assert set(rows[0]["summary"]["candidates_history"]) == {64}

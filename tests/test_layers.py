@@ -237,3 +237,70 @@ def test_cli_benchmarks_and_demos_import_public_names_only():
                 if n.startswith("tvflow.") and any(p.startswith("_") for p in n.split(".")[2:])
             ]
     assert offenders == []
+
+
+def _module_graph(folders: dict[str, str]) -> dict[str, set[str]]:
+    """module → the modules of `folders` ({folder: package}) it imports, at module level
+    or inside functions (relative imports resolved; `from p import name` counts as p and
+    as p.name where that is a module)."""
+    mods: dict[str, Path] = {}
+    for folder, package in folders.items():
+        for path in (ROOT / folder).rglob("*.py"):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
+            mods[".".join([package, *parts[: -1 if parts[-1] == "__init__" else None]])] = path
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, path in mods.items():
+        here = m if path.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = here.split(".")[: len(here.split(".")) - node.level + 1]
+                    base = ".".join(up + ([node.module] if node.module else []))
+                targets = [base, *(f"{base}.{a.name}" for a in node.names)]
+            else:
+                continue
+            graph[m] |= {t for t in targets if t in mods and t != m}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_circle_in_the_engine_and_studies():
+    """Module-level and function-level imports alike. (The controller registry names the
+    built-ins as "module:Class" strings, imported on lookup like a plug-in.)"""
+    graph = _module_graph({"engine": "tvflow.engine", "studies": "tvflow.studies"})
+    assert {"tvflow.engine._controller", "tvflow.engine._mpc", "tvflow.studies"} <= set(graph)
+    assert _cycles(graph) == []
