@@ -5,12 +5,15 @@ as a mixin of `ModelPredictive` (it reads the controller's model, schedule, `t_m
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ._constraints import Constraints
+from ._decision import ControllerParams
 from ._geometry import nearest_distance
 from ._mpc_search import SegmentPlan, cool_mask, segment_frames
-from ._objective import min_pair_distance
+from ._objective import ObjectiveParams, min_pair_distance
 from ._temperature import peak_rise
 
 CONSTRAINT_FRAMES = 32
@@ -24,11 +27,11 @@ diameter is 3 µm), checked at the segment's frames."""
 class SegmentChecks:
     """What a candidate path and a planned segment must keep (see the module docstring)."""
 
-    model: object
-    params: object
-    objective: object
+    model: Any
+    params: ControllerParams
+    objective: ObjectiveParams
     schedule: list[tuple[float, int]]
-    t_max: float | None
+    t_max: Any  # float | None: every check that reads it runs only when it is set
     _t_safe: float
     constraints: Constraints
 
