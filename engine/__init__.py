@@ -26,7 +26,7 @@ velocity calibration is `tvflow.engine.calibration`; sweeps and tuning are
 from ._assignment import assign
 from ._controller import Controller, make_controller
 from ._decision import ControllerParams, Decision
-from ._loop import Runner, RunParams
+from ._loop import MEASURED, Runner, RunParams
 from ._models import clear_flow_models, flow_model
 from ._objective import ObjectiveParams, min_pair_distance, objective, pair_distances, rms_distance
 from ._pipeline import PipelineParams
@@ -54,6 +54,7 @@ from ._temperature import peak_rise
 
 __all__ = [
     "LAYOUT_FIELDS",
+    "MEASURED",
     "SCENARIO_FIELDS",
     "Controller",
     "ControllerParams",
