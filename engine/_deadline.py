@@ -5,9 +5,10 @@ A deadline is an instant on `time.perf_counter()`'s clock [s]. The loop sets it:
 
 - serially, from the period, the longest scan and the check reserve:
   now + max(T − d_max − reserve, reserve);
-- pipelined, the plan made during a scan from that scan: now + d − `SCAN_MARGIN_S`
-  (now + T − reserve when the step idles), and a fresh decision at the frame from the
-  reserve: now + reserve;
+- pipelined, the plan made during the scan that runs meanwhile: by the next frame less
+  the reserve, frame + T − reserve (the scan itself lasts at most T − reserve); a fresh
+  decision at the frame (the first, or after a plan missed) from the reserve:
+  now + reserve;
 - in `serve`, from the period.
 
 `[controller] deadline` overrides it: a number of seconds from the start of each decision,
@@ -31,8 +32,6 @@ DEADLINE_AUTO = "auto"
 DEADLINE_OFF = "off"
 DEADLINE_MISS_S = 0.010
 """A decision returned more than this past its deadline is a miss (`deadline_misses`)."""
-SCAN_MARGIN_S = 0.002
-"""Kept free at the end of a scan for handing the plan over [s]."""
 SAFETY = 1.25
 """A chunk is sized for this many times its expected cost (noise, other processes)."""
 
@@ -63,12 +62,12 @@ def serial_deadline(now: float, *, period: float, scan: float, reserve: float) -
     return now + max(period - scan - reserve, reserve)
 
 
-def scan_deadline(now: float, *, scan: float, period: float, reserve: float) -> float:
-    """The deadline of a plan made during a scan of `scan` seconds started at `now`
-    (an idle step: the period less the reserve)."""
-    if scan > 0:
-        return now + max(scan - SCAN_MARGIN_S, 0.0)
-    return now + max(period - reserve, 0.0)
+def plan_deadline(step_start: float, *, period: float, reserve: float) -> float:
+    """The deadline of the plan made during a step's scan (pipelined), the step having
+    started at `step_start` (the frame): the next frame less the reserve. The scan runs
+    meanwhile and lasts at most T − reserve, so a plan that meets this never makes the
+    step overrun, however short the scan."""
+    return step_start + max(period - reserve, 0.0)
 
 
 def effective_deadline(setting, loop_deadline: float | None, *, start: float) -> float | None:
@@ -122,16 +121,17 @@ class WorkBudget:
         """Seconds left until the deadline (+inf without one)."""
         return math.inf if self.deadline is None else self.deadline - self.clock()
 
-    def next_chunk(self, want: int) -> int:
+    def next_chunk(self, want: int, *, share: float = 1.0) -> int:
         """Units the next chunk may hold (<= want; 0 = stop now). The first chunk always
-        runs (a decision evaluates something); later ones must fit before the deadline."""
+        runs (a decision evaluates something); later ones must fit before the deadline,
+        in `share` of the time left (the rest is for work after the chunk)."""
         want = int(want)
         if want <= 0:
             return 0
         if self.deadline is None:
             n = want
         else:
-            left = self.remaining()
+            left = share * self.remaining()
             if self.chunks == 0:
                 n = self.first  # no estimate yet: a small first chunk measures the cost
                 if self.cost is not None and self.cost > 0:

@@ -44,7 +44,7 @@ from ._deadline import (
     DEADLINE_MISS_S,
     accepts_deadline,
     effective_deadline,
-    scan_deadline,
+    plan_deadline,
     serial_deadline,
 )
 from ._geometry import nearest_distance
@@ -540,11 +540,10 @@ class Runner:
             def during() -> float:
                 planned[0] = True
                 t = time.perf_counter()
-                scan = float(getattr(chosen, "duration", 0.0) or 0.0)
                 reserve = pipe.params.reserve_for(period)
                 dl: float | None = None
                 if measured:
-                    dl = scan_deadline(t, scan=scan, period=period, reserve=reserve)
+                    dl = plan_deadline(w0, period=period, reserve=reserve)
                 seconds = pipe.plan_next(chosen, targets, assignment=assignment, deadline=dl)
                 self._late(tally, dl, t)
                 return seconds if measured else fixed

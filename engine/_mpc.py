@@ -77,6 +77,9 @@ DOSE_PATIENCE = 2
 
 LATER_SEGMENT_SHARE = 0.5
 """Later segments of a period draw this share of `max_candidates`."""
+REFINE_SHARE = 0.5
+"""Under a deadline, a segment's candidate batch is sized to this share of the time left
+(refining its best paths takes the rest)."""
 
 REPULSION_SHORTLIST = 128
 """Per dose, how many candidates (best by the RMS term) get the full σ with repulsion."""
@@ -266,11 +269,12 @@ class ModelPredictive(SegmentChecks, SampledController):
             if not rungs:
                 break
             share = 1.0 if k == 0 else LATER_SEGMENT_SHARE
-            count = self.work.next_chunk(max(1, int(share * (self.params.max_candidates or 1))))
+            # The batch gets half the time left; refining its best takes the rest.
+            want = max(1, int(share * (self.params.max_candidates or 1)))
+            count = self.work.next_chunk(want, share=REFINE_SHARE)
             if count == 0:  # the deadline: the segments planned so far stand
                 break
             plan = self.best_segment(q, goal, rungs, count=count)
-            self.work.done(count)
             if plan is None:
                 break
             need = sigma * (1.0 - (SEGMENT_GAIN if k else FIRST_GAIN))
@@ -334,6 +338,12 @@ class ModelPredictive(SegmentChecks, SampledController):
 
     def batch(self, p, goal, rungs: list[int], *, count: int | None = None):
         """Evaluate candidates at every rung; [(σ, path (3,), rung)] best first (≤ 4·top)."""
+        try:
+            return self._batch(p, goal, rungs, count=count)
+        finally:
+            self.work.done(int(count or 0))  # the batch's cost per candidate, for the next
+
+    def _batch(self, p, goal, rungs: list[int], *, count: int | None = None):
         paths = self.candidates(p, goal, int(count or self.params.max_candidates or 1))
         if self._candidate_sample is None:
             self._candidate_sample = paths[:256].copy()
@@ -465,7 +475,7 @@ class ModelPredictive(SegmentChecks, SampledController):
         """Try the neighbouring doses with the refined path; refine again where better."""
         i = rungs.index(plan.rung) if plan.rung in rungs else -1
         for k in (i - 1, i + 1):
-            if i < 0 or not (0 <= k < len(rungs)):
+            if i < 0 or not (0 <= k < len(rungs)) or self.work.remaining() <= 0:
                 continue
             j = rungs[k]
             final = self.final(p, plan.path, j)

@@ -12,7 +12,7 @@ from tvflow.engine._deadline import (
     WorkBudget,
     deadline_setting,
     effective_deadline,
-    scan_deadline,
+    plan_deadline,
     serial_deadline,
 )
 
@@ -38,9 +38,8 @@ def test_loop_deadlines():
     # serial: T − d − reserve, at least the reserve
     assert serial_deadline(10.0, period=0.2, scan=0.1, reserve=0.02) == pytest.approx(10.08)
     assert serial_deadline(10.0, period=0.2, scan=0.2, reserve=0.02) == pytest.approx(10.02)
-    # pipelined: the scan that runs meanwhile; idle: the period less the reserve
-    assert scan_deadline(5.0, scan=0.18, period=0.2, reserve=0.02) == pytest.approx(5.178)
-    assert scan_deadline(5.0, scan=0.0, period=0.2, reserve=0.02) == pytest.approx(5.18)
+    # pipelined: the plan made during the scan has until the next frame less the reserve
+    assert plan_deadline(5.0, period=0.2, reserve=0.02) == pytest.approx(5.18)
     # the setting: off = none, auto = the loop's, seconds = from the decision's start
     assert effective_deadline("off", 3.0, start=1.0) is None
     assert effective_deadline("auto", 3.0, start=1.0) == 3.0
