@@ -37,16 +37,18 @@ from ._replay import replay_run
 from ._results import GoalRecord, MemorySink, RunStart, RunSummary, Sink, StepRecord
 from ._sample import PlantParams, SimulatedSample
 from ._scenario import (
-    LAYOUT_FIELDS,
-    SCENARIO_FIELDS,
-    LayoutGrid,
     Scenario,
-    ScenarioError,
     builtin_scenarios,
-    layout_positions,
     load_scenario,
     parse_scenario,
     scenario_from_dict,
+)
+from ._scenario_reader import (
+    LAYOUT_FIELDS,
+    SCENARIO_FIELDS,
+    LayoutGrid,
+    ScenarioError,
+    layout_positions,
 )
 from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario

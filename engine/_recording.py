@@ -73,7 +73,8 @@ def _fields(obj) -> dict:
 
 
 def _layout(layout) -> dict:
-    from ._scenario import LayoutGrid, LayoutRandom, LayoutRing
+    from ._goal_spec import LayoutRing
+    from ._scenario_reader import LayoutGrid, LayoutRandom
 
     if layout is None:
         return {}

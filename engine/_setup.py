@@ -23,7 +23,8 @@ from ._goals import GoalTracker
 from ._models import flow_model, make_models
 from ._pipeline import DecisionPipeline
 from ._sample import SimulatedSample
-from ._scenario import Scenario, layout_positions
+from ._scenario import Scenario
+from ._scenario_reader import layout_positions
 from .calibration import CalibrateMode, OnlineCalibration
 
 

@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 
 
 def _schema() -> dict[str, list[str]]:
-    from tvflow.engine._scenario import _SECTIONS, _TOP
+    from tvflow.engine._scenario_reader import SCENARIO_FIELDS as _SECTIONS
+    from tvflow.engine._scenario_reader import TOP_FIELDS as _TOP
     from tvflow.hardware._config import (
         HardwareConfig,
         LabviewConfig,

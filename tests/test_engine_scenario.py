@@ -16,7 +16,7 @@ from tvflow.engine import (
     load_scenario,
     parse_scenario,
 )
-from tvflow.engine._scenario import LayoutGrid, LayoutRandom
+from tvflow.engine._scenario_reader import LayoutGrid, LayoutRandom
 
 ISSUE_EXAMPLE = """
 seed = 1
