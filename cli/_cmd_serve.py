@@ -106,29 +106,12 @@ def serve(
         json_out: the summary (`RunSummary.to_dict()`) to write at exit.
     """
     from tvflow._safety import safe_field_for, within_safe_field
-    from tvflow.core import count, finite_real, output_path
-    from tvflow.hardware import (
-        BridgePlant,
-        BridgeServer,
-        HardwareValueError,
-        check_host,
-        check_token,
-    )
+    from tvflow.hardware import BridgePlant
 
-    token = check_token(token)
-    check_host(host, token=token)  # before any model is built: refuse at once
-    port = count("--port", port, lo=0, hi=65535)
-    _check_port(host, port)
-    if client_timeout is not None:
-        finite_real(
-            "--client-timeout", client_timeout, lo=0.0, lo_open=True, error=HardwareValueError
-        )
-    for flag, path in (("--json", json_out), ("--record", record)):
-        if path:
-            output_path(flag, path)
+    token, port = _check_flags(
+        host, port, token=token, client_timeout=client_timeout, outputs=(json_out, record)
+    )
     labview = None if hw is None else hw.labview
-    if max_connections is None:
-        max_connections = 8 if labview is None else labview.max_connections
     if decision_budget is None and labview is not None:
         decision_budget = labview.decision_budget
     safe_field = safe_field_for(hw)
@@ -147,17 +130,9 @@ def serve(
         max_points=100 if labview is None else labview.max_particles,
         **({} if decision_budget is None else {"decision_budget": decision_budget}),
     )
-    try:
-        server = BridgeServer(
-            plant,
-            host=host,
-            port=port,
-            client_timeout=client_timeout,
-            token=token,
-            max_connections=max_connections,
-        )
-    except OSError as exc:
-        raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    if max_connections is None:
+        max_connections = 8 if labview is None else labview.max_connections
+    server = _server(plant, host, port, token, client_timeout, max_connections)
     runner = _runner(plant, parts, scenario, rerun=rerun, record=record)
     server.start()
     h, p = server.address
@@ -180,6 +155,41 @@ def serve(
             with open(json_out, "w", encoding="utf-8") as fh:
                 json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
     return 0
+
+
+def _check_flags(host, port, *, token, client_timeout, outputs) -> tuple[str | None, int]:
+    """(token, port), refused at once (exit 2) when a flag or an output path is bad."""
+    from tvflow.core import count, finite_real, output_path
+    from tvflow.hardware import HardwareValueError, check_host, check_token
+
+    token = check_token(token)
+    check_host(host, token=token)  # before any model is built: refuse at once
+    port = count("--port", port, lo=0, hi=65535)
+    _check_port(host, port)
+    if client_timeout is not None:
+        finite_real(
+            "--client-timeout", client_timeout, lo=0.0, lo_open=True, error=HardwareValueError
+        )
+    for flag, path in zip(("--json", "--record"), outputs, strict=True):
+        if path:
+            output_path(flag, path)
+    return token, port
+
+
+def _server(plant, host, port, token, client_timeout, max_connections):
+    from tvflow.hardware import BridgeServer
+
+    try:
+        return BridgeServer(
+            plant,
+            host=host,
+            port=port,
+            client_timeout=client_timeout,
+            token=token,
+            max_connections=max_connections,
+        )
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
 
 
 def _warm_parts(scenario, *, seed, arch: str, with_targets: bool):
