@@ -141,7 +141,7 @@ def serve(
         f"period {scenario.period:g} s)",
         flush=True,
     )
-    from ._cli import SignalExit
+    from ._cli import RuntimeFault, SignalExit
 
     try:
         runner.run()
@@ -149,6 +149,8 @@ def serve(
         raise  # exit 128 + signum, once the files below are written
     except KeyboardInterrupt:
         print("tvflow serve: stopped", file=sys.stderr)
+    except Exception as exc:  # the session had started: a fault of the run (exit 1)
+        raise RuntimeFault(f"{type(exc).__name__}: {exc}") from exc
     finally:
         server.stop()
         if json_out and runner.summary is not None:

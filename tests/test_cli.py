@@ -130,13 +130,21 @@ def test_serve_needs_no_particles_and_is_ready_before_it_listens(
 
     def parts(scenario, **options):
         t = tvflow.engine.layout_positions(scenario.targets, np.random.default_rng(0))
-        return SimpleNamespace(controller=controller, positions=t, targets=t, calibration=None)
+        return SimpleNamespace(
+            controller=controller,
+            positions=t,
+            targets=t,
+            calibration=None,
+            pipeline=None,
+            seed=0,
+            mode=None,
+        )
 
-    def stop(self):
+    def stop(self):  # Ctrl-C while the Runner waits for the first frame
         raise KeyboardInterrupt
 
     monkeypatch.setattr(tvflow.engine, "loop_setup", parts)
-    monkeypatch.setattr(tvflow.hardware.BridgeServer, "serve_forever", stop)
+    monkeypatch.setattr(tvflow.hardware.BridgePlant, "observe", stop)
     cfg = tmp_path / "serve.toml"
     targets = "[targets]\npositions = [[0.0, 0.0], [10.0, 0.0]]\n" if with_targets else ""
     cfg.write_text('[step]\nduration = 0.5\n[controller]\nmethod = "best-of-batch"\n' + targets)
