@@ -4,7 +4,9 @@ Cases (each prints a table row and lands in the JSON):
 
 - placement: a 3 × 3 pattern (10 µm) from random starts (133.2 µm square), 5 seeds,
   `placement = "rigid"` against `"fixed"` centred on the starts' centroid: converged runs,
-  median total bead travel (true frames, 32 per step) and median steps.
+  median total bead travel (true frames, 32 per step) and median steps; beside them the
+  ratio of the least straight-line travels (any rigid placement against the centred one),
+  a bound no controller can beat.
 - contact: two beads 40 µm apart, D = 0.01 µm²/s: the first step with centre distance
   ≤ 3.3 µm (bar: ≤ 100) and the largest distance over the 50 steps after it (bar: ≤ 3.5).
 - apart: the 3 × 3 approach with apart pairs (0, 1) and (2, 3) at 8 µm: converged, and the
@@ -76,6 +78,31 @@ def _travel(summary) -> float:
     return total
 
 
+def _straight_line_bounds(starts, pattern) -> tuple[float, float]:
+    """The least total straight-line travel [µm] to the pattern centred on the starts'
+    centroid, and to the pattern placed anywhere at any angle (assignment by the summed
+    distances; the rigid one by Nelder–Mead from 24 angles): what no controller beats."""
+    from scipy.optimize import linear_sum_assignment, minimize
+
+    p = np.asarray(starts, dtype=float)
+    q = pattern - pattern.mean(axis=0)
+
+    def cost(x) -> float:
+        c, s = math.cos(x[2]), math.sin(x[2])
+        t = q @ np.array([[c, -s], [s, c]]).T + x[:2]
+        d = np.hypot(*(p[:, None] - t[None]).transpose(2, 0, 1))
+        r, k = linear_sum_assignment(d)
+        return float(d[r, k].sum())
+
+    centre = p.mean(axis=0)
+    fixed = cost(np.array([*centre, 0.0]))
+    free = min(
+        minimize(cost, np.array([*centre, th]), method="Nelder-Mead").fun
+        for th in np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
+    )
+    return fixed, float(free)
+
+
 def case_placement(seeds: int) -> dict:
     from tvflow.engine import LayoutGrid
 
@@ -100,14 +127,21 @@ def case_placement(seeds: int) -> dict:
                 }
             )
             print(f"  placement {mode} seed {seed}: {rows[mode][-1]}", file=sys.stderr)
+        fixed_bound, free_bound = _straight_line_bounds(starts, pattern)
+        rows["fixed"][-1]["straight_line_um"] = fixed_bound
+        rows["rigid"][-1]["straight_line_um"] = free_bound
     med = {m: statistics.median(r["travel_um"] for r in rows[m]) for m in rows}
     steps = {m: statistics.median(r["steps"] for r in rows[m]) for m in rows}
     conv = sum(r["converged"] for r in rows["rigid"])
     ratio = med["rigid"] / med["fixed"]
+    bound = statistics.median(r["straight_line_um"] for r in rows["rigid"]) / statistics.median(
+        r["straight_line_um"] for r in rows["fixed"]
+    )
     return {
         "case": "placement",
         "rigid_converged": f"{conv}/{seeds}",
         "travel_ratio": ratio,
+        "straight_line_ratio_bound": bound,
         "median_steps_rigid": steps["rigid"],
         "median_steps_fixed": steps["fixed"],
         "bar_met": conv == seeds and ratio <= 0.85 and steps["rigid"] <= steps["fixed"],
@@ -243,8 +277,8 @@ def case_stages(seed: int = 0) -> dict:
 
 
 def case_zone(seed: int = 0) -> dict:
+    from tvflow.core import Zone
     from tvflow.engine import peak_rise
-    from tvflow.engine.goals import Zone
     from tvflow.kernels import FlowParams
 
     centre, radius = (30.0, 0.0), 10.0

@@ -11,7 +11,10 @@ and never each other, so there are no mirror classes and no duck-typed glue:
 - the one validator (`count`, `finite_real`, `points`, `output_path`, `plain`,
   `did_you_mean`, `COORDINATE_LIMIT_UM`, `ValidationError`);
 - the error roots: `TvflowError`, `TvflowValueError`, `CalibrationError`, `PlantGlitch`,
-  `PlantClosed`.
+  `PlantClosed`;
+- the shapes of goals beyond fixed targets, validated the same for scenario files and the
+  bridge's `targets` message (`goal_from_dict`, `message_goal_keys`): `Goal`, `Stage`,
+  `PairSet`, `Placement`, `TransportPath`, `Zone`, `LayoutRing` (`GoalSpecError`).
 """
 
 from ._errors import (
@@ -21,9 +24,26 @@ from ._errors import (
     TvflowError,
     TvflowValueError,
 )
+from ._goals import (
+    BEAD_RADIUS_DEFAULT,
+    GOAL_MESSAGE_KEYS,
+    GOAL_OBJECTIVE_KEYS,
+    GOAL_TARGET_KEYS,
+    GOAL_TOP_KEYS,
+    Goal,
+    GoalSpecError,
+    LayoutRing,
+    PairSet,
+    Placement,
+    Stage,
+    goal_from_dict,
+    message_goal_keys,
+    ring_layout,
+)
 from ._plant import ActOutcome, Observation, Plant
 from ._scan import ScanSegment, scan_segments, segments_json
 from ._stop import NORMAL_ENDS, StopReason
+from ._transport import TransportPath, grid_positions, ring_positions
 from ._validate import (
     COORDINATE_LIMIT_UM,
     ValidationError,
@@ -34,27 +54,46 @@ from ._validate import (
     plain,
     points,
 )
+from ._zones import Zone
 
 __all__ = [
+    "BEAD_RADIUS_DEFAULT",
     "COORDINATE_LIMIT_UM",
+    "GOAL_MESSAGE_KEYS",
+    "GOAL_OBJECTIVE_KEYS",
+    "GOAL_TARGET_KEYS",
+    "GOAL_TOP_KEYS",
     "NORMAL_ENDS",
     "ActOutcome",
     "CalibrationError",
+    "Goal",
+    "GoalSpecError",
+    "LayoutRing",
     "Observation",
+    "PairSet",
+    "Placement",
     "Plant",
     "PlantClosed",
     "PlantGlitch",
     "ScanSegment",
+    "Stage",
     "StopReason",
+    "TransportPath",
     "TvflowError",
     "TvflowValueError",
     "ValidationError",
+    "Zone",
     "count",
     "did_you_mean",
     "finite_real",
+    "goal_from_dict",
+    "grid_positions",
+    "message_goal_keys",
     "output_path",
     "plain",
     "points",
+    "ring_layout",
+    "ring_positions",
     "scan_segments",
     "segments_json",
 ]

@@ -16,6 +16,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ._goals import Goal
+
 
 def _frozen(a, dtype=np.float64):
     if a is None:
@@ -47,6 +49,8 @@ class Observation:
             before `observe`.
         targets: the targets the plant was given with this frame [µm], (M, 2) (a LabVIEW
             client's `targets` message); None: the `Runner`'s own.
+        goal: the goal beyond fixed targets the plant was given with this frame (a
+            `Goal`: the goal keys of a client's `targets` message); None: the `Runner`'s.
     """
 
     positions: np.ndarray
@@ -60,6 +64,7 @@ class Observation:
     exposure: float | None = None
     time: float | None = None
     targets: np.ndarray | None = None
+    goal: Goal | None = None
 
     def __post_init__(self) -> None:
         p = np.array(self.positions, dtype=np.float64)

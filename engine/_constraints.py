@@ -19,9 +19,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from tvflow.core import Zone
 
+from ._alignment import AlignedGroup
 from ._temperature import peak_rise, safe_distance
-from ._zones import Zone
 
 __all__ = ["MARGIN", "Constraints", "zone_peak_rise"]
 
@@ -42,12 +43,16 @@ class Constraints:
         min_distance: each pair's least centre distance [µm], shape (P,).
         zones: the protected zones.
         radii: each bead's radius [µm], shape (N,) (for keep-out).
+        groups: beads whose targets are re-placed onto every candidate's outcome before
+            it is scored (`AlignedGroup`: a freely placed pattern, a contact pair). Not a
+            constraint, but like the others a property of the stage the controller needs.
     """
 
     pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     min_distance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     zones: tuple[Zone, ...] = ()
     radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    groups: tuple[AlignedGroup, ...] = ()
 
     @property
     def active(self) -> bool:

@@ -22,9 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from tvflow.core import Goal, Placement, Stage
 
+from ._alignment import AlignedGroup
 from ._constraints import Constraints
-from ._goal_spec import Goal, Stage
 from ._placement import place
 
 __all__ = ["GoalState", "GoalTracker"]
@@ -87,7 +88,37 @@ class GoalTracker:
             min_distance=np.concatenate(dist) if dist else np.zeros(0),
             zones=self.goal.zones,
             radii=self.radii,
+            groups=self._groups(),
         )
+
+    def _groups(self) -> tuple[AlignedGroup, ...]:
+        """The current stage's freely placed pattern and its contact pairs (joined where
+        they share a bead), as groups re-placed onto each candidate's outcome."""
+        stage = self.current
+        out = []
+        if stage.pattern is not None and stage.placement != Placement.FIXED.value:
+            driven = stage.driven()
+            free = [i for i in range(self.n) if i not in driven]
+            anchor = None if stage.anchor is None else np.asarray(stage.anchor, dtype=float)
+            if stage.anchor is None and stage.anchor_weight > 0:
+                anchor = stage.pattern.mean(axis=0)
+            if len(free) >= 2:
+                out.append(
+                    AlignedGroup(
+                        np.array(free),
+                        rigid=stage.placement == Placement.RIGID.value,
+                        anchor=anchor,
+                        anchor_weight=stage.anchor_weight,
+                    )
+                )
+        parts: list[set[int]] = []
+        for s in stage.contact:
+            for i, j in s.pairs.tolist():
+                hit = [p for p in parts if i in p or j in p]
+                merged = {i, j}.union(*hit)
+                parts = [p for p in parts if p not in hit] + [merged]
+        out.extend(AlignedGroup(np.array(sorted(p)), rigid=True) for p in parts)
+        return tuple(out)
 
     def observe(self, positions, time: float, *, period: float) -> GoalState:
         """The goal for an observation at `time` [s]; advances the stage once held.

@@ -275,6 +275,7 @@ class Runner:
                 f"controller must have propose(positions, targets), got {type(controller).__name__}"
             )
         self.goal = goal
+        self._served_goal = None
         if goal is not None and targets is None:
             targets = np.zeros((goal.n, 2))
         self.plant = plant
@@ -390,16 +391,33 @@ class Runner:
             return obs, (t if obs.time is None else obs.time)
 
     def _retarget(self, obs: Observation) -> None:
-        """Take the targets an observation carries (a served client's); check the count."""
+        """Take the targets (and goal) an observation carries (a served client's); check
+        the count."""
+        if obs.goal is not None or self._served_goal is not None:
+            self._regoal(obs)
         if obs.targets is not None and not np.array_equal(obs.targets, self.targets):
-            self.targets = _checked_targets(obs.targets)
-        if len(self.targets) == 0:
+            self.targets = _checked_targets(obs.targets) if len(obs.targets) else obs.targets
+        if len(self.targets) == 0 and self.goal is None:
             raise ValueError("no targets: neither the Runner nor the plant's observation has any")
         if self.goal is None and len(obs.positions) != len(self.targets):
             raise ValueError(
                 f"the plant shows {len(obs.positions)} particles but there are "
                 f"{len(self.targets)} targets"
             )
+
+    def _regoal(self, obs: Observation) -> None:
+        """A served goal: a new `GoalTracker` when the client sends another goal or the
+        bead count changes (bead indices are checked then, naming the key); none once
+        the client sends plain targets again."""
+        from ._goals import GoalTracker
+
+        if obs.goal is None:
+            self.goal = self._served_goal = None
+            return
+        n = len(obs.positions)
+        if obs.goal is not self._served_goal or self.goal is None or self.goal.n != n:
+            self.goal = GoalTracker(obs.goal, particle_count=n)
+            self._served_goal = obs.goal
 
     def _glitch(self, tally: _Tally, exc: BaseException) -> None:
         tally.glitches += 1

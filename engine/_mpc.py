@@ -38,6 +38,7 @@ from dataclasses import replace
 import numpy as np
 from tvflow.core import ScanSegment
 
+from ._alignment import align_goal, project_jacobian
 from ._constraints import Constraints
 from ._controllers import SampledController
 from ._decision import METHOD_OPTIONS, MPC_PATHS, Decision
@@ -120,6 +121,12 @@ class ModelPredictive(SegmentChecks, SampledController):
         self.constraints = Constraints()
 
     # ------------------------------------------------------------------ public
+    def _aligned(self, final, goal):
+        """The goal with each placed pattern and contact pair re-placed onto `final`
+        (..., N, 2) (`align_goal`); `goal` itself without such groups."""
+        groups = self.constraints.groups
+        return align_goal(final, goal, groups) if groups else goal
+
     def propose(self, positions, targets, *, assignment=None, deadline=None) -> Decision:
         """Plan this period's scan program (see `Controller.propose`). Under a deadline
         the first segment's batch is sized to the measured cost, later segments are
@@ -362,12 +369,13 @@ class ModelPredictive(SegmentChecks, SampledController):
             n = self.schedule[j][1]
             final = self.model.trajectories(p, paths, scan_count=n)
             self._evaluated += len(paths)
-            sigma = o.rms_weight * rms_distance(final, goal)
+            aligned = self._aligned(final, goal)
+            sigma = o.rms_weight * rms_distance(final, aligned)
             sigma = np.where(np.isnan(sigma), np.inf, sigma)
             if o.repulsion_weight != 0.0:
                 short = np.argsort(sigma)[:REPULSION_SHORTLIST]
                 full = np.full_like(sigma, np.inf)
-                full[short] = objective(final[short], goal, o)
+                full[short] = objective(final[short], self._aligned(final[short], goal), o)
                 sigma = np.where(np.isnan(full), np.inf, full)
             if self.t_max is not None:
                 short = np.argsort(sigma)[: 4 * keep]
@@ -397,7 +405,7 @@ class ModelPredictive(SegmentChecks, SampledController):
         return self.model.trajectories(p, path[None], scan_count=self.schedule[j][1])[0]
 
     def _sigma(self, final, goal) -> float:
-        s = float(objective(final, goal, self.objective))
+        s = float(objective(final, self._aligned(final, goal), self.objective))
         return s if math.isfinite(s) else math.inf
 
     def _inside(self, path) -> bool:
@@ -439,7 +447,12 @@ class ModelPredictive(SegmentChecks, SampledController):
                 break
             idx = np.flatnonzero(active)
             try:
-                step = lm_trial_steps(A[idx], final[idx] - goal, lam[idx], damp)
+                step = lm_trial_steps(
+                    project_jacobian(A[idx], self.constraints.groups),
+                    final[idx] - self._aligned(final[idx], goal),
+                    lam[idx],
+                    damp,
+                )
             except np.linalg.LinAlgError:
                 break
             trial = x[idx, None, :] + step
@@ -452,7 +465,7 @@ class ModelPredictive(SegmentChecks, SampledController):
             if ok.any():
                 f_new = self.model.trajectories(p, flat[ok], scan_count=n)
                 self._evaluated += int(ok.sum())
-                s_new = objective(f_new, goal, self.objective)
+                s_new = objective(f_new, self._aligned(f_new, goal), self.objective)
                 if self.constraints.on_frames:
                     s_new[~self.constraints.frames_allowed(f_new[:, None], p)] = np.inf
                 sig[ok] = np.where(np.isfinite(s_new), s_new, np.inf)

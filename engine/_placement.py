@@ -21,9 +21,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import Placement
 
 from ._assignment import assign
-from ._goal_spec import Placement
 
 __all__ = ["PlacedTargets", "place", "placed_points"]
 

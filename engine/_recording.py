@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from typing import IO
 
 import numpy as np
-from tvflow.core import TvflowValueError, segments_json
+from tvflow.core import LayoutRing, TvflowValueError, segments_json
 
 from ._results import RunStart, RunSummary, StepRecord
 
@@ -73,7 +73,6 @@ def _fields(obj) -> dict:
 
 
 def _layout(layout) -> dict:
-    from ._goal_spec import LayoutRing
     from ._scenario_reader import LayoutGrid, LayoutRandom
 
     if layout is None:

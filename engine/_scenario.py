@@ -13,19 +13,19 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from tvflow.core import (
+    GOAL_OBJECTIVE_KEYS,
+    GOAL_TARGET_KEYS,
+    GOAL_TOP_KEYS,
+    Goal,
+    GoalSpecError,
+    goal_from_dict,
+)
 from tvflow.kernels import FlowParams, Mode
 
 from ._assignment import TargetAssignment
 from ._controller import controller_class
 from ._decision import DEFAULT_METHOD, ControllerParams
-from ._goal_spec import (
-    OBJECTIVE_KEYS,
-    TARGET_KEYS,
-    TOP_KEYS,
-    Goal,
-    GoalSpecError,
-    goal_from_dict,
-)
 from ._loop import MEASURED, RunParams
 from ._models import DEFAULT_MODE, true_flow_params
 from ._objective import ObjectiveParams
@@ -125,7 +125,7 @@ def scenario_from_dict(
 
     obj_t = r.table(data, "objective")
     r.keys(obj_t, SCENARIO_FIELDS["objective"], "objective")
-    obj_t = {k: v for k, v in obj_t.items() if k not in OBJECTIVE_KEYS}
+    obj_t = {k: v for k, v in obj_t.items() if k not in GOAL_OBJECTIVE_KEYS}
     for key, value in obj_t.items():
         r.number(value, f"objective.{key}")
     objective = r.build(ObjectiveParams, obj_t, "objective")
@@ -178,12 +178,12 @@ def scenario_from_dict(
         raise r.fail("[particles] is required")
     particles = r.layout(r.table(data, "particles"), "particles")
     targets_t = r.table(data, "targets")
-    goal_given = bool(TOP_KEYS & set(data)) or bool(
-        OBJECTIVE_KEYS & set(r.table(data, "objective"))
+    goal_given = bool(GOAL_TOP_KEYS & set(data)) or bool(
+        GOAL_OBJECTIVE_KEYS & set(r.table(data, "objective"))
     )
     if "targets" not in data and not goal_given:
         raise r.fail("[targets] is required (unless pair objectives or stages give the goal)")
-    goal_given = goal_given or bool(TARGET_KEYS & set(targets_t))
+    goal_given = goal_given or bool(GOAL_TARGET_KEYS & set(targets_t))
     targets = r.layout(targets_t, "targets", optional=goal_given)
     assign_mode = r.string(
         targets_t.get("assign", TargetAssignment.HUNGARIAN.value), "targets.assign"
@@ -333,9 +333,9 @@ def _goal(r: ScenarioReader, data: dict, targets, count: int, stop_rms: float, a
 
 def goal_given_keys(data: dict) -> dict:
     """The goal's keys of a scenario mapping (empty without any)."""
-    out: dict = {k: data[k] for k in TOP_KEYS if k in data}
-    tgt = {k: v for k, v in (data.get("targets") or {}).items() if k in TARGET_KEYS}
-    obj = {k: v for k, v in (data.get("objective") or {}).items() if k in OBJECTIVE_KEYS}
+    out: dict = {k: data[k] for k in GOAL_TOP_KEYS if k in data}
+    tgt = {k: v for k, v in (data.get("targets") or {}).items() if k in GOAL_TARGET_KEYS}
+    obj = {k: v for k, v in (data.get("objective") or {}).items() if k in GOAL_OBJECTIVE_KEYS}
     if tgt:
         out["targets"] = tgt
     if obj:

@@ -11,20 +11,24 @@ import re
 from dataclasses import dataclass, fields
 
 import numpy as np
-from tvflow.core import COORDINATE_LIMIT_UM, TvflowValueError, ValidationError, count, finite_real
+from tvflow.core import (
+    COORDINATE_LIMIT_UM,
+    GOAL_OBJECTIVE_KEYS,
+    GOAL_TARGET_KEYS,
+    GOAL_TOP_KEYS,
+    GoalSpecError,
+    LayoutRing,
+    TvflowValueError,
+    ValidationError,
+    count,
+    finite_real,
+    grid_positions,
+    ring_layout,
+)
 from tvflow.kernels import FlowParams
 
 from ._decision import ControllerParams
-from ._goal_spec import (
-    OBJECTIVE_KEYS,
-    TARGET_KEYS,
-    TOP_KEYS,
-    GoalSpecError,
-    LayoutRing,
-    ring_from_table,
-)
 from ._objective import ObjectiveParams
-from ._transport import grid_positions
 
 
 class ScenarioError(TvflowValueError):
@@ -99,10 +103,10 @@ def layout_count(layout) -> int:
 SCENARIO_FIELDS = {
     "flow": {f.name for f in fields(FlowParams)},
     "step": {"duration"},
-    "objective": {f.name for f in fields(ObjectiveParams)} | OBJECTIVE_KEYS,
+    "objective": {f.name for f in fields(ObjectiveParams)} | GOAL_OBJECTIVE_KEYS,
     "controller": {f.name for f in fields(ControllerParams)},
     "particles": {"positions", "random", "grid", "ring"},
-    "targets": {"positions", "random", "grid", "ring", "assign"} | TARGET_KEYS,
+    "targets": {"positions", "random", "grid", "ring", "assign"} | GOAL_TARGET_KEYS,
     "run": {
         "max_steps",
         "stop_rms",
@@ -128,7 +132,7 @@ SCENARIO_FIELDS = {
         "estimate_drift",
     },
 }
-TOP_FIELDS = {"seed", "name", "description", *SCENARIO_FIELDS, *TOP_KEYS}
+TOP_FIELDS = {"seed", "name", "description", *SCENARIO_FIELDS, *GOAL_TOP_KEYS}
 # The sub-keys of a `random = {...}` or `grid = {...}` layout of [particles]/[targets].
 LAYOUT_FIELDS = {
     "random": {"count", "window", "min_distance"},
@@ -231,7 +235,7 @@ class ScenarioReader:
             raise self.fail(f"{field} must be an inline table, got {value!r}")
         if kind == "ring":
             try:
-                return ring_from_table(value, field)
+                return ring_layout(value, field)
             except GoalSpecError as exc:
                 raise self.fail(str(exc)) from None
         self.keys(value, LAYOUT_FIELDS[kind], field)

@@ -431,7 +431,7 @@ class BridgeServer:
             ), True
         if isinstance(msg, TargetsMessage):
             try:
-                self.plant.set_targets(msg.positions)
+                self.plant.set_targets(msg.positions, msg.goal)
             except HardwareValueError as exc:
                 return error_reply(str(exc)), True
             return None, True

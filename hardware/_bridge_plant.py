@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from tvflow.core import ActOutcome, Observation, PlantClosed, scan_segments
+from tvflow.core import ActOutcome, Goal, Observation, PlantClosed, scan_segments
 from tvflow.core import points as checked_points
 
 from ._errors import HardwareValueError
@@ -48,6 +48,7 @@ class _Frame:
     frame: int
     positions: np.ndarray
     targets: np.ndarray
+    goal: Goal | None
     time: float
     deadline: float
     done: threading.Event = field(default_factory=threading.Event)
@@ -93,6 +94,7 @@ class BridgePlant:
         self.decision_budget = positive(decision_budget, "decision_budget")
         self.cold_budget = max(self.decision_budget, positive(cold_budget, "cold_budget"))
         self._cond = threading.Condition()
+        self._goal: Goal | None = None
         self._targets = None if targets is None else self._points(targets, "targets")
         self._pending: _Frame | None = None  # arrived, not yet observed
         self._current: _Frame | None = None  # observed, not yet acted on
@@ -119,11 +121,17 @@ class BridgePlant:
         with self._cond:
             return self._targets
 
-    def set_targets(self, targets) -> None:
-        """New targets (a `targets` message); HardwareValueError when they are bad."""
-        arr = self._points(targets, "targets")
+    def set_targets(self, targets, goal: Goal | None = None) -> None:
+        """New targets (a `targets` message) [µm] (M, 2), and its goal keys as a
+        `tvflow.core.Goal` (placement, pairs, paths, stages, zones: the `Runner` steers
+        to it); either may be None when the other gives the goal. HardwareValueError
+        when they are bad."""
+        if targets is None and goal is None:
+            raise HardwareValueError("a targets message needs positions or goal keys")
+        arr = np.zeros((0, 2)) if targets is None else self._points(targets, "targets")
         with self._cond:
             self._targets = arr
+            self._goal = goal
             self._cond.notify_all()
 
     def wait_for_targets(self, timeout: float | None = None) -> np.ndarray | None:
@@ -141,7 +149,7 @@ class BridgePlant:
         """The reply to one `positions` message: waits for the `Runner`'s decision (at most
         the budget) and returns `scan`, `idle` or `error`."""
         with self._cond:
-            targets = self._targets
+            targets, goal = self._targets, self._goal
         if targets is None:
             return error_reply("no targets yet: send a 'targets' message first")
         try:
@@ -150,13 +158,18 @@ class BridgePlant:
             return error_reply(f"cannot decide on frame {frame}: {exc}")
         if len(pos) > self.max_points:
             return error_reply(f"positions has {len(pos)} points (at most {self.max_points})")
-        if len(pos) != len(targets):
+        if goal is not None:
+            try:  # the goal's bead indices against this frame's beads, naming the key
+                goal.check(len(pos))
+            except ValueError as exc:
+                return error_reply(clip(f"cannot decide on frame {frame}: {exc}", 400))
+        if goal is None and len(pos) != len(targets):
             return error_reply(
                 f"cannot decide on frame {frame}: {len(pos)} positions but {len(targets)} targets"
             )
         budget = self.decision_budget if self._warm else self.cold_budget
         now = time.monotonic()
-        request = _Frame(frame, pos, targets, now - self._t0, now + budget)
+        request = _Frame(frame, pos, targets, goal, now - self._t0, now + budget)
         with self._cond:
             if self._closed:
                 return error_reply(f"cannot decide on frame {frame}: the server is stopping")
@@ -208,7 +221,9 @@ class BridgePlant:
             frame, self._pending = self._pending, None
             self._current = frame
             self.frames += 1
-        return Observation(positions=frame.positions, time=frame.time, targets=frame.targets)
+        return Observation(
+            positions=frame.positions, time=frame.time, targets=frame.targets, goal=frame.goal
+        )
 
     def act(self, decision, *, decision_time: float = 0.0, during=None) -> ActOutcome:
         """Send the reply to the frame observed last (through the safe-field gate); then

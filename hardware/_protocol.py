@@ -12,6 +12,10 @@ a token); it is ignored otherwise.
 
 Client -> server:
     {"type": "targets",   "positions": [[x, y], ...]}                        µm
+        optionally with the goal keys of a scenario (docs/objectives.md): "placement",
+        "anchor", "anchor_weight", "path", "assign", "contact", "apart", "stages",
+        "zones" ("positions" may then be left out), validated by `tvflow.core`'s
+        `goal_from_dict` exactly as the scenario keys are
     {"type": "positions", "frame": k, "time": s, "positions": [[x, y], ...]}  µm
     {"type": "heartbeat"}
 Server -> client:
@@ -37,7 +41,13 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import COORDINATE_LIMIT_UM
+from tvflow.core import (
+    COORDINATE_LIMIT_UM,
+    GOAL_MESSAGE_KEYS,
+    Goal,
+    goal_from_dict,
+    message_goal_keys,
+)
 
 from ._errors import ProtocolError
 
@@ -99,7 +109,8 @@ class ServerMessageType(str, enum.Enum):
 
 @dataclass(frozen=True, eq=False)
 class TargetsMessage:
-    positions: np.ndarray  # (M, 2) µm
+    positions: np.ndarray | None  # (M, 2) µm; None: the goal keys alone give the goal
+    goal: Goal | None = None  # placement, pairs, paths, stages, zones (tvflow.core)
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,18 +276,10 @@ def parse_client_message(
         ) from None
     if kind is ClientMessageType.HEARTBEAT:
         return HeartbeatMessage()
+    if kind is ClientMessageType.TARGETS:
+        return _targets_message(obj, max_points=max_points, limit=coordinate_limit)
     if "positions" not in obj:
         raise ProtocolError(f"{kind.value} message has no 'positions'")
-    if kind is ClientMessageType.TARGETS:
-        return TargetsMessage(
-            _points(
-                obj["positions"],
-                "positions",
-                allow_empty=False,
-                max_points=max_points,
-                limit=coordinate_limit,
-            )
-        )
     if "frame" not in obj:
         raise ProtocolError("positions message has no 'frame'")
     frame = obj["frame"]
@@ -294,6 +297,38 @@ def parse_client_message(
         limit=coordinate_limit,
     )
     return PositionsMessage(frame, time, positions)
+
+
+def _targets_message(obj: dict, *, max_points: int, limit: float) -> TargetsMessage:
+    """A `targets` message: its positions and its goal keys, validated."""
+    keys = {k: obj[k] for k in GOAL_MESSAGE_KEYS if k in obj}
+    positions = None
+    if "positions" in obj or not keys:
+        if "positions" not in obj:
+            raise ProtocolError("targets message has no 'positions'")
+        positions = _points(
+            obj["positions"], "positions", allow_empty=False, max_points=max_points, limit=limit
+        )
+    if not keys:
+        return TargetsMessage(positions)
+    assign = keys.pop("assign", "hungarian")
+    if assign not in ("hungarian", "fixed"):
+        raise ProtocolError(f"assign must be 'hungarian' or 'fixed', got {short_repr(assign)}")
+    try:
+        goal = goal_from_dict(
+            message_goal_keys(keys),
+            particle_count=None,
+            pattern=positions,
+            stop_rms=TARGETS_STOP_RMS,
+            fixed_assignment=assign == "fixed",
+        )
+    except ValueError as exc:
+        raise ProtocolError(clip(str(exc), 400)) from None
+    return TargetsMessage(positions, goal)
+
+
+TARGETS_STOP_RMS = 0.5
+"""[µm] A stage of a bridge goal counts as reached below this RMS unless it says."""
 
 
 # -- server replies ------------------------------------------------------------------

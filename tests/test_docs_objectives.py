@@ -10,9 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tvflow.core import GOAL_MESSAGE_KEYS, goal_from_dict, message_goal_keys
 from tvflow.engine import parse_scenario
-from tvflow.engine._goal_spec import MESSAGE_KEYS, message_goal_keys
-from tvflow.engine.goals import goal_from_dict
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "objectives.md"
 
@@ -45,7 +44,7 @@ def test_every_scenario_example_parses_to_a_goal(index):
 def test_every_bridge_example_validates_like_the_scenario(index):
     msg = json.loads(_blocks("json")[index])
     assert msg["type"] == "targets"
-    assert set(msg) <= MESSAGE_KEYS | {"type", "positions"}
+    assert set(msg) <= GOAL_MESSAGE_KEYS | {"type", "positions"}
     pattern = np.array(msg["positions"], dtype=float) if "positions" in msg else None
     goal = goal_from_dict(
         message_goal_keys(msg), particle_count=None, pattern=pattern, stop_rms=0.5

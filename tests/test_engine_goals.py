@@ -6,16 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine.goals import (
-    Constraints,
-    Goal,
-    GoalTracker,
-    PairSet,
-    Stage,
-    TransportPath,
-    Zone,
-    zone_peak_rise,
-)
+from tvflow.core import Goal, PairSet, Stage, TransportPath, Zone
+from tvflow.engine.goals import Constraints, GoalTracker, zone_peak_rise
 from tvflow.kernels import FlowParams
 
 # ------------------------------------------------------------------ transport paths

@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 import pytest
+from tvflow.core import Placement
 from tvflow.engine import ScenarioError, parse_scenario
 from tvflow.engine._recording import scenario_to_dict
-from tvflow.engine.goals import Placement
 
 HEAD = """
 [controller]

@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from tvflow.engine.goals import Placement, place, placed_points, ring_positions
+from tvflow.core import Placement, ring_positions
+from tvflow.engine.goals import place, placed_points
 
 
 def _brute_translate(p, q, anchor, w):
@@ -131,3 +132,27 @@ def test_ring_positions_are_on_the_circle_and_evenly_spaced():
 def test_bad_placement_names_the_choices():
     with pytest.raises(ValueError, match=r"placement must be one of 'fixed'"):
         place(np.zeros((1, 2)), np.zeros((1, 2)), placement="mirror")
+
+
+def test_aligning_a_goal_onto_outcomes_is_the_labelled_placement():
+    from tvflow.engine._alignment import AlignedGroup, align_goal
+
+    rng = np.random.default_rng(3)
+    goal = rng.uniform(-10, 10, (5, 2))
+    outcomes = rng.uniform(-30, 30, (4, 5, 2))
+    group = AlignedGroup(
+        np.arange(1, 5), rigid=True, anchor=np.array([2.0, 1.0]), anchor_weight=0.5
+    )
+    got = align_goal(outcomes, goal, (group,))
+    assert got.shape == (4, 5, 2)
+    for k in range(4):
+        want = place(
+            outcomes[k, 1:],
+            goal[1:],
+            placement="rigid",
+            fixed_assignment=True,
+            anchor=(2.0, 1.0),
+            anchor_weight=0.5,
+        )
+        np.testing.assert_allclose(got[k, 1:], want.targets, atol=1e-12)
+        np.testing.assert_allclose(got[k, 0], goal[0])  # outside the group: unchanged

@@ -4,8 +4,9 @@ pairs, transport paths, stages and protected zones (scenario keys and the bridge
 
 `goal_from_dict` reads them from a parsed mapping (the scenario TOML as a dict, or a bridge
 message) and raises `GoalSpecError`, a ValueError whose one-line message names the key
-(``stages[1].targets.path[0].speed``). Nothing here depends on a controller: the
-stateful side is `GoalTracker`.
+(``stages[1].targets.path[0].speed``). numpy only, in `tvflow.core` so that
+the engine (scenarios) and the hardware (the bridge) validate the same shapes; the
+stateful side is the engine's `GoalTracker`.
 """
 
 from __future__ import annotations
@@ -16,17 +17,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._errors import TvflowValueError
 from ._transport import TransportPath, grid_positions, ring_positions
 from ._zones import Zone
 
 __all__ = [
     "BEAD_RADIUS_DEFAULT",
+    "GOAL_MESSAGE_KEYS",
+    "GOAL_OBJECTIVE_KEYS",
+    "GOAL_TARGET_KEYS",
+    "GOAL_TOP_KEYS",
     "Goal",
     "GoalSpecError",
     "LayoutRing",
     "PairSet",
     "Placement",
     "Stage",
+    "goal_from_dict",
+    "message_goal_keys",
+    "ring_layout",
 ]
 
 
@@ -182,13 +191,22 @@ class Goal:
         return np.broadcast_to(np.asarray(self.radii, dtype=np.float64), (n,)).copy()
 
     def check(self, particle_count: int) -> None:
-        """Validate every stage against the bead count, and that no target (of a fixed
-        pattern) nor path lies in a zone; one-line ValueErrors naming the key."""
+        """Validate every stage against the bead count (`check_zones` too); one-line
+        ValueErrors naming the key."""
         for k, stage in enumerate(self.stages):
-            where = "targets" if len(self.stages) == 1 else f"stages[{k}].targets"
-            stage.check(particle_count, where)
+            stage.check(particle_count, self._where(k))
+        self.check_zones()
+
+    def _where(self, k: int) -> str:
+        return "targets" if len(self.stages) == 1 else f"stages[{k}].targets"
+
+    def check_zones(self) -> None:
+        """No target of a fixed pattern within a bead radius of a zone, no path across a
+        zone (needs no bead count)."""
+        r = float(np.max(np.asarray(self.radii, dtype=np.float64)))
+        for k, stage in enumerate(self.stages):
+            where = self._where(k)
             for z, zone in enumerate(self.zones):
-                r = float(np.max(self.bead_radii(particle_count)))
                 if stage.pattern is not None and stage.placement == Placement.FIXED.value:
                     hit = np.flatnonzero(zone.distance(stage.pattern) < r)
                     if len(hit):
@@ -201,7 +219,7 @@ class Goal:
                         raise ValueError(f"{where}.path of bead {p.particle} crosses zones[{z}]")
 
 
-class GoalSpecError(ValueError):
+class GoalSpecError(TvflowValueError):
     """A goal key is invalid; the one-line message names it."""
 
 
@@ -219,13 +237,13 @@ class LayoutRing:
         return ring_positions(self.count, self.radius, self.centre)
 
 
-TARGET_KEYS = {"placement", "anchor", "anchor_weight", "path"}
+GOAL_TARGET_KEYS = {"placement", "anchor", "anchor_weight", "path"}
 """Keys of ``[targets]`` beyond the layout and ``assign``."""
 
-OBJECTIVE_KEYS = {"contact", "apart"}
+GOAL_OBJECTIVE_KEYS = {"contact", "apart"}
 """Array-of-tables keys of ``[objective]`` (pair objectives)."""
 
-TOP_KEYS = {"stages", "zones"}
+GOAL_TOP_KEYS = {"stages", "zones"}
 """Top-level array-of-tables keys."""
 
 _PATH_KEYS = {"particle", "points", "speed", "loop"}
@@ -366,11 +384,11 @@ def _layout(targets: dict, key: str) -> np.ndarray | None:
     if not isinstance(value, dict):
         raise _fail(f"{where} must be an inline table, got {value!r}")
     if kind == "ring":
-        return ring_from_table(value, where).positions()
+        return ring_layout(value, where).positions()
     return _grid_points(value, where)
 
 
-def ring_from_table(value: dict, where: str) -> LayoutRing:
+def ring_layout(value: dict, where: str) -> LayoutRing:
     """A ``ring = { count, radius, centre }`` table as a `LayoutRing`."""
     _keys(value, {"count", "radius", "centre"}, where)
     for req in ("count", "radius"):
@@ -472,9 +490,9 @@ def goal_from_dict(
     zones = _zones(data)
     n = particle_count
     if stages_raw is not None:
-        if pattern is not None or any(k in targets for k in TARGET_KEYS):
+        if pattern is not None or any(k in targets for k in GOAL_TARGET_KEYS):
             raise _fail("give each stage's layout in [stages.targets], not in [targets]")
-        if any(k in objective for k in OBJECTIVE_KEYS):
+        if any(k in objective for k in GOAL_OBJECTIVE_KEYS):
             raise _fail("give each stage's pairs in [[stages.objective.contact]] / .apart")
         stages = []
         raw = _tables(stages_raw, "stages")
@@ -483,7 +501,8 @@ def goal_from_dict(
         for k, st in enumerate(raw):
             stages.append(_stage(st, f"stages[{k}]", n, stop_rms))
     else:
-        new = any(k in targets for k in TARGET_KEYS) or any(k in objective for k in OBJECTIVE_KEYS)
+        new = any(k in targets for k in GOAL_TARGET_KEYS)
+        new = new or any(k in objective for k in GOAL_OBJECTIVE_KEYS)
         if not new and not zones:
             return None
         contact, apart = _pair_sets(objective, "objective", n)
@@ -499,10 +518,8 @@ def goal_from_dict(
             )
         ]
     goal = Goal(stages=tuple(stages), zones=zones, radii=radii, fixed_assignment=fixed_assignment)
-    if n is None:
-        return goal
     try:
-        goal.check(n)
+        goal.check_zones() if n is None else goal.check(n)
     except GoalSpecError:
         raise
     except ValueError as exc:
@@ -515,11 +532,11 @@ def _stage(st: dict, key: str, n: int | None, stop_rms: float) -> Stage:
     tgt = st.get("targets", {})
     if not isinstance(tgt, dict):
         raise _fail(f"{key}.targets must be a table")
-    _keys(tgt, _STAGE_LAYOUTS | TARGET_KEYS, f"{key}.targets")
+    _keys(tgt, _STAGE_LAYOUTS | GOAL_TARGET_KEYS, f"{key}.targets")
     obj = st.get("objective", {})
     if not isinstance(obj, dict):
         raise _fail(f"{key}.objective must be a table")
-    _keys(obj, OBJECTIVE_KEYS, f"{key}.objective")
+    _keys(obj, GOAL_OBJECTIVE_KEYS, f"{key}.objective")
     contact, apart = _pair_sets(obj, f"{key}.objective", n)
     return _build_stage(
         f"{key}.targets",
@@ -540,7 +557,7 @@ def _build_stage(key: str, **kw) -> Stage:
         raise _fail(f"{key}: {exc}") from None
 
 
-MESSAGE_KEYS = TARGET_KEYS | OBJECTIVE_KEYS | TOP_KEYS | {"assign"}
+GOAL_MESSAGE_KEYS = GOAL_TARGET_KEYS | GOAL_OBJECTIVE_KEYS | GOAL_TOP_KEYS | {"assign"}
 """Keys a bridge ``targets`` message may carry beside ``positions``."""
 
 
@@ -548,9 +565,9 @@ def message_goal_keys(message: dict) -> dict:
     """A bridge ``targets`` message's goal keys in the scenario's layout: placement,
     anchor, anchor_weight and path under ``targets``; contact and apart under
     ``objective``; stages and zones at the top (see `goal_from_dict`)."""
-    out: dict = {k: message[k] for k in TOP_KEYS if k in message}
-    tgt = {k: message[k] for k in TARGET_KEYS if k in message}
-    obj = {k: message[k] for k in OBJECTIVE_KEYS if k in message}
+    out: dict = {k: message[k] for k in GOAL_TOP_KEYS if k in message}
+    tgt = {k: message[k] for k in GOAL_TARGET_KEYS if k in message}
+    obj = {k: message[k] for k in GOAL_OBJECTIVE_KEYS if k in message}
     if tgt:
         out["targets"] = tgt
     if obj:
