@@ -39,19 +39,43 @@ class PlantParams:
             Gaussian diffusion kick after each, so diffusion also acts during the scan.
         frames_per_step: true positions sampled per scan (about evenly in scans) for the
             minimum pair distance and for viewers; 0 = start and end only.
+        excluded_volume: beads are hard spheres: no two centres come closer than the sum
+            of their radii (`tvflow.kernels.ContactRule`, resolved within every chunk of
+            a scan and after every diffusion kick); False: point particles.
+        radius: bead radius [µm] (3 µm beads).
+        radius_sd: standard deviation of the radii [µm] (polydisperse beads, drawn once
+            from the plant's seed, clipped to ±50 %); 0: all `radius`.
     """
 
     diffusion: float = 0.0
     detection_noise: float = 0.0
     diffusion_substeps: int = 4
     frames_per_step: int = 32
+    excluded_volume: bool = True
+    radius: float = 1.5
+    radius_sd: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("diffusion", "detection_noise"):
+        for name in ("diffusion", "detection_noise", "radius_sd"):
             v = finite_real(f"PlantParams.{name}", getattr(self, name), lo=0)
             object.__setattr__(self, name, v)
+        v = finite_real("PlantParams.radius", self.radius, lo=0, lo_open=True)
+        object.__setattr__(self, "radius", v)
+        if not isinstance(self.excluded_volume, bool):
+            raise ValueError(
+                f"PlantParams.excluded_volume must be True or False, got {self.excluded_volume!r}"
+            )
         for name, lo in (("diffusion_substeps", 1), ("frames_per_step", 0)):
             object.__setattr__(self, name, count(f"PlantParams.{name}", getattr(self, name), lo=lo))
+
+
+def bead_radii(count: int, radius: float, sd: float, rng: np.random.Generator) -> np.ndarray:
+    """Bead radii [µm], shape (count,): `radius`, or normal(radius, sd) clipped to ±50 %
+    drawn from a child of `rng` (its own stream is left as it was)."""
+    if sd == 0.0 or count == 0:
+        return np.full(count, radius)
+    child = rng.spawn(1)[0]
+    return np.clip(child.normal(radius, sd, count), 0.5 * radius, 1.5 * radius)
 
 
 class SimulatedSample:
@@ -78,6 +102,14 @@ class SimulatedSample:
         self.period = float(period)
         self.params = params or PlantParams()
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        self.radii = bead_radii(len(p), self.params.radius, self.params.radius_sd, self.rng)
+        """Bead radii [µm], shape (N,)."""
+        self.contacts = None
+        if self.params.excluded_volume and len(p) >= 2:
+            from tvflow.kernels import ContactRule, resolve_contacts
+
+            self.contacts = ContactRule(self.radii)
+            p = resolve_contacts(p, self.contacts)
         self._positions = p
         self._peak = 0.0
         self.time = 0.0
@@ -143,14 +175,30 @@ class SimulatedSample:
             self._positions = self._positions + self.rng.normal(
                 0.0, math.sqrt(2.0 * D * dt), size=self._positions.shape
             )
+            if self.contacts is not None:
+                from tvflow.kernels import resolve_contacts
+
+                self._positions = resolve_contacts(self._positions, self.contacts)
 
     def _scan(self, path: np.ndarray, count: int) -> np.ndarray:
         """Apply `count` scans; return the true frames (N, K, 2), start and end included.
 
         Also raises `self._peak` to the heat spot's peak over a scan at those frames [K].
         """
-        start = self._positions
         want = self.params.frames_per_step
+        if self.contacts is not None:
+            frames = self._scan_with_contacts(path, count, want)
+        else:
+            frames = self._scan_points(path, count, want)
+        from ._temperature import peak_rise
+
+        t = peak_rise(frames.reshape(-1, 2), path[None], self.model.params)
+        self._peak = max(self._peak, float(np.max(t)) if t.size else 0.0)
+        return frames
+
+    def _scan_points(self, path: np.ndarray, count: int, want: int) -> np.ndarray:
+        """`_scan` for point particles: the frames (N, K, 2)."""
+        start = self._positions
         if want == 0:
             end = self.model.trajectories(start, path[None], scan_count=count)[0]
             frames = np.stack([start, end], axis=1)
@@ -161,10 +209,24 @@ class SimulatedSample:
             if count % k:
                 frames = np.concatenate([frames, end[:, None, :]], axis=1)
         self._positions = end
-        from ._temperature import peak_rise
+        return frames
 
-        t = peak_rise(frames.reshape(-1, 2), path[None], self.model.params)
-        self._peak = max(self._peak, float(np.max(t)) if t.size else 0.0)
+    def _scan_with_contacts(self, path: np.ndarray, count: int, want: int) -> np.ndarray:
+        """`_scan` for hard spheres: the frames (N, K, 2), contacts resolved in chunks."""
+        from tvflow.kernels import advance_with_contacts
+
+        start = self._positions
+        if want == 0:
+            end = advance_with_contacts(self.model, start, path, count, self.contacts)
+            frames = np.stack([start, end], axis=1)
+        else:
+            k = max(1, count // want)
+            end, frames = advance_with_contacts(
+                self.model, start, path, count, self.contacts, record_every=k
+            )
+            if count % k:
+                frames = np.concatenate([frames, end[:, None, :]], axis=1)
+        self._positions = end
         return frames
 
     def advance(

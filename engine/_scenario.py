@@ -240,6 +240,19 @@ def scenario_from_dict(
         )
     if "frames_per_step" in run_t:
         plant_kw["frames_per_step"] = r.integer(run_t["frames_per_step"], "run.frames_per_step")
+    if "excluded_volume" in run_t:
+        if not isinstance(run_t["excluded_volume"], bool):
+            raise r.fail(
+                f"run.excluded_volume must be true or false, got {run_t['excluded_volume']!r}"
+            )
+        plant_kw["excluded_volume"] = run_t["excluded_volume"]
+    particles_t = r.table(data, "particles")
+    if "radius" in particles_t:
+        plant_kw["radius"] = r.number(particles_t["radius"], "particles.radius", lo=0.0)
+        if plant_kw["radius"] == 0:
+            raise r.fail("particles.radius must be > 0 µm, got 0")
+    if "radius_sd" in particles_t:
+        plant_kw["radius_sd"] = r.number(particles_t["radius_sd"], "particles.radius_sd", lo=0.0)
     run = r.build(RunParams, run_kw, "run")
     goal, goal_keys = _goal(r, data, targets, n_p, run.stop_rms, assign_mode)
     if goal is not None and not controller_class(controller.method).hard_constraints:

@@ -105,7 +105,7 @@ SCENARIO_FIELDS = {
     "step": {"duration"},
     "objective": {f.name for f in fields(ObjectiveParams)} | GOAL_OBJECTIVE_KEYS,
     "controller": {f.name for f in fields(ControllerParams)},
-    "particles": {"positions", "random", "grid", "ring"},
+    "particles": {"positions", "random", "grid", "ring", "radius", "radius_sd"},
     "targets": {"positions", "random", "grid", "ring", "assign"} | GOAL_TARGET_KEYS,
     "run": {
         "max_steps",
@@ -118,6 +118,7 @@ SCENARIO_FIELDS = {
         "decision_time",
         "diffusion_substeps",
         "frames_per_step",
+        "excluded_volume",
         "record_every",
         "pipeline",
         "pipeline_tolerance",

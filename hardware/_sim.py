@@ -9,8 +9,9 @@ amplitude profile): that is the model mismatch a real sample has.
 The scanner maps a program to drive volts with the calibration the rig *believes*, and the
 beam lands where the TRUE drive map puts it; with an imperfect calibration the scan lands
 off target, as in the lab. (The path length is taken from the program: the true model's
-table is built for it once.) Beads do not interact; the controller's repulsion keeps them
-apart.
+table is built for it once.) Beads are hard spheres (`excluded_volume`, the default): no two
+centres come closer than the sum of their radii; contacts are resolved within every chunk
+of a scan and after every Brownian kick (`tvflow.kernels.advance_with_contacts`).
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ class SimSample:
         clock: the rig's clock.
         substep: longest interval [s] between Brownian kicks during a scan.
         arch: Taichi arch for the true model.
+        radii: bead radii [µm], shape (N,), for excluded volume; None: point particles.
     """
 
     def __init__(
@@ -67,8 +69,15 @@ class SimSample:
         clock,
         substep: float = 0.05,
         arch: str = "cpu",
+        radii: np.ndarray | None = None,
     ) -> None:
         self._pos = points(positions, "positions").copy()
+        self._contacts = None
+        if radii is not None and len(self._pos) >= 2:
+            from tvflow.kernels import ContactRule, resolve_contacts
+
+            self._contacts = ContactRule(radii)
+            self._pos = resolve_contacts(self._pos, self._contacts)
         self.params = params
         self.diffusion = finite(diffusion, "diffusion")
         if self.diffusion < 0:
@@ -138,11 +147,15 @@ class SimSample:
             self._scan = None
             self.spot = None
 
-    def replace(self, positions, diffusion: float | None = None) -> None:
-        """Swap in other beads (e.g. a calibration slide) at the clock's now."""
+    def replace(self, positions, diffusion: float | None = None, radii=None) -> None:
+        """Swap in other beads (e.g. a calibration slide) at the clock's now; `radii`
+        [µm] (N,) for the new beads, None: point particles."""
+        from tvflow.kernels import ContactRule
+
         with self._lock:
             self.advance_to(self._clock.now())
             self._pos = points(positions, "positions").copy()
+            self._contacts = None if radii is None or len(self._pos) < 2 else ContactRule(radii)
             if diffusion is not None:
                 self.diffusion = finite(diffusion, "diffusion")
 
@@ -200,7 +213,14 @@ class SimSample:
     def _flow(self, scan: _ActiveScan, scans: int) -> None:
         if scans <= 0 or scan.model is None or len(self._pos) == 0:
             return
-        self._pos = scan.model.trajectories(self._pos, scan.path[None, :], scan_count=scans)[0]
+        if self._contacts is not None:
+            from tvflow.kernels import advance_with_contacts
+
+            self._pos = advance_with_contacts(
+                scan.model, self._pos, scan.path, scans, self._contacts
+            )
+        else:
+            self._pos = scan.model.trajectories(self._pos, scan.path[None, :], scan_count=scans)[0]
         self.scans_applied += scans
 
     def _diffuse(self, dt: float) -> None:
@@ -208,6 +228,15 @@ class SimSample:
             self._pos += self._rng.normal(
                 0.0, math.sqrt(2.0 * self.diffusion * dt), size=self._pos.shape
             )
+            if self._contacts is not None:
+                from tvflow.kernels import resolve_contacts
+
+                self._pos = resolve_contacts(self._pos, self._contacts)
+
+    @property
+    def radii(self) -> np.ndarray | None:
+        """Bead radii [µm] (N,) of the hard spheres, None for point particles."""
+        return None if self._contacts is None else self._contacts.radii
 
 
 class SimCamera(Camera):
@@ -354,6 +383,10 @@ class SimMicroscope:
         arch: Taichi arch for the true model; None: the running one, else "cpu".
         faults: injected faults (`SimFaults`); None: none. Settable later (`faults`), e.g.
             after calibrating on a clean rig.
+        excluded_volume: beads are hard spheres of `radius` [µm] (default 1.5, 3 µm
+            beads); False: point particles.
+        radius_sd: standard deviation of the radii [µm] (polydisperse, drawn once from
+            the seed, clipped to ±50 %).
     """
 
     def __init__(
@@ -373,6 +406,9 @@ class SimMicroscope:
         arch: str | None = None,
         exposure: float = 0.01,
         faults: SimFaults | None = None,
+        excluded_volume: bool = True,
+        radius: float = 1.5,
+        radius_sd: float = 0.0,
     ) -> None:
         from tvflow.kernels import FlowParams
 
@@ -395,6 +431,15 @@ class SimMicroscope:
         )
         seq = np.random.SeedSequence(int(seed))
         motion, noise = seq.spawn(2)
+        radius = positive(radius, "radius")
+        radius_sd = finite(radius_sd, "radius_sd")
+        if radius_sd < 0:
+            raise HardwareValueError(f"radius_sd must be >= 0 µm, got {radius_sd!r}")
+        count = len(points(positions, "positions"))
+        radii = np.full(count, radius)
+        if radius_sd > 0:
+            sizes = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5122]))
+            radii = np.clip(sizes.normal(radius, radius_sd, count), 0.5 * radius, 1.5 * radius)
         self._fault_seed = int(np.random.SeedSequence([int(seed), 0xFA17]).generate_state(1)[0])
         self.injector: FaultInjector | None = None
         self.faults = faults
@@ -407,6 +452,7 @@ class SimMicroscope:
             clock=self.clock,
             substep=substep,
             arch=arch or _arch(),
+            radii=radii if excluded_volume else None,
         )
         self.camera = SimCamera(self, exposure=exposure)
         self.scanner = SimScanner(self, calibration=calibration or self.true_calibration)
@@ -441,12 +487,12 @@ class SimMicroscope:
         sample = self.sample
         with sample._lock:
             sample.advance_to(self.clock.now())
-            saved, saved_d = sample._pos.copy(), sample.diffusion
+            saved, saved_d, saved_r = sample._pos.copy(), sample.diffusion, sample.radii
         sample.replace(positions, diffusion)
         try:
             yield self
         finally:
-            sample.replace(saved, saved_d)
+            sample.replace(saved, saved_d, saved_r)
 
     def close(self) -> None:
         self.scanner.close()

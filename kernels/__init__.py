@@ -4,6 +4,7 @@ Nothing here imports Taichi at import time: `FlowModel(...)` initialises it on t
 the caller names.
 """
 
+from ._contacts import ContactRule, advance_with_contacts, resolve_contacts
 from ._decide import SCORE_PARTICLES_MAX, CandidateScores
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
@@ -15,6 +16,7 @@ __all__ = [
     "Amplitude",
     "Arch",
     "CandidateScores",
+    "ContactRule",
     "FlowModel",
     "FlowParams",
     "Mode",
@@ -22,9 +24,11 @@ __all__ = [
     "RuntimeInfo",
     "StepMap",
     "StepMapOptions",
+    "advance_with_contacts",
     "clear_step_map_cache",
     "cuda_available",
     "default_cache_dir",
     "init",
+    "resolve_contacts",
     "shutdown",
 ]

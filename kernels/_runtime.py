@@ -68,6 +68,11 @@ def init(arch: str = "cpu", *, cpu_threads: int | None = None) -> RuntimeInfo:
     return _state
 
 
+def running() -> RuntimeInfo | None:
+    """The running Taichi runtime, or None before `init`."""
+    return _state
+
+
 def shutdown() -> None:
     """Finalise Taichi, which writes its offline cache of compiled kernels; forget the arch.
 
