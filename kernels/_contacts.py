@@ -8,8 +8,9 @@ contact distance. Chunks are sized so that no bead can close on its nearest neig
 more than `approach` [µm] within one: a chunk holds at most min_i (gap_i + approach) /
 (2 u_i) scans, gap_i being bead i's smallest surface gap (seen up to `GAP_REACH`) and u_i
 a bound on its displacement per scan (1.5 × its own in the chunk before). Far from
-contact, chunks are long (one frame interval); a sampled frame always falls on a chunk's
-end, after its projection.
+contact, where no bead can reach its neighbour in several frame intervals (gap_i ≥ 2 u_i
+× the span), one launch covers them all and records their frames; otherwise a sampled
+frame falls on a chunk's end, after its projection.
 
 Everything is deterministic: the same positions give the same result, with no random
 draws. Nothing initialises Taichi at import; a resolution runs on the arch the caller's
@@ -122,21 +123,32 @@ def advance_with_contacts(
     pos, gap = _resolve(as_points(positions, "positions"), rule)
     frames = [pos] if record_every else []
     path_row = np.asarray(path, dtype=np.float64).reshape(1, 3)
+    k = record_every
     done, speed = 0, np.zeros(len(pos))
     while done < scan_count:
-        left = scan_count - done
-        if record_every:
-            left = min(left, record_every - done % record_every)
-        if done:
-            room = (np.maximum(gap, 0.0) + rule.approach) / (2.0 * speed)
-            chunk = max(1, min(left, int(room.min())))
-        else:
+        total = scan_count - done
+        if done == 0:  # one scan first, to bound each bead's speed
             chunk = 1
+        else:
+            clear = int((np.maximum(gap, 0.0) / (2.0 * speed)).min())
+            if k and done % k == 0 and min(clear, total) >= 2 * k:
+                # No pair can touch for several frames: one launch, frames recorded in it.
+                m = min(clear, total) // k * k
+                end, hist = model.trajectories(pos, path_row, scan_count=m, record_every=k)
+                moves = np.linalg.norm(np.diff(hist[0], axis=1), axis=2).max(axis=1)
+                speed = np.maximum(1.5 * moves / k, 1e-9)
+                pos, gap = _resolve(end[0], rule)
+                frames += [hist[0][:, j] for j in range(1, m // k)] + [pos]
+                done += m
+                continue
+            room = (np.maximum(gap, 0.0) + rule.approach) / (2.0 * speed)
+            left = min(total, k - done % k) if k else total
+            chunk = max(1, min(left, int(room.min())))
         new = model.trajectories(pos, path_row, scan_count=chunk)[0]
         speed = np.maximum(1.5 * np.linalg.norm(new - pos, axis=1) / chunk, 1e-9)
         pos, gap = _resolve(new, rule)
         done += chunk
-        if record_every and done % record_every == 0:
+        if k and done % k == 0:
             frames.append(pos)
     if record_every:
         return pos, np.stack(frames, axis=1)

@@ -53,7 +53,8 @@ def test_diffusion_acts_over_the_whole_step(model, period, decision, scan, want_
             start,
             period=period,
             rng=100 + seed,
-            params=PlantParams(diffusion=D, frames_per_step=2),
+            # Free Brownian statistics: point particles (500 hard spheres would collide).
+            params=PlantParams(diffusion=D, frames_per_step=2, excluded_volume=False),
         )
         if scan is None:
             out = sample.advance(None, scan_count=0, duration=0.0, decision_time=decision)
@@ -75,7 +76,11 @@ def test_diffusion_acts_during_the_scan_too(model):
     path = np.array([0.0, 0.0, 0.0])
     D, n, chunks, scan, wait, period = 0.5, 2000, 8, 1.0, 0.1, 1.5
     s = SimulatedSample(
-        model, pos, period=period, rng=9, params=PlantParams(diffusion=D, diffusion_substeps=chunks)
+        model,
+        pos,
+        period=period,
+        rng=9,
+        params=PlantParams(diffusion=D, diffusion_substeps=chunks, excluded_volume=False),
     )
     s.advance(path, scan_count=n, duration=scan, decision_time=wait)
 
@@ -93,7 +98,13 @@ def test_diffusion_acts_during_the_scan_too(model):
 
 def test_detection_noise_has_the_requested_spread(model):
     start = np.zeros((5000, 2))
-    s = SimulatedSample(model, start, period=1.0, rng=3, params=PlantParams(detection_noise=0.2))
+    s = SimulatedSample(
+        model,
+        start,
+        period=1.0,
+        rng=3,
+        params=PlantParams(detection_noise=0.2, excluded_volume=False),  # 5000 at one point
+    )
     obs = s.observed_positions()
     np.testing.assert_allclose(np.std(obs, axis=0), 0.2, rtol=0.05)
     np.testing.assert_array_equal(s.true_positions(), start)  # observing moves nothing
