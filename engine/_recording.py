@@ -96,7 +96,9 @@ def scenario_to_dict(scenario) -> dict:
         for k, v in _fields(scenario.run).items()
         if k in ("max_steps", "stop_rms", "max_stalled_steps", "decision_time", "record_every")
     }
-    run.update(_fields(scenario.plant))
+    plant = _fields(scenario.plant)
+    bead = {k: plant.pop(k) for k in ("radius", "radius_sd")}  # [particles] keys
+    run.update(plant)
     if scenario.true_flow.velocity_factor != scenario.flow.velocity_factor:
         run["true_velocity_factor"] = scenario.true_flow.velocity_factor
     if scenario.true_flow.amplitude != scenario.flow.amplitude:
@@ -130,7 +132,7 @@ def scenario_to_dict(scenario) -> dict:
             **_clean(scenario.goal_keys.get("objective", {})),
         },
         "controller": _fields(scenario.controller),
-        "particles": _layout(scenario.particles),
+        "particles": {**_layout(scenario.particles), **bead},
         "targets": {
             **_layout(scenario.targets),
             "assign": scenario.assign,

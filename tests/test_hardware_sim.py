@@ -93,7 +93,8 @@ def test_power_scales_the_temperature_rise():
 def test_diffusion_statistics():
     rng = np.random.default_rng(0)
     start = rng.uniform(-500, 500, (4000, 2))
-    scope = SimMicroscope(start, diffusion=0.05, seed=3, camera=SMALL)
+    # Free Brownian statistics of 4000 beads: points (contacts take at most 1000).
+    scope = SimMicroscope(start, diffusion=0.05, seed=3, camera=SMALL, excluded_volume=False)
     scope.clock.sleep(2.0)
     d = scope.positions - start
     msd_axis = np.mean(d**2, axis=0)
@@ -103,7 +104,9 @@ def test_diffusion_statistics():
 
 def test_diffusion_acts_during_scans_too():
     far = np.random.default_rng(1).uniform(300, 400, (2000, 2))  # the flow is ~1e-7 µm here
-    scope = SimMicroscope(far, diffusion=0.05, seed=4, camera=SMALL, substep=0.1)
+    scope = SimMicroscope(
+        far, diffusion=0.05, seed=4, camera=SMALL, substep=0.1, excluded_volume=False
+    )
     scope.scanner.calibration = Calibration(
         scope.true_camera_to_sample, scope.true_sample_to_drive, (-9, -9), (9, 9)
     )
