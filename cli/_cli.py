@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("tvflow._cmd_serve", "serve decisions to LabVIEW over TCP"),
     "replay": ("tvflow._cmd_replay", "re-decide a recorded run and measure the model's residual"),
     "export": ("tvflow._cmd_export", "write a recorded run's tracks as a trackpy-style CSV"),
+    "napari": ("tvflow._cmd_napari", "open napari with the live loop and targets drawn by hand"),
     "demo": ("tvflow._cmd_demo", "run a demo scenario with the live rerun view"),
     "bench": ("tvflow._cmd_bench", "measure kernel performance on this machine"),
     "sweep": ("tvflow._cmd_sweep", "run a grid of settings × seeds on Ray (local or a cluster)"),

@@ -168,9 +168,11 @@ def _calibration(args, hw, *, sim=None):
         raise UsageError(f"{where}: {exc}") from None
 
 
-def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
+def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
     """Run the loop on the rig; `extra_sinks(plant)`, if given, returns more sinks (the
-    latency bench reads the plant's `cycle_times` through one)."""
+    latency bench reads the plant's `cycle_times` through one); `on_runner(runner)` is
+    called before the run starts (the napari widget keeps it, to set targets, pause and
+    stop)."""
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow.core import NORMAL_ENDS, StopReason, count, output_path
     from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
@@ -354,6 +356,8 @@ def run(args: argparse.Namespace, *, extra_sinks=None) -> int:
         pipeline=setup.pipeline,
         assignment_mode=scenario.assign,
     )
+    if on_runner is not None:
+        on_runner(runner)
     try:
         with rerun:
             try:

@@ -298,6 +298,10 @@ class Runner:
         self.summary: RunSummary | None = None
         """The summary of the last run (set however it ended)."""
         self._cancel = threading.Event()
+        self._running = threading.Event()
+        self._running.set()
+        self._target_lock = threading.Lock()
+        self._new_targets: np.ndarray | None = None
         self._glitch_types: tuple[type[BaseException], ...] = (
             PlantGlitch,
             *(getattr(plant, "glitch_errors", ()) or ()),
@@ -312,6 +316,40 @@ class Runner:
     @property
     def cancelled(self) -> bool:
         return self._cancel.is_set()
+
+    def set_targets(self, targets) -> None:
+        """New target positions [µm] (N, 2), same N, taken at the next step (thread-safe:
+        a GUI thread calls it while the loop runs)."""
+        tgt = np.array(targets, dtype=np.float64)
+        if tgt.shape != self.targets.shape or not np.isfinite(tgt).all():
+            raise ValueError(
+                f"targets must be finite, shape {self.targets.shape}, got shape {tgt.shape}"
+            )
+        tgt.setflags(write=False)
+        with self._target_lock:
+            self._new_targets = tgt
+
+    def pause(self) -> None:
+        """Hold the loop before its next decision (laser off between steps) until
+        `resume()`; thread-safe. `cancel()` ends a paused run."""
+        self._running.clear()
+
+    def resume(self) -> None:
+        """Go on after `pause()`."""
+        self._running.set()
+
+    @property
+    def paused(self) -> bool:
+        return not self._running.is_set()
+
+    def _take_targets(self) -> bool:
+        """Swap in targets given by `set_targets`; True when there were new ones."""
+        with self._target_lock:
+            new, self._new_targets = self._new_targets, None
+        if new is None:
+            return False
+        self.targets = new
+        return True
 
     # -- the loop -----------------------------------------------------------------------
     def run(self) -> RunSummary:
@@ -342,6 +380,10 @@ class Runner:
                     fn(run_start)
                 started.append(sink)
             while True:
+                while not self._running.wait(0.05) and not self._cancel.is_set():
+                    pass  # paused: no decision, no scan
+                if self._take_targets():
+                    assignment = self._assign(obs.positions, t_obs)
                 self._hook("after_observe", obs, tally.last)
                 reason = self._stop_reason(obs, assignment, tally, wall0)
                 if reason is not None:
