@@ -169,7 +169,6 @@ class SampledController(Controller):
             required_improvement=self._required_improvement(),
             smallest_dose_best=len(self.schedule) > 1 and j == shortest,
             smallest_duration=self.schedule[shortest][0],
-            method=self.params.method,
         )
 
     def _deadline_note(self, evaluated: int) -> str:

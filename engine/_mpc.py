@@ -166,7 +166,6 @@ class ModelPredictive(SegmentChecks, SampledController):
                     smallest_dose_best=len(self.schedule) > 1 and self._best_seen[1] == shortest,
                     smallest_duration=self.schedule[shortest][0],
                     temperature_blocked=self._blocked,
-                    method=self.params.method,
                 ),
             )
         segments = tuple(

@@ -24,7 +24,6 @@ def explain_stall(
     smallest_dose_best: bool = False,
     smallest_duration: float | None = None,
     temperature_blocked: bool = False,
-    method: str = "",
 ) -> str:
     """One line: why no candidate was applied this step, and what to change.
 
@@ -39,7 +38,6 @@ def explain_stall(
         smallest_dose_best: the best outcome came from the shortest dose.
         smallest_duration: the shortest dose [s].
         temperature_blocked: candidates were refused for the temperature limit.
-        method: the controller method, for the advice.
     """
     p = np.asarray(positions, dtype=np.float64)
     x0, y0, x1, y1 = window
@@ -76,8 +74,9 @@ def explain_stall(
         gain = f" (best candidate: {100.0 * (sigma_now - best_sigma) / sigma_now:+.1f} %)"
     if required_improvement is not None:
         advice = "lower controller.required_improvement, add shorter controller.durations"
-        if method != DEFAULT_METHOD:
-            advice += ", or leave [controller] method out for the default 'mpc'"
+        # Only a controller that needs σ to drop by p (random search) passes p; the
+        # default controller takes any decrease.
+        advice += f", or leave [controller] method out for the default {DEFAULT_METHOD!r}"
         return (
             f"no candidate among {evaluated} lowers σ by p = {100 * required_improvement:g} %"
             f"{gain}; {advice}"
