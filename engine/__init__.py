@@ -25,7 +25,7 @@ velocity calibration is `tvflow.engine.calibration`; sweeps and tuning are
 
 from ._assignment import assign
 from ._controller import Controller, make_controller
-from ._decision import ControllerParams, Decision
+from ._decision import DEFAULT_METHOD, ControllerParams, Decision
 from ._loop import MEASURED, Runner, RunParams
 from ._models import clear_flow_models, flow_model
 from ._objective import ObjectiveParams, min_pair_distance, objective, pair_distances, rms_distance
@@ -55,6 +55,7 @@ from ._simulate import simulate_scenario
 from ._temperature import peak_rise
 
 __all__ = [
+    "DEFAULT_METHOD",
     "LAYOUT_FIELDS",
     "MEASURED",
     "SCENARIO_FIELDS",
