@@ -69,15 +69,6 @@ class PlantParams:
             object.__setattr__(self, name, count(f"PlantParams.{name}", getattr(self, name), lo=lo))
 
 
-def bead_radii(count: int, radius: float, sd: float, rng: np.random.Generator) -> np.ndarray:
-    """Bead radii [µm], shape (count,): `radius`, or normal(radius, sd) clipped to ±50 %
-    drawn from a child of `rng` (its own stream is left as it was)."""
-    if sd == 0.0 or count == 0:
-        return np.full(count, radius)
-    child = rng.spawn(1)[0]
-    return np.clip(child.normal(radius, sd, count), 0.5 * radius, 1.5 * radius)
-
-
 class SimulatedSample:
     """Particles in a simulated chamber, moved by a true flow model and by diffusion; a
     `Plant` (`observe`, `act`, `now`, `sleep_until`).
@@ -102,7 +93,11 @@ class SimulatedSample:
         self.period = float(period)
         self.params = params or PlantParams()
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        self.radii = bead_radii(len(p), self.params.radius, self.params.radius_sd, self.rng)
+        from tvflow.kernels import bead_radii
+
+        # Drawn from a child stream: the diffusion and noise stream is left as it was.
+        sizes = self.rng.spawn(1)[0] if self.params.radius_sd > 0 else None
+        self.radii = bead_radii(len(p), self.params.radius, self.params.radius_sd, sizes)
         """Bead radii [µm], shape (N,)."""
         self.contacts = None
         if self.params.excluded_volume and len(p) >= 2:

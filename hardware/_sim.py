@@ -435,11 +435,10 @@ class SimMicroscope:
         radius_sd = finite(radius_sd, "radius_sd")
         if radius_sd < 0:
             raise HardwareValueError(f"radius_sd must be >= 0 µm, got {radius_sd!r}")
-        count = len(points(positions, "positions"))
-        radii = np.full(count, radius)
-        if radius_sd > 0:
-            sizes = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5122]))
-            radii = np.clip(sizes.normal(radius, radius_sd, count), 0.5 * radius, 1.5 * radius)
+        from tvflow.kernels import bead_radii
+
+        sizes = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5122]))
+        radii = bead_radii(len(points(positions, "positions")), radius, radius_sd, sizes)
         self._fault_seed = int(np.random.SeedSequence([int(seed), 0xFA17]).generate_state(1)[0])
         self.injector: FaultInjector | None = None
         self.faults = faults

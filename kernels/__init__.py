@@ -4,7 +4,7 @@ Nothing here imports Taichi at import time: `FlowModel(...)` initialises it on t
 the caller names.
 """
 
-from ._contacts import ContactRule, advance_with_contacts, resolve_contacts
+from ._contacts import ContactRule, advance_with_contacts, bead_radii, resolve_contacts
 from ._decide import SCORE_PARTICLES_MAX, CandidateScores
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
@@ -25,6 +25,7 @@ __all__ = [
     "StepMap",
     "StepMapOptions",
     "advance_with_contacts",
+    "bead_radii",
     "clear_step_map_cache",
     "cuda_available",
     "default_cache_dir",

@@ -61,6 +61,14 @@ class ContactRule:
             object.__setattr__(self, name, v)
 
 
+def bead_radii(count: int, radius: float, sd: float, rng) -> np.ndarray:
+    """Bead radii [µm], shape (count,): `radius`, or (sd > 0) normal(radius, sd) drawn
+    from the numpy Generator `rng`, clipped to ±50 % of `radius`."""
+    if sd == 0.0 or count == 0:
+        return np.full(count, float(radius))
+    return np.clip(rng.normal(radius, sd, count), 0.5 * radius, 1.5 * radius)
+
+
 def resolve_contacts(positions, rule: ContactRule) -> np.ndarray:
     """Positions (N, 2) [µm] with every overlap projected away (to `rule.tolerance`)."""
     return _resolve(as_points(positions, "positions"), rule)[0]
