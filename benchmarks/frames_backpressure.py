@@ -15,38 +15,10 @@ import tempfile
 from pathlib import Path
 
 from tvflow._cli import main as tvflow
+from tvflow._latency import SIM_CONFIG
 
-CONFIG = """
-seed = 4
-[flow]
-velocity_factor = 3.0
-[step]
-duration = 0.2
-[controller]
-method = "best-of-batch"
-durations = [0.05, 0.1]
-window = [-8.0, -8.0, 8.0, 8.0]
-max_candidates = 64
-batch = 64
-[particles]
-positions = [[-5.0, 3.0], [5.0, -3.0]]
-[targets]
-positions = [[-3.0, 0.0], [3.0, 0.0]]
-[model]
-mode = "table"
-calibrate = "off"
-[run]
-stop_rms = 0.0
-max_stalled_steps = 0
-diffusion = 0.01
-[hardware]
-calibration = "true"
-clock = "real"
-[hardware.sim]
-shape = [256, 256]
-[hardware.sim.faults]
-slow_writer_s = {delay}
-"""
+# the latency bench's small real-clock scenario, with a slow disk
+CONFIG = SIM_CONFIG + "[hardware.sim.faults]\nslow_writer_s = {delay}\n"
 
 
 def one(delay: float, steps: int, folder: Path) -> dict:
