@@ -94,11 +94,11 @@ class _Watch:
 
 def _run(tmp: Path, name: str, steps: int, faults: str, every: int) -> dict:
     from tvflow._cmd_run import add_arguments
+    from tvflow._rerun_args import rerun_from_args
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow._safety import safe_field_for, within_safe_field
     from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
     from tvflow.hardware import Detector, RigPlant, RigSettings, rig_calibration
-    from tvflow.viz import rerun_from_args
 
     cfg = tmp / f"{name}.toml"
     cfg.write_text(CONFIG.format(steps=steps, safe=SAFE, faults=faults))

@@ -64,9 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = argparse.ArgumentParser(prog=f"tvflow {name}", description=SUBCOMMANDS[name][1])
     module.add_arguments(sub)
     args = sub.parse_args(argv[1:])
+    from ._progress import kernel_progress
+
     restore = _signals_interrupt()
     try:
-        return int(module.run(args) or 0)
+        with kernel_progress():
+            return int(module.run(args) or 0)
     except KeyboardInterrupt as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         if signum == signal.SIGINT:

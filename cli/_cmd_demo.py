@@ -7,8 +7,9 @@ Each demo is a script in this folder with a ``main(argv) -> int``; its options (
 from __future__ import annotations
 
 import argparse
-import difflib
 import importlib
+
+from tvflow.core import did_you_mean
 
 from ._cli import UsageError
 
@@ -75,8 +76,7 @@ def run(args: argparse.Namespace) -> int:
         print_list()
         return 0 if args.list else 2
     if args.name not in DEMOS:
-        near = difflib.get_close_matches(args.name, list(DEMOS), n=1, cutoff=0.5)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(args.name, DEMOS, cutoff=0.5)
         raise UsageError(f"no demo {args.name!r}{hint}; the demos are: {', '.join(DEMOS)}")
     module = importlib.import_module(DEMOS[args.name][0])
     return int(module.main(list(args.options)) or 0)

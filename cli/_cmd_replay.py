@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-v", "--verbose", action="store_true", help="print one line per step to standard error"
     )
-    from tvflow.viz import add_rerun_args
+    from tvflow._rerun_args import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         folder = Path(args.json).resolve().parent
         if not folder.is_dir():
             raise FileNotFoundError(f"--json {args.json}: no folder {str(folder)!r}")
-    from tvflow.viz import rerun_from_args
+    from tvflow._rerun_args import rerun_from_args
 
     name = Path(args.recording).stem
     with rerun_from_args(args, f"replay-{name}") as rerun:

@@ -9,7 +9,6 @@ NI-DAQmx with a Basler or Micro-Manager camera.
 from __future__ import annotations
 
 import argparse
-import difflib
 import json
 import math
 import sys
@@ -17,6 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tvflow.core import did_you_mean
 
 from ._cli import UsageError
 
@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="one line per step also on a terminal (default there: a progress bar)",
     )
-    from tvflow.viz import add_rerun_args
+    from tvflow._rerun_args import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -159,8 +159,7 @@ def _calibration(args, hw, *, sim=None):
         if not path.is_file():
             folder = path.parent if path.parent.is_dir() else None
             names = [] if folder is None else sorted(f.name for f in folder.glob("*.json"))
-            near = difflib.get_close_matches(path.name, names, n=1)
-            hint = f" (did you mean {str(path.parent / near[0])!r}?)" if near else ""
+            hint = did_you_mean(path.name, names, show=lambda name: str(path.parent / name))
             raise UsageError(f"{where}: no such calibration file{hint}")
     try:
         return rig_calibration(hw, sim=sim)
@@ -173,11 +172,12 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
     latency bench reads the plant's `cycle_times` through one); `on_runner(runner)` is
     called before the run starts (the napari widget keeps it, to set targets, pause and
     stop)."""
+    from tvflow._rerun_args import rerun_from_args
     from tvflow._rig_setup import read_config, sim_rig
     from tvflow.core import NORMAL_ENDS, StopReason, count, output_path
     from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
     from tvflow.hardware import Detector, HardwareKind, RigPlant, RigSettings, real_camera
-    from tvflow.viz import ProgressSink, print_summary, rerun_from_args
+    from tvflow.viz import ProgressSink, summary_table
 
     from ._report import summary_rows
 
@@ -372,5 +372,5 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
         if args.json and runner.summary is not None:
             with open(args.json, "w", encoding="utf-8") as fh:
                 json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
-    print_summary(f"tvflow run {scenario.name}", summary_rows(summary.to_dict()))
+    print(summary_table(f"tvflow run {scenario.name}", summary_rows(summary.to_dict())))
     return 0 if StopReason(summary.stop_reason) in NORMAL_ENDS else 1

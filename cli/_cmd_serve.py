@@ -72,7 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--json", default=None, metavar="OUT", help="write the session's summary here at exit"
     )
-    from tvflow.viz import add_rerun_args
+    from tvflow._rerun_args import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -323,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
         finite_real("--decision-budget", args.decision_budget, **positive)
     if args.max_connections is not None:
         count("--max-connections", args.max_connections, lo=1, error=HardwareValueError)
-    from tvflow.viz import rerun_from_args
+    from tvflow._rerun_args import rerun_from_args
 
     with rerun_from_args(args, scenario.name) as rerun:
         return serve(

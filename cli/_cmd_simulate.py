@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the scenario's, else off for simulate)",
     )
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
-    from tvflow.viz import add_rerun_args
+    from tvflow._rerun_args import add_rerun_args
 
     add_rerun_args(parser)
 
@@ -78,9 +78,10 @@ def _step_line(record) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; print a summary table; optionally write the JSON summary."""
+    from tvflow._rerun_args import rerun_from_args
     from tvflow.core import count, output_path
     from tvflow.engine import builtin_scenarios, load_scenario, simulate_scenario
-    from tvflow.viz import ProgressSink, print_summary, rerun_from_args
+    from tvflow.viz import ProgressSink, summary_table
 
     from ._report import summary_rows
 
@@ -138,7 +139,11 @@ def run(args: argparse.Namespace) -> int:
         f"closest pair {result.min_pair_distance:.2f} µm",
         file=out,
     )
-    print_summary(f"tvflow simulate {scenario.name}", summary_rows(summary), file=out)
+    print(
+        summary_table(f"tvflow simulate {scenario.name}", summary_rows(summary)),
+        file=out,
+        flush=True,
+    )
     if summary.get("velocity_factor_sd_final") is not None:
         print(
             f"velocity factor estimated online: {summary['velocity_factor_final']:.4g} ± "

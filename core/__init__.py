@@ -9,7 +9,7 @@ and never each other, so there are no mirror classes and no duck-typed glue:
 - the scan program of a step: `ScanSegment`, read with `scan_segments` and written as JSON
   with `segments_json`;
 - the one validator (`count`, `finite_real`, `points`, `output_path`, `plain`,
-  `did_you_mean`, `COORDINATE_LIMIT_UM`, `ValidationError`);
+  `did_you_mean`, `member`, `COORDINATE_LIMIT_UM`, `ValidationError`);
 - the error roots: `TvflowError`, `TvflowValueError`, `CalibrationError`, `PlantGlitch`,
   `PlantClosed`;
 - the shapes of goals beyond fixed targets, validated the same for scenario files and the
@@ -50,6 +50,7 @@ from ._validate import (
     count,
     did_you_mean,
     finite_real,
+    member,
     output_path,
     plain,
     points,
@@ -88,6 +89,7 @@ __all__ = [
     "finite_real",
     "goal_from_dict",
     "grid_positions",
+    "member",
     "message_goal_keys",
     "output_path",
     "plain",

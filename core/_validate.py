@@ -25,9 +25,10 @@ import numbers
 import os
 import reprlib
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
+from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -39,10 +40,13 @@ __all__ = [
     "count",
     "did_you_mean",
     "finite_real",
+    "member",
     "output_path",
     "plain",
     "points",
 ]
+
+E = TypeVar("E", bound=Enum)
 
 COORDINATE_LIMIT_UM = 5000.0
 """|x|, |y| [µm] of any position, target or path centre: 5 mm, past every field of view."""
@@ -50,16 +54,6 @@ COORDINATE_LIMIT_UM = 5000.0
 
 class ValidationError(TvflowValueError):
     """A value outside its documented domain: wrong type, not finite, out of range, bad shape."""
-
-
-def did_you_mean(name: str, choices) -> str:
-    """The hint for a misspelt `name`: `` (did you mean 'x'?)`` with the closest of
-    `choices` (any iterable of strings), or "" when none is close.
-
-        f"unknown key {key!r}{did_you_mean(key, allowed)}; allowed: ..."
-    """
-    near = difflib.get_close_matches(str(name), sorted(str(c) for c in choices), n=1)
-    return f" (did you mean {near[0]!r}?)" if near else ""
 
 
 _repr = reprlib.Repr()
@@ -241,3 +235,42 @@ def output_path(
             f"{name} {str(path)!r}: cannot write in {str(folder)!r}: {exc.strerror}"
         ) from None
     return p
+
+
+def did_you_mean(
+    name: Any,
+    choices: Iterable[Any],
+    *,
+    cutoff: float = 0.6,
+    show: Callable[[str], str] | None = None,
+) -> str:
+    """The hint for a misspelt `name`: `` (did you mean 'x'?)`` with the closest of
+    `choices` (any iterable of strings), or "" when none is close.
+
+        f"unknown key {key!r}{did_you_mean(key, allowed)}; allowed: ..."
+
+    Args:
+        name: what was written (a key, a name, a file name).
+        choices: what would have been accepted.
+        cutoff: the least `difflib` similarity in [0, 1] that counts as close.
+        show: how the match is shown (default: as itself), e.g. joined to a folder.
+    """
+    near = difflib.get_close_matches(str(name), sorted(str(c) for c in choices), n=1, cutoff=cutoff)
+    if not near:
+        return ""
+    return f" (did you mean {(show(near[0]) if show else near[0])!r}?)"
+
+
+def member(
+    name: str, value: Any, enum_type: type[E], *, error: type[ValueError] = ValidationError
+) -> E:
+    """`value` as a member of `enum_type` (by value), else `error` naming `name`, the
+    accepted values and the closest one:
+    ``mode must be one of 'exact', 'table', 'map', got 'mapp' (did you mean 'map'?)``."""
+    try:
+        return enum_type(value)
+    except (ValueError, TypeError):
+        values = [str(m.value) for m in enum_type]  # type: ignore[attr-defined]
+        listed = ", ".join(repr(v) for v in values)
+        hint = did_you_mean(value, values) if isinstance(value, str) else ""
+        raise error(f"{name} must be one of {listed}, got {plain(value)}{hint}") from None

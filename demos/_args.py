@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tvflow.viz import add_rerun_args
+from tvflow._rerun_args import add_rerun_args
 
 
 def demo_parser(name: str, description: str, *, steps: int | None) -> argparse.ArgumentParser:

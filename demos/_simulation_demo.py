@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tvflow.viz import Check, ProgressSink, print_checks, print_summary
+from tvflow.viz import Check, ProgressSink, checks_exit_code, checks_report, summary_table
 
 from ._args import demo_parser, kernel_mode, step_budget
 
@@ -87,8 +87,8 @@ def png_folder(args, out) -> Path | None:
 
 def run_simulation_demo(demo: SimulationDemo, argv: list[str] | None) -> int:
     """Parse `argv`, run the demo, print its summary and checks; returns the exit code."""
+    from tvflow._rerun_args import rerun_from_args
     from tvflow.engine import simulate_scenario
-    from tvflow.viz import rerun_from_args
 
     args = demo_parser(demo.name, f"{demo.figure}: {demo.description}", steps=None).parse_args(argv)
     sc = _scenario(demo, args)
@@ -111,23 +111,30 @@ def run_simulation_demo(demo: SimulationDemo, argv: list[str] | None) -> int:
             pngs = demo.plots(out.recording, result, png_folder(args, out)) or []
     initial = float(result.rms_history[0])
     decision_ms = [r.decision.decision_ms for r in result.records]
-    print_summary(
-        f"{demo.name}: {result.stop_reason} after {result.steps} steps",
-        [
-            ("RMS distance to targets", f"{initial:.2f} µm → {result.final_rms:.3f} µm"),
-            ("scenario stop_rms reached", f"{result.converged} (stop_rms {sc.run.stop_rms:g} µm)"),
-            ("stalled steps", f"{result.stalled_steps}"),
-            ("closest pair over the run", f"{result.min_pair_distance:.2f} µm"),
-            ("simulated time", f"{result.sim_time:.1f} s"),
-            (
-                "decision time (median)",
-                f"{np.median(decision_ms) if decision_ms else math.nan:.1f} ms",
-            ),
-            ("wall time of the loop", f"{result.wall_time:.1f} s"),
-            *[("plot", str(p)) for p in pngs],
-        ],
+    print(
+        summary_table(
+            f"{demo.name}: {result.stop_reason} after {result.steps} steps",
+            [
+                ("RMS distance to targets", f"{initial:.2f} µm → {result.final_rms:.3f} µm"),
+                (
+                    "scenario stop_rms reached",
+                    f"{result.converged} (stop_rms {sc.run.stop_rms:g} µm)",
+                ),
+                ("stalled steps", f"{result.stalled_steps}"),
+                ("closest pair over the run", f"{result.min_pair_distance:.2f} µm"),
+                ("simulated time", f"{result.sim_time:.1f} s"),
+                (
+                    "decision time (median)",
+                    f"{np.median(decision_ms) if decision_ms else math.nan:.1f} ms",
+                ),
+                ("wall time of the loop", f"{result.wall_time:.1f} s"),
+                *[("plot", str(p)) for p in pngs],
+            ],
+        )
     )
-    code = print_checks(demo.checks(result, initial, args.tiny))
+    checks = demo.checks(result, initial, args.tiny)
+    print(checks_report(checks))
+    code = checks_exit_code(checks)
     print(f"\n{out.describe()}")
     return code
 

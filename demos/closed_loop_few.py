@@ -20,7 +20,7 @@ import itertools
 import math
 
 import numpy as np
-from tvflow.viz import Check, print_checks, print_summary
+from tvflow.viz import Check, checks_exit_code, checks_report, summary_table
 
 from ._closed_loop import (
     ClosedLoopDemo,
@@ -131,6 +131,7 @@ def upper_envelope_slope(L: np.ndarray, r: np.ndarray, *, bins: int = 6) -> tupl
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tvflow._rerun_args import rerun_from_args
     from tvflow.engine import path_distance_cap
     from tvflow.viz import (
         log_histogram,
@@ -138,7 +139,6 @@ def main(argv: list[str] | None = None) -> int:
         png_histogram,
         png_loglog,
         png_series,
-        rerun_from_args,
     )
 
     from ._simulation_demo import png_folder
@@ -207,25 +207,27 @@ def main(argv: list[str] | None = None) -> int:
             pngs = [f for f in pngs if f is not None]
     slope, nbins = upper_envelope_slope(L, r)
     sigma = float(np.std(err)) if len(err) else math.nan
-    print_summary(
-        f"{DEMO.name}: {len(trace.time)} steps on the {trace.plant}",
-        [
-            ("RMS distance to targets", f"{trace.rms[0]:.2f} µm → {trace.rms[-1]:.3f} µm"),
-            (
-                f"converged (RMS ≤ {CONVERGED_RMS:g} µm)",
-                "never" if k is None else f"at step {k}, t = {trace.time[k]:.1f} s",
-            ),
-            *held_rows(trace, k, held, sigma, paper="about 0.35 µm"),
-            ("steps without a scan", f"{trace.stalled}"),
-            (
-                "path distance, upper envelope slope",
-                f"{slope:.2f} over {nbins} bins (theory −0.5)"
-                if nbins and math.isfinite(slope)
-                else "not measured: too few steps (theory −0.5)",
-            ),
-            ("wall time of the loop", f"{trace.wall_time:.1f} s"),
-            *[("plot", str(f)) for f in pngs],
-        ],
+    print(
+        summary_table(
+            f"{DEMO.name}: {len(trace.time)} steps on the {trace.plant}",
+            [
+                ("RMS distance to targets", f"{trace.rms[0]:.2f} µm → {trace.rms[-1]:.3f} µm"),
+                (
+                    f"converged (RMS ≤ {CONVERGED_RMS:g} µm)",
+                    "never" if k is None else f"at step {k}, t = {trace.time[k]:.1f} s",
+                ),
+                *held_rows(trace, k, held, sigma, paper="about 0.35 µm"),
+                ("steps without a scan", f"{trace.stalled}"),
+                (
+                    "path distance, upper envelope slope",
+                    f"{slope:.2f} over {nbins} bins (theory −0.5)"
+                    if nbins and math.isfinite(slope)
+                    else "not measured: too few steps (theory −0.5)",
+                ),
+                ("wall time of the loop", f"{trace.wall_time:.1f} s"),
+                *[("plot", str(f)) for f in pngs],
+            ],
+        )
     )
     checks = held_checks(
         trace,
@@ -244,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"slope {slope:.2f}, accepted {SLOPE_RANGE[0]}…{SLOPE_RANGE[1]}",
             )
         )
-    code = print_checks(checks)
+    print(checks_report(checks))
+    code = checks_exit_code(checks)
     print(f"\n{out.describe()}")
     return code
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from tvflow.viz import print_checks, print_summary
+from tvflow.viz import checks_exit_code, checks_report, summary_table
 
 from ._closed_loop import (
     ClosedLoopDemo,
@@ -98,8 +98,9 @@ DEMO = ClosedLoopDemo(
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tvflow._rerun_args import rerun_from_args
     from tvflow.engine import min_pair_distance
-    from tvflow.viz import log_histogram, png_histogram, png_series, rerun_from_args
+    from tvflow.viz import log_histogram, png_histogram, png_series
 
     from ._simulation_demo import png_folder
 
@@ -140,20 +141,22 @@ def main(argv: list[str] | None = None) -> int:
             pngs = [f for f in pngs if f is not None]
     sigma = float(np.std(err)) if len(err) else math.nan
     closest = float(np.min(min_pair_distance(trace.positions))) if len(trace.time) else math.nan
-    print_summary(
-        f"{DEMO.name}: {len(trace.time)} steps on the {trace.plant}",
-        [
-            ("RMS distance to targets", f"{trace.rms[0]:.2f} µm → {trace.rms[-1]:.3f} µm"),
-            (
-                f"converged (RMS ≤ {CONVERGED_RMS:g} µm)",
-                "never" if k is None else f"at step {k}, t = {trace.time[k]:.1f} s",
-            ),
-            *held_rows(trace, k, held, sigma, paper="1.2–1.5 µm"),
-            ("steps without a scan", f"{trace.stalled}"),
-            ("closest pair at the frames", f"{closest:.2f} µm (bead diameter 3 µm)"),
-            ("wall time of the loop", f"{trace.wall_time:.1f} s"),
-            *[("plot", str(f)) for f in pngs],
-        ],
+    print(
+        summary_table(
+            f"{DEMO.name}: {len(trace.time)} steps on the {trace.plant}",
+            [
+                ("RMS distance to targets", f"{trace.rms[0]:.2f} µm → {trace.rms[-1]:.3f} µm"),
+                (
+                    f"converged (RMS ≤ {CONVERGED_RMS:g} µm)",
+                    "never" if k is None else f"at step {k}, t = {trace.time[k]:.1f} s",
+                ),
+                *held_rows(trace, k, held, sigma, paper="1.2–1.5 µm"),
+                ("steps without a scan", f"{trace.stalled}"),
+                ("closest pair at the frames", f"{closest:.2f} µm (bead diameter 3 µm)"),
+                ("wall time of the loop", f"{trace.wall_time:.1f} s"),
+                *[("plot", str(f)) for f in pngs],
+            ],
+        )
     )
     checks = held_checks(
         trace,
@@ -164,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         converged_rms=CONVERGED_RMS,
         precision_max=PRECISION_MAX,
     )
-    code = print_checks(checks)
+    print(checks_report(checks))
+    code = checks_exit_code(checks)
     print(f"\n{out.describe()}")
     return code
 

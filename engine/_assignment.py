@@ -11,6 +11,7 @@ from __future__ import annotations
 import enum
 
 import numpy as np
+from tvflow.core import member
 
 MUNKRES_MAX_COUNT = 12
 """Largest particle count that `AssignmentSolver.AUTO` hands to munkres (paper-faithful)."""
@@ -55,11 +56,7 @@ def assign(positions, targets, *, solver: str = "auto") -> np.ndarray:
         ``targets[assignment[i]]``. It is a permutation minimising
         Σ_i |p_i − t_assignment[i]|².
     """
-    try:
-        which = AssignmentSolver(solver)
-    except ValueError:
-        choices = ", ".join(repr(s.value) for s in AssignmentSolver)
-        raise ValueError(f"solver must be one of {choices}, got {solver!r}") from None
+    which = member("solver", solver, AssignmentSolver)
     p = np.asarray(positions, dtype=np.float64)
     t = np.asarray(targets, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or t.ndim != 2 or t.shape[1] != 2:

@@ -5,7 +5,6 @@ document value by value with errors that name the field (`_scenario` builds the
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from dataclasses import dataclass, fields
@@ -21,8 +20,10 @@ from tvflow.core import (
     TvflowValueError,
     ValidationError,
     count,
+    did_you_mean,
     finite_real,
     grid_positions,
+    member,
     ring_layout,
 )
 from tvflow.kernels import FlowParams
@@ -153,8 +154,7 @@ class ScenarioReader:
     def keys(self, table: dict, allowed: set[str], where: str) -> None:
         for key in table:
             if key not in allowed:
-                near = difflib.get_close_matches(key, sorted(allowed), n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                hint = did_you_mean(key, allowed)
                 place = f"[{where}]" if where else "the top level"
                 raise self.fail(
                     f"unknown key {key!r} in {place}{hint}; allowed: {', '.join(sorted(allowed))}"
@@ -175,6 +175,18 @@ class ScenarioReader:
     def integer(self, value, field: str, *, lo: int = 0, hi: int | None = None) -> int:
         try:
             return count(field, value, lo=lo, hi=hi)
+        except ValidationError as exc:
+            raise self.fail(str(exc)) from None
+
+    def boolean(self, value, field: str) -> bool:
+        if not isinstance(value, bool):
+            raise self.fail(f"{field} must be true or false, got {value!r}")
+        return value
+
+    def choice(self, value, enum_type, field: str) -> str:
+        """The value of the `enum_type` member that `value` names (a "did you mean" else)."""
+        try:
+            return member(field, value, enum_type).value
         except ValidationError as exc:
             raise self.fail(str(exc)) from None
 

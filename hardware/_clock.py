@@ -6,6 +6,8 @@ import enum
 import threading
 import time
 
+from tvflow.core import member
+
 from ._validate import finite
 
 
@@ -75,12 +77,7 @@ class VirtualClock:
 
 def make_clock(mode: str) -> RealClock | VirtualClock:
     """A new clock for a `ClockMode` value ("real" or "virtual")."""
-    try:
-        m = ClockMode(mode)
-    except ValueError:
-        from ._errors import HardwareValueError
+    from ._errors import HardwareValueError
 
-        raise HardwareValueError(
-            f"clock must be one of {[c.value for c in ClockMode]}, got {mode!r}"
-        ) from None
+    m = member("clock", mode, ClockMode, error=HardwareValueError)
     return RealClock() if m is ClockMode.REAL else VirtualClock()

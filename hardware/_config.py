@@ -64,12 +64,11 @@ Unknown keys are errors naming the key.
 
 from __future__ import annotations
 
-import difflib
 import enum
 import math
 from dataclasses import dataclass, field, fields
 
-from tvflow.core import count, finite_real, plain
+from tvflow.core import count, did_you_mean, finite_real, member, plain
 
 from ._errors import HardwareValueError
 from ._faults import SimFaults
@@ -267,8 +266,7 @@ def _build(cls, table: dict, where: str):
     allowed = sorted(f.name for f in fields(cls))
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        near = difflib.get_close_matches(unknown[0], allowed, n=1)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(unknown[0], allowed)
         raise HardwareValueError(
             f"unknown key {where}.{unknown[0]}{hint}; allowed: {', '.join(allowed)}"
         )
@@ -299,13 +297,7 @@ def hardware_config(table: dict | None, *, source: str | None = None) -> Hardwar
 def _checked(table: dict | None) -> HardwareConfig:
     cfg = _build(HardwareConfig, table or {}, "hardware")
     if cfg.camera is not None:
-        try:
-            CameraKind(cfg.camera)
-        except ValueError:
-            choices = ", ".join(repr(c.value) for c in CameraKind)
-            raise HardwareValueError(
-                f"hardware.camera must be one of {choices}, got {plain(cfg.camera)}"
-            ) from None
+        member("hardware.camera", cfg.camera, CameraKind, error=HardwareValueError)
     if cfg.labview.host is not None and not cfg.labview.host.strip():
         raise HardwareValueError(
             "hardware.labview.host must name an interface (e.g. 127.0.0.1), got '': an empty "

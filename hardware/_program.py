@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import member
 from tvflow.kernels import Amplitude
 
 from ._errors import HardwareValueError
@@ -42,13 +43,10 @@ class ScanProgram:
         set_(self, "scan_frequency", positive(self.scan_frequency, "ScanProgram.scan_frequency"))
         set_(self, "duration", positive(self.duration, "ScanProgram.duration"))
         set_(self, "power", in_range(self.power, "ScanProgram.power", 0.0, 1.0))
-        try:
-            set_(self, "amplitude", Amplitude(self.amplitude).value)
-        except ValueError:
-            choices = ", ".join(repr(a.value) for a in Amplitude)
-            raise HardwareValueError(
-                f"ScanProgram.amplitude must be one of {choices}, got {self.amplitude!r}"
-            ) from None
+        amplitude = member(
+            "ScanProgram.amplitude", self.amplitude, Amplitude, error=HardwareValueError
+        )
+        set_(self, "amplitude", amplitude.value)
         if self.scan_count < 1:
             raise HardwareValueError(
                 f"ScanProgram.duration {self.duration!r} s holds no scan at "

@@ -8,6 +8,7 @@ from ._contacts import ContactRule, advance_with_contacts, bead_radii, resolve_c
 from ._decide import SCORE_PARTICLES_MAX, CandidateScores
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
+from ._progress import ProgressCallback, ProgressEvent, set_progress_callback
 from ._runtime import Arch, RuntimeInfo, cuda_available, init, shutdown
 from ._stepmap import StepMap, StepMapOptions, clear_step_map_cache, default_cache_dir
 
@@ -21,6 +22,8 @@ __all__ = [
     "FlowParams",
     "Mode",
     "Precision",
+    "ProgressCallback",
+    "ProgressEvent",
     "RuntimeInfo",
     "StepMap",
     "StepMapOptions",
@@ -31,5 +34,6 @@ __all__ = [
     "default_cache_dir",
     "init",
     "resolve_contacts",
+    "set_progress_callback",
     "shutdown",
 ]

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-from tvflow.core import finite_real
+from tvflow.core import finite_real, member
 
 from . import _quadrature as quad
 from ._params import FlowParams
@@ -52,14 +52,6 @@ class _FieldTable:
 _PAD = 26  # nodes of padding beyond the box, for the prefilter's boundary
 
 
-def _enum(enum_type, value, name):
-    try:
-        return enum_type(value)
-    except ValueError:
-        choices = ", ".join(repr(e.value) for e in enum_type)
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}") from None
-
-
 class FlowModel:
     """The thermoviscous flow of one scanned heat spot, and trajectories under it.
 
@@ -92,8 +84,8 @@ class FlowModel:
         if not isinstance(params, FlowParams):
             raise ValueError(f"params must be a FlowParams, got {type(params).__name__}")
         self.params = params
-        self.precision = _enum(Precision, precision, "precision").value
-        self.mode = _enum(Mode, mode, "mode").value
+        self.precision = member("precision", precision, Precision).value
+        self.mode = member("mode", mode, Mode).value
         if not (isinstance(table_spacing, (int, float)) and 0 < table_spacing <= 1.0):
             raise ValueError(f"table_spacing must be in (0, 1] µm, got {table_spacing!r}")
         self.table_spacing = float(table_spacing)

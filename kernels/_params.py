@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, fields
 
-from tvflow.core import finite_real
+from tvflow.core import finite_real, member
 
 
 class Amplitude(str, enum.Enum):
@@ -49,13 +49,7 @@ class FlowParams:
                 continue
             value = finite_real(f"FlowParams.{f.name}", getattr(self, f.name), lo=0, lo_open=True)
             object.__setattr__(self, f.name, value)
-        try:
-            amp = Amplitude(self.amplitude)
-        except ValueError:
-            choices = ", ".join(repr(a.value) for a in Amplitude)
-            raise ValueError(
-                f"FlowParams.amplitude must be one of {choices}, got {self.amplitude!r}"
-            ) from None
+        amp = member("FlowParams.amplitude", self.amplitude, Amplitude)
         object.__setattr__(self, "amplitude", amp.value)
 
     @property

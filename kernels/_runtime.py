@@ -6,6 +6,8 @@ import enum
 import os
 from dataclasses import dataclass
 
+from tvflow.core import member
+
 
 class Arch(str, enum.Enum):
     """Where the kernels run."""
@@ -33,10 +35,7 @@ def init(arch: str = "cpu", *, cpu_threads: int | None = None) -> RuntimeInfo:
     to the CPU: where there is no CUDA device this raises RuntimeError.
     """
     global _state
-    try:
-        want = Arch(arch)
-    except ValueError:
-        raise ValueError(f"arch must be 'cpu' or 'cuda', got {arch!r}") from None
+    want = member("arch", arch, Arch)
     if _state is not None:
         if _state.arch != want.value:
             raise RuntimeError(

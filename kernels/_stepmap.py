@@ -84,7 +84,7 @@ class StepMapOptions:
         memory_limit_mb: bound of the in-memory LRU of maps and squaring levels [MB].
         cache_dir: folder of the disk cache; None = `default_cache_dir()`.
         disk_cache: read and write the disk cache.
-        progress: show progress on stderr for builds that take over 2 s.
+        progress: report the builds' progress (`tvflow.kernels.set_progress_callback`).
     """
 
     coarse_spacing: float = 0.5

@@ -21,7 +21,6 @@ Schema (every key checked, unknown ones refused with a "did you mean")::
 from __future__ import annotations
 
 import copy
-import difflib
 import itertools
 import math
 import statistics
@@ -30,6 +29,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from tvflow.core import did_you_mean
 from tvflow.engine import LAYOUT_FIELDS, SCENARIO_FIELDS, builtin_scenarios
 
 if sys.version_info >= (3, 11):
@@ -151,8 +151,7 @@ def check_keys(table: dict, allowed, where: str, source: str) -> None:
     """Refuse unknown keys of `table`, with a "did you mean"."""
     for key in table:
         if key not in allowed:
-            near = difflib.get_close_matches(key, sorted(allowed), n=1)
-            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            hint = did_you_mean(key, allowed)
             place = f"[{where}]" if where else "the top level"
             raise _fail(
                 source,
@@ -188,8 +187,7 @@ def scenario_document(value, *, relative_to: Path, source: str, field: str) -> B
         return BaseScenario(doc, str(path), path.stem)
     names = builtin_scenarios()
     if value not in names:
-        near = difflib.get_close_matches(value, names, n=1)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(value, names)
         raise _fail(
             source,
             f"{field} = {value!r} is neither a .toml file nor a built-in scenario{hint} "
@@ -204,8 +202,7 @@ def check_dotted_key(key: str, *, source: str, where: str) -> None:
     parts = key.split(".")
 
     def refuse(bad: str, allowed, what: str) -> SweepError:
-        near = difflib.get_close_matches(bad, sorted(allowed), n=1)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(bad, allowed)
         return _fail(
             source,
             f"[{where}] {key!r}: {what} {bad!r} is not a scenario field{hint}; "
@@ -281,8 +278,7 @@ def read_metrics(table, source: str) -> SweepMetrics:
             raise _fail(source, f"metrics.{key} must be a non-empty list of names, got {value!r}")
         for i, v in enumerate(value):
             if v not in allowed:
-                near = difflib.get_close_matches(str(v), allowed, n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                hint = did_you_mean(v, allowed)
                 raise _fail(
                     source,
                     f"metrics.{key}[{i}] = {v!r} is unknown{hint}; allowed: {', '.join(allowed)}",

@@ -26,7 +26,6 @@ Schema (every key checked, unknown ones refused with a "did you mean")::
 from __future__ import annotations
 
 import contextlib
-import difflib
 import math
 import os
 import shutil
@@ -35,6 +34,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from tvflow.core import did_you_mean
 
 from ._sweep import (
     BOOL_FIELDS,
@@ -138,8 +139,7 @@ def _param(key: str, value, source: str) -> TuneParam:
     check_keys(value, {"type", "low", "high", "log", "values"}, f"search.{key}", source)
     kind = value.get("type")
     if kind not in PARAM_TYPES:
-        near = difflib.get_close_matches(str(kind), PARAM_TYPES, n=1)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(kind, PARAM_TYPES)
         raise SweepError(
             f"{source}: {where}.type must be one of {', '.join(PARAM_TYPES)}, got {kind!r}{hint}"
         )
@@ -190,8 +190,7 @@ def tune_from_dict(data: dict, *, source: str = "<tune>", relative_to: Path | No
         split_metric(str(metric))
     except ValueError:
         names = _metric_names()
-        near = difflib.get_close_matches(str(metric), names, n=1)
-        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        hint = did_you_mean(metric, names)
         raise SweepError(
             f"{source}: metric = {metric!r} is not an aggregate column{hint}; "
             f"use <field>_<statistic> with a field of {', '.join(SCALAR_FIELDS)} and a "

@@ -204,7 +204,7 @@ def test_output_path_checks():
 def test_commands_say_when_they_overwrite_a_recording(tmp_path, monkeypatch, capsys):
     import argparse
 
-    from tvflow.viz import add_rerun_args, rerun_from_args
+    from tvflow._rerun_args import add_rerun_args, rerun_from_args
 
     parser = argparse.ArgumentParser()
     add_rerun_args(parser)
@@ -345,7 +345,7 @@ def test_simulate_draws_a_progress_bar_on_a_terminal_and_prints_the_table(tmp_pa
     monkeypatch.setattr(sys, "stdout", term)
     assert main(["simulate", str(f), "--no-rerun"]) == 0
     out = term.getvalue()
-    assert "\r step    3/3" in out and "[####" in out  # redrawn in place, once per step
+    assert "\r step    3/3  RMS" in out and "|####" in out  # redrawn in place, per step
     assert "\ntvflow simulate s\n" in out
     table = out.split("\ntvflow simulate s\n")[1]
     assert "steps" in table and "RMS distance to targets" in table and "decision time" in table

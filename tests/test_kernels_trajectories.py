@@ -131,7 +131,7 @@ def test_bad_model_options():
         FlowModel(PAPER, mode="euler")
     with pytest.raises(ValueError, match="precision must be one of"):
         FlowModel(PAPER, precision="f16")
-    with pytest.raises(ValueError, match="arch must be 'cpu' or 'cuda', got 'tpu'"):
+    with pytest.raises(ValueError, match="arch must be one of 'cpu', 'cuda', got 'tpu'"):
         FlowModel(PAPER, arch="tpu")
     with pytest.raises(ValueError, match="heat_spot_radius must be > 0, got -1"):
         FlowParams(heat_spot_radius=-1)

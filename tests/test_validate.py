@@ -130,3 +130,40 @@ def test_module_is_a_leaf():
         "assert bad == [], bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_did_you_mean_names_the_closest_choice_or_nothing():
+    from tvflow.core import did_you_mean
+
+    assert did_you_mean("perod", ["period", "power", "timeout"]) == " (did you mean 'period'?)"
+    assert did_you_mean("xyz", ["period", "power"]) == ""
+    assert did_you_mean("", []) == ""
+    shown = did_you_mean("cal.jsn", ["cal.json"], show=lambda n: f"lab/{n}")
+    assert shown == " (did you mean 'lab/cal.json'?)"
+    # the cutoff is difflib's similarity: a looser one admits a farther word
+    assert did_you_mean("grid", ["grid3x3-approach"]) == ""
+    assert did_you_mean("grid", ["grid3x3-approach"], cutoff=0.3) != ""
+
+
+def test_member_returns_the_enum_member_or_names_the_choices():
+    import enum
+
+    from tvflow.core import ValidationError, member
+
+    class Mode(str, enum.Enum):
+        EXACT = "exact"
+        MAP = "map"
+
+    assert member("mode", "map", Mode) is Mode.MAP
+    assert member("mode", Mode.EXACT, Mode) is Mode.EXACT
+    with pytest.raises(ValidationError) as err:
+        member("model.mode", "mapp", Mode)
+    assert str(err.value) == (
+        "model.mode must be one of 'exact', 'map', got 'mapp' (did you mean 'map'?)"
+    )
+
+    class HardwareValueError(ValueError):
+        pass
+
+    with pytest.raises(HardwareValueError, match=r"mode must be one of 'exact', 'map', got 3$"):
+        member("mode", 3, Mode, error=HardwareValueError)

@@ -18,7 +18,7 @@ from test_viz_sink import read_recording, verify
 
 
 def _args(*argv: str) -> argparse.Namespace:
-    from tvflow.viz._rerun_cli import add_rerun_args
+    from tvflow._rerun_args import add_rerun_args
 
     p = argparse.ArgumentParser()
     add_rerun_args(p)
@@ -35,7 +35,7 @@ def test_flags_parse():
 
 def test_default_without_display_saves_named_file(tmp_path, monkeypatch, capsys):
     import rerun as rr
-    from tvflow.viz._rerun_cli import rerun_from_args
+    from tvflow._rerun_args import rerun_from_args
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DISPLAY", raising=False)
@@ -50,14 +50,14 @@ def test_default_without_display_saves_named_file(tmp_path, monkeypatch, capsys)
 
 
 def test_no_rerun_logs_nothing():
-    from tvflow.viz._rerun_cli import rerun_from_args
+    from tvflow._rerun_args import rerun_from_args
 
     with rerun_from_args(_args("--no-rerun"), "x") as out:
         assert out.recording is None and out.sinks() == []
 
 
 def test_spawn_and_serve_web_conflict():
-    from tvflow.viz._rerun_cli import rerun_from_args
+    from tvflow._rerun_args import rerun_from_args
 
     with pytest.raises(ValueError, match="serve-web"):
         rerun_from_args(_args("--spawn", "--serve-web"), "x")
@@ -65,7 +65,7 @@ def test_spawn_and_serve_web_conflict():
 
 def test_recording_survives_an_error(tmp_path):
     import rerun as rr
-    from tvflow.viz._rerun_cli import rerun_from_args
+    from tvflow._rerun_args import rerun_from_args
 
     f = tmp_path / "err.rrd"
     with pytest.raises(RuntimeError), rerun_from_args(_args("--rrd", str(f)), "x") as out:

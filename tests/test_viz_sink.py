@@ -246,14 +246,14 @@ def test_sink_validates_options():
 
 def test_engine_import_does_not_import_rerun():
     code = (
-        "import sys, tvflow.engine, tvflow.viz, tvflow.viz._rerun_sink, tvflow.viz._rerun_cli; "
+        "import sys, tvflow.engine, tvflow.viz, tvflow.viz._rerun_sink, tvflow.viz._rerun_output; "
         "assert 'rerun' not in sys.modules, 'rerun imported eagerly'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_particle_colors_are_distinct_and_stable():
-    from tvflow.viz._rerun_sink import particle_colors
+    from tvflow.viz._rerun_style import particle_colors
 
     c = particle_colors(40)
     assert c.shape == (40, 3) and c.dtype == np.uint8

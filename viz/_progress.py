@@ -1,13 +1,13 @@
-"""A one-line progress bar on a terminal (a sink of both the engine loop and the rig runner)."""
+"""A progress bar of a run on a terminal (a sink of the `Runner`, for any plant), by tqdm."""
 
 from __future__ import annotations
 
 import sys
-import time
+from typing import Any
 
 
 class ProgressSink:
-    """Redraws ``step k/N  RMS x µm  [#####.....]`` on stdout, only when it is a terminal.
+    """Draws ``label step k/N  RMS x µm |#####     | 00:03`` in place, only on a terminal.
 
     Args:
         total: the step budget.
@@ -15,35 +15,38 @@ class ProgressSink:
         stream: where to draw (default stdout).
     """
 
-    def __init__(self, total: int, *, label: str = "", stream=None) -> None:
+    def __init__(self, total: int, *, label: str = "", stream: Any = None) -> None:
         self.total = max(1, int(total))
         self.label = label
         self.stream = stream or sys.stdout
         self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
-        self._t0 = time.perf_counter()
-        self._drawn = False
+        self._bar: Any = None
 
-    def on_start(self, _start) -> None:
-        self._t0 = time.perf_counter()
-
-    def on_step(self, record) -> None:
+    def on_start(self, _start: Any) -> None:
         if not self.enabled:
             return
-        rms = record.rms  # true where the plant knows it
-        k = record.step + 1
-        width = 28
-        fill = min(width, round(width * k / self.total))
-        bar = "#" * fill + "." * (width - fill)
-        line = (
-            f"\r{self.label} step {k:4d}/{self.total}  RMS {rms:8.3f} µm  [{bar}]  "
-            f"{time.perf_counter() - self._t0:6.1f} s"
-        )
-        self.stream.write(line)
-        self.stream.flush()
-        self._drawn = True
+        from tqdm import tqdm
 
-    def on_end(self, _result) -> None:
-        if self._drawn:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._drawn = False
+        self._bar = tqdm(
+            total=self.total,
+            desc=f"{self.label} step {0:4d}/{self.total}",
+            file=self.stream,
+            bar_format="{desc} |{bar:28}| {elapsed}",
+            mininterval=0.0,
+            leave=True,
+        )
+
+    def on_step(self, record: Any) -> None:
+        if self._bar is None:
+            return
+        k = record.step + 1
+        rms = record.rms  # true where the plant knows it
+        self._bar.set_description_str(
+            f"{self.label} step {k:4d}/{self.total}  RMS {rms:8.3f} µm", refresh=False
+        )
+        self._bar.update(1)
+
+    def on_end(self, _result: Any) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None

@@ -1,4 +1,5 @@
-"""What a command or a demo prints at the end: a summary table and the checks of its outcome."""
+"""What a command or a demo prints at the end, as text: a summary table and the checks of
+its outcome (the caller prints it)."""
 
 from __future__ import annotations
 
@@ -21,23 +22,24 @@ class Check:
     detail: str
 
 
-def print_summary(title: str, rows: Sequence[tuple[str, str]], *, file=None) -> None:
-    """A two-column table: quantity, value (to `file`, default stdout)."""
+def summary_table(title: str, rows: Sequence[tuple[str, str]]) -> str:
+    """A two-column table: quantity, value, after a blank line and the title (to print)."""
     width = max((len(k) for k, _ in rows), default=0)
-    print(f"\n{title}", file=file)
-    print("-" * max(len(title), width + 24), file=file)
-    for key, value in rows:
-        print(f"  {key:<{width}}  {value}", file=file)
-    if file is not None:
-        file.flush()
+    lines = ["", title, "-" * max(len(title), width + 24)]
+    lines += [f"  {key:<{width}}  {value}" for key, value in rows]
+    return "\n".join(lines)
 
 
-def print_checks(checks: Sequence[Check]) -> int:
-    """Print PASS/FAIL per check; returns the exit code (0 when all pass, else 1)."""
-    print("\nchecks")
-    for c in checks:
-        print(f"  [{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}")
-    print(checks_verdict(checks))
+def checks_report(checks: Sequence[Check]) -> str:
+    """PASS/FAIL per check, then the verdict (to print)."""
+    lines = ["", "checks"]
+    lines += [f"  [{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}" for c in checks]
+    lines.append(checks_verdict(checks))
+    return "\n".join(lines)
+
+
+def checks_exit_code(checks: Sequence[Check]) -> int:
+    """0 when every check passed, else 1."""
     return 0 if all(c.passed for c in checks) else 1
 
 

@@ -1,32 +1,5 @@
-"""`RerunSink`: the step loop as a live rerun recording (entity paths are a contract).
-
-Entity layout, all positions in sample µm (the 2-D view shows +y downwards, as the
-camera image does):
-
-    particles            Points2D   true positions at each observation, radius = bead radius,
-                                    one stable colour per particle (index order of the sample)
-    targets              Points2D   static, translucent green disks of the bead radius
-    targets/placed       Points2D   the placed pattern of each step (runs with a goal beyond
-                                    fixed targets: placement, paths, stages), one row a step
-    stages               TextLog    "stage k" at the first step and wherever the stage changes
-    assignment           LineStrips2D  particle → its assigned target
-    scan/path            LineStrips2D + Arrows2D  the chosen segment (length 2l) and the scan
-                                    direction; empty when the step is stalled
-    scan/trajectories    LineStrips2D  the model's predicted path of every particle over the
-                                    step (`RunParams.record_every`; else start → predicted end)
-    scan/candidates      LineStrips2D  optional subsample of the candidate paths evaluated
-    camera/image         EncodedImage  the frame the decision was made on, where frames exist
-    scan/window          Boxes2D    static, the square the path centres are drawn from
-    scale_bar            LineStrips2D  static, a labelled bar of round length (10, 20, 50 µm)
-    metrics/rms, metrics/objective, metrics/path_distance, metrics/min_pair_distance,
-    metrics/decision_ms, metrics/candidates   Scalars
-    metrics/velocity_factor, metrics/velocity_factor_sd   Scalars: the model's v after each
-                                    step (the online estimate, or the fixed v) and the
-                                    standard deviation of the estimate (NaN when fixed)
-
-Every per-step entity gets exactly one row per step, on the `step` sequence timeline and
-the `sim_time` duration timeline [s] (the sample's clock: simulated, or the rig's clock).
-Styles (radii, colours, series names) are logged once, static.
+"""`RerunSink`: the step loop as a live rerun recording (the entity paths, a contract, are
+listed in `tvflow.viz._rerun_style`).
 
 Three front ends share the logging primitives of `RerunSink`:
 - `RerunSink` itself is a `tvflow.engine` `Sink` (the `Runner`: `tvflow simulate`,
@@ -38,73 +11,38 @@ rerun is imported lazily: importing `tvflow.engine` never imports it.
 
 from __future__ import annotations
 
-import colorsys
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-BEAD_RADIUS = 1.5
-"""Radius of the paper's 3 µm polystyrene beads [µm]."""
-
-DEFAULT_HALF_LENGTH = 7.77
-"""l [µm] drawn when a run does not say (the paper's 15.54 µm scan path)."""
-
-_NORMAL_ENDS = ("converged", "max-steps", "stalled", "timeout", "cancelled", "end-of-record")
-"""Stop reasons that are not a warning (the engine's `NORMAL_ENDS`, as strings)."""
-
-STEP_TIMELINE = "step"
-TIME_TIMELINE = "sim_time"
-
-# Paper Fig. 3a: green target circles, magenta scan path, cyan flow arrow.
-TARGET_COLOR = (60, 200, 90, 150)
-PATH_COLOR = (230, 40, 200, 255)
-ARROW_COLOR = (0, 220, 255, 255)
-ASSIGNMENT_COLOR = (200, 200, 200, 110)
-CANDIDATE_COLOR = (255, 255, 255, 40)
-SCALE_COLOR = (230, 230, 230, 255)
-WINDOW_COLOR = (110, 110, 130, 120)
-
-# Okabe–Ito and Tableau hues, distinct on a dark background; golden-ratio hues beyond.
-_PALETTE = (
-    (230, 159, 0),
-    (86, 180, 233),
-    (240, 228, 66),
-    (213, 94, 0),
-    (204, 121, 167),
-    (0, 158, 115),
-    (255, 127, 80),
-    (148, 103, 189),
-    (188, 189, 34),
-    (23, 190, 207),
-    (255, 152, 150),
-    (174, 199, 232),
+from ._rerun_style import (
+    ARROW_COLOR,
+    ASSIGNMENT_COLOR,
+    BEAD_RADIUS,
+    CANDIDATE_COLOR,
+    DEFAULT_HALF_LENGTH,
+    METRICS,
+    NORMAL_ENDS,
+    PATH_COLOR,
+    SCALE_COLOR,
+    STEP_TIMELINE,
+    TARGET_COLOR,
+    TIME_TIMELINE,
+    WINDOW_COLOR,
+    binned,
+    binned_pixel_to_sample,
+    brightness_range,
+    default_blueprint,
+    jpeg_bytes,
+    particle_colors,
+    path_segment,
+    predicted_strips,
+    scan_paths,
+    to_uint8,
+    view_bounds,
 )
-
-METRICS: dict[str, tuple[str, tuple[int, int, int]]] = {
-    "rms": ("RMS distance to targets [µm]", (86, 180, 233)),
-    "objective": ("objective σ", (230, 159, 0)),
-    "path_distance": ("scan path → nearest particle [µm]", (230, 40, 200)),
-    "min_pair_distance": ("closest pair [µm]", (240, 228, 66)),
-    "decision_ms": ("decision time [ms]", (0, 158, 115)),
-    "candidates": ("candidates evaluated", (204, 121, 167)),
-    "velocity_factor": ("velocity factor v (model)", (213, 94, 0)),
-    "velocity_factor_sd": ("± sd of the estimate of v", (160, 160, 160)),
-}
-"""metrics/<key> → (series name, colour)."""
-
-
-def particle_colors(count: int) -> np.ndarray:
-    """A stable, distinct RGB colour per particle index, uint8 shape (count, 3)."""
-    out: list[tuple[int, ...]] = []
-    for i in range(count):
-        if i < len(_PALETTE):
-            out.append(_PALETTE[i])
-        else:
-            h = (i * 0.618033988749895) % 1.0
-            out.append(tuple(int(255 * c) for c in colorsys.hsv_to_rgb(h, 0.65, 0.95)))
-    return np.array(out, dtype=np.uint8).reshape(-1, 3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,91 +56,6 @@ class CameraFrame:
 
     image: np.ndarray
     pixel_to_sample: np.ndarray
-
-
-def path_segment(path, half_length: float) -> np.ndarray:
-    """The scan segment's two ends [µm], shape (2, 2), from [cx, cy, θ] and l [µm]."""
-    cx, cy, th = (float(v) for v in path)
-    u = np.array([math.cos(th), math.sin(th)])
-    c = np.array([cx, cy])
-    return np.stack([c - half_length * u, c + half_length * u])
-
-
-def view_bounds(
-    *point_sets, margin: float = 12.0
-) -> tuple[tuple[float, float], tuple[float, float]]:
-    """A square ((x0, x1), (y0, y1)) [µm] around all given (N, 2) point sets, plus a margin."""
-    pts = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in point_sets])
-    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
-    c, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2
-    return (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
-
-
-def default_blueprint(*, bounds=None, extra_views: Sequence = (), playback_speed: float = 10.0):
-    """The default layout: the 2-D sample view left, the time series right.
-
-    Args:
-        bounds: ((x0, x1), (y0, y1)) [µm] of the sample view; None = fit the data.
-        extra_views: more rerun blueprint views (e.g. a demo's plots), added as the first
-            tabs under the time series.
-        playback_speed: × real time on the `sim_time` timeline.
-    """
-    import rerun.blueprint as rrb
-
-    spatial = rrb.Spatial2DView(
-        name="sample (µm)",
-        origin="/",
-        contents=[
-            "+ /camera/**",
-            "+ /targets",
-            "+ /assignment",
-            "+ /scan/**",
-            "+ /particles",
-            "+ /scale_bar",
-        ],
-        visual_bounds=None
-        if bounds is None
-        else rrb.VisualBounds2D(x_range=bounds[0], y_range=bounds[1]),
-        background=(16, 16, 20),
-    )
-
-    def series(name: str, *keys: str):
-        return rrb.TimeSeriesView(
-            name=name,
-            origin="/metrics",
-            contents=[f"+ /metrics/{k}" for k in keys],
-            plot_legend=rrb.PlotLegend("RightTop", visible=len(keys) > 1),
-            # The whole run, not a window around the time cursor.
-            axis_x=rrb.TimeAxis(
-                view_range=rrb.TimeRange(
-                    start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
-                )
-            ),
-        )
-
-    right = [
-        series("RMS distance to targets [µm]", "rms"),
-        series("objective σ", "objective"),
-        rrb.Tabs(
-            *extra_views,
-            series("distances [µm]", "path_distance", "min_pair_distance"),
-            series("decision time [ms]", "decision_ms"),
-            series("candidates evaluated", "candidates"),
-            series("velocity factor v", "velocity_factor", "velocity_factor_sd"),
-        ),
-    ]
-    return rrb.Blueprint(
-        rrb.Horizontal(spatial, rrb.Vertical(*right, row_shares=[2, 1, 2]), column_shares=[3, 2]),
-        # Following: a live view tracks the newest step; a saved file opens at its end.
-        rrb.TimePanel(
-            timeline=TIME_TIMELINE,
-            playback_speed=playback_speed,
-            play_state="following",
-            state="collapsed",
-        ),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-    )
 
 
 class RerunSink:
@@ -286,8 +139,8 @@ class RerunSink:
             time=record.time - self._t0,
             positions=self._particles(record),
             goals=record.targets,
-            path=_program(d) if path is not None else None,
-            predicted=_predicted_strips(record.predicted_trajectory, record.observed, d)
+            path=scan_paths(d) if path is not None else None,
+            predicted=predicted_strips(record.predicted_trajectory, record.observed, d)
             if path is not None
             else [],
             candidates=getattr(d, "candidate_paths", None),
@@ -333,7 +186,7 @@ class RerunSink:
             f"closest pair {summary.min_pair_distance:.3g} µm, {overruns} overrun(s), "
             f"{summary.sim_time:.1f} s on the plant's clock, {summary.wall_time:.1f} s wall"
             + (f" ({error})" if error else ""),
-            warn=summary.stop_reason not in _NORMAL_ENDS,
+            warn=summary.stop_reason not in NORMAL_ENDS,
         )
 
     # -- logging primitives ------------------------------------------------------------
@@ -520,27 +373,12 @@ class RerunSink:
         """Log one camera frame at `camera/image` (binned, scaled to 8 bits, JPEG)."""
         import rerun as rr
 
-        img = np.asarray(frame.image, dtype=np.float32)
-        b = max(1, math.ceil(max(img.shape) / self.max_image_side))
-        if b > 1:
-            h, w = (img.shape[0] // b) * b, (img.shape[1] // b) * b
-            img = img[:h, :w].reshape(h // b, b, w // b, b).mean(axis=(1, 3))
+        img, b = binned(frame.image, self.max_image_side)
         if self._image_scale is None:  # fixed for the run, so brightness does not flicker
-            # Background 3 noise σ above black, so that the noise (and the beads under
-            # their markers) stay visible; a square-root stretch up to the brightest bead.
-            med = float(np.median(img))
-            noise = 1.4826 * float(np.median(np.abs(img - med))) or 1.0
-            lo = med - 3.0 * noise
-            hi = max(float(np.percentile(img, 99.99)), lo + 20.0 * noise)
-            self._image_scale = (lo, hi - lo)
-        lo, span = self._image_scale
-        u8 = (np.sqrt(np.clip((img - lo) / span, 0.0, 1.0)) * 255.0).astype(np.uint8)
+            self._image_scale = brightness_range(img)
+        u8 = to_uint8(img, *self._image_scale)
         if not self._image_placed:
-            a = np.asarray(frame.pixel_to_sample, dtype=np.float64).reshape(2, 3)
-            # Binned pixel j covers original pixels b·j … b·j + b − 1 (centre b·j + (b − 1)/2);
-            # rerun draws pixel j from j to j + 1 (centre j + 0.5).
-            m = a[:, :2] * b
-            t = a[:, 2] + a[:, :2] @ np.full(2, (b - 1) / 2) - m @ np.full(2, 0.5)
+            m, t = binned_pixel_to_sample(frame.pixel_to_sample, b)
             self.recording.log(
                 "camera/image",
                 rr.Transform3D(
@@ -552,61 +390,8 @@ class RerunSink:
             self._image_placed = True
         self.recording.log(
             "camera/image",
-            rr.EncodedImage(contents=_jpeg(u8), media_type="image/jpeg", draw_order=-10.0),
+            rr.EncodedImage(contents=jpeg_bytes(u8), media_type="image/jpeg", draw_order=-10.0),
         )
-
-
-def _jpeg(u8: np.ndarray) -> bytes:
-    import cv2
-
-    ok, buf = cv2.imencode(".jpg", u8, [int(cv2.IMWRITE_JPEG_QUALITY), 85])
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-        raise RuntimeError("JPEG encoding failed")
-    return buf.tobytes()
-
-
-def _program(decision):
-    """The decision's scan paths, (K, 3) (every segment), or None when stalled."""
-    segments = getattr(decision, "segments", ())
-    if decision.path is None:
-        return None
-    if len(segments) > 1:
-        return np.stack([np.asarray(s.path) for s in segments])
-    return decision.path
-
-
-def _predicted_strips(trajectory, start, decision):
-    """Per-particle (K, 2) strips of the predicted motion over a step [µm].
-
-    The model's trajectory (N, K, 2) where recorded; else the straight line from `start`
-    (N, 2) to the decision's predicted positions; nothing for a stalled decision.
-    """
-    if decision.path is None:
-        return []
-    if trajectory is not None:
-        traj = np.asarray(trajectory, dtype=np.float64)
-        if traj.ndim == 3 and traj.shape[1] >= 2:
-            return list(traj)
-    a = np.asarray(start, dtype=np.float64)
-    b = np.asarray(getattr(decision, "predicted_positions", None), dtype=np.float64)
-    if b.shape != a.shape:
-        return []
-    return list(np.stack([a, b], axis=1))
-
-
-def _goals(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """Each particle's target under the optimal assignment [µm], shape (N, 2)."""
-    from tvflow.engine import assign
-
-    if len(positions) != len(targets) or len(positions) == 0:
-        return positions
-    return targets[np.asarray(assign(positions, targets))]
-
-
-def _min_pair(positions: np.ndarray) -> float:
-    from tvflow.engine import min_pair_distance
-
-    return float(min_pair_distance(positions))
 
 
 class RerunRigSink(RerunSink):

@@ -17,6 +17,7 @@ import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
+from tvflow.core import member
 
 from ._estimator import (
     DEFAULT_DETECTION_NOISE,
@@ -70,13 +71,7 @@ class CalibrationParams:
 
     def __post_init__(self) -> None:
         if self.calibrate is not None:
-            try:
-                mode = CalibrateMode(self.calibrate)
-            except ValueError:
-                choices = ", ".join(repr(m.value) for m in CalibrateMode)
-                raise ValueError(
-                    f"CalibrationParams.calibrate must be one of {choices}, got {self.calibrate!r}"
-                ) from None
+            mode = member("CalibrationParams.calibrate", self.calibrate, CalibrateMode)
             object.__setattr__(self, "calibrate", mode.value)
         for name in ("initial_velocity_factor", "forgetting_time", "tolerance", "gate"):
             v = getattr(self, name)

@@ -1,31 +1,24 @@
-"""Where a command's rerun recording goes: flags shared by simulate, run, serve and demo.
+"""An open rerun recording and where it goes: the native viewer, a running viewer, the web
+viewer served from this process, an .rrd file, or several at once.
 
-    --spawn          open the native viewer and stream to it
-    --connect [URL]  stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)
-    --serve-web      serve the web viewer from this process (stays up until Ctrl-C)
-    --rrd FILE       save the recording to FILE
-    --no-rerun       log nothing
-
-Several may be combined (e.g. ``--spawn --rrd run.rrd``). With none: spawn the viewer
-where a display is available, else save ``tvflow-<name>.rrd`` and say how to open it.
-
-Use as ``with rerun_from_args(args, name) as out: ... sinks=out.sinks() ...``: the
+`open_recording` opens one; `RerunOutput` is a context manager that always closes it: the
 recording is flushed and its file closed (footer written) on the way out, also on Ctrl-C
-or an error, so a partial recording still verifies with ``rerun rrd verify``.
+or an error, so a partial recording still verifies with ``rerun rrd verify``. What a user
+should read (where the file is, how to open it) goes to the `notify` callback the caller
+passes: the command line prints it. The flags that choose all this are the command line's
+(`tvflow._rerun_args`).
 """
 
 from __future__ import annotations
 
-import argparse
 import enum
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-from tvflow.core import count, output_path
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APPLICATION_ID = "tvflow"
@@ -38,38 +31,6 @@ class RerunTarget(str, enum.Enum):
     CONNECT = "connect"
     SERVE_WEB = "serve-web"
     RRD = "rrd"
-
-
-def add_rerun_args(parser: argparse.ArgumentParser) -> None:
-    """Add the rerun output flags (see the module docstring) to `parser`."""
-    g = parser.add_argument_group(
-        "rerun output",
-        "where the live view goes; default: the native viewer if a display is available, "
-        "else tvflow-<name>.rrd",
-    )
-    g.add_argument("--spawn", action="store_true", help="open the native rerun viewer")
-    g.add_argument(
-        "--connect",
-        nargs="?",
-        const=DEFAULT_CONNECT_URL,
-        default=None,
-        metavar="URL",
-        help=f"stream to a running viewer (default {DEFAULT_CONNECT_URL})",
-    )
-    g.add_argument(
-        "--serve-web",
-        action="store_true",
-        help="serve the web viewer from this process (until Ctrl-C)",
-    )
-    g.add_argument("--rrd", metavar="FILE", default=None, help="save the recording to FILE")
-    g.add_argument("--no-rerun", action="store_true", help="log nothing to rerun")
-    g.add_argument(
-        "--log-candidates",
-        type=int,
-        default=0,
-        metavar="K",
-        help="also draw K of each step's evaluated candidate paths at scan/candidates",
-    )
 
 
 def display_available() -> bool:
@@ -95,6 +56,9 @@ class RerunOutput:
         rrd_path: the file being written, if any.
         connect_url: the viewer streamed to, if any.
         web_url: the web viewer's address with ``--serve-web``.
+        quiet: say nothing when closed, unless an error is on its way up.
+        log_candidates: candidate paths per step that the sinks draw.
+        notify: receives what the user should read (the command line prints it).
     """
 
     recording: Any | None
@@ -104,6 +68,7 @@ class RerunOutput:
     web_url: str | None = None
     quiet: bool = False
     log_candidates: int = 0
+    notify: Callable[[str], None] | None = None
     _closed: bool = field(default=False, repr=False)
 
     def sinks(self, **options) -> list:
@@ -147,11 +112,16 @@ class RerunOutput:
         try:
             rec.flush(timeout_sec=30.0)
             if RerunTarget.SERVE_WEB in self.targets and not interrupted:
-                _wait_for_ctrl_c(self.web_url)
+                self._say(f"serving the web viewer at {self.web_url}; press Ctrl-C to stop")
+                _wait_for_ctrl_c()
         finally:
             rec.disconnect()
         if self.rrd_path is not None and (failed or not self.quiet):
-            print(self.describe(), file=sys.stderr)
+            self._say(self.describe())
+
+    def _say(self, text: str) -> None:
+        if self.notify is not None:
+            self.notify(text)
 
     def describe(self) -> str:
         """Where the recording went, and how to open a saved file."""
@@ -174,8 +144,7 @@ class RerunOutput:
         self.close(interrupted=exc_type is KeyboardInterrupt, failed=exc_type is not None)
 
 
-def _wait_for_ctrl_c(url: str | None) -> None:
-    print(f"serving the web viewer at {url}; press Ctrl-C to stop", file=sys.stderr)
+def _wait_for_ctrl_c() -> None:
     try:
         while True:
             time.sleep(1.0)
@@ -183,47 +152,32 @@ def _wait_for_ctrl_c(url: str | None) -> None:
         pass
 
 
-def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False) -> RerunOutput:
-    """Open the recording the flags of `add_rerun_args` ask for.
+def open_recording(
+    name: str,
+    targets: tuple[RerunTarget, ...],
+    *,
+    connect_url: str | None = None,
+    rrd_path: Path | None = None,
+    log_candidates: int = 0,
+    quiet: bool = False,
+    notify: Callable[[str], None] | None = None,
+) -> RerunOutput:
+    """Open a recording that goes to every one of `targets`.
 
     Args:
-        args: parsed arguments holding the rerun flags.
-        name: the run's name (scenario or demo): the recording's name and default file
-            ``tvflow-<name>.rrd``.
-        quiet: do not print where the recording went.
+        name: the run's name (scenario or demo), the recording's name.
+        targets: where it goes; `RerunTarget.SPAWN` and `RerunTarget.SERVE_WEB` exclude
+            each other (both listen on port 9876). Empty: nothing is logged.
+        connect_url: the viewer of `RerunTarget.CONNECT`.
+        rrd_path: the file of `RerunTarget.RRD` (checked by the caller).
+        log_candidates: candidate paths per step the sinks draw (`scan/candidates`).
+        quiet: say nothing when closed, unless an error is on its way up.
+        notify: receives what the user should read.
     """
-    if getattr(args, "no_rerun", False):
-        return RerunOutput(recording=None, quiet=quiet)
-    log_candidates = count("--log-candidates", getattr(args, "log_candidates", 0) or 0)
-    targets: list[RerunTarget] = []
-    if getattr(args, "spawn", False):
-        targets.append(RerunTarget.SPAWN)
-    if getattr(args, "connect", None):
-        targets.append(RerunTarget.CONNECT)
-    if getattr(args, "serve_web", False):
-        targets.append(RerunTarget.SERVE_WEB)
-    rrd = getattr(args, "rrd", None)
-    if rrd:
-        targets.append(RerunTarget.RRD)
-    chosen = False
     if not targets:
-        if display_available():
-            targets.append(RerunTarget.SPAWN)
-        else:
-            targets.append(RerunTarget.RRD)
-            rrd = default_rrd_path(name)
-            chosen = True
+        return RerunOutput(recording=None, quiet=quiet, notify=notify)
     if RerunTarget.SPAWN in targets and RerunTarget.SERVE_WEB in targets:
         raise ValueError("--spawn and --serve-web both listen on port 9876; pick one")
-    rrd_path = None
-    if rrd:
-        # Checked before anything runs: a bad path fails now, not after the run.
-        rrd_path = output_path("--rrd", rrd)
-        again = " (overwriting the recording there)" if rrd_path.exists() else ""
-        if chosen and not quiet:
-            print(f"no display: saving the rerun recording to {rrd_path}{again}", file=sys.stderr)
-        elif again and not quiet:
-            print(f"rerun: overwriting {rrd_path}", file=sys.stderr)
     import rerun as rr
 
     rec = rr.RecordingStream(APPLICATION_ID, make_default=False, make_thread_default=False)
@@ -232,15 +186,16 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
         targets=tuple(targets),
         quiet=quiet,
         log_candidates=log_candidates,
+        notify=notify,
     )
     sinks: list[Any] = []
     if RerunTarget.SPAWN in targets:
         rec.spawn(connect=False)
         out.connect_url = DEFAULT_CONNECT_URL
         sinks.append(rr.GrpcSink(DEFAULT_CONNECT_URL))
-    if RerunTarget.CONNECT in targets and args.connect != out.connect_url:
-        out.connect_url = args.connect
-        sinks.append(rr.GrpcSink(args.connect))
+    if RerunTarget.CONNECT in targets and connect_url != out.connect_url:
+        out.connect_url = connect_url
+        sinks.append(rr.GrpcSink(connect_url or DEFAULT_CONNECT_URL))
     if RerunTarget.SERVE_WEB in targets:
         server = rr.GrpcServerSink()
         sinks.append(server)
