@@ -107,14 +107,56 @@ def scenario_from_dict(
     seed = r.integer(data.get("seed", 0), "seed", lo=0)
     label = r.string(data.get("name", name or Path(source).stem), "name")
     description = r.string(data.get("description", ""), "description")
+    flow, period = _flow_and_period(r, data)
+    obj_t = r.table(data, "objective")
+    r.keys(obj_t, SCENARIO_FIELDS["objective"], "objective")
+    obj_t = {k: v for k, v in obj_t.items() if k not in GOAL_OBJECTIVE_KEYS}
+    for key, value in obj_t.items():
+        r.number(value, f"objective.{key}")
+    objective = r.build(ObjectiveParams, obj_t, "objective")
+    controller = _controller(r, data, flow, period)
+    particles, targets, assign_mode = _layouts(r, data)
+    run_t = r.table(data, "run")
+    r.keys(run_t, SCENARIO_FIELDS["run"], "run")
+    run, plant, pipeline = _run(r, run_t, r.table(data, "particles"), period)
+    goal, goal_keys = _goal(r, data, targets, layout_count(particles), run.stop_rms, assign_mode)
+    if goal is not None and not controller_class(controller.method).hard_constraints:
+        if goal.zones or any(st.apart for st in goal.stages):
+            raise r.fail(
+                f"objective.apart and [[zones]] need controller.method = 'mpc' (a "
+                f"controller that keeps hard constraints), got {controller.method!r}"
+            )
+    mode, calibration = _model(r, data)
+    return Scenario(
+        name=label,
+        description=description,
+        seed=seed,
+        flow=flow,
+        true_flow=_true_flow(r, run_t, flow),
+        period=period,
+        objective=objective,
+        controller=controller,
+        particles=particles,
+        targets=targets,
+        run=run,
+        plant=plant,
+        mode=mode,
+        calibration=calibration,
+        pipeline=pipeline,
+        assign=assign_mode,
+        goal=goal,
+        goal_keys=goal_keys,
+    )
 
+
+def _flow_and_period(r: ScenarioReader, data: dict) -> tuple[FlowParams, float]:
+    """[flow] and [step] duration [s], which must hold at least one scan."""
     flow_t = r.table(data, "flow")
     r.keys(flow_t, SCENARIO_FIELDS["flow"], "flow")
     for key, value in flow_t.items():
         if key != "amplitude":
             r.number(value, f"flow.{key}")
     flow = r.build(FlowParams, flow_t, "flow")
-
     step_t = r.table(data, "step")
     r.keys(step_t, SCENARIO_FIELDS["step"], "step")
     period = r.number(step_t.get("duration", 3.35), "step.duration", lo=0.0, lo_open=True)
@@ -122,23 +164,20 @@ def scenario_from_dict(
         raise r.fail(
             f"step.duration = {period:g} s holds no scan at f = {flow.scan_frequency:g} Hz"
         )
+    return flow, period
 
-    obj_t = r.table(data, "objective")
-    r.keys(obj_t, SCENARIO_FIELDS["objective"], "objective")
-    obj_t = {k: v for k, v in obj_t.items() if k not in GOAL_OBJECTIVE_KEYS}
-    for key, value in obj_t.items():
-        r.number(value, f"objective.{key}")
-    objective = r.build(ObjectiveParams, obj_t, "objective")
 
+def _controller(r: ScenarioReader, data: dict, flow: FlowParams, period: float):
+    """[controller] as `ControllerParams`; its durations [s] in (0, period], each a scan."""
     ctl_t = dict(r.table(data, "controller"))
     r.keys(ctl_t, SCENARIO_FIELDS["controller"], "controller")
     if "method" in ctl_t:
         r.string(ctl_t["method"], "controller.method")
     else:
         ctl_t["method"] = DEFAULT_METHOD
-    for key in ("segments", "horizon"):
+    for key, lo in (("segments", 1), ("horizon", 1), ("max_candidates", 1), ("batch", 1)):
         if key in ctl_t:
-            r.integer(ctl_t[key], f"controller.{key}", lo=1)
+            r.integer(ctl_t[key], f"controller.{key}", lo=lo)
     if "max_temperature_rise" in ctl_t:
         r.number(
             ctl_t["max_temperature_rise"], "controller.max_temperature_rise", lo=0.0, lo_open=True
@@ -146,9 +185,6 @@ def scenario_from_dict(
     for key in ("required_improvement", "min_path_distance", "distance_cap_factor"):
         if key in ctl_t:
             r.number(ctl_t[key], f"controller.{key}")
-    for key in ("max_candidates", "batch"):
-        if key in ctl_t:
-            r.integer(ctl_t[key], f"controller.{key}", lo=1)
     if "repulsion_frames" in ctl_t:
         r.integer(ctl_t["repulsion_frames"], "controller.repulsion_frames", lo=0)
     if "window" in ctl_t:
@@ -164,16 +200,18 @@ def scenario_from_dict(
         for i, d in enumerate(ctl_t["durations"]):
             if flow.scan_count(d) < 1:
                 raise r.fail(f"controller.durations[{i}] = {d:g} s holds no scan")
-    if "distance_cap" in ctl_t and not isinstance(ctl_t["distance_cap"], bool):
-        raise r.fail(
-            f"controller.distance_cap must be true or false, got {ctl_t['distance_cap']!r}"
-        )
+    if "distance_cap" in ctl_t:
+        r.boolean(ctl_t["distance_cap"], "controller.distance_cap")
     controller = r.build(ControllerParams, ctl_t, "controller")
     try:
         controller_class(controller.method)  # a plug-in must be a Controller subclass
     except ValueError as exc:
         raise r.fail(str(exc)) from None
+    return controller
 
+
+def _layouts(r: ScenarioReader, data: dict):
+    """(particles, targets or None, assign mode) of [particles] and [targets]."""
     if "particles" not in data:
         raise r.fail("[particles] is required")
     particles = r.layout(r.table(data, "particles"), "particles")
@@ -185,19 +223,17 @@ def scenario_from_dict(
         raise r.fail("[targets] is required (unless pair objectives or stages give the goal)")
     goal_given = goal_given or bool(GOAL_TARGET_KEYS & set(targets_t))
     targets = r.layout(targets_t, "targets", optional=goal_given)
-    assign_mode = r.string(
-        targets_t.get("assign", TargetAssignment.HUNGARIAN.value), "targets.assign"
-    )
-    if assign_mode not in {a.value for a in TargetAssignment}:
-        choices = ", ".join(repr(a.value) for a in TargetAssignment)
-        raise r.fail(f"targets.assign must be one of {choices}, got {assign_mode!r}")
+    assign = targets_t.get("assign", TargetAssignment.HUNGARIAN.value)
+    assign_mode = r.choice(r.string(assign, "targets.assign"), TargetAssignment, "targets.assign")
     n_p = layout_count(particles)
     if not goal_given and n_p != layout_count(targets):
         n_t = layout_count(targets)
         raise r.fail(f"particles and targets differ in count: {n_p} particles, {n_t} targets")
+    return particles, targets, assign_mode
 
-    run_t = r.table(data, "run")
-    r.keys(run_t, SCENARIO_FIELDS["run"], "run")
+
+def _run(r: ScenarioReader, run_t: dict, particles_t: dict, period: float):
+    """(RunParams, PlantParams, PipelineParams) of [run] (and the beads' sizes of [particles])."""
     run_kw: dict[str, object] = {}
     plant_kw: dict[str, object] = {}
     for key in ("max_steps", "max_stalled_steps"):
@@ -208,9 +244,7 @@ def scenario_from_dict(
     if "record_every" in run_t:
         run_kw["record_every"] = r.integer(run_t["record_every"], "run.record_every", lo=1)
     if "pipeline" in run_t:
-        if not isinstance(run_t["pipeline"], bool):
-            raise r.fail(f"run.pipeline must be true or false, got {run_t['pipeline']!r}")
-        run_kw["pipeline"] = run_t["pipeline"]
+        run_kw["pipeline"] = r.boolean(run_t["pipeline"], "run.pipeline")
     pipe_kw: dict[str, object] = {}
     if "pipeline_tolerance" in run_t:
         pipe_kw["tolerance"] = r.number(
@@ -223,7 +257,6 @@ def scenario_from_dict(
                 f"run.pipeline_reserve must be below the period {period:g} s, got {reserve!r}"
             )
         pipe_kw["reserve"] = reserve
-    pipeline = PipelineParams(**pipe_kw)  # type: ignore[arg-type]
     if "decision_time" in run_t:
         v = run_t["decision_time"]
         run_kw["decision_time"] = (
@@ -234,35 +267,31 @@ def scenario_from_dict(
     for key in ("diffusion", "detection_noise"):
         if key in run_t:
             plant_kw[key] = r.number(run_t[key], f"run.{key}", lo=0.0)
-    if "diffusion_substeps" in run_t:
-        plant_kw["diffusion_substeps"] = r.integer(
-            run_t["diffusion_substeps"], "run.diffusion_substeps", lo=1
-        )
-    if "frames_per_step" in run_t:
-        plant_kw["frames_per_step"] = r.integer(run_t["frames_per_step"], "run.frames_per_step")
+    for key, lo in (("diffusion_substeps", 1), ("frames_per_step", 0)):
+        if key in run_t:
+            plant_kw[key] = r.integer(run_t[key], f"run.{key}", lo=lo)
     if "excluded_volume" in run_t:
-        if not isinstance(run_t["excluded_volume"], bool):
-            raise r.fail(
-                f"run.excluded_volume must be true or false, got {run_t['excluded_volume']!r}"
-            )
-        plant_kw["excluded_volume"] = run_t["excluded_volume"]
-    particles_t = r.table(data, "particles")
+        plant_kw["excluded_volume"] = r.boolean(run_t["excluded_volume"], "run.excluded_volume")
+    plant_kw.update(_bead_sizes(r, particles_t))
+    run = r.build(RunParams, run_kw, "run")
+    plant = r.build(PlantParams, plant_kw, "run")
+    return run, plant, PipelineParams(**pipe_kw)  # type: ignore[arg-type]
+
+
+def _bead_sizes(r: ScenarioReader, particles_t: dict) -> dict[str, float]:
+    """[particles] radius > 0 and radius_sd >= 0 [µm], where given."""
+    out = {}
     if "radius" in particles_t:
-        plant_kw["radius"] = r.number(particles_t["radius"], "particles.radius", lo=0.0)
-        if plant_kw["radius"] == 0:
+        out["radius"] = r.number(particles_t["radius"], "particles.radius", lo=0.0)
+        if out["radius"] == 0:
             raise r.fail("particles.radius must be > 0 µm, got 0")
     if "radius_sd" in particles_t:
-        plant_kw["radius_sd"] = r.number(particles_t["radius_sd"], "particles.radius_sd", lo=0.0)
-    run = r.build(RunParams, run_kw, "run")
-    goal, goal_keys = _goal(r, data, targets, n_p, run.stop_rms, assign_mode)
-    if goal is not None and not controller_class(controller.method).hard_constraints:
-        hard = goal.zones or any(st.apart for st in goal.stages)
-        if hard:
-            raise r.fail(
-                f"objective.apart and [[zones]] need controller.method = 'mpc' (a "
-                f"controller that keeps hard constraints), got {controller.method!r}"
-            )
-    plant = r.build(PlantParams, plant_kw, "run")
+        out["radius_sd"] = r.number(particles_t["radius_sd"], "particles.radius_sd", lo=0.0)
+    return out
+
+
+def _true_flow(r: ScenarioReader, run_t: dict, flow: FlowParams) -> FlowParams:
+    """The plant's flow: `flow` with [run] true_velocity_factor / true_amplitude."""
     tv = run_t.get("true_velocity_factor")
     if tv is not None:
         tv = r.number(tv, "run.true_velocity_factor", lo=0.0, lo_open=True)
@@ -270,23 +299,20 @@ def scenario_from_dict(
     if ta is not None:
         ta = r.string(ta, "run.true_amplitude")
     try:
-        true_flow = true_flow_params(flow, velocity_factor=tv, amplitude=ta)
+        return true_flow_params(flow, velocity_factor=tv, amplitude=ta)
     except ValueError as exc:
         raise r.fail(str(exc).replace("FlowParams.amplitude", "run.true_amplitude")) from None
 
+
+def _model(r: ScenarioReader, data: dict) -> tuple[str, CalibrationParams]:
+    """(trajectory mode, online-calibration settings) of [model]."""
     model_t = r.table(data, "model")
     r.keys(model_t, SCENARIO_FIELDS["model"], "model")
-    mode = r.string(model_t.get("mode", DEFAULT_MODE), "model.mode")
-    if mode not in {m.value for m in Mode}:
-        choices = ", ".join(repr(m.value) for m in Mode)
-        raise r.fail(f"model.mode must be one of {choices}, got {mode!r}")
+    mode = r.choice(r.string(model_t.get("mode", DEFAULT_MODE), "model.mode"), Mode, "model.mode")
     cal_kw: dict[str, object] = {}
     if "calibrate" in model_t:
         cal = r.string(model_t["calibrate"], "model.calibrate")
-        if cal not in {m.value for m in CalibrateMode}:
-            choices = ", ".join(repr(m.value) for m in CalibrateMode)
-            raise r.fail(f"model.calibrate must be one of {choices}, got {cal!r}")
-        cal_kw["calibrate"] = cal
+        cal_kw["calibrate"] = r.choice(cal, CalibrateMode, "model.calibrate")
     for key in ("initial_velocity_factor", "forgetting_time"):
         if key in model_t:
             cal_kw[key] = r.number(model_t[key], f"model.{key}", lo=0.0, lo_open=True)
@@ -295,33 +321,8 @@ def scenario_from_dict(
             model_t["calibration_tolerance"], "model.calibration_tolerance", lo=0.0, lo_open=True
         )
     if "estimate_drift" in model_t:
-        if not isinstance(model_t["estimate_drift"], bool):
-            raise r.fail(
-                f"model.estimate_drift must be true or false, got {model_t['estimate_drift']!r}"
-            )
-        cal_kw["estimate_drift"] = model_t["estimate_drift"]
-    calibration = CalibrationParams(**cal_kw)  # type: ignore[arg-type]
-
-    return Scenario(
-        name=label,
-        description=description,
-        seed=seed,
-        flow=flow,
-        true_flow=true_flow,
-        period=period,
-        objective=objective,
-        controller=controller,
-        particles=particles,
-        targets=targets,
-        run=run,
-        plant=plant,
-        mode=mode,
-        calibration=calibration,
-        pipeline=pipeline,
-        assign=assign_mode,
-        goal=goal,
-        goal_keys=goal_keys,
-    )
+        cal_kw["estimate_drift"] = r.boolean(model_t["estimate_drift"], "model.estimate_drift")
+    return mode, CalibrationParams(**cal_kw)  # type: ignore[arg-type]
 
 
 def _goal(r: ScenarioReader, data: dict, targets, count: int, stop_rms: float, assign_mode: str):
