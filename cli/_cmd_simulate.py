@@ -81,9 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from tvflow._rerun_args import rerun_from_args
     from tvflow.core import count, output_path
     from tvflow.engine import builtin_scenarios, load_scenario, simulate_scenario
-    from tvflow.viz import ProgressSink, summary_table
-
-    from ._report import summary_rows
+    from tvflow.viz import ProgressSink
 
     if args.list:
         for name in builtin_scenarios():
@@ -131,6 +129,22 @@ def run(args: argparse.Namespace) -> int:
             sinks=[*sinks, *rerun.sinks()],
         )
     summary = result.to_dict()
+    _print_report(scenario, seed, result, summary, out)
+    if args.json is not None:
+        text = json.dumps(summary, indent=2, allow_nan=False)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n", encoding="utf-8")
+    return 0
+
+
+def _print_report(scenario, seed: int, result, summary: dict, out) -> None:
+    """The run in one line, the summary table, the online v estimate and a stall's reason."""
+    from tvflow.viz import summary_table
+
+    from ._report import summary_rows
+
     state = "converged" if result.converged else f"not converged ({result.stop_reason})"
     print(
         f"{scenario.name} (seed {seed}, {scenario.controller.method}): {state} after "
@@ -152,10 +166,3 @@ def run(args: argparse.Namespace) -> int:
         )
     if summary.get("stall_reason"):
         print(f"stalled: {summary['stall_reason']}", file=out)
-    if args.json is not None:
-        text = json.dumps(summary, indent=2, allow_nan=False)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n", encoding="utf-8")
-    return 0

@@ -41,3 +41,62 @@ def test_no_argparse_and_no_print_outside_the_command_line():
             ):
                 offenders.append(f"{_where(path, node)}: print(")
     assert offenders == []
+
+
+MODULE_MAX_LINES = 500
+FUNCTION_MAX_LINES = 80
+
+OVER_THE_LIMITS = {
+    # Still over at the docs helper's last landing for issue 17 (item 6): each entry goes
+    # when it is split. Nothing may join this list.
+    "kernels/_stepmap.py",
+    "kernels/_ti_stepmap.py",
+    "kernels/_ti_flow.py:make",
+    "kernels/_ti_stepmap.py:make",
+    "engine/_goal_spec.py",
+    "engine/_loop.py",
+    "engine/_loop.py:_step",
+    "engine/_results.py:to_dict",
+    "engine/_setup.py:loop_setup",
+    "engine/calibration/_offline.py:fit_velocity_factor",
+    "hardware/_rig.py:act",
+    "hardware/testing.py",
+    "studies/_sweep_run.py:run_sweep",
+    "studies/_tune.py:run_tune",
+    "cli/_cmd_run.py:run",
+    "cli/_cmd_serve.py:serve",
+}
+"""Modules ("folder/file.py") and functions ("folder/file.py:name") known to be too long."""
+
+
+def _sizes() -> dict[str, int]:
+    """Lines of every library module, and of every function in it ("path:name")."""
+    sizes = {}
+    for path in sorted(p for d in (*LIBRARY, "cli") for p in (ROOT / d).rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        text = path.read_text(encoding="utf-8")
+        sizes[rel] = len(text.splitlines())
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                key = f"{rel}:{node.name}"
+                length = (node.end_lineno or node.lineno) - node.lineno + 1
+                sizes[key] = max(sizes.get(key, 0), length)
+    return sizes
+
+
+def _over(sizes: dict[str, int]) -> set[str]:
+    return {
+        key
+        for key, n in sizes.items()
+        if n > (FUNCTION_MAX_LINES if ":" in key else MODULE_MAX_LINES)
+    }
+
+
+def test_no_new_module_over_500_lines_and_no_new_function_over_80():
+    over = _over(_sizes())
+    assert over - OVER_THE_LIMITS == set(), "split these (docs/architecture.md, house rules)"
+
+
+def test_the_size_check_counts_what_it_should():
+    over = _over({"a/b.py": 501, "a/b.py:f": 81, "a/c.py": 500, "a/c.py:g": 80})
+    assert over == {"a/b.py", "a/b.py:f"}
