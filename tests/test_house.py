@@ -64,7 +64,6 @@ OVER_THE_LIMITS = {
     "studies/_sweep_run.py:run_sweep",
     "studies/_tune.py:run_tune",
     "cli/_cmd_run.py:run",
-    "cli/_cmd_serve.py:serve",
 }
 """Modules ("folder/file.py") and functions ("folder/file.py:name") known to be too long."""
 
