@@ -53,7 +53,7 @@ OVER_THE_LIMITS = {
     "kernels/_ti_stepmap.py",
     "kernels/_ti_flow.py:make",
     "kernels/_ti_stepmap.py:make",
-    "engine/_goal_spec.py",
+    "core/_goals.py",
     "engine/_loop.py",
     "engine/_loop.py:_step",
     "engine/_results.py:to_dict",
