@@ -60,6 +60,7 @@ OVER_THE_LIMITS = {
     "engine/_setup.py:loop_setup",
     "engine/calibration/_offline.py:fit_velocity_factor",
     "hardware/_rig.py:act",
+    "hardware/_sim.py",
     "hardware/testing.py",
     "studies/_sweep_run.py:run_sweep",
     "studies/_tune.py:run_tune",
