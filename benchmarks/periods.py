@@ -57,13 +57,15 @@ def scenario(
     serial: bool,
     method: str | None = None,
 ):
-    from tvflow.engine import DEFAULT_METHOD, scenario_from_dict
+    from tvflow.engine import scenario_from_dict
 
     side = round(math.sqrt(count))
     grid = {"rows": side, "cols": side, "spacing": 10.0, "centre": [0.0, 0.0]}
     half = 5.0 * side + 20.0
-    controller: dict = {"method": method or DEFAULT_METHOD, "window": [-half, -half, half, half]}
-    if controller["method"] == "best-of-batch":
+    controller: dict = {"window": [-half, -half, half, half]}
+    if method is not None:  # else the scenario's default controller
+        controller["method"] = method
+    if method == "best-of-batch":
         controller.update(
             max_candidates=candidates,
             batch=candidates,
@@ -144,15 +146,13 @@ def machine() -> dict:
 
 
 def main(argv=None) -> int:
-    from tvflow.engine import DEFAULT_METHOD
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--periods", type=float, nargs="+", default=list(PERIODS))
     ap.add_argument("--counts", type=int, nargs="+", default=[9, 25])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--last", type=int, default=150)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--method", default=DEFAULT_METHOD, help="controller (default: the default)")
+    ap.add_argument("--method", default=None, help="controller (default: the scenario default)")
     ap.add_argument("--candidates", type=int, default=8192, help="best-of-batch's cap")
     ap.add_argument("--busy", type=int, default=0, help="busy processes competing meanwhile")
     ap.add_argument("--serial", action="store_true", help="the serial loop instead")
@@ -198,7 +198,7 @@ def main(argv=None) -> int:
             "load_average_1min": [load_before, os.getloadavg()[0]],
             "busy_processes": args.busy,
             "loop": "serial" if args.serial else "pipelined",
-            "method": args.method,
+            "method": args.method or "default",
             "candidates": args.candidates,
             "steps": args.steps,
             "last": args.last,

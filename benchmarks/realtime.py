@@ -62,9 +62,16 @@ def run_case(
     busy: int,
     rms_bar: float | None,
     seed: int,
+    method: str | None = None,
 ) -> dict:
     sc = periods.scenario(
-        count=count, period=period, steps=steps, seed=seed, candidates=8192, serial=False
+        count=count,
+        period=period,
+        steps=steps,
+        seed=seed,
+        candidates=8192,
+        serial=False,
+        method=method,
     )
     load = os.getloadavg()[0]
     with periods.busy(busy):
@@ -75,12 +82,12 @@ def run_case(
     return out
 
 
-def run_memory(steps: int, seed: int) -> dict:
+def run_memory(steps: int, seed: int, method: str | None = None) -> dict:
     """RSS per step of a long run at T = 0.02 s; the quarters' medians compared."""
     from tvflow.engine import simulate_scenario
 
     sc = periods.scenario(
-        count=9, period=0.02, steps=steps, seed=seed, candidates=8192, serial=False
+        count=9, period=0.02, steps=steps, seed=seed, candidates=8192, serial=False, method=method
     )
     rss: list[float] = []
 
@@ -112,6 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--memory-steps", type=int, default=20_000)
+    ap.add_argument("--method", default=None, help="controller (default: the scenario default)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     rows = []
@@ -127,6 +135,7 @@ def main(argv=None) -> int:
                 busy=2,
                 rms_bar=0.15,
                 seed=args.seed,
+                method=args.method,
             )
         )
     if "fast" in args.cases:
@@ -141,12 +150,13 @@ def main(argv=None) -> int:
                     busy=0,
                     rms_bar=None,
                     seed=args.seed,
+                    method=args.method,
                 )
             )
     for row in rows:
         print(periods.line(row) + ("  met" if row["meets_bar"] else "  MISSED"))
     if "memory" in args.cases:
-        mem = run_memory(args.memory_steps, args.seed)
+        mem = run_memory(args.memory_steps, args.seed, args.method)
         rows.append(mem)
         print(
             f"# memory: {mem['steps']} steps at 0.02 s: RSS {mem['rss_mb_second_quarter']:.1f} MB "
@@ -155,7 +165,8 @@ def main(argv=None) -> int:
         )
     out = args.json or Path(__file__).with_name("results") / "realtime.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({**periods.machine(), "rows": rows}, indent=2) + "\n")
+    doc = {**periods.machine(), "method": args.method or "default", "rows": rows}
+    out.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"# wrote {out}")
     return 0
 
