@@ -435,6 +435,9 @@ class ModelPredictive(SegmentChecks, SampledController):
         n = self.schedule[j][1]
         x = np.array(paths, dtype=np.float64).reshape(-1, 3)
         M = len(x)
+        if self.work.remaining() <= 0:  # the deadline came: the batch's paths as they are
+            final = self.model.trajectories(p, x, scan_count=n)
+            return [SegmentPlan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
         final, A = self.residual_jacobians(p, x, n)
         best = np.array([self._sigma(f, goal) for f in final])
         lam = np.full(M, 0.1)
