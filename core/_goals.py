@@ -19,6 +19,7 @@ import numpy as np
 
 from ._errors import TvflowValueError
 from ._transport import TransportPath, grid_positions, ring_positions
+from ._validate import member
 from ._zones import Zone
 
 __all__ = [
@@ -417,12 +418,8 @@ def _grid_points(value: dict, where: str) -> np.ndarray:
 def _placement(targets: dict, key: str) -> dict:
     out: dict = {}
     if "placement" in targets:
-        value = targets["placement"]
-        choices = {m.value for m in Placement}
-        if value not in choices:
-            names = ", ".join(repr(m.value) for m in Placement)
-            raise _fail(f"{key}.placement must be one of {names}, got {value!r}")
-        out["placement"] = value
+        value = member(f"{key}.placement", targets["placement"], Placement, error=GoalSpecError)
+        out["placement"] = value.value
     if "anchor" in targets:
         out["anchor"] = _vec(targets["anchor"], f"{key}.anchor")
     if "anchor_weight" in targets:

@@ -20,13 +20,12 @@ each on the predicted outcome of the ones before (the AOD switches paths between
    must pass each other), a beam search over H steps (`_planner.plan_horizon`) looks for
    a first step whose H-step outcome is better, and applies it.
 
-Constraints: path centres stay in the window; `min_path_distance`; and
-`max_temperature_rise`, checked at the particles' positions at the start, at frames
-during, and at the end of every segment (`_temperature`). The hard constraints of
-`set_constraints` (`Constraints`: apart pairs and protected zones) reject a candidate
-whose path touches or heats a zone, or whose predicted trajectory, sampled every
-n / `CONSTRAINT_FRAMES` scans, brings an apart pair too close or a bead into a keep-out
-zone.
+Constraints: path centres stay in the window; `min_path_distance`; and `max_temperature_rise`,
+checked at the particles' positions at the start, at frames during, and at the end of every
+segment (`_temperature`). The hard constraints of `set_constraints` (`Constraints`: apart pairs
+and protected zones) reject a candidate whose path touches or heats a zone, or whose predicted
+trajectory, sampled every n / `CONSTRAINT_FRAMES` scans, brings an apart pair too close or a
+bead into a keep-out zone.
 """
 
 from __future__ import annotations

@@ -54,7 +54,16 @@ def test_a_controller_from_pythonpath_runs_with_tvflow_simulate(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     out = tmp_path / "summary.json"
     run = subprocess.run(
-        [sys.executable, "-m", "tvflow", "simulate", "plug-in.toml", "--json", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "tvflow",
+            "simulate",
+            "plug-in.toml",
+            "--json",
+            str(out),
+            "--no-rerun",
+        ],
         cwd=tmp_path,
         env=env,
         capture_output=True,
