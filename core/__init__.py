@@ -40,7 +40,7 @@ from ._goals import (
     message_goal_keys,
     ring_layout,
 )
-from ._plant import ActOutcome, Observation, Plant
+from ._plant import ActOutcome, Observation, Plant, frozen_array
 from ._scan import ScanSegment, scan_segments, segments_json
 from ._stop import NORMAL_ENDS, StopReason
 from ._transport import TransportPath, grid_positions, ring_positions
@@ -87,6 +87,7 @@ __all__ = [
     "count",
     "did_you_mean",
     "finite_real",
+    "frozen_array",
     "goal_from_dict",
     "grid_positions",
     "member",

@@ -19,7 +19,9 @@ import numpy as np
 from ._goals import Goal
 
 
-def _frozen(a, dtype=np.float64):
+def frozen_array(a, dtype=np.float64) -> np.ndarray | None:
+    """A read-only copy of `a` as `dtype` (None stays None): for the frozen dataclasses
+    that hold arrays (observations, outcomes, records), so that nobody edits them."""
     if a is None:
         return None
     a = np.array(a, dtype=dtype)
@@ -72,9 +74,9 @@ class Observation:
             raise ValueError(f"Observation.positions must have shape (N, 2), got {p.shape}")
         p.setflags(write=False)
         object.__setattr__(self, "positions", p)
-        object.__setattr__(self, "true_positions", _frozen(self.true_positions))
-        object.__setattr__(self, "fresh", _frozen(self.fresh, bool))
-        object.__setattr__(self, "targets", _frozen(self.targets))
+        object.__setattr__(self, "true_positions", frozen_array(self.true_positions))
+        object.__setattr__(self, "fresh", frozen_array(self.fresh, bool))
+        object.__setattr__(self, "targets", frozen_array(self.targets))
         if self.time is not None:
             object.__setattr__(self, "time", float(self.time))
         if self.frame is not None:
@@ -83,7 +85,7 @@ class Observation:
                 f = f.view()
                 f.setflags(write=False)
             object.__setattr__(self, "frame", f)
-        object.__setattr__(self, "pixel_to_sample", _frozen(self.pixel_to_sample))
+        object.__setattr__(self, "pixel_to_sample", frozen_array(self.pixel_to_sample))
         object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
 
     @property
@@ -123,7 +125,7 @@ class ActOutcome:
     peak_temperature_rise: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "trajectory", _frozen(self.trajectory))
+        object.__setattr__(self, "trajectory", frozen_array(self.trajectory))
         object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
         mpd = self.min_pair_distance
         if mpd is not None:

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import ScanSegment, count, finite_real, plain
+from tvflow.core import ScanSegment, count, finite_real, frozen_array, plain
 
 from ._deadline import deadline_setting
 from ._registry import controller_names, resolve_controller
@@ -190,14 +190,6 @@ class ControllerParams:
         )
 
 
-def _frozen(a: np.ndarray | None) -> np.ndarray | None:
-    if a is None:
-        return None
-    a = np.array(a, dtype=np.float64)
-    a.setflags(write=False)
-    return a
-
-
 CANDIDATE_SAMPLE = 256
 """How many evaluated candidate paths a `Decision` keeps for drawing."""
 
@@ -247,13 +239,13 @@ class Decision:
     peak_temperature_rise: float = math.nan
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "path", _frozen(self.path))
+        object.__setattr__(self, "path", frozen_array(self.path))
         segs = tuple(self.segments)
         if not segs and self.path is not None:
             segs = (ScanSegment(self.path, self.duration, self.scan_count),)
         object.__setattr__(self, "segments", segs)
-        object.__setattr__(self, "candidate_paths", _frozen(self.candidate_paths))
-        object.__setattr__(self, "predicted_positions", _frozen(self.predicted_positions))
+        object.__setattr__(self, "candidate_paths", frozen_array(self.candidate_paths))
+        object.__setattr__(self, "predicted_positions", frozen_array(self.predicted_positions))
 
     @property
     def stalled(self) -> bool:

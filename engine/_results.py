@@ -10,17 +10,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from tvflow.core import StopReason, segments_json
+from tvflow.core import StopReason, frozen_array, segments_json
 
 from ._objective import min_pair_distance
-
-
-def _frozen(a, dtype=np.float64):
-    if a is None:
-        return None
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,7 +45,7 @@ class RunStart:
 
     def __post_init__(self) -> None:
         for name in ("targets", "positions", "observed", "pixel_to_sample"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen_array(getattr(self, name)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,8 +70,8 @@ class GoalRecord:
     zone_temperature_rise: float = math.nan
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "placed", _frozen(self.placed))
-        object.__setattr__(self, "centre", _frozen(self.centre))
+        object.__setattr__(self, "placed", frozen_array(self.placed))
+        object.__setattr__(self, "centre", frozen_array(self.centre))
 
     def to_dict(self) -> dict:
         """The placement as JSON: {"centre_um", "rotation_rad", "points_um"}, or None
@@ -194,9 +186,9 @@ class StepRecord:
             "predicted_positions",
             "pixel_to_sample",
         ):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
-        object.__setattr__(self, "assignment", _frozen(self.assignment, np.intp))
-        object.__setattr__(self, "fresh", _frozen(self.fresh, bool))
+            object.__setattr__(self, name, frozen_array(getattr(self, name)))
+        object.__setattr__(self, "assignment", frozen_array(self.assignment, np.intp))
+        object.__setattr__(self, "fresh", frozen_array(self.fresh, bool))
         if self.applied is None:
             object.__setattr__(self, "applied", getattr(self.decision, "path", None) is not None)
 
@@ -292,9 +284,9 @@ class RunSummary:
     rms_history_stride: int = 1
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "rms_history", _frozen(self.rms_history))
-        object.__setattr__(self, "final_positions", _frozen(self.final_positions))
-        object.__setattr__(self, "final_observed", _frozen(self.final_observed))
+        object.__setattr__(self, "rms_history", frozen_array(self.rms_history))
+        object.__setattr__(self, "final_positions", frozen_array(self.final_positions))
+        object.__setattr__(self, "final_observed", frozen_array(self.final_observed))
 
     def to_dict(self) -> dict:
         """The JSON-ready summary (the `--json` contract; NaN and empty medians are null).
