@@ -119,7 +119,9 @@ def scenario_from_dict(
     run_t = r.table(data, "run")
     r.keys(run_t, SCENARIO_FIELDS["run"], "run")
     run, plant, pipeline = _run(r, run_t, r.table(data, "particles"), period)
-    goal, goal_keys = _goal(r, data, targets, layout_count(particles), run.stop_rms, assign_mode)
+    goal, goal_keys = _goal(
+        r, data, targets, layout_count(particles), run.stop_rms, assign_mode, plant.radius
+    )
     if goal is not None and not controller_class(controller.method).hard_constraints:
         if goal.zones or any(st.apart for st in goal.stages):
             raise r.fail(
@@ -325,8 +327,17 @@ def _model(r: ScenarioReader, data: dict) -> tuple[str, CalibrationParams]:
     return mode, CalibrationParams(**cal_kw)  # type: ignore[arg-type]
 
 
-def _goal(r: ScenarioReader, data: dict, targets, count: int, stop_rms: float, assign_mode: str):
-    """(Goal or None, the goal's keys as given) of a scenario mapping."""
+def _goal(
+    r: ScenarioReader,
+    data: dict,
+    targets,
+    count: int,
+    stop_rms: float,
+    assign_mode: str,
+    radius: float,
+):
+    """(Goal or None, the goal's keys as given) of a scenario mapping; the goal's beads have
+    the sample's nominal `radius` [µm] (contact distances are sums of radii)."""
     if isinstance(targets, LayoutRandom) and goal_given_keys(data):
         raise r.fail(
             "targets.random cannot carry placement, paths or pairs: use positions, grid or ring"
@@ -339,6 +350,7 @@ def _goal(r: ScenarioReader, data: dict, targets, count: int, stop_rms: float, a
             pattern=pattern,
             stop_rms=stop_rms,
             fixed_assignment=assign_mode == TargetAssignment.FIXED.value,
+            radii=radius,
         )
     except GoalSpecError as exc:
         raise r.fail(str(exc)) from None

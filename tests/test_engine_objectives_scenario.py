@@ -54,6 +54,16 @@ def test_pair_objectives_need_no_targets_table():
     assert sc.objective.rms_weight == pytest.approx(0.023)
 
 
+def test_contact_distances_use_the_samples_bead_radius():
+    """A contact pair of 2 µm beads with a 0.2 µm gap aims at 2 + 2 + 0.2 µm: the goal's
+    radii are the scenario's [particles] radius, not the 1.5 µm default."""
+    text = HEAD.replace("[particles]\n", "[particles]\nradius = 2.0\n")
+    sc = parse_scenario(text + "[[objective.contact]]\npairs = [[0, 1]]\ngap = 0.2\n")
+    np.testing.assert_allclose(sc.goal.bead_radii(3), [2.0, 2.0, 2.0])
+    default = _parse("[[objective.contact]]\npairs = [[0, 1]]\n")
+    np.testing.assert_allclose(default.goal.bead_radii(3), 1.5)
+
+
 def test_apart_all_pairs():
     sc = _parse("[[objective.apart]]\nall = true\nmin_distance = 5.0\n")
     (apart,) = sc.goal.stages[0].apart
