@@ -169,7 +169,7 @@ def _scanner_sim():
 def _scanner_nidaq():
     fake = FakeNidaqmx()
     # The wire starts "dirty": whatever a previous program left on the outputs.
-    fake.wire._held["Dev1/ao2"] = 0.8
+    fake.wire.hold("Dev1/ao2", 0.8)
     scanner = NidaqScanner(calibration=_sim().true_calibration, nidaqmx_module=fake, min_buffer=500)
     return scanner, _WireProbe(fake, "Dev1/ao2")
 

@@ -143,7 +143,9 @@ def test_the_fake_matches_the_real_nidaqmx_api():
     )
     from nidaqmx.task import Timing
 
-    assert params(Timing.cfg_samp_clk_timing) == params(fake_mod._Timing.cfg_samp_clk_timing)
+    assert params(Timing.cfg_samp_clk_timing) == params(
+        type(FakeNidaqmx().Task().timing).cfg_samp_clk_timing
+    )
     for enum_name in ("AcquisitionType", "RegenerationMode", "VoltageUnits", "Edge"):
         real, fake = getattr(constants, enum_name), getattr(fake_mod, enum_name)
         for member in fake:
