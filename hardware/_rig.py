@@ -241,62 +241,18 @@ class RigPlant:
         the next step then) and returns the seconds it is charged: on a virtual clock they
         pass before the wait for the scan's end; on a real clock they have passed already.
         """
-        s = self.settings
         self.clock.charge(decision_time)
         t_decision = self.clock.now()
         t_start = math.nan
         path = getattr(decision, "path", None)
         program = None
         refused: tuple[str, ...] = ()
-        needed = math.ceil(s.min_fresh_fraction * self.bead_count - 1e-9)
-        if path is not None and self._fresh_count < needed:
-            # never fire blind: the positions are stale, the scan would aim at a guess
-            self.scanner.blank()
-            self.blind_steps += 1
-            refused = (
-                f"blind: {self._fresh_count} of {self.bead_count} beads seen in this frame "
-                f"(need {needed}): no scan, laser blanked",
-            )
-            path = None
         if path is not None:
-            # A multi-path decision (issue 11) is one ScanProgram per segment, each
-            # checked against the safe field before any is applied, then scanned one
-            # after another (the scanner blanks between them).
-            programs = [
-                ScanProgram.from_path(g.path, duration=g.duration, params=self.flow, power=s.power)
-                for g in scan_segments(decision, default_duration=s.period)
-            ]
-            field = s.safe_field
-            reason = None
-            if field is not None:  # the one gate, also the bridge's (`SafeField.refusal`)
-                reason = field.refusal([p_.path for p_ in programs], length=programs[0].length)
-            if reason is not None:  # refused, laser off: the loop goes on without it
-                self.scanner.blank()
-                self.refused_programs += 1
-                refused = (f"scan refused: {reason}",)
-                programs = []
-            program = None
-            for prog in programs:
-                try:
-                    self.scanner.apply(prog)
-                except FieldError as exc:  # the scanner's own field check: stop here
-                    self.scanner.blank()
-                    self.refused_programs += 1
-                    refused = (f"scan refused: {exc}",)
-                    break
-                if program is None:
-                    t_start = float(self.scanner.started_at)
-                program = program or prog
-                self.scans_applied += 1
-                if not self._inside(prog):
-                    self.unsafe_programs += 1  # never expected: both checks came first
-                if during is not None:
-                    self.clock.charge(float(during()))
-                    during = None
-                if not self.scanner.wait(timeout=prog.duration + s.scan_slack):
-                    raise HardwareTimeout(
-                        f"scan did not finish within {prog.duration + s.scan_slack:g} s"
-                    )
+            refused = self._blind()
+        if path is not None and not refused:
+            programs, refused = self._checked_programs(decision)
+            program, t_start, scan_refused, during = self._scan(programs, during)
+            refused = scan_refused or refused
         if during is not None:  # no scan ran: the next decision is all the step does
             self.clock.charge(float(during()))
         # The controller's prediction guides the next frame's tracking (when it has one,
@@ -304,6 +260,80 @@ class RigPlant:
         predicted = getattr(decision, "predicted_positions", None)
         self._expected = predicted if program is not None and predicted is not None else None
         t_seen = self._t_seen if math.isfinite(self._t_seen) else self.clock.now()
+        self._note_cycle(t_seen, t_decision, t_start)
+        return ActOutcome(
+            applied=program is not None,
+            busy=float(self.clock.now() - t_seen),
+            warnings=refused,
+            program=program,
+        )
+
+    def _blind(self) -> tuple[str, ...]:
+        """Never fire blind: with too few beads seen in this frame the positions are stale
+        and a scan would aim at a guess; then blank and return the refusal, else ()."""
+        needed = math.ceil(self.settings.min_fresh_fraction * self.bead_count - 1e-9)
+        if self._fresh_count >= needed:
+            return ()
+        self.scanner.blank()
+        self.blind_steps += 1
+        return (
+            f"blind: {self._fresh_count} of {self.bead_count} beads seen in this frame "
+            f"(need {needed}): no scan, laser blanked",
+        )
+
+    def _checked_programs(self, decision) -> tuple[list[ScanProgram], tuple[str, ...]]:
+        """The decision's programs, and () as the refusal; or, where the safe field
+        refuses them, none (laser off: the loop goes on without them) and the refusal.
+
+        A multi-path decision (issue 11) is one ScanProgram per segment, each checked
+        against the safe field before any is applied, then scanned one after another (the
+        scanner blanks between them)."""
+        s = self.settings
+        programs = [
+            ScanProgram.from_path(g.path, duration=g.duration, params=self.flow, power=s.power)
+            for g in scan_segments(decision, default_duration=s.period)
+        ]
+        field = s.safe_field
+        if field is None:
+            return programs, ()
+        # the one gate, also the bridge's (`SafeField.refusal`)
+        reason = field.refusal([p_.path for p_ in programs], length=programs[0].length)
+        if reason is None:
+            return programs, ()
+        self.scanner.blank()
+        self.refused_programs += 1
+        return [], (f"scan refused: {reason}",)
+
+    def _scan(self, programs: list[ScanProgram], during):
+        """Scan `programs` one after another, each to its end; call `during` once the
+        first has started. Returns (the first program applied or None, its start [s] or
+        NaN, the refusal where the scanner's own field check stopped it or (), `during`
+        where it was not called else None)."""
+        program = None
+        t_start = math.nan
+        for prog in programs:
+            try:
+                self.scanner.apply(prog)
+            except FieldError as exc:  # the scanner's own field check: stop here
+                self.scanner.blank()
+                self.refused_programs += 1
+                return program, t_start, (f"scan refused: {exc}",), during
+            if program is None:
+                t_start = float(self.scanner.started_at)
+            program = program or prog
+            self.scans_applied += 1
+            if not self._inside(prog):
+                self.unsafe_programs += 1  # never expected: both checks came first
+            if during is not None:
+                self.clock.charge(float(during()))
+                during = None
+            slack = self.settings.scan_slack
+            if not self.scanner.wait(timeout=prog.duration + slack):
+                raise HardwareTimeout(f"scan did not finish within {prog.duration + slack:g} s")
+        return program, t_start, (), during
+
+    def _note_cycle(self, t_seen: float, t_decision: float, t_start: float) -> None:
+        """Keep the stages of this cycle (`cycle_times`), once there was a frame."""
         frame = self._frame
         if frame is not None:
             self.cycle_times = CycleTimes(
@@ -314,12 +344,6 @@ class RigPlant:
                 decision=float(t_decision),
                 waveform_start=t_start,
             )
-        return ActOutcome(
-            applied=program is not None,
-            busy=float(self.clock.now() - t_seen),
-            warnings=refused,
-            program=program,
-        )
 
     def _inside(self, program: ScanProgram) -> bool:
         """Whether an accepted program lies in the safe field and the calibrated field."""
