@@ -180,3 +180,24 @@ def accepts_deadline(propose) -> bool:
     except (TypeError, ValueError):
         return False
     return "deadline" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
+
+
+def loop_deadline(controller, now: float, *, period: float, reserve: float, pipelined: bool):
+    """The loop's deadline for a decision at the frame, `now` [s, perf_counter]:
+    serially the period [s] less the controller's longest scan and the `reserve` [s];
+    pipelined the reserve (the plan made during the last scan is only checked; a fresh
+    decision must fit)."""
+    if pipelined:
+        return now + reserve
+    schedule = getattr(controller, "schedule", None) or [(period, 0)]
+    scan = max(float(d) for d, _ in schedule)
+    return serial_deadline(now, period=period, scan=scan, reserve=reserve)
+
+
+def missed_deadline(controller, deadline: float | None, *, start: float) -> bool:
+    """Whether the decision begun at `start` [s, perf_counter] returned more than
+    `DEADLINE_MISS_S` past its effective deadline (the controller's `[controller]
+    deadline` setting over the loop's `deadline`)."""
+    setting = getattr(getattr(controller, "params", None), "deadline", DEADLINE_AUTO)
+    effective = effective_deadline(setting, deadline, start=start)
+    return effective is not None and time.perf_counter() - effective > DEADLINE_MISS_S

@@ -93,8 +93,7 @@ def driven(controller, *, period: float = 1.0, **options) -> BridgePlant:
     """A `BridgePlant` (`options` are its own) that the one engine `Runner` drives with
     `controller` on a daemon thread, as `tvflow serve` does on its main thread, until the
     plant is closed (`BridgeServer.stop()` closes it). The `Runner` is `plant.runner`."""
-    from tvflow.engine import Runner, RunParams
-    from tvflow.engine._loop import MEASURED
+    from tvflow.engine import MEASURED, Runner, RunParams
 
     plant = BridgePlant(period=period, **options)
     params = RunParams(max_steps=2**62, stop_rms=0.0, max_stalled_steps=0, decision_time=MEASURED)

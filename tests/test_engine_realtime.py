@@ -144,7 +144,7 @@ class _Idle:
 
 
 def test_runner_memory_stays_bounded_over_thousands_of_steps(monkeypatch):
-    import tvflow.engine._loop as loop
+    import tvflow.engine._loop_state as loop
 
     monkeypatch.setattr(loop, "RECORDS_KEPT", 64)
     monkeypatch.setattr(loop, "RMS_KEPT", 256)

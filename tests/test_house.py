@@ -54,8 +54,6 @@ OVER_THE_LIMITS = {
     "kernels/_ti_flow.py:make",
     "kernels/_ti_stepmap.py:make",
     "core/_goals.py",
-    "engine/_loop.py",
-    "engine/_loop.py:_step",
     "engine/_results.py:to_dict",
     "engine/_setup.py:loop_setup",
     "engine/calibration/_offline.py:fit_velocity_factor",

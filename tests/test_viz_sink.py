@@ -266,8 +266,7 @@ def test_a_served_session_logs_every_frame(tmp_path):
     sink, so every served frame becomes a step of the recording (no wrapper of its own)."""
     sys.path.insert(0, str(Path(__file__).parent))
     from hardware_fakes import FakeController, FakeLabVIEW
-    from tvflow.engine import Runner, RunParams
-    from tvflow.engine._loop import MEASURED
+    from tvflow.engine import MEASURED, Runner, RunParams
     from tvflow.hardware import BridgePlant, BridgeServer
     from tvflow.viz import RerunRigSink
 
