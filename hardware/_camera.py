@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._errors import DeviceStateError, DriverError, HardwareError, HardwareValueError
+from ._device import Device
+from ._errors import DeviceStateError, HardwareValueError
 from ._validate import count, finite, positive
 
 
@@ -77,7 +78,7 @@ class DriverTimebase:
         return float(t)
 
 
-class Camera(abc.ABC):
+class Camera(Device):
     """A camera. Public methods check state and input, then call the driver's `_do_*`.
 
     Life cycle: construct (stopped) → `start()` → `snap()`… → `stop()` → `close()`.
@@ -97,7 +98,6 @@ class Camera(abc.ABC):
 
     def __init__(self, *, exposure: float = 0.01) -> None:
         self._running = False
-        self._closed = False
         self._frame_count = 0
         self._exposure = self._check_exposure(exposure)
 
@@ -106,11 +106,6 @@ class Camera(abc.ABC):
     def running(self) -> bool:
         """True between `start()` and `stop()`."""
         return self._running
-
-    @property
-    def closed(self) -> bool:
-        """True after `close()`."""
-        return self._closed
 
     @property
     def exposure(self) -> float:
@@ -151,16 +146,6 @@ class Camera(abc.ABC):
         self._frame_count += 1
         return frame
 
-    def close(self) -> None:
-        """Stop and release the device; idempotent."""
-        if self._closed:
-            return
-        try:
-            self.stop()
-        finally:
-            self._closed = True
-            self._call(self._do_close)
-
     def __enter__(self) -> Camera:
         self.start()
         return self
@@ -182,14 +167,7 @@ class Camera(abc.ABC):
     @abc.abstractmethod
     def _do_set_exposure(self, seconds: float) -> None: ...
 
-    def _do_close(self) -> None:  # noqa: B027 - optional hook, default no-op
-        """Release SDK handles (default: nothing)."""
-
     # -- helpers ---------------------------------------------------------------------
-    def _check_open(self) -> None:
-        if self._closed:
-            raise DeviceStateError(f"{type(self).__name__} is closed")
-
     def _check_exposure(self, seconds) -> float:
         value = positive(seconds, "exposure")
         if value > self.max_exposure:
@@ -197,12 +175,3 @@ class Camera(abc.ABC):
                 f"exposure must be <= {self.max_exposure:g} s, got {seconds!r}"
             )
         return value
-
-    def _call(self, fn, *args):
-        """Run a driver hook; SDK exceptions become `DriverError`."""
-        try:
-            return fn(*args)
-        except HardwareError:
-            raise
-        except Exception as exc:
-            raise DriverError(f"{type(self).__name__}.{fn.__name__} failed: {exc}") from exc

@@ -167,11 +167,7 @@ class NidaqScanner(Scanner):
     def _do_close(self) -> None:
         self._halt()
         counter, self._counter = self._counter, None
-        if counter is not None:
-            try:
-                counter.stop()
-            finally:
-                counter.close()
+        _stop_and_close(counter)
 
     def start_camera_trigger(self) -> None:
         """Start the `camera_trigger` counter's pulse train (idempotent; no-op without one)."""
@@ -226,11 +222,7 @@ class NidaqScanner(Scanner):
             self._timer.cancel()
             self._timer = None
         task, self._task = self._task, None
-        if task is not None:
-            try:
-                task.stop()
-            finally:
-                task.close()
+        _stop_and_close(task)
 
     def _on_timer(self, token: int) -> None:
         with self._lock:
@@ -239,6 +231,15 @@ class NidaqScanner(Scanner):
                     self.blank()
                 except Exception:  # a timer thread has nobody to tell: the next
                     pass  # public call blanks again and raises
+
+
+def _stop_and_close(task) -> None:
+    """Stop and close an nidaqmx task, if any (closed even when stopping fails)."""
+    if task is not None:
+        try:
+            task.stop()
+        finally:
+            task.close()
 
 
 def _terminal(value, name: str) -> str | None:

@@ -16,12 +16,13 @@ import numpy as np
 
 from ._calibration import Calibration
 from ._clock import RealClock
-from ._errors import DeviceStateError, DriverError, FieldError, HardwareError, HardwareValueError
+from ._device import Device
+from ._errors import DeviceStateError, FieldError, HardwareValueError
 from ._program import ScanProgram
 from ._validate import in_range, pair
 
 
-class Scanner(abc.ABC):
+class Scanner(Device):
     """An acousto-optic deflector pair with a laser amplitude channel.
 
     `apply(program)` starts a `ScanProgram` and returns at once; it runs for
@@ -44,7 +45,6 @@ class Scanner(abc.ABC):
         self._program: ScanProgram | None = None
         self._deadline = 0.0
         self._parked = False
-        self._closed = False
         self.started_at = math.nan
         """When the last program's waveform started [s, the scanner's clock]: for a
         hardware-triggered start, the trigger edge where the driver knows it."""
@@ -91,11 +91,6 @@ class Scanner(abc.ABC):
         with self._lock:
             self._expire()
             return self._program
-
-    @property
-    def closed(self) -> bool:
-        """True after `close()`."""
-        return self._closed
 
     # -- public API ------------------------------------------------------------------
     def apply(self, program: ScanProgram) -> None:
@@ -161,13 +156,7 @@ class Scanner(abc.ABC):
     def close(self) -> None:
         """Blank the laser and release the device; idempotent."""
         with self._lock:
-            if self._closed:
-                return
-            try:
-                self.blank()
-            finally:
-                self._closed = True
-                self._call(self._do_close)
+            super().close()
 
     def __enter__(self) -> Scanner:
         return self
@@ -185,19 +174,12 @@ class Scanner(abc.ABC):
     @abc.abstractmethod
     def _do_park(self, drive: np.ndarray, power: float) -> None: ...
 
-    def _do_close(self) -> None:  # noqa: B027 - optional hook, default no-op
-        """Release SDK handles (default: nothing)."""
-
     # -- helpers ---------------------------------------------------------------------
     def _expire(self) -> None:
         """Blank a program whose duration has run out (lock held)."""
         if self._program is not None and self._clock.now() >= self._deadline:
             self._program = None
             self._call(self._do_blank)
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise DeviceStateError(f"{type(self).__name__} is closed")
 
     @contextlib.contextmanager
     def _failsafe(self):
@@ -210,11 +192,3 @@ class Scanner(abc.ABC):
             with contextlib.suppress(Exception):  # the original error matters more
                 self._do_blank()
             raise
-
-    def _call(self, fn, *args):
-        try:
-            return fn(*args)
-        except HardwareError:
-            raise
-        except Exception as exc:
-            raise DriverError(f"{type(self).__name__}.{fn.__name__} failed: {exc}") from exc
