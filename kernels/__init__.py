@@ -10,7 +10,8 @@ from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
 from ._progress import ProgressCallback, ProgressEvent, set_progress_callback
 from ._runtime import Arch, RuntimeInfo, cuda_available, init, shutdown
-from ._stepmap import StepMap, StepMapOptions, clear_step_map_cache, default_cache_dir
+from ._stepmap import StepMap, StepMapOptions
+from ._stepmap_disk import clear_step_map_cache, default_cache_dir
 
 __all__ = [
     "SCORE_PARTICLES_MAX",

@@ -93,7 +93,7 @@ def score_candidates(
         counts: scan count of each candidate, int (C,).
         targets: assigned targets [µm], (N, 2).
     """
-    from . import _ti_stepmap as tsm
+    from . import _ti_stepmap_eval
 
     gamma = _weight("rms_weight", rms_weight, positive=True)
     delta = _weight("repulsion_weight", repulsion_weight, positive=False)
@@ -123,7 +123,7 @@ def score_candidates(
         paths, which = paths[order], which[order]
     sigma = np.empty(C)
     c = cache.constants
-    tsm.make().score(
+    _ti_stepmap_eval.score(
         np.ascontiguousarray(particles),
         np.ascontiguousarray(paths),
         np.ascontiguousarray(which, dtype=np.int32),

@@ -16,7 +16,8 @@ from ._runtime import init
 from ._validate import as_paths, as_points, as_positive_int
 
 if TYPE_CHECKING:
-    from ._stepmap import StepMapCache, StepMapOptions
+    from ._stepmap import StepMapOptions
+    from ._stepmap_cache import StepMapCache
 
 
 class Precision(str, enum.Enum):
@@ -118,7 +119,8 @@ class FlowModel:
         self._maps: StepMapCache | None = None
         self.map_options: StepMapOptions | None = None
         if self.mode == Mode.MAP.value:
-            from ._stepmap import StepMapCache, StepMapOptions
+            from ._stepmap import StepMapOptions
+            from ._stepmap_cache import StepMapCache
 
             self.map_options = map_options if map_options is not None else StepMapOptions()
             shared = _share._maps if _share is not None else None
@@ -161,10 +163,7 @@ class FlowModel:
         p = self.params
         return MapConstants(
             table=t.coefficients,
-            table_geo=self._nd(
-                np.array([t.x_half, t.y_half, t.x_origin, t.y_origin, 1.0 / t.spacing, self._a2]),
-                np.float64,
-            ),
+            table_geo=self._nd(np.array(self._table_geo(t)), np.float64),
             multipole=self._mp[np.float64],
             far=self._nd(np.array([self._a2, self._box[1], self._scale]), np.float64),
             scale=self._scale,
@@ -195,16 +194,11 @@ class FlowModel:
     def _table_args(self) -> tuple:
         """The table kernels' constant arguments, in their order."""
         t = self.field_table()
-        return (
-            t.coefficients,
-            t.multipole,
-            t.x_half,
-            t.y_half,
-            t.x_origin,
-            t.y_origin,
-            1.0 / t.spacing,
-            self._a2,
-        )
+        return (t.coefficients, t.multipole, *self._table_geo(t))
+
+    def _table_geo(self, t: _FieldTable) -> tuple[float, ...]:
+        """[X, Y, x_origin, y_origin, 1/h, a²] of table t, as the kernels take it."""
+        return (t.x_half, t.y_half, t.x_origin, t.y_origin, 1.0 / t.spacing, self._a2)
 
     def _field(self, points: np.ndarray, scale: float, *, exact: bool | None = None) -> np.ndarray:
         """scale · ∫A²F at path-frame points (M, 2), by quadrature or the table."""
@@ -229,18 +223,9 @@ class FlowModel:
         out = np.zeros_like(points)
         if len(points):
             ch, cq, _, _ = self._coef[np.float64]
+            mp = self._mp[np.float64]
             self._k64.field_exact_points(
-                points,
-                tau,
-                w,
-                self._inv_a2,
-                ch,
-                cq,
-                self._mp[np.float64],
-                math.inf,
-                math.inf,
-                scale,
-                out,
+                points, tau, w, self._inv_a2, ch, cq, mp, math.inf, math.inf, scale, out
             )
         return out
 

@@ -20,7 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from . import _ti_spline as spline
 from . import _ti_stepmap as tsm
+from . import _ti_stepmap_build as build
 
 PAD = 16
 """Padding nodes beyond each grid's valid rectangle: the prefilter's boundary choice
@@ -133,7 +135,6 @@ class Builder:
         import taichi as ti
 
         self._ti = ti
-        self.k = tsm.make()
         self.c = constants
         self.tol = tolerance_nm * 1e-3
         self.min_spacing = min_spacing
@@ -173,22 +174,22 @@ class Builder:
 
     def _fill(self, coef, rows: np.ndarray, which, a: Level | None, b: Level | None) -> None:
         """Node values of the grids `which` (indices into rows), then their prefilter."""
-        k, c = self.k, self.c
+        c = self.c
         for g in which:
             x0, y0, _, nx, ny, off, h = rows[g][4:]
             nx, ny, off = int(nx), int(ny), int(off)
             if a is None or b is None:
-                k.seed_grid(
+                build.seed_grid(
                     coef, off, nx, ny, x0, y0, h, c.table, c.multipole, c.table_geo, c.scale
                 )
             else:
-                k.compose_grid(
+                build.compose_grid(
                     coef, off, nx, ny, x0, y0, h,
                     *a.device, float(a.scans), *b.device, float(b.scans),
                     c.multipole, c.far,
                 )  # fmt: skip
-            k.prefilter_rows(coef, off, nx, ny, min(nx, tsm.PREFILTER_HORIZON))
-            k.prefilter_columns(coef, off, nx, ny, min(ny, tsm.PREFILTER_HORIZON))
+            spline.prefilter_rows(coef, off, nx, ny, min(nx, spline.PREFILTER_HORIZON))
+            spline.prefilter_columns(coef, off, nx, ny, min(ny, spline.PREFILTER_HORIZON))
 
     def _make(self, rects, scans: int, a: Level | None, b: Level | None, old: Level | None):
         rects = _order(rects)
@@ -266,7 +267,7 @@ class Builder:
         cy = max(1, math.ceil((r.y_hi - r.y_lo) / r.h - 1e-9))
         err = self._alloc(cx * cy)
         c = self.c
-        self.k.check_cells(
+        build.check_cells(
             err, g, cx, cy, r.x_lo, r.y_lo, r.h,
             *t.device, float(t.scans), *a.device, float(a.scans), *b.device, float(b.scans),
             c.multipole, c.far,

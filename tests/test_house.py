@@ -49,10 +49,6 @@ FUNCTION_MAX_LINES = 80
 OVER_THE_LIMITS = {
     # Still over at the docs helper's last landing for issue 17 (item 6): each entry goes
     # when it is split. Nothing may join this list.
-    "kernels/_stepmap.py",
-    "kernels/_ti_stepmap.py",
-    "kernels/_ti_flow.py:make",
-    "kernels/_ti_stepmap.py:make",
     "core/_goals.py",
     "engine/_results.py:to_dict",
     "engine/_setup.py:loop_setup",

@@ -242,13 +242,13 @@ def test_disk_cache_round_trip(tmp_path):
 
 def test_disk_cache_never_reads_another_format(tmp_path, monkeypatch):
     """A file written by another format version is rebuilt, not read."""
-    from tvflow.kernels import _stepmap
+    from tvflow.kernels import _stepmap_disk
 
     opts = StepMapOptions(progress=False, cache_dir=str(tmp_path))
     p = dataclasses.replace(PAPER, velocity_factor=2.0)
     built = FlowModel(p, mode="map", map_options=opts).step_map(300)
     key_now = FlowModel(p, mode="map", map_options=opts)._maps.key(300)
-    monkeypatch.setattr(_stepmap, "FORMAT_VERSION", _stepmap.FORMAT_VERSION + 1)
+    monkeypatch.setattr(_stepmap_disk, "FORMAT_VERSION", _stepmap_disk.FORMAT_VERSION + 1)
     assert FlowModel(p, mode="map", map_options=opts)._maps.key(300) != key_now
     # the same file name with a stale format inside is rebuilt
     f = FlowModel(p, mode="map", map_options=opts)._maps.path(300)
@@ -266,7 +266,7 @@ def test_disk_cache_never_reads_another_format(tmp_path, monkeypatch):
 
 
 def test_memory_cache_is_bounded_by_bytes():
-    from tvflow.kernels._stepmap import MapStore
+    from tvflow.kernels._stepmap_cache import MapStore
 
     store = MapStore(limit_bytes=100)
     for i in range(5):

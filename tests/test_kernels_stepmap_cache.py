@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 from tvflow.kernels import FlowModel, FlowParams, StepMapOptions
+from tvflow.kernels import _stepmap_disk as disk
 
 P = dataclasses.replace(FlowParams(), velocity_factor=3.0)
 N = 200
@@ -32,16 +33,16 @@ def test_a_failed_write_leaves_no_map_and_no_temporary_file(tmp_path, monkeypatc
         raise OSError("disk full")
 
     monkeypatch.setattr(np, "savez", savez_then_fail)
-    maps._save(m)  # a failed save only costs a rebuild next time
+    disk.save_map(maps.path(N), m)  # a failed save only costs a rebuild next time
     assert len(calls) == 1
     assert list(tmp_path.iterdir()) == []  # neither a partial map nor a temporary file
-    assert maps._load(N) is None
+    assert disk.load_map(maps.path(N), N) is None
 
     monkeypatch.setattr(np, "savez", real_savez)
-    maps._save(m)
+    disk.save_map(maps.path(N), m)
     [saved] = list(tmp_path.iterdir())
     assert saved.name.startswith("stepmap-") and ".tmp" not in saved.name
-    loaded = maps._load(N)
+    loaded = disk.load_map(maps.path(N), N)
     assert loaded is not None
     np.testing.assert_array_equal(loaded.coefficients, m.coefficients)
 
@@ -58,17 +59,17 @@ def test_two_writers_of_one_map_interleaved(tmp_path, monkeypatch):
     def savez_then_other_writer(file, **arrays):
         real_savez(file, **arrays)
         monkeypatch.setattr(np, "savez", real_savez)
-        b._maps._save(m)  # the other worker, start to finish
+        disk.save_map(b._maps.path(N), m)  # the other worker, start to finish
         seen.append(sorted(p.name for p in tmp_path.iterdir()))
 
     monkeypatch.setattr(np, "savez", savez_then_other_writer)
-    a._maps._save(m)
+    disk.save_map(a._maps.path(N), m)
     # While A's file was still temporary, the map's path already held B's whole map.
     [names] = seen
     assert len(names) == 2 and sum(".tmp." in n for n in names) == 1
     [final] = list(tmp_path.iterdir())
     assert ".tmp" not in final.name
-    loaded = a._maps._load(N)
+    loaded = disk.load_map(a._maps.path(N), N)
     assert loaded is not None
     np.testing.assert_array_equal(loaded.coefficients, m.coefficients)
     np.testing.assert_array_equal(loaded.grids, m.grids)

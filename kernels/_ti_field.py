@@ -1,0 +1,143 @@
+"""Taichi device functions of the per-scan field ∫A²F: quadrature, table, multipole, RK4.
+
+Notation (path frame, µm): the spot moves along +x over τ ∈ [−l, l]; ξ = x − τ,
+s = (ξ² + y²)/a². The integrand of one scan is
+    F(ξ, y) = g(s) (ξ + i y)² / a² + h(s)
+and ΔX_x + i ΔX_y = −(C/4) v Σ_j w_j A(τ_j)² F(x − τ_j, y).
+
+Every function takes the floating-point type of its arithmetic as its last argument `dt`
+(ti.f64 or ti.f32, a template), except the far-field step `far_step` (f64 only).
+"""
+
+import taichi as ti
+
+from ._quadrature import S_MAX, TAYLOR_DEGREE
+from ._ti_spline import sample_table
+
+f64 = ti.f64
+
+
+@ti.func
+def integrand(xi, y, inv_a2, coef_h: ti.template(), coef_q: ti.template(), dt: ti.template()):
+    """F(ξ, y) as (Re, Im), from the Taylor tables of h and q (coef_h, coef_q: (S_MAX,
+    TAYLOR_DEGREE + 1)); inv_a2 = 1/a² [1/µm²]."""
+    s = (xi * xi + y * y) * inv_a2
+    fr = dt(0.0)
+    fi = dt(0.0)
+    if s < S_MAX:
+        i = ti.cast(s, ti.i32)
+        t = s - ti.cast(i, dt) - dt(0.5)
+        hv = coef_h[i, TAYLOR_DEGREE]
+        qv = coef_q[i, TAYLOR_DEGREE]
+        for k in ti.static(range(TAYLOR_DEGREE - 1, -1, -1)):
+            hv = hv * t + coef_h[i, k]
+            qv = qv * t + coef_q[i, k]
+        g = qv * qv * inv_a2
+        fr = g * (xi * xi - y * y) + hv
+        fi = g * dt(2.0) * xi * y
+    else:
+        # Far form: g = 1/s², h = 0, so F = a² (ξ + i y)² / r⁴ = a² / (ξ − i y)².
+        r2 = xi * xi + y * y
+        k2 = dt(1.0) / (r2 * r2 * inv_a2)
+        fr = k2 * (xi * xi - y * y)
+        fi = k2 * dt(2.0) * xi * y
+    return fr, fi
+
+
+@ti.func
+def field_far(x, y, mp: ti.template(), a2, y_half, dt: ti.template()):
+    """∫A²F at (x, y) from the multipole series mp; a2 = a², y_half: the table's Y [µm]."""
+    # ∫ A²/(w − τ)² dτ = (1/l²) Σ_j b'_j z^{j+1}, w = x − i y, z = l²/w² (|z| < 1/6).
+    # mp = [n(Y), n(2Y), n(4Y), l², b'_0, b'_1, ...]: the term counts that reach
+    # 1e-15 for |w| >= Y, 2Y and 4Y (Y: the table box's half-height), then b'_j.
+    r2 = x * x + y * y
+    n = ti.cast(mp[0], ti.i32)
+    if r2 > dt(16.0) * y_half * y_half:
+        n = ti.cast(mp[2], ti.i32)
+    elif r2 > dt(4.0) * y_half * y_half:
+        n = ti.cast(mp[1], ti.i32)
+    l2 = mp[3]
+    inv = l2 / (r2 * r2)
+    zr = (x * x - y * y) * inv
+    zi = dt(2.0) * x * y * inv
+    ar = mp[3 + n]
+    ai = dt(0.0)
+    for jj in range(n - 1):
+        j = n - 2 - jj
+        ar, ai = ar * zr - ai * zi + mp[4 + j], ar * zi + ai * zr
+    k = a2 / l2
+    return k * (ar * zr - ai * zi), k * (ar * zi + ai * zr)
+
+
+@ti.func
+def field_quadrature(
+    x,
+    y,
+    tau: ti.template(),
+    w: ti.template(),
+    coef_h: ti.template(),
+    coef_q: ti.template(),
+    mp: ti.template(),
+    box,
+    dt: ti.template(),
+):
+    """∫A²F at (x, y): Gauss–Legendre quadrature (nodes τ, weights w along the path, (J,))
+    in the near-field box |x| < X, |y| < Y, the multipole series beyond it.
+
+    box = [1/a², X, Y] [1/µm², µm, µm]; an infinite X, Y makes the quadrature apply everywhere.
+    """
+    # Outside the box the integrand has no exponential part left (s > 64 on the whole
+    # path) and its integral is the multipole series.
+    inv_a2 = box[0]
+    fr = dt(0.0)
+    fi = dt(0.0)
+    if ti.abs(x) < box[1] and ti.abs(y) < box[2]:
+        for j in range(tau.shape[0]):
+            gr, gi = integrand(x - tau[j], y, inv_a2, coef_h, coef_q, dt)
+            fr += w[j] * gr
+            fi += w[j] * gi
+    else:
+        fr, fi = field_far(x, y, mp, dt(1.0) / inv_a2, box[2], dt)
+    return fr, fi
+
+
+@ti.func
+def field_table(x, y, tab: ti.template(), mp: ti.template(), geo, dt: ti.template()):
+    """∫A²F at (x, y): the per-scan table's spline (ny, nx, 2) inside its box |x| < X,
+    |y| < Y (mirrored for y < 0), the multipole series beyond it.
+
+    geo = [X, Y, x_origin, y_origin, 1/h, a²] of the table [µm, µm, µm, µm, 1/µm, µm²].
+    """
+    fr = dt(0.0)
+    fi = dt(0.0)
+    ay = ti.abs(y)
+    if ti.abs(x) < geo[0] and ay < geo[1]:
+        fr, fi = sample_table(tab, 0, 0, (x - geo[2]) * geo[4], (ay - geo[3]) * geo[4], dt)
+        if y < 0:
+            fi = -fi
+    else:
+        fr, fi = field_far(x, y, mp, geo[5], geo[1], dt)
+    return fr, fi
+
+
+# -- the far field over many scans (the step maps' region beyond their grids), f64
+
+
+@ti.func
+def _far_field(qx, qy, mp: ti.template(), far: ti.template()):
+    fr, fi = field_far(qx, qy, mp, far[0], far[1], f64)
+    return far[2] * fr, far[2] * fi
+
+
+@ti.func
+def far_step(qx, qy, steps, mp: ti.template(), far: ti.template()):
+    """q [µm] after one RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over k = 0 … steps
+    (multipole series mp, far = [a², Y, scale], scale = −(C/4) v)."""
+    k1x, k1y = _far_field(qx, qy, mp, far)
+    k2x, k2y = _far_field(qx + 0.5 * steps * k1x, qy + 0.5 * steps * k1y, mp, far)
+    k3x, k3y = _far_field(qx + 0.5 * steps * k2x, qy + 0.5 * steps * k2y, mp, far)
+    k4x, k4y = _far_field(qx + steps * k3x, qy + steps * k3y, mp, far)
+    return (
+        qx + steps / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
+        qy + steps / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y),
+    )
