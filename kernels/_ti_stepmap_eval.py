@@ -17,16 +17,22 @@ f64 = ti.f64
 i32 = ti.i32
 
 
+@ti.func
+def _start(paths: ti.template(), particles: ti.template(), c, i):
+    """(cos θ, sin θ) of path c and particle i in its frame, q = R(−θ)(p − c)."""
+    co, sn = path_rotation(paths, c)
+    qx, qy = to_path_frame(co, sn, paths[c, 0], paths[c, 1], particles[i, 0], particles[i, 1])
+    return co, sn, qx, qy
+
+
 @ti.kernel
 def trajectories(
-    particles: f64_2, paths: f64_2, repeats: i32,
-    coef: f64_1, grids: f64_2, index: i32_3, meta: f64_2, scans: f64,
-    mp: f64_1, far: f64_1, out: f64_3,
+    particles: f64_2, paths: f64_2, repeats: i32, coef: f64_1, grids: f64_2, index: i32_3,
+    meta: f64_2, scans: f64, mp: f64_1, far: f64_1, out: f64_3,
 ):  # fmt: skip
     """Φ applied `repeats` times in each path's frame, out (C, N, 2): one look-up per step."""
     for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
-        co, sn = path_rotation(paths, c)
-        qx, qy = to_path_frame(co, sn, paths[c, 0], paths[c, 1], particles[i, 0], particles[i, 1])
+        co, sn, qx, qy = _start(paths, particles, c, i)
         for _ in range(repeats):
             qx, qy = apply((coef, grids, index, meta), 0, scans, qx, qy, mp, far)
         out[c, i, 0], out[c, i, 1] = to_lab_frame(co, sn, paths[c, 0], paths[c, 1], qx, qy)
@@ -34,14 +40,12 @@ def trajectories(
 
 @ti.kernel
 def jacobians(
-    particles: f64_2, paths: f64_2,
-    coef: f64_1, grids: f64_2, index: i32_3, meta: f64_2, scans: f64,
-    mp: f64_1, far: f64_1, out: f64_4,
+    particles: f64_2, paths: f64_2, coef: f64_1, grids: f64_2, index: i32_3, meta: f64_2,
+    scans: f64, mp: f64_1, far: f64_1, out: f64_4,
 ):  # fmt: skip
     """∂Φ/∂p in the lab frame, out (C, N, 2, 2): J_lab = R J Rᵀ."""
     for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
-        co, sn = path_rotation(paths, c)
-        qx, qy = to_path_frame(co, sn, paths[c, 0], paths[c, 1], particles[i, 0], particles[i, 1])
+        co, sn, qx, qy = _start(paths, particles, c, i)
         j = jacobian((coef, grids, index, meta), 0, scans, qx, qy, mp, far)
         rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)
         lab = rot @ j @ rot.transpose()
