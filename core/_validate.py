@@ -161,6 +161,7 @@ def points(
     shape: Sequence[int | None] = (None, 2),
     max_abs: float | None = COORDINATE_LIMIT_UM,
     min_rows: int = 0,
+    max_rows: int | None = None,
     what: str = "",
     error: type[ValueError] = ValidationError,
 ) -> np.ndarray:
@@ -172,6 +173,7 @@ def points(
         max_abs: every entry must satisfy |v| <= max_abs (default `COORDINATE_LIMIT_UM`;
             ``None`` for no bound).
         min_rows: the fewest rows (first dimension) accepted.
+        max_rows: the most rows accepted; None: no bound.
         what: a few words for the message, e.g. ``"[x, y] positions in µm"``.
     """
     about = f" ({what})" if what else ""
@@ -190,6 +192,8 @@ def points(
         raise error(f"{name} must have shape {want}{about}, got shape {arr.shape}")
     if arr.ndim and arr.shape[0] < min_rows:
         raise error(f"{name} must have at least {min_rows} row(s), got {arr.shape[0]}")
+    if arr.ndim and max_rows is not None and arr.shape[0] > max_rows:
+        raise error(f"{name} must have at most {max_rows} row(s), got {arr.shape[0]}")
     bad = ~np.isfinite(arr)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])

@@ -52,7 +52,7 @@ from ._protocol import (
     error_reply,
     parse_client_message,
 )
-from ._validate import count, finite, positive
+from ._validate import at_least, count, positive
 
 log = logging.getLogger("tvflow.hardware.bridge")
 
@@ -109,18 +109,14 @@ class BridgeServer:
         self.plant = plant
         self.token = check_token(token)
         host = check_host(host, token=self.token)
-        port = count(port, "port")
-        if port > 65535:
-            raise HardwareValueError(f"port must be in 0..65535, got {port}")
+        port = count(port, "port", maximum=65535)
         self.client_timeout = (
             None if client_timeout is None else positive(client_timeout, "client_timeout")
         )
         self.message_timeout = positive(message_timeout, "message_timeout")
         self.resync_timeout = positive(resync_timeout, "resync_timeout")
         self.max_connections = count(max_connections, "max_connections", minimum=1)
-        self.owner_grace = finite(owner_grace, "owner_grace")
-        if self.owner_grace < 0:
-            raise HardwareValueError(f"owner_grace must be >= 0 s, got {owner_grace!r}")
+        self.owner_grace = at_least(owner_grace, "owner_grace", 0.0, unit="s")
         backlog = count(backlog, "backlog", minimum=1)
         try:
             self._sock = socket.create_server((host, port), backlog=backlog)

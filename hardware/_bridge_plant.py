@@ -110,10 +110,9 @@ class BridgePlant:
 
     # -- the client threads --------------------------------------------------------------
     def _points(self, value, name: str) -> np.ndarray:
-        arr = checked_points(name, value, min_rows=1, error=HardwareValueError)
-        if len(arr) > self.max_points:
-            raise HardwareValueError(f"{name} has {len(arr)} points (at most {self.max_points})")
-        return arr
+        return checked_points(
+            name, value, min_rows=1, max_rows=self.max_points, error=HardwareValueError
+        )
 
     @property
     def targets(self) -> np.ndarray | None:

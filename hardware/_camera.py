@@ -9,7 +9,7 @@ import numpy as np
 
 from ._device import Device
 from ._errors import DeviceStateError, HardwareValueError
-from ._validate import count, finite, positive
+from ._validate import count, finite, in_range, positive
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,9 +169,4 @@ class Camera(Device):
 
     # -- helpers ---------------------------------------------------------------------
     def _check_exposure(self, seconds) -> float:
-        value = positive(seconds, "exposure")
-        if value > self.max_exposure:
-            raise HardwareValueError(
-                f"exposure must be <= {self.max_exposure:g} s, got {seconds!r}"
-            )
-        return value
+        return in_range(seconds, "exposure", 0.0, self.max_exposure, low_open=True, unit="s")

@@ -70,6 +70,7 @@ from dataclasses import dataclass, field, fields
 
 from tvflow.core import count, did_you_mean, finite_real, member, plain
 
+from ._clock import ClockMode
 from ._errors import HardwareValueError
 from ._faults import SimFaults
 
@@ -229,15 +230,11 @@ def _value(where: str, key: str, value):
             raise HardwareValueError(f"{name} must be a string, got {plain(value)}")
         return value
     if key == "shape":
-        if (
-            not isinstance(value, list)
-            or len(value) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in value)
-        ):
-            raise HardwareValueError(
-                f"{name} must be [height, width] in px (>= 8), got {plain(value)}"
-            )
-        return tuple(value)
+        if not isinstance(value, list) or len(value) != 2:
+            raise HardwareValueError(f"{name} must be [height, width] in px, got {plain(value)}")
+        return tuple(
+            count(f"{name}[{i}]", v, lo=8, error=HardwareValueError) for i, v in enumerate(value)
+        )
     if key == "decision_latency":
         if value == "measured":
             return None
@@ -303,8 +300,5 @@ def _checked(table: dict | None) -> HardwareConfig:
             "hardware.labview.host must name an interface (e.g. 127.0.0.1), got '': an empty "
             "host would bind every interface"
         )
-    if cfg.clock not in ("virtual", "real"):
-        raise HardwareValueError(
-            f"hardware.clock must be 'virtual' or 'real', got {plain(cfg.clock)}"
-        )
+    member("hardware.clock", cfg.clock, ClockMode, error=HardwareValueError)
     return cfg

@@ -26,11 +26,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import member
 
 from ._calibration import Affine2D, Calibration
 from ._errors import HardwareValueError
 from ._localize import find_peaks, matched_filter, refine, split_overlapping
-from ._validate import count, positive
+from ._validate import at_least, count, positive
 
 
 class Prefilter(str, enum.Enum):
@@ -71,19 +72,13 @@ class DetectionSettings:
     psf_sigma: float = 0.3
 
     def __post_init__(self) -> None:
-        try:
-            object.__setattr__(self, "prefilter", Prefilter(self.prefilter))
-        except ValueError:
-            raise HardwareValueError(
-                f"prefilter must be one of {[p.value for p in Prefilter]}, got {self.prefilter!r}"
-            ) from None
+        prefilter = member("prefilter", self.prefilter, Prefilter, error=HardwareValueError)
+        object.__setattr__(self, "prefilter", prefilter)
         object.__setattr__(self, "psf_sigma", positive(self.psf_sigma, "psf_sigma"))
         for name in ("bead_diameter", "threshold", "min_area_fraction", "merge_area_factor"):
             object.__setattr__(self, name, positive(getattr(self, name), name))
         object.__setattr__(self, "dilate", count(self.dilate, "dilate"))
-        f = positive(self.background_factor, "background_factor")
-        if f <= 1:
-            raise HardwareValueError(f"background_factor must be > 1, got {f!r}")
+        f = at_least(self.background_factor, "background_factor", 1.0, strict=True)
         object.__setattr__(self, "background_factor", f)
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import count, finite, positive
+from ._validate import at_least, count, positive
 
 
 @dataclass(frozen=True)
@@ -62,12 +62,7 @@ class SimCameraSettings:
         for name in ("pixel_size", "bead_diameter", "blur", "spot_sigma", "gain"):
             object.__setattr__(self, name, positive(getattr(self, name), name))
         for name in ("background", "bead_signal", "spot_signal", "read_noise", "offset"):
-            v = finite(getattr(self, name), name)
-            if v < 0:
-                from ._errors import HardwareValueError
-
-                raise HardwareValueError(f"{name} must be >= 0, got {v!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, at_least(getattr(self, name), name, 0.0))
 
 
 def expected_electrons(

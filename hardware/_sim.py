@@ -31,7 +31,7 @@ from ._faults import FaultInjector, SimFaults
 from ._render import SimCameraSettings
 from ._sim_devices import SimCamera, SimScanner
 from ._sim_sample import SimSample
-from ._validate import finite, points, positive
+from ._validate import at_least, points, positive
 
 
 class SimMicroscope:
@@ -101,9 +101,7 @@ class SimMicroscope:
         seq = np.random.SeedSequence(int(seed))
         motion, noise = seq.spawn(2)
         radius = positive(radius, "radius")
-        radius_sd = finite(radius_sd, "radius_sd")
-        if radius_sd < 0:
-            raise HardwareValueError(f"radius_sd must be >= 0 µm, got {radius_sd!r}")
+        radius_sd = at_least(radius_sd, "radius_sd", 0.0, unit="µm")
         from tvflow.kernels import bead_radii
 
         sizes = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5122]))

@@ -18,9 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import HardwareValueError
 from ._program import ScanProgram
-from ._validate import finite, points, positive
+from ._validate import at_least, finite, points, positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,9 +66,7 @@ class SimSample:
             self._contacts = ContactRule(radii)
             self._pos = resolve_contacts(self._pos, self._contacts)
         self.params = params
-        self.diffusion = finite(diffusion, "diffusion")
-        if self.diffusion < 0:
-            raise HardwareValueError(f"diffusion must be >= 0 µm²/s, got {diffusion!r}")
+        self.diffusion = at_least(diffusion, "diffusion", 0.0, unit="µm²/s")
         self.substep = positive(substep, "substep")
         self._rng = rng
         self._clock = clock

@@ -25,14 +25,25 @@ def positive(value, name: str) -> float:
     return finite_real(name, value, lo=0.0, lo_open=True, error=HardwareValueError)
 
 
-def in_range(value, name: str, low: float, high: float) -> float:
-    """A finite number in [low, high]."""
-    return finite_real(name, value, lo=low, hi=high, error=HardwareValueError)
+def in_range(
+    value, name: str, low: float, high: float, *, low_open: bool = False, unit: str = ""
+) -> float:
+    """A finite number in [low, high] ((low, high] where `low_open`); `unit` names the
+    bounds' unit in the message."""
+    return finite_real(
+        name, value, lo=low, hi=high, lo_open=low_open, unit=unit, error=HardwareValueError
+    )
 
 
-def count(value, name: str, *, minimum: int = 0) -> int:
-    """An integer >= minimum (bools refused)."""
-    return _count(name, value, lo=minimum, error=HardwareValueError)
+def at_least(value, name: str, low: float, *, strict: bool = False, unit: str = "") -> float:
+    """A finite number >= low (> low where `strict`); `unit` names the bound's unit in the
+    message."""
+    return finite_real(name, value, lo=low, lo_open=strict, unit=unit, error=HardwareValueError)
+
+
+def count(value, name: str, *, minimum: int = 0, maximum: int | None = None) -> int:
+    """An integer in [minimum, maximum] (`maximum` None: no upper bound; bools refused)."""
+    return _count(name, value, lo=minimum, hi=maximum, error=HardwareValueError)
 
 
 def pair(value, name: str) -> tuple[float, float]:
@@ -51,4 +62,4 @@ def points(value, name: str, *, max_abs: float | None = None) -> np.ndarray:
     return _points(name, value, max_abs=max_abs, error=HardwareValueError)
 
 
-__all__ = ["count", "finite", "in_range", "pair", "points", "positive"]
+__all__ = ["at_least", "count", "finite", "in_range", "pair", "points", "positive"]

@@ -155,9 +155,8 @@ def compile_waveform(
     rate = positive(sample_rate, "sample_rate")
     full = positive(amplitude_full_scale, "amplitude_full_scale")
     p = samples_per_scan(rate, program.scan_frequency)
-    f = count(flyback_samples, "flyback_samples", minimum=1)
-    if f > p // 4:
-        raise HardwareValueError(f"flyback_samples must be <= P/4 = {p // 4}, got {f}")
+    name = f"flyback_samples (P = {p} samples per scan, at most P/4)"
+    f = count(flyback_samples, name, minimum=1, maximum=p // 4)
     tau, lit = sweep_positions(program, p, f)
     um = np.asarray(program.centre) + tau[:, None] * program.direction
     drive = calibration.to_drive(um)

@@ -105,7 +105,7 @@ def test_the_api_bounds_targets_too():
     service = driven(FakeController(), max_points=3)
     with pytest.raises(HardwareValueError, match="±5000"):
         service.set_targets([[1e13, 0.0]])
-    with pytest.raises(HardwareValueError, match="at most 3"):
+    with pytest.raises(HardwareValueError, match=r"^targets must have at most 3 row\(s\), got 4$"):
         service.set_targets([[0.0, 0.0]] * 4)
     reply = service.reply_to(1, [[COORDINATE_LIMIT_UM * 2, 0.0]])
     assert reply["type"] == "error"

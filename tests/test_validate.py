@@ -104,6 +104,9 @@ def test_points_shapes_and_empty_input():
         points("paths", [[0, 0]], shape=(None, 3))
     with pytest.raises(ValidationError, match="at least 1 row"):
         points("targets", [], min_rows=1)
+    assert points("targets", [[0, 0]] * 3, max_rows=3).shape == (3, 2)
+    with pytest.raises(ValidationError, match=r"^targets must have at most 3 row\(s\), got 4$"):
+        points("targets", [[0, 0]] * 4, max_rows=3)
     with pytest.raises(ValidationError, match="numeric array"):
         points("targets", [["a", 0]])
 

@@ -236,10 +236,15 @@ def test_sink_validates_options():
     from tvflow.viz._rerun_sink import RerunSink
 
     rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
-    with pytest.raises(ValueError, match="bead_radius"):
+    # through tvflow.core's validator: the field, its range with the unit, the value
+    with pytest.raises(ValueError, match=r"^bead_radius must be > 0 µm, got 0\.0$"):
         RerunSink(rec, bead_radius=0.0)
-    with pytest.raises(ValueError, match="log_candidates"):
+    with pytest.raises(ValueError, match=r"^bead_radius must be finite, got nan$"):
+        RerunSink(rec, bead_radius=float("nan"))
+    with pytest.raises(ValueError, match=r"^log_candidates must be an integer >= 0, got -1$"):
         RerunSink(rec, log_candidates=-1)
+    with pytest.raises(ValueError, match=r"^log_candidates must be an integer, got True"):
+        RerunSink(rec, log_candidates=True)
     with pytest.raises(ValueError, match="RecordingStream"):
         RerunSink(None)
 

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import count, finite_real
 
 from ._rerun_style import (
     ARROW_COLOR,
@@ -87,17 +88,9 @@ class RerunSink:
     ) -> None:
         if recording is None:
             raise ValueError("RerunSink needs a rerun.RecordingStream, got None")
-        if not (math.isfinite(bead_radius) and bead_radius > 0):
-            raise ValueError(f"bead_radius must be a positive number of µm, got {bead_radius!r}")
-        if (
-            isinstance(log_candidates, bool)
-            or int(log_candidates) != log_candidates
-            or (log_candidates < 0)
-        ):
-            raise ValueError(f"log_candidates must be an integer >= 0, got {log_candidates!r}")
         self.recording = recording
-        self.bead_radius = float(bead_radius)
-        self.log_candidates = int(log_candidates)
+        self.bead_radius = finite_real("bead_radius", bead_radius, lo=0, lo_open=True, unit="µm")
+        self.log_candidates = count("log_candidates", log_candidates)
         self.frame_source = frame_source
         self.send_blueprint = send_blueprint
         self.extra_views = tuple(extra_views)
