@@ -2,11 +2,14 @@
 
 Cases (each prints a table row and lands in the JSON):
 
-- placement: a 3 × 3 pattern (10 µm) from random starts (133.2 µm square), 5 seeds,
-  `placement = "rigid"` against `"fixed"` centred on the starts' centroid: converged runs,
-  median total bead travel (true frames, 32 per step) and median steps; beside them the
-  ratio of the least straight-line travels (any rigid placement against the centred one),
-  a bound no controller can beat.
+- placement: a 3 × 3 pattern (10 µm) from random starts (133.2 µm square, ≥ 8.8 µm
+  apart), 5 seeds, `placement = "rigid"` against `"fixed"` centred on the starts' centroid:
+  converged runs, median total bead travel (true frames, 32 per step) and median steps;
+  beside them the ratio of the least straight-line travels (any rigid placement against
+  the centred one), a bound no controller can beat.
+- placement_compact: the same from starts of about the pattern's size, the case free
+  placement is for: uniform in a 30 µm square (the pattern spans 20 µm), beads ≥ 3 µm
+  (two radii) apart.
 - contact: two beads 40 µm apart, D = 0.01 µm²/s: the first step with centre distance
   ≤ 3.3 µm (bar: ≤ 100) and the largest distance over the 50 steps after it (bar: ≤ 3.5).
 - apart: the 3 × 3 approach with apart pairs (0, 1) and (2, 3) at 8 µm: converged, and the
@@ -46,13 +49,16 @@ APPROACH = {
 }
 
 
-def _starts(seed: int, count: int = 9, *, half: float = 66.6, avoid=None) -> list:
-    """Random starts in the 133.2 µm square, ≥ 8.8 µm apart (and outside `avoid`)."""
+def _starts(
+    seed: int, count: int = 9, *, half: float = 66.6, apart: float = 8.8, avoid=None
+) -> list:
+    """Random starts in the square of half-width `half` [µm] (default 133.2 µm wide),
+    ≥ `apart` [µm] apart (and outside `avoid`)."""
     rng = np.random.default_rng(1000 + seed)
     out: list[np.ndarray] = []
     while len(out) < count:
         p = rng.uniform(-half, half, 2)
-        if any(np.hypot(*(p - q)) < 8.8 for q in out):
+        if any(np.hypot(*(p - q)) < apart for q in out):
             continue
         if avoid is not None and avoid(p):
             continue
@@ -103,13 +109,13 @@ def _straight_line_bounds(starts, pattern) -> tuple[float, float]:
     return fixed, float(free)
 
 
-def case_placement(seeds: int) -> dict:
+def case_placement(seeds: int, *, half: float = 66.6, apart: float = 8.8) -> dict:
     from tvflow.engine import LayoutGrid
 
     pattern = LayoutGrid(3, 3, 10.0).positions()
     rows: dict[str, list[dict]] = {"rigid": [], "fixed": []}
     for seed in range(seeds):
-        starts = _starts(seed)
+        starts = _starts(seed, half=half, apart=apart)
         centroid = np.mean(starts, axis=0)
         for mode in ("rigid", "fixed"):
             tgt = {"positions": (pattern + centroid).tolist()}
@@ -138,7 +144,9 @@ def case_placement(seeds: int) -> dict:
         r["straight_line_um"] for r in rows["fixed"]
     )
     return {
-        "case": "placement",
+        "case": "placement" if half == 66.6 else "placement_compact",
+        "start_square_um": 2.0 * half,
+        "start_min_distance_um": apart,
         "rigid_converged": f"{conv}/{seeds}",
         "travel_ratio": ratio,
         "straight_line_ratio_bound": bound,
@@ -322,6 +330,7 @@ def case_zone(seed: int = 0) -> dict:
 
 CASES = {
     "placement": lambda a: case_placement(a.seeds),
+    "placement_compact": lambda a: case_placement(a.seeds, half=15.0, apart=3.0),
     "contact": lambda a: case_contact(a.contact_period),
     "apart": lambda a: case_apart(),
     "transport": lambda a: case_transport(),

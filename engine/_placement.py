@@ -27,8 +27,11 @@ from ._assignment import assign
 
 __all__ = ["PlacedTargets", "place", "placed_points"]
 
-RESTARTS = 8
-"""Starting angles of the "rigid" search, evenly spaced over [0, 2π)."""
+RESTARTS = 16
+"""Starting angles of the "rigid" search, evenly spaced over [0, 2π). Eight missed the
+global optimum of a 3 × 3 grid for 2 of 40 random starts (cost up to 1.11×, against a
+7200-angle scan, tests/test_engine_placement.py); sixteen met it for all 160 starts tried
+(squares of 20 to 133 µm)."""
 
 ROUNDS_MAX = 20
 """Most assignment ↔ placement alternations per start."""
@@ -150,14 +153,15 @@ def place(
 
 
 def _alternate(p, q, p_c, q_c, centre, theta, fixed, anchor, weight) -> PlacedTargets:
-    """Hungarian ↔ Kabsch from one starting angle, until the assignment repeats."""
-    pi = np.arange(len(p)) if fixed else assign(p, placed_points(q, centre, theta))
+    """Hungarian ↔ Kabsch from one starting angle, until the assignment repeats. The
+    search's assignments are scipy's (exact, like munkres, and faster)."""
+    pi = np.arange(len(p)) if fixed else assign(p, placed_points(q, centre, theta), solver="scipy")
     if fixed:
         theta = _kabsch_angle(p_c, q_c[pi])
     else:
         for _ in range(ROUNDS_MAX):
             theta = _kabsch_angle(p_c, q_c[pi])
-            nxt = assign(p, placed_points(q, centre, theta))
+            nxt = assign(p, placed_points(q, centre, theta), solver="scipy")
             if np.array_equal(nxt, pi):
                 break
             pi = nxt

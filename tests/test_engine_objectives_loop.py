@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tvflow.core import Zone
-from tvflow.engine import peak_rise, scenario_from_dict, simulate_scenario
+from tvflow.engine import LayoutGrid, peak_rise, scenario_from_dict, simulate_scenario
+from tvflow.engine.goals import placed_points
 from tvflow.kernels import FlowParams
 
 FAST = {"method": "mpc", "max_candidates": 256, "segments": 2}
@@ -28,6 +29,37 @@ def _run(data: dict, seed: int = 0):
 def _frames(summary):
     """True positions at every sampled frame of every step, shape (K, N, 2)."""
     return np.concatenate([np.swapaxes(r.trajectory, 0, 1) for r in summary.records])
+
+
+def test_rigid_placement_of_a_turned_formation_saves_travel_and_steps():
+    """Issue 20's free-placement bar where free placement is meant to pay: beads already
+    near the pattern's size and shape (a 3 × 3 grid of 10 µm turned by 0.5 rad, shuffled,
+    each bead off by up to 3 µm). Against `fixed` placement centred on the starts'
+    centroid, `rigid` converges in no more steps with ≤ 0.85× the total travel (summed over
+    every true frame). From random starts the benchmark measures ~0.9× (docs/objectives.md)."""
+    grid = LayoutGrid(3, 3, 10.0).positions()
+    rng = np.random.default_rng(0)
+    starts = placed_points(grid, (4.0, -3.0), 0.5)[rng.permutation(9)]
+    starts += rng.uniform(-3.0, 3.0, (9, 2))
+    centred = grid - grid.mean(axis=0) + starts.mean(axis=0)
+    goals = {
+        "rigid": {"grid": {"rows": 3, "cols": 3, "spacing": 10.0}, "placement": "rigid"},
+        "fixed": {"positions": centred.tolist()},
+    }
+    out = {}
+    for mode, targets in goals.items():
+        data = {
+            **APPROACH,
+            "particles": {"positions": starts.tolist()},
+            "targets": targets,
+            "run": {"max_steps": 25, "stop_rms": 1.0},
+        }
+        s = _run(data)
+        f = _frames(s)
+        out[mode] = (s.converged, s.steps, float(np.sum(np.hypot(*np.diff(f, axis=0).T))))
+    assert out["rigid"][0] and out["fixed"][0], out
+    assert out["rigid"][1] <= out["fixed"][1], out
+    assert out["rigid"][2] <= 0.85 * out["fixed"][2], out
 
 
 def test_contact_is_reached_and_held_with_diffusion():

@@ -156,3 +156,41 @@ def test_aligning_a_goal_onto_outcomes_is_the_labelled_placement():
         )
         np.testing.assert_allclose(got[k, 1:], want.targets, atol=1e-12)
         np.testing.assert_allclose(got[k, 0], goal[0])  # outside the group: unchanged
+
+
+def _scan_rigid(p, q, angles=7200):
+    """The rigid optimum for patterns too big for every permutation: scipy's Hungarian
+    at each of `angles` evenly spaced angles, then each distinct assignment's proper
+    Procrustes optimum (SVD); the global optimum's assignment is the Hungarian one at its
+    own angle, so a fine enough scan meets it."""
+    from scipy.optimize import linear_sum_assignment
+
+    pc = p - p.mean(axis=0)
+    qc = q - q.mean(axis=0)
+    seen, best = set(), math.inf
+    for th in np.linspace(0.0, 2.0 * math.pi, angles, endpoint=False):
+        rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+        cost = np.sum((pc[:, None, :] - (qc @ rot.T)[None]) ** 2, axis=-1)
+        perm = tuple(linear_sum_assignment(cost)[1].tolist())
+        if perm in seen:
+            continue
+        seen.add(perm)
+        u, _, vt = np.linalg.svd(qc[list(perm)].T @ pc)
+        d = np.diag([1.0, np.sign(np.linalg.det(u @ vt))])
+        r = u @ d @ vt  # proper rotation: qc[perm] @ r ≈ pc
+        best = min(best, float(np.sum((pc - qc[list(perm)] @ r) ** 2)))
+    return best
+
+
+@pytest.mark.parametrize("half", [15.0, 66.6])
+def test_rigid_placement_of_a_3x3_grid_is_the_scanned_optimum(half):
+    """The bar's case: 9 beads, 3 × 3 grid of 10 µm, starts in a 30 µm square (the pattern's
+    size) and in a 133 µm square: the restarts and alternation reach the global optimum
+    (eight restarts did not: seed 8 of the 30 µm square ended at 1.11× the cost)."""
+    from tvflow.engine import LayoutGrid
+
+    q = LayoutGrid(3, 3, 10.0).positions()
+    for seed in range(12):
+        p = np.random.default_rng(seed).uniform(-half, half, (9, 2))
+        got = place(p, q, placement="rigid")
+        assert got.cost == pytest.approx(_scan_rigid(p, q), rel=1e-9, abs=1e-9), seed
