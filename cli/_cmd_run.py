@@ -355,6 +355,7 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
         calibration=setup.calibration,
         pipeline=setup.pipeline,
         assignment_mode=scenario.assign,
+        goal=setup.goal,
     )
     if on_runner is not None:
         on_runner(runner)

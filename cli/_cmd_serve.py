@@ -215,7 +215,7 @@ def _runner(plant, parts, scenario, *, rerun, record):
 
     sinks: list = [] if rerun is None else rerun.rig_sinks()
     if record:
-        sinks.append(_SessionRecorder(record, scenario, parts))
+        sinks.append(_SessionRecorder(record, scenario, parts, plant))
     run_p = scenario.run if rerun is None else rerun.prepare(scenario).run
     params = replace(
         run_p,
@@ -247,11 +247,14 @@ SERVE_MAX_STEPS = 2**62
 class _SessionRecorder:
     """`RunRecorder` for a served session, opened at the first frame: its header's scenario
     holds the served targets (the client's), so that `tvflow replay` rebuilds the same
-    controller for the same beads."""
+    controller for the same beads; a ``targets`` line before the first step and before
+    each step under a new `targets` message holds the client's goal (placement, pairs,
+    paths, stages, zones), which the replay hands to the controller as the bridge did."""
 
-    def __init__(self, path: str, scenario, parts) -> None:
-        self.path, self.scenario, self.parts = path, scenario, parts
+    def __init__(self, path: str, scenario, parts, plant) -> None:
+        self.path, self.scenario, self.parts, self.plant = path, scenario, parts, plant
         self.recorder: Any = None
+        self._served: Any = None  # the targets message noted last
 
     def on_start(self, start) -> None:
         from dataclasses import replace
@@ -272,8 +275,17 @@ class _SessionRecorder:
         self.recorder.on_start(start)
 
     def on_step(self, record) -> None:
-        if self.recorder is not None:
-            self.recorder.on_step(record)
+        if self.recorder is None:
+            return
+        from tvflow.hardware import TARGETS_STOP_RMS
+
+        served = self.plant.served  # the message of this step's frame (observed last)
+        if served is not None and served is not self._served:
+            self._served = served
+            self.recorder.on_targets(
+                record.step, served.positions, served.keys, stop_rms=TARGETS_STOP_RMS
+            )
+        self.recorder.on_step(record)
 
     def on_end(self, summary) -> None:
         if self.recorder is not None:

@@ -37,6 +37,7 @@ from ._goals import (
     Placement,
     Stage,
     goal_from_dict,
+    goal_from_message,
     message_goal_keys,
     ring_layout,
 )
@@ -89,6 +90,7 @@ __all__ = [
     "finite_real",
     "frozen_array",
     "goal_from_dict",
+    "goal_from_message",
     "grid_positions",
     "member",
     "message_goal_keys",

@@ -35,6 +35,7 @@ __all__ = [
     "Placement",
     "Stage",
     "goal_from_dict",
+    "goal_from_message",
     "message_goal_keys",
     "ring_layout",
 ]
@@ -570,3 +571,29 @@ def message_goal_keys(message: dict) -> dict:
     if obj:
         out["objective"] = obj
     return out
+
+
+def goal_from_message(keys: dict, *, pattern, stop_rms: float) -> Goal | None:
+    """The `Goal` of a bridge ``targets`` message's goal keys (`GOAL_MESSAGE_KEYS`, as
+    sent: flat, ``assign`` included), as `goal_from_dict` reads a scenario's: the bridge
+    parses a message with it, and a replay rebuilds a served session's goal the same way.
+
+    Args:
+        keys: the message's goal keys.
+        pattern: the message's ``positions`` [µm] (M, 2), or None.
+        stop_rms: [µm] the stop RMS of a stage that does not give its own.
+
+    Raises:
+        GoalSpecError: naming the key.
+    """
+    rest = dict(keys)
+    assign = rest.pop("assign", "hungarian")
+    if assign not in ("hungarian", "fixed"):
+        raise _fail(f"assign must be 'hungarian' or 'fixed', got {assign!r}")
+    return goal_from_dict(
+        message_goal_keys(rest),
+        particle_count=None,
+        pattern=pattern,
+        stop_rms=stop_rms,
+        fixed_assignment=assign == "fixed",
+    )

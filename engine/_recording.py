@@ -22,6 +22,13 @@ nothing already done):
   ``elapsed_s``, ``decision_ms``, ``decision_time_s``, ``detection_ms``, ``busy_s``,
   ``overrun``, ``warnings``; with a frames store (`tvflow run --frames`) also
   ``frame_index``, the step's frame in it (null: dropped).
+- a served session (`tvflow serve --record`) also has one ``{"type": "targets", ...}`` line
+  before the first step and before each step whose frame came under a new `targets`
+  message of the client: ``step`` (the first step it steers), ``positions_um`` (the
+  message's targets, [] where its goal keys alone give them), ``goal`` (its goal keys as
+  sent: placement, anchor, path, assign, contact, apart, stages, zones; null without) and
+  ``stop_rms_um`` (a stage's stop RMS where it gives none). A replay hands each to the
+  controller from that step on, as the bridge did.
 - ``{"type": "end", ...}``: the `RunSummary.to_dict()` keys, plus ``final_observed_um``.
 
 Non-finite numbers are written as null.
@@ -279,6 +286,20 @@ class RunRecorder:
             line["frame_index"] = self.frame_index(record.step)
         self._write(line)
 
+    def on_targets(self, step: int, positions, keys: dict | None, *, stop_rms: float) -> None:
+        """A served ``targets`` line (module docstring), between `on_start` and `on_end`:
+        in force from step `step` on, its targets [µm] (M, 2) (M = 0: the goal keys give
+        them) and its goal keys as sent; `stop_rms` [µm] as the bridge parsed them with."""
+        self._write(
+            {
+                "type": "targets",
+                "step": int(step),
+                "positions_um": np.asarray(positions, dtype=np.float64).reshape(-1, 2),
+                "goal": dict(keys) if keys else None,
+                "stop_rms_um": float(stop_rms),
+            }
+        )
+
     def on_end(self, summary: RunSummary) -> None:
         if self._fh is None:
             return
@@ -304,6 +325,47 @@ def _array(x, shape_tail=(2,)) -> np.ndarray:
     return np.array([[np.nan if v is None else v for v in row] for row in x], dtype=np.float64)
 
 
+def _read_lines(path: str) -> tuple[dict, list[dict], list[tuple[int, dict]], dict | None]:
+    """A recording's (header, step lines, served targets lines with the index of the step
+    line each precedes, end line or None), checked (`RecordError` naming file and line)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as exc:
+        raise RecordError(f"cannot read the recording {path!r}: {exc.strerror}") from None
+    header: dict | None = None
+    steps: list[dict] = []
+    served: list[tuple[int, dict]] = []
+    end = None
+    for i, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if i == len(text.splitlines()):  # a torn last line of a killed run
+                break
+            raise RecordError(f"{path}:{i}: not JSON ({exc.msg})") from None
+        kind = obj.get("type") if isinstance(obj, dict) else None
+        if kind == "header":
+            header = obj
+        elif kind == "step":
+            steps.append(obj)
+        elif kind == "targets":
+            served.append((len(steps), obj))
+        elif kind == "end":
+            end = obj
+        else:
+            raise RecordError(f"{path}:{i}: unknown line type {kind!r}")
+    if header is None or header.get("format") != FORMAT:
+        raise RecordError(f"{path}: not a tvflow run recording (no {FORMAT!r} header line)")
+    if header.get("version") != VERSION:
+        raise RecordError(
+            f"{path}: recording version {header.get('version')!r}, this tvflow reads {VERSION}"
+        )
+    return header, steps, served, end
+
+
 @dataclass(frozen=True, eq=False)
 class RecordedRun:
     """A recording, read back as arrays (K recorded steps, N particles).
@@ -325,6 +387,8 @@ class RecordedRun:
         scan_counts: (K,) int, 0 when idle.
         next_observed: the observation after each step [µm] (K, N, 2): step k+1's, and for
             the last step the end line's `final_observed_um` (NaN if missing).
+        served: a served session's ``targets`` lines, each as (the index of the first
+            step line it steers, the line), in order; () for other runs.
     """
 
     path: str
@@ -341,6 +405,7 @@ class RecordedRun:
     durations: np.ndarray
     scan_counts: np.ndarray
     next_observed: np.ndarray
+    served: tuple[tuple[int, dict], ...] = ()
 
     @property
     def step_count(self) -> int:
@@ -350,38 +415,7 @@ class RecordedRun:
     def read(cls, path: str | os.PathLike) -> RecordedRun:
         """Read and check a recording (`RecordError` naming the file and line if bad)."""
         path = os.fspath(path)
-        try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read()
-        except OSError as exc:
-            raise RecordError(f"cannot read the recording {path!r}: {exc.strerror}") from None
-        header: dict | None = None
-        steps: list[dict] = []
-        end = None
-        for i, line in enumerate(text.splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as exc:
-                if i == len(text.splitlines()):  # a torn last line of a killed run
-                    break
-                raise RecordError(f"{path}:{i}: not JSON ({exc.msg})") from None
-            kind = obj.get("type") if isinstance(obj, dict) else None
-            if kind == "header":
-                header = obj
-            elif kind == "step":
-                steps.append(obj)
-            elif kind == "end":
-                end = obj
-            else:
-                raise RecordError(f"{path}:{i}: unknown line type {kind!r}")
-        if header is None or header.get("format") != FORMAT:
-            raise RecordError(f"{path}: not a tvflow run recording (no {FORMAT!r} header line)")
-        if header.get("version") != VERSION:
-            raise RecordError(
-                f"{path}: recording version {header.get('version')!r}, this tvflow reads {VERSION}"
-            )
+        header, steps, served, end = _read_lines(path)
         targets = _array(header["targets_um"])
         n = len(targets)
         k = len(steps)
@@ -423,6 +457,7 @@ class RecordedRun:
             durations=durations,
             scan_counts=counts,
             next_observed=nxt,
+            served=tuple(served),
         )
 
     def scenario(self):

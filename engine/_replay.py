@@ -3,7 +3,9 @@
 `ReplayPlant` is a `Plant` that plays a `RecordedRun` back: each `observe` returns the
 recorded observation of the next step, each `act` moves on (the recorded world does not
 depend on the new decision). The `Runner` drives it like any plant, so a replay re-decides
-step k on exactly the positions step k's decision was made on.
+step k on exactly the positions step k's decision was made on. A served session's
+``targets`` lines come back with the observations they applied to (the targets, and the
+goal rebuilt from its keys as the bridge parsed it), so the replay steers as the bridge did.
 
 `replay_run` does that with the recorded controller (the header's scenario and seed) or
 another scenario's, and reports per step:
@@ -27,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import ActOutcome, Observation, segments_json
+from tvflow.core import ActOutcome, Goal, Observation, goal_from_message, segments_json
 
 from ._loop import Runner, RunParams
 from ._recording import RecordedRun, RecordError
@@ -47,6 +49,7 @@ class ReplayPlant:
         self.half_length = float(recorded.header.get("half_length_um") or math.nan)
         self._k = 0
         self._t = float(recorded.time[0]) if recorded.step_count else 0.0
+        self._served = [_served_targets(line) for _, line in recorded.served]
 
     @property
     def exhausted(self) -> bool:
@@ -70,12 +73,23 @@ class ReplayPlant:
                 fresh=s.get("fresh"),
                 warnings=tuple(s.get("warnings") or ()),
                 detection_ms=s.get("detection_ms"),
+                **self._served_at(k),
             )
         last = r.next_observed[-1] if r.step_count else r.observed[0]
         if np.isnan(last).any():
             last = r.observed[-1]
         end_truth = None if r.end is None else r.end.get("final_positions_um")
-        return Observation(positions=last, true_positions=end_truth)
+        return Observation(positions=last, true_positions=end_truth, **self._served_at(k))
+
+    def _served_at(self, k: int) -> dict:
+        """The ``targets`` and ``goal`` of step k's observation in a served session (the
+        last targets line before it; the same objects while it is in force), else {}."""
+        out: dict = {}
+        for (first, _), (targets, goal) in zip(self.recorded.served, self._served, strict=True):
+            if first > k:
+                break
+            out = {"targets": targets, "goal": goal}
+        return out
 
     def act(self, decision, *, decision_time: float, during=None) -> ActOutcome:
         r, k = self.recorded, self._k
@@ -86,6 +100,20 @@ class ReplayPlant:
             elapsed=float(s.get("elapsed_s") or self.period),
             busy=s.get("busy_s"),
         )
+
+
+def _served_targets(line: dict) -> tuple[np.ndarray, Goal | None]:
+    """A ``targets`` line's targets [µm] (M, 2) and goal (rebuilt as the bridge did)."""
+    targets = np.asarray(line.get("positions_um") or [], dtype=np.float64).reshape(-1, 2)
+    keys = line.get("goal")
+    if not keys:
+        return targets, None
+    pattern = targets if len(targets) else None
+    try:
+        goal = goal_from_message(keys, pattern=pattern, stop_rms=float(line["stop_rms_um"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordError(f"a targets line's goal cannot be read again: {exc}") from None
+    return targets, goal
 
 
 def _same_decision(decision, recorded: dict) -> bool:
@@ -250,6 +278,7 @@ def replay_run(
         info={"replay_of": recorded.path},
         calibration=setup.calibration,
         pipeline=setup.pipeline,
+        goal=setup.goal,
     )
     summary = runner.run()
     steps = tuple(judge.steps)

@@ -9,7 +9,7 @@ outside these exports.
 
 from ._bridge import BridgeServer
 from ._bridge_access import check_host, check_token
-from ._bridge_plant import BridgePlant
+from ._bridge_plant import BridgePlant, ServedTargets
 from ._calibrate import calibrate, calibrate_sim, grid
 from ._calibration import Affine2D, Calibration, fit_affine
 from ._camera import Camera, Frame
@@ -30,6 +30,7 @@ from ._errors import (
 from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
 from ._program import ScanProgram
+from ._protocol import TARGETS_STOP_RMS
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._redetect import DetectorKind, Redetection, redetect
 from ._render import SimCameraSettings
@@ -42,6 +43,7 @@ from ._tracking import Tracker
 from ._waveform import compile_waveform
 
 __all__ = [
+    "TARGETS_STOP_RMS",
     "Affine2D",
     "BridgePlant",
     "BridgeServer",
@@ -74,6 +76,7 @@ __all__ = [
     "ScanProgram",
     "Scanner",
     "ScannerCalibrationError",
+    "ServedTargets",
     "SimCameraSettings",
     "SimMicroscope",
     "Tracker",

@@ -427,7 +427,7 @@ class BridgeServer:
             ), True
         if isinstance(msg, TargetsMessage):
             try:
-                self.plant.set_targets(msg.positions, msg.goal)
+                self.plant.set_targets(msg.positions, msg.goal, msg.keys)
             except HardwareValueError as exc:
                 return error_reply(str(exc)), True
             return None, True

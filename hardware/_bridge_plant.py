@@ -41,14 +41,28 @@ DEFAULT_DECISION_BUDGET = 5.0
 """Longest a `positions` message waits for its decision [s] (then `error`)."""
 
 
+@dataclass(frozen=True, eq=False)
+class ServedTargets:
+    """The `targets` message in force (one object per message: a new one is a new goal).
+
+    Attributes:
+        positions: the targets [µm] (M, 2); (0, 2) where the goal keys alone give the goal.
+        goal: the message's goal (placement, pairs, paths, stages, zones), or None.
+        keys: the goal keys as sent (JSON-ready, ``assign`` included), {} without.
+    """
+
+    positions: np.ndarray
+    goal: Goal | None = None
+    keys: dict = field(default_factory=dict)
+
+
 @dataclass(eq=False)
 class _Frame:
     """One `positions` message waiting for its reply."""
 
     frame: int
     positions: np.ndarray
-    targets: np.ndarray
-    goal: Goal | None
+    served: ServedTargets
     time: float
     deadline: float
     done: threading.Event = field(default_factory=threading.Event)
@@ -94,8 +108,8 @@ class BridgePlant:
         self.decision_budget = positive(decision_budget, "decision_budget")
         self.cold_budget = max(self.decision_budget, positive(cold_budget, "cold_budget"))
         self._cond = threading.Condition()
-        self._goal: Goal | None = None
-        self._targets = None if targets is None else self._points(targets, "targets")
+        self._served = None if targets is None else ServedTargets(self._points(targets, "targets"))
+        self._observed: ServedTargets | None = None
         self._pending: _Frame | None = None  # arrived, not yet observed
         self._current: _Frame | None = None  # observed, not yet acted on
         self._warm = False
@@ -118,39 +132,48 @@ class BridgePlant:
     def targets(self) -> np.ndarray | None:
         """The targets in force [µm] (M, 2), or None before any."""
         with self._cond:
-            return self._targets
+            return None if self._served is None else self._served.positions
 
-    def set_targets(self, targets, goal: Goal | None = None) -> None:
-        """New targets (a `targets` message) [µm] (M, 2), and its goal keys as a
+    @property
+    def served(self) -> ServedTargets | None:
+        """The targets message of the frame observed last (what the `Runner` steers that
+        step to), or None before the first: a recorder notes each new one."""
+        with self._cond:
+            return self._observed
+
+    def set_targets(self, targets, goal: Goal | None = None, keys: dict | None = None) -> None:
+        """New targets (a `targets` message) [µm] (M, 2), and its goal as a
         `tvflow.core.Goal` (placement, pairs, paths, stages, zones: the `Runner` steers
-        to it); either may be None when the other gives the goal. HardwareValueError
-        when they are bad."""
+        to it) with its `keys` as sent (JSON-ready, for the record); either of targets
+        and goal may be None when the other gives the goal. HardwareValueError when they
+        are bad."""
         if targets is None and goal is None:
             raise HardwareValueError("a targets message needs positions or goal keys")
         arr = np.zeros((0, 2)) if targets is None else self._points(targets, "targets")
+        served = ServedTargets(arr, goal, dict(keys or {}))
         with self._cond:
-            self._targets = arr
-            self._goal = goal
+            self._served = served
             self._cond.notify_all()
 
     def wait_for_targets(self, timeout: float | None = None) -> np.ndarray | None:
         """Block until there are targets (None after `timeout` [s] or once closed)."""
         end = None if timeout is None else time.monotonic() + timeout
         with self._cond:
-            while self._targets is None and not self._closed:
+            while self._served is None and not self._closed:
                 left = None if end is None else end - time.monotonic()
                 if left is not None and left <= 0:
                     break
                 self._cond.wait(0.2 if left is None else min(left, 0.2))
-            return self._targets
+            return None if self._served is None else self._served.positions
 
     def reply_to(self, frame: int, positions) -> dict:
         """The reply to one `positions` message: waits for the `Runner`'s decision (at most
         the budget) and returns `scan`, `idle` or `error`."""
         with self._cond:
-            targets, goal = self._targets, self._goal
-        if targets is None:
+            served = self._served
+        if served is None:
             return error_reply("no targets yet: send a 'targets' message first")
+        targets, goal = served.positions, served.goal
         try:
             pos = checked_points("positions", positions, error=HardwareValueError)
         except HardwareValueError as exc:
@@ -168,7 +191,7 @@ class BridgePlant:
             )
         budget = self.decision_budget if self._warm else self.cold_budget
         now = time.monotonic()
-        request = _Frame(frame, pos, targets, goal, now - self._t0, now + budget)
+        request = _Frame(frame, pos, served, now - self._t0, now + budget)
         with self._cond:
             if self._closed:
                 return error_reply(f"cannot decide on frame {frame}: the server is stopping")
@@ -219,9 +242,11 @@ class BridgePlant:
                 self._cond.wait(0.2)  # short waits: signals reach the main thread
             frame, self._pending = self._pending, None
             self._current = frame
+            self._observed = frame.served
             self.frames += 1
+        served = frame.served
         return Observation(
-            positions=frame.positions, time=frame.time, targets=frame.targets, goal=frame.goal
+            positions=frame.positions, time=frame.time, targets=served.positions, goal=served.goal
         )
 
     def act(self, decision, *, decision_time: float = 0.0, during=None) -> ActOutcome:

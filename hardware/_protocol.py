@@ -38,15 +38,14 @@ import re
 import reprlib
 import socket
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from tvflow.core import (
     COORDINATE_LIMIT_UM,
     GOAL_MESSAGE_KEYS,
     Goal,
-    goal_from_dict,
-    message_goal_keys,
+    goal_from_message,
 )
 
 from ._errors import ProtocolError
@@ -111,6 +110,7 @@ class ServerMessageType(str, enum.Enum):
 class TargetsMessage:
     positions: np.ndarray | None  # (M, 2) µm; None: the goal keys alone give the goal
     goal: Goal | None = None  # placement, pairs, paths, stages, zones (tvflow.core)
+    keys: dict = field(default_factory=dict)  # the goal keys as sent (JSON), {} without
 
 
 @dataclass(frozen=True, eq=False)
@@ -311,20 +311,14 @@ def _targets_message(obj: dict, *, max_points: int, limit: float) -> TargetsMess
         )
     if not keys:
         return TargetsMessage(positions)
-    assign = keys.pop("assign", "hungarian")
+    assign = keys.get("assign", "hungarian")
     if assign not in ("hungarian", "fixed"):
         raise ProtocolError(f"assign must be 'hungarian' or 'fixed', got {short_repr(assign)}")
     try:
-        goal = goal_from_dict(
-            message_goal_keys(keys),
-            particle_count=None,
-            pattern=positions,
-            stop_rms=TARGETS_STOP_RMS,
-            fixed_assignment=assign == "fixed",
-        )
+        goal = goal_from_message(keys, pattern=positions, stop_rms=TARGETS_STOP_RMS)
     except ValueError as exc:
         raise ProtocolError(clip(str(exc), 400)) from None
-    return TargetsMessage(positions, goal)
+    return TargetsMessage(positions, goal, keys)
 
 
 TARGETS_STOP_RMS = 0.5

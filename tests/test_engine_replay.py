@@ -105,6 +105,27 @@ def test_replay_of_a_simulated_run_reproduces_every_decision(tmp_path, capsys):
     assert want > 0.5  # half the velocity: far more than diffusion and noise
 
 
+def test_replay_of_a_run_with_a_goal_steers_to_the_same_goal(tmp_path, capsys):
+    """A goal beyond fixed targets (issue 20: a rigid pattern) is in the recorded
+    scenario, and the replay steers to it again: every decision and placement identical."""
+    text = SCENARIO.format(method="best-of-batch", D=0.01, noise=0.02)
+    text = text.replace("[run]", 'placement = "rigid"\n[run]')
+    f = tmp_path / "goal.toml"
+    f.write_text(text)
+    run, out = tmp_path / "run.jsonl", tmp_path / "replay.json"
+    assert _main(["simulate", str(f), "--record", str(run), "--no-rerun"]) == 0
+    header = json.loads(run.read_text().splitlines()[0])
+    assert header["scenario"]["targets"]["placement"] == "rigid"
+    capsys.readouterr()
+    assert _main(["replay", str(run), "--json", str(out), "--no-rerun"]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["replay_match_history"] == [True] * 5
+    assert (
+        rep["placement_history"]
+        == json.loads(run.read_text().splitlines()[-1])["placement_history"]
+    )
+
+
 def test_replay_with_the_true_model_has_no_residual(tmp_path, capsys):
     # No diffusion, no noise: the plant moves exactly as a v = 4.5 model predicts.
     f = _write(tmp_path, D=0.0, noise=0.0)

@@ -1,6 +1,7 @@
 """A served session is a run like any other: `tvflow serve --record S.jsonl --json S.json`
 driven by a fake LabVIEW client, then SIGTERM: both files are written and closed, and
-`tvflow replay S.jsonl` re-decides every served frame identically."""
+`tvflow replay S.jsonl` re-decides every served frame identically, a client's goal
+(issue 20: placement, pairs, ... sent in `targets` messages, changed mid-session) too."""
 
 from __future__ import annotations
 
@@ -51,15 +52,19 @@ def _listening(proc) -> tuple[str, int]:
     return host, int(port)
 
 
-def _client_session(address) -> list[dict]:
+def _client_session(address, targets: dict | None = None) -> list[dict]:
     """Targets, then FRAMES positions messages: the beads move a little between frames
-    (a scan pushes the scanned bead), as a camera would report them."""
+    (a scan pushes the scanned bead), as a camera would report them. `targets`: the
+    `targets` message to send before frame k, by k (default: TARGETS before frame 0)."""
     rng = np.random.default_rng(5)
     beads = np.array([[-6.0, 3.0], [15.0, -4.0]])
     replies = []
+    if targets is None:
+        targets = {0: {"type": "targets", "positions": TARGETS}}
     with FakeLabVIEW(address, timeout=120.0) as lab:
-        lab.send({"type": "targets", "positions": TARGETS})
         for k in range(FRAMES):
+            if k in targets:
+                lab.send(targets[k])
             reply = lab.ask({"type": "positions", "frame": k, "positions": beads.tolist()})
             assert reply is not None and reply.get("frame") == k, reply
             assert reply["type"] in ("scan", "idle"), reply
@@ -73,18 +78,21 @@ def _client_session(address) -> list[dict]:
     return replies
 
 
-def test_a_served_session_is_recorded_summarised_and_replayed(tmp_path):
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+def _serve(tmp_path, targets: dict | None = None) -> tuple[list[dict], object, object]:
+    """A served session under SIGTERM: (the replies, the recording's path, the summary's)."""
     cfg = tmp_path / "lab.toml"
     cfg.write_text(SCENARIO)
-    record, summary, replayed = tmp_path / "S.jsonl", tmp_path / "S.json", tmp_path / "R.json"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    record, summary = tmp_path / "S.jsonl", tmp_path / "S.json"
     cmd = [sys.executable, "-m", "tvflow", "serve", "--port", "0", "--scenario", str(cfg)]
     cmd += ["--record", str(record), "--json", str(summary), "--no-rerun"]
     with subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV
     ) as proc:
         try:
-            replies = _client_session(_listening(proc))
+            replies = _client_session(_listening(proc), targets)
             time.sleep(0.3)  # the last frame's record reaches the file
         finally:
             proc.send_signal(signal.SIGTERM)
@@ -93,9 +101,23 @@ def test_a_served_session_is_recorded_summarised_and_replayed(tmp_path):
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=10)
-        err = proc.stderr.read()
+        err = proc.stderr.read() if proc.stderr is not None else ""
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert any(r["type"] == "scan" for r in replies)
+    return replies, record, summary
+
+
+def _replay(record, out) -> dict:
+    cmd = [sys.executable, "-m", "tvflow", "replay", str(record), "--json", str(out)]
+    done = subprocess.run(
+        [*cmd, "--no-rerun"], capture_output=True, text=True, timeout=300, env=ENV
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(out.read_text())
+
+
+def test_a_served_session_is_recorded_summarised_and_replayed(tmp_path):
+    replies, record, summary = _serve(tmp_path)
 
     lines = [json.loads(s) for s in record.read_text().splitlines()]
     assert lines[0]["type"] == "header" and lines[0]["command"] == "serve"
@@ -114,15 +136,42 @@ def test_a_served_session_is_recorded_summarised_and_replayed(tmp_path):
     assert s["steps"] == FRAMES and s["stop_reason"] == "interrupted"
     assert s["bridge_frames"] == FRAMES and s["bridge_overruns"] == 0
 
-    replay = [sys.executable, "-m", "tvflow", "replay", str(record), "--json", str(replayed)]
-    out = subprocess.run(
-        [*replay, "--no-rerun"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-    )
-    assert out.returncode == 0, out.stderr
-    r = json.loads(replayed.read_text())
+    r = _replay(record, tmp_path / "R.json")
     assert r["replay_steps"] == FRAMES
     assert r["replay_matches"] == FRAMES, r["replay_match_history"]
+
+
+CHANGE = 10
+"""The frame before which the client sends its second goal."""
+
+GOALS = {
+    0: {"type": "targets", "positions": TARGETS, "placement": "rigid"},
+    CHANGE: {"type": "targets", "contact": [{"pairs": [[0, 1]], "gap": 1.0}]},
+}
+"""A rigid pattern (the targets follow the beads), then a contact pair (no positions)."""
+
+
+def test_a_served_goal_is_recorded_and_replayed_as_the_bridge_steered(tmp_path):
+    _, record, _ = _serve(tmp_path, GOALS)
+    lines = [json.loads(s) for s in record.read_text().splitlines()]
+    kinds = [s["type"] for s in lines]
+    # A targets line right after the header, and one before the step of the new goal.
+    noted = [s for s in lines if s["type"] == "targets"]
+    assert kinds[:3] == ["header", "targets", "step"], kinds[:4]
+    assert [s["step"] for s in noted] == [0, CHANGE]
+    assert noted[0]["goal"] == {"placement": "rigid"}
+    assert noted[0]["positions_um"] == TARGETS
+    assert noted[1]["goal"] == {"contact": [{"pairs": [[0, 1]], "gap": 1.0}]}
+    assert noted[1]["positions_um"] == []
+    steps = [s for s in lines if s["type"] == "step"]
+    assert kinds.index("targets", 2) == kinds.index("step") + CHANGE  # just before step 10
+
+    r = _replay(record, tmp_path / "R.json")
+    assert r["replay_steps"] == FRAMES
+    assert r["replay_matches"] == FRAMES, r["replay_match_history"]
+    # The goal is what made those decisions: replayed without its lines, they differ.
+    bare = tmp_path / "bare.jsonl"
+    bare.write_text("".join(json.dumps(s) + "\n" for s in lines if s["type"] != "targets"))
+    r = _replay(bare, tmp_path / "B.json")
+    assert r["replay_matches"] < FRAMES, r["replay_match_history"]
+    assert len(steps) == FRAMES
