@@ -145,33 +145,26 @@ class FlowModel:
             velocity_factor: v > 0.
         """
         v = finite_real("velocity_factor", velocity_factor, lo=0.0, lo_open=True)
-        return FlowModel(
-            replace(self.params, velocity_factor=float(v)),
-            arch=self.arch,
-            precision=self.precision,
-            mode=self.mode,
-            table_spacing=self.table_spacing,
-            map_options=self.map_options,
-            _share=self,
-        )
+        params = replace(self.params, velocity_factor=float(v))
+        return FlowModel(params, **self._settings(), _share=self)
+
+    def _settings(self) -> dict:
+        """The constructor's keyword arguments that made this model (all but `params`)."""
+        names = ("arch", "precision", "mode", "table_spacing", "map_options")
+        return {name: getattr(self, name) for name in names}
 
     def _map_constants(self):
         """The step map's constants: the f64 per-scan table and far-field numbers."""
         from ._stepmap import MapConstants
 
         t = _build_table(self, "f64")
-        p = self.params
         return MapConstants(
             table=t.coefficients,
             table_geo=self._nd(np.array(self._table_geo(t)), np.float64),
             multipole=self._mp[np.float64],
             far=self._nd(np.array([self._a2, self._box[1], self._scale]), np.float64),
             scale=self._scale,
-            half_length=p.half_length,
-            heat_spot_radius=p.heat_spot_radius,
-            amplitude=p.amplitude,
-            displacement_prefactor=p.displacement_prefactor,
-            velocity_factor=p.velocity_factor,
+            params=self.params,
             table_spacing=self.table_spacing,
             table_box=self._box,
             arch=self.arch,

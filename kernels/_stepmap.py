@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from tvflow.core import finite_real
 
+from ._params import FlowParams
+
 
 @dataclass(frozen=True)
 class StepMapOptions:
@@ -104,11 +106,7 @@ class MapConstants:
         multipole: f64 ti.ndarray, the far-field series (see `_quadrature`).
         far: f64 ti.ndarray [a², Y, scale] for the RK4 far step.
         scale: −(C/4)·v, the per-scan displacement per unit ∫A²F.
-        half_length: l [µm].
-        heat_spot_radius: a [µm].
-        amplitude: the amplitude profile's name.
-        displacement_prefactor: C = (3/2) α β ΔT0².
-        velocity_factor: v.
+        params: the flow's parameters (l, a, the amplitude, C and v shape Φ).
         table_spacing: node spacing of the per-scan table [µm].
         table_box: (X, Y) [µm], the per-scan table's half-widths.
         arch: where the kernels run.
@@ -119,24 +117,18 @@ class MapConstants:
     multipole: object
     far: object
     scale: float
-    half_length: float
-    heat_spot_radius: float
-    amplitude: str
-    displacement_prefactor: float
-    velocity_factor: float
+    params: FlowParams
     table_spacing: float
     table_box: tuple[float, float]
     arch: str
 
     def field_doc(self) -> dict:
         """Everything about the flow that changes Φ (α, β, ΔT0 and v only through C·v)."""
-        return {
-            "half_length": self.half_length,
-            "heat_spot_radius": self.heat_spot_radius,
-            "amplitude": self.amplitude,
-            "scale": self.displacement_prefactor * self.velocity_factor,
-            "table_spacing": self.table_spacing,
-        }
+        p = self.params
+        doc = {name: getattr(p, name) for name in ("half_length", "heat_spot_radius", "amplitude")}
+        doc["scale"] = p.displacement_prefactor * p.velocity_factor
+        doc["table_spacing"] = self.table_spacing
+        return doc
 
 
 @dataclass

@@ -115,7 +115,7 @@ class StepMapCache:
         from ._squaring import Rect, snap_down, snap_up
 
         c, o = self.constants, self.options
-        l, a = c.half_length, c.heat_spot_radius
+        l, a = c.params.half_length, c.params.heat_spot_radius
         x_tab, y_tab = c.table_box
         s = self._index_cell()
         half = snap_up(max(o.box_half_width, x_tab + 10.0, y_tab + 10.0), s)
@@ -184,7 +184,7 @@ class StepMapCache:
         from ._progress import Progress
 
         c = self.constants
-        title = f"building step map (n = {n} scans, v = {c.velocity_factor:g})"
+        title = f"building step map (n = {n} scans, v = {c.params.velocity_factor:g})"
         bits = [k for k in range(n.bit_length()) if n >> k & 1]
         steps = n.bit_length() + len(bits) - 1
         progress = Progress(title, enabled=self.options.progress)
@@ -210,7 +210,7 @@ class StepMapCache:
             "format": disk.FORMAT_VERSION,
             "method": "squaring",
             "scan_count": n,
-            "velocity_factor": c.velocity_factor,
+            "velocity_factor": c.params.velocity_factor,
             "binary_digits": bits,
             "grids": len(t.rects),
             "nodes": int(t.grids[:, 7] @ t.grids[:, 8]),

@@ -49,13 +49,20 @@ def make(real_name: str):
     points (`field_exact_points`, `field_from_table`) and trajectories
     (`trajectories_exact`, `trajectories_table`)."""
     real = ti.f64 if real_name == "f64" else ti.f32
-    return _Kernels(**_point_kernels(real), **_exact_kernels(real), **_table_kernels(real))
+    return _Kernels(**_point_kernels(real), **_trajectory_kernels(real))
 
 
 @ti.func
 def _scaled(scale, fr, fi):
     """scale · (fr, fi), in f64."""
     return scale * ti.cast(fr, f64), scale * ti.cast(fi, f64)
+
+
+@ti.func
+def _chain(j, n_part):
+    """(path c, particle i) of chain j = c · n_part + i."""
+    c = j // n_part
+    return c, j - c * n_part
 
 
 @ti.func
@@ -95,15 +102,15 @@ def _point_kernels(real) -> dict:
     return {"field_exact_points": field_exact_points, "field_from_table": field_from_table}
 
 
-def _exact_kernels(real) -> dict:
-    """Trajectories with every scan evaluated by quadrature."""
-    nd1, nd2, _, _ = ndarrays(real)
+def _trajectory_kernels(real) -> dict:
+    """Trajectories scan by scan: by quadrature, or on the table with `LANES` chains a thread."""
+    nd1, nd2, nd3, _ = ndarrays(real)
 
     @ti.kernel
     def trajectories_exact(
-        particles: f64_2, paths: f64_2, scan_count: ti.i32, record_every: ti.i32,
-        tau: nd1, w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, mp: nd1,
-        x_half: real, y_half: real, scale: f64, out: f64_3, rec: f64_4,
+        particles: f64_2, paths: f64_2, scan_count: ti.i32, record_every: ti.i32, tau: nd1,
+        w: nd1, inv_a2: real, coef_h: nd2, coef_q: nd2, mp: nd1, x_half: real, y_half: real,
+        scale: f64, out: f64_3, rec: f64_4,
     ):  # fmt: skip
         """Every scan evaluated by quadrature at the position where it starts."""
         for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
@@ -111,10 +118,10 @@ def _exact_kernels(real) -> dict:
             if record_every > 0:
                 rec[c, i, 0, 0], rec[c, i, 0, 1] = particles[i, 0], particles[i, 1]
             for k in range(scan_count):
-                x = ti.cast(qx, real)
-                y = ti.cast(qy, real)
                 box = ti.Vector([inv_a2, x_half, y_half])
-                sr, si = field_quadrature(x, y, tau, w, coef_h, coef_q, mp, box, real)
+                sr, si = field_quadrature(
+                    ti.cast(qx, real), ti.cast(qy, real), tau, w, coef_h, coef_q, mp, box, real
+                )
                 dx, dy = _scaled(scale, sr, si)
                 qx += dx
                 qy += dy
@@ -122,55 +129,40 @@ def _exact_kernels(real) -> dict:
                     _record(rec, paths, c, i, (k + 1) // record_every, qx, qy)
             out[c, i, 0], out[c, i, 1] = out_of_path(paths, c, qx, qy)
 
-    return {"trajectories_exact": trajectories_exact}
-
-
-def _table_kernels(real) -> dict:
-    """Trajectories on the tabulated per-scan field, `LANES` chains per thread."""
-    nd1, _, nd3, _ = ndarrays(real)
-
     @ti.kernel
     def trajectories_table(
         particles: f64_2, paths: f64_2, scan_count: ti.i32, record_every: ti.i32,
         tab: nd3, mp: nd1, x_half: real, y_half: real, x_origin: real, y_origin: real,
         inv_h: real, a2: real, scale: f64, out: f64_3, rec: f64_4,
     ):  # fmt: skip
-        """Scan by scan on the tabulated per-scan field, LANES chains per thread."""
+        """Scan by scan on the tabulated per-scan field, LANES chains (c, i) per thread."""
         n_part = particles.shape[0]
         total = paths.shape[0] * n_part
-        blocks = (total + LANES - 1) // LANES
-        for b in range(blocks):
+        for b in range((total + LANES - 1) // LANES):
             qx = ti.Vector([0.0] * LANES, dt=f64)
             qy = ti.Vector([0.0] * LANES, dt=f64)
             for L in ti.static(range(LANES)):
-                j = ti.min(b * LANES + L, total - 1)
-                c = j // n_part
-                i = j - c * n_part
+                c, i = _chain(ti.min(b * LANES + L, total - 1), n_part)
                 qx[L], qy[L] = into_path(paths, c, particles[i, 0], particles[i, 1])
             for k in range(scan_count):
                 for L in ti.static(range(LANES)):
-                    x = ti.cast(qx[L], real)
-                    y = ti.cast(qy[L], real)
                     geo = ti.Vector([x_half, y_half, x_origin, y_origin, inv_h, a2])
-                    fr, fi = field_table(x, y, tab, mp, geo, real)
+                    fr, fi = field_table(
+                        ti.cast(qx[L], real), ti.cast(qy[L], real), tab, mp, geo, real
+                    )
                     dx, dy = _scaled(scale, fr, fi)
                     qx[L] += dx
                     qy[L] += dy
                 if record_every > 0 and (k + 1) % record_every == 0:
                     for L in ti.static(range(LANES)):
-                        j = b * LANES + L
-                        if j < total:
-                            c = j // n_part
-                            _record(
-                                rec, paths, c, j - c * n_part, (k + 1) // record_every, qx[L], qy[L]
-                            )
+                        if b * LANES + L < total:
+                            c, i = _chain(b * LANES + L, n_part)
+                            _record(rec, paths, c, i, (k + 1) // record_every, qx[L], qy[L])
             for L in ti.static(range(LANES)):
-                j = b * LANES + L
-                if j < total:
-                    c = j // n_part
-                    i = j - c * n_part
+                if b * LANES + L < total:
+                    c, i = _chain(b * LANES + L, n_part)
                     out[c, i, 0], out[c, i, 1] = out_of_path(paths, c, qx[L], qy[L])
                     if record_every > 0:
-                        rec[c, i, 0, 0], rec[c, i, 0, 1] = (particles[i, 0], particles[i, 1])
+                        rec[c, i, 0, 0], rec[c, i, 0, 1] = particles[i, 0], particles[i, 1]
 
-    return {"trajectories_table": trajectories_table}
+    return {"trajectories_exact": trajectories_exact, "trajectories_table": trajectories_table}
