@@ -1,6 +1,7 @@
 """`tvflow bench [--arch cpu|cuda] [--json OUT] [--quick] [--sections ...]`: the kernel
-benchmark; `tvflow bench latency --hardware sim|CONFIG [--cycles N] [--json L.json]`: the
-loop's latency on a running rig (`tvflow._latency`).
+benchmark; `tvflow bench latency --hardware sim|CONFIG [--cycles N | --blink [--blinks N]]
+[--json L.json]`: the loop's latency on a running rig, or the blink test's optical
+latency (`tvflow._latency`).
 
 The benchmark scripts install with the package (`tvflow.benchmarks`), so this works from
 a wheel as well as from a clone; it runs `benchmarks/kernels.py`, the same script as
@@ -34,6 +35,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--cycles", type=int, default=100, help="latency: cycles measured (default 100)"
+    )
+    parser.add_argument(
+        "--blink",
+        action="store_true",
+        help="latency: the blink test instead (park the laser spot, time the first frame "
+        "that shows it: the true optical latency)",
+    )
+    parser.add_argument(
+        "--blinks", type=int, default=10, help="latency --blink: blinks measured (default 10)"
     )
     parser.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--json", default=None, help="where to write the JSON results")

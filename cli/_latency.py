@@ -1,5 +1,7 @@
 """`tvflow bench latency --hardware sim|CONFIG [--cycles N] [--json L.json]`: the loop's
-latency, measured stage by stage on a running rig (real clock).
+latency, measured stage by stage on a running rig (real clock); with `--blink
+[--blinks N]` the blink test instead: the true optical latency, laser command → the first
+frame that shows the parked spot (`tvflow.hardware.blink_test`; docs/lab.md).
 
 Each cycle, on the rig clock (`tvflow.hardware.CycleTimes`):
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 from pathlib import Path
 
@@ -100,30 +103,22 @@ def _stats(values: np.ndarray) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run `args.cycles` steps of `tvflow run` with a `LatencySink`; print and write JSON."""
-    from tvflow import _cmd_run
+    """Run `args.cycles` steps of `tvflow run` with a `LatencySink`; print and write JSON.
+    With `args.blink`, the blink test instead (`blink`)."""
     from tvflow.core import count, output_path
 
-    cycles = count("--cycles", args.cycles, lo=1)
     if args.json:
         output_path("--json", args.json)
-    with tempfile.TemporaryDirectory(prefix="tvflow-latency-") as tmp:
-        if args.hardware == "sim":
-            config, kind = Path(tmp) / "latency-sim.toml", "sim"
-            config.write_text(SIM_CONFIG, encoding="utf-8")
-        else:
-            config, kind = Path(args.hardware), _kind(args.hardware)
-        parser = argparse.ArgumentParser()
-        _cmd_run.add_arguments(parser)
-        argv = [str(config), "--hardware", kind, "--max-steps", str(cycles + WARMUP)]
-        run_args = parser.parse_args([*argv, "--quiet", "--no-rerun", "--arch", args.arch])
-        sinks: list[LatencySink] = []
+    if getattr(args, "blink", False):
+        return blink(args)
+    cycles = count("--cycles", args.cycles, lo=1)
+    sinks: list[LatencySink] = []
 
-        def extra(plant):
-            sinks.append(LatencySink(plant))
-            return sinks
+    def extra(plant):
+        sinks.append(LatencySink(plant))
+        return sinks
 
-        code = _cmd_run.run(run_args, extra_sinks=extra)
+    code = _run_rig(args, cycles + WARMUP, extra)
     rows = sinks[0].rows[WARMUP:] if sinks else []
     result = {
         "hardware": args.hardware,
@@ -143,6 +138,77 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return code
+
+
+def _run_rig(args: argparse.Namespace, steps: int, extra) -> int:
+    """`tvflow run` of the latency scenario (`--hardware sim`) or CONFIG for `steps`
+    steps, with `extra(plant)` giving more sinks."""
+    from tvflow import _cmd_run
+
+    with tempfile.TemporaryDirectory(prefix="tvflow-latency-") as tmp:
+        if args.hardware == "sim":
+            config, kind = Path(tmp) / "latency-sim.toml", "sim"
+            config.write_text(SIM_CONFIG, encoding="utf-8")
+        else:
+            config, kind = Path(args.hardware), _kind(args.hardware)
+        parser = argparse.ArgumentParser()
+        _cmd_run.add_arguments(parser)
+        argv = [str(config), "--hardware", kind, "--max-steps", str(steps)]
+        run_args = parser.parse_args([*argv, "--quiet", "--no-rerun", "--arch", args.arch])
+        return _cmd_run.run(run_args, extra_sinks=extra)
+
+
+class BlinkSink:
+    """Runs the blink test when the rig's run starts (camera on, beads seen, laser off),
+    the spot parked where `park_point` finds the most room."""
+
+    def __init__(self, plant, settings) -> None:
+        self.plant, self.settings = plant, settings
+        self.result = None
+
+    def on_start(self, start) -> None:
+        from tvflow.hardware import blink_test, park_point
+
+        plant = self.plant
+        shape = plant.camera.snap().shape
+        at = park_point(plant.scanner.calibration, shape, start.observed)
+        self.result = blink_test(
+            plant.camera, plant.scanner, at_um=at, clock=plant, settings=self.settings
+        )
+
+
+def blink(args: argparse.Namespace) -> int:
+    """The blink test on the rig (`tvflow.hardware.blink_test`): print the latencies
+    and write them to `args.json` (``{"hardware", "blink": BlinkResult.to_dict()}``)."""
+    from tvflow.hardware import BlinkSettings
+
+    settings = BlinkSettings(blinks=args.blinks)
+    sinks: list[BlinkSink] = []
+
+    def extra(plant):
+        sinks.append(BlinkSink(plant, settings))
+        return sinks
+
+    code = _run_rig(args, 1, extra)
+    if not sinks or sinks[0].result is None:
+        print("blink test: the rig did not start", file=sys.stderr)
+        return code or 1
+    got = sinks[0].result.to_dict()
+    lat = got["latency_ms"]
+    print(f"\nblink test ({args.hardware}): spot seen in {got['seen']} of {got['blinks']} blinks")
+    if got["seen"]:
+        print(
+            f"  laser on -> first frame showing it: p50 {lat['p50']:.2f} ms, "
+            f"min {lat['min']:.2f} ms, max {lat['max']:.2f} ms"
+        )
+        print(
+            f"  frames return every {got['frame_interval_ms']:.2f} ms; the spot stands "
+            f"{got['contrast_sigma']:.0f} sigma above the dark window"
+        )
+    if args.json:
+        out = {"hardware": args.hardware, "blink": got}
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+    return code if got["seen"] else 1
 
 
 def _kind(config: str) -> str:

@@ -112,4 +112,5 @@ def sim_rig(scenario, hw, setup, *, arch: str = "cpu"):
         substep=hw.sim.substep,
         arch=arch,
         exposure=hw.exposure,
+        frame_delay=hw.sim.frame_delay_s,
     )

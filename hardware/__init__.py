@@ -7,6 +7,7 @@ Test doubles (the wire-level NI-DAQmx fake, `FakeNidaqmx`) live in `tvflow.hardw
 outside these exports.
 """
 
+from ._blink import BlinkResult, BlinkSettings, blink_test, park_point
 from ._bridge import BridgeServer
 from ._bridge_access import check_host, check_token
 from ._bridge_plant import BridgePlant, ServedTargets
@@ -45,6 +46,8 @@ from ._waveform import compile_waveform
 __all__ = [
     "TARGETS_STOP_RMS",
     "Affine2D",
+    "BlinkResult",
+    "BlinkSettings",
     "BridgePlant",
     "BridgeServer",
     "Calibration",
@@ -81,6 +84,7 @@ __all__ = [
     "SimMicroscope",
     "Tracker",
     "VirtualClock",
+    "blink_test",
     "calibrate",
     "calibrate_sim",
     "check_host",
@@ -90,6 +94,7 @@ __all__ = [
     "fit_affine",
     "grid",
     "hardware_config",
+    "park_point",
     "real_camera",
     "redetect",
     "rig_calibration",

@@ -25,6 +25,8 @@ diffusion = 0.01           # µm²/s; default: [run] diffusion
 shape = [1024, 1024]       # px
 pixel_size = 0.162         # µm
 substep = 0.05             # s
+frame_delay_s = 0.0        # s: frames reach the host this long after their exposure
+                           # (an injected latency; `tvflow bench latency --blink`)
 
 [hardware.sim.faults]      # fault injection, each a probability per step in [0, 1]
 camera_error_rate = 0.0    # snap() raises a glitch (a dropped frame)
@@ -98,6 +100,7 @@ class SimConfig:
     shape: tuple[int, int] = (1024, 1024)
     pixel_size: float = 0.162
     substep: float = 0.05
+    frame_delay_s: float = 0.0
     faults: SimFaults = field(default_factory=SimFaults)
 
 
@@ -183,6 +186,7 @@ _NUMBERS: dict[str, tuple[float, float, bool, str]] = {
     "lost_bead_rate": (0.0, 1.0, False, ""),
     "scanner_error_rate": (0.0, 1.0, False, ""),
     "slow_writer_s": (0.0, math.inf, False, "s"),
+    "frame_delay_s": (0.0, math.inf, False, "s"),
 }
 # key -> (lo, hi)
 _INTS: dict[str, tuple[int, int | None]] = {

@@ -56,6 +56,8 @@ class SimMicroscope:
             beads); False: point particles.
         radius_sd: standard deviation of the radii [µm] (polydisperse, drawn once from
             the seed, clipped to ±50 %).
+        frame_delay: [s] each frame reaches the host this long after its exposure ends
+            (an injected latency, `SimCamera`); 0: at once.
     """
 
     def __init__(
@@ -78,6 +80,7 @@ class SimMicroscope:
         excluded_volume: bool = True,
         radius: float = 1.5,
         radius_sd: float = 0.0,
+        frame_delay: float = 0.0,
     ) -> None:
         from tvflow.kernels import FlowParams
 
@@ -120,7 +123,7 @@ class SimMicroscope:
             arch=arch or _arch(),
             radii=radii if excluded_volume else None,
         )
-        self.camera = SimCamera(self, exposure=exposure)
+        self.camera = SimCamera(self, exposure=exposure, frame_delay=frame_delay)
         self.scanner = SimScanner(self, calibration=calibration or self.true_calibration)
 
     @property

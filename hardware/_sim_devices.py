@@ -23,6 +23,7 @@ from ._program import ScanProgram
 from ._render import SimCameraSettings, add_noise, expected_electrons
 from ._scanner import Scanner
 from ._sim_sample import SimSample
+from ._validate import at_least
 
 
 class SimScope(Protocol):
@@ -46,12 +47,19 @@ class SimCamera(Camera):
     decision plus the scan. Either way the frame integrates the exposure that ends at its
     time stamp: while a scan runs during it, beads are rendered at `motion_samples` times
     over it (motion blur).
+
+    `frame_delay` [s] (≥ 0) is an injected latency: a frame reaches the host that long
+    after its exposure ends (readout, transfer, a frame grabber's buffer), its time stamp
+    still the exposure's end; `snap` returns then. The blink test measures it.
     """
 
     timestamp_clock = "rig"
 
-    def __init__(self, microscope: SimScope, *, exposure: float = 0.01) -> None:
+    def __init__(
+        self, microscope: SimScope, *, exposure: float = 0.01, frame_delay: float = 0.0
+    ) -> None:
         self._scope = microscope
+        self.frame_delay = at_least(frame_delay, "frame_delay", 0.0, unit="s")
         super().__init__(exposure=exposure)
         self.last_truth: np.ndarray | None = None
         """True bead positions [µm] (N, 2) when the last frame was taken."""
@@ -101,7 +109,10 @@ class SimCamera(Camera):
         )
         self.last_truth = truth
         self.last_exposure_truth = tracks.mean(axis=1)
-        return add_noise(self.settings, e, scope.camera_rng), t
+        image = add_noise(self.settings, e, scope.camera_rng)
+        if self.frame_delay > 0:
+            scope.clock.sleep(self.frame_delay)  # on its way to the host
+        return image, t
 
 
 class SimScanner(Scanner):
