@@ -12,8 +12,10 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tvflow.core import did_you_mean
@@ -173,11 +175,11 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
     called before the run starts (the napari widget keeps it, to set targets, pause and
     stop)."""
     from tvflow._rerun_args import rerun_from_args
-    from tvflow._rig_setup import read_config, sim_rig
-    from tvflow.core import NORMAL_ENDS, StopReason, count, output_path
-    from tvflow.engine import Runner, RunRecorder, loop_setup, recording_header
-    from tvflow.hardware import Detector, HardwareKind, RigPlant, RigSettings, real_camera
-    from tvflow.viz import ProgressSink, summary_table
+    from tvflow._rig_setup import read_config
+    from tvflow.core import NORMAL_ENDS, StopReason, count
+    from tvflow.engine import loop_setup
+    from tvflow.hardware import HardwareKind
+    from tvflow.viz import summary_table
 
     from ._report import summary_rows
 
@@ -189,7 +191,61 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
     kind = HardwareKind(args.hardware)
     if args.record:
         hw = replace(hw, record=args.record)
-    # Every output is checked before anything runs: a bad path fails now, not at the end.
+    _check_outputs(args, hw)
+    # A calibration file is checked now, before the loop's parts are built.
+    file_calibration = None
+    if kind is HardwareKind.NIDAQ or (
+        kind is HardwareKind.SIM and hw.calibration not in ("auto", "true")
+    ):
+        file_calibration = _calibration(args, hw)
+    if kind is HardwareKind.LABVIEW:
+        return _serve_labview(args, scenario, hw)
+    if hw.safe_field is not None:  # the controller samples only paths inside it
+        from tvflow._safety import safe_field_for, within_safe_field
+
+        scenario = within_safe_field(scenario, safe_field_for(hw))
+    # [model] calibrate defaults to "online" on a rig, and decisions overlap the scans.
+    setup = loop_setup(
+        scenario,
+        seed=args.seed,
+        arch=args.arch,
+        calibrate_default="online",
+        pipeline_default=True,
+        diffusion=hw.sim.diffusion if kind is HardwareKind.SIM else None,
+    )
+    rig = _rig_devices(args, scenario, hw, kind, setup, file_calibration)
+    plant = _rig_plant(scenario, hw, setup, rig)
+    params = _run_params(args, hw, scenario)
+    sinks = _sinks(args, hw, kind, scenario, setup, params, plant, extra_sinks)
+    rerun = rerun_from_args(args, scenario.name)
+    sinks += rerun.rig_sinks()
+    # While logging, records carry the model's predicted trajectory (every 100 scans).
+    params = replace(params, record_every=rerun.prepare(scenario).run.record_every)
+    runner = setup.runner(plant, scenario, params=params, sinks=sinks, goal=setup.goal)
+    if on_runner is not None:
+        on_runner(runner)
+    try:
+        with rerun:
+            try:
+                summary = runner.run()
+            except Exception as exc:  # the loop had started: a fault of the run, not usage
+                from tvflow._cli import RuntimeFault
+
+                raise RuntimeFault(f"{type(exc).__name__}: {exc}") from exc
+    finally:
+        rig.scanner.close()
+        rig.camera.close()
+        if args.json and runner.summary is not None:
+            with open(args.json, "w", encoding="utf-8") as fh:
+                json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
+    print(summary_table(f"tvflow run {scenario.name}", summary_rows(summary.to_dict())))
+    return 0 if StopReason(summary.stop_reason) in NORMAL_ENDS else 1
+
+
+def _check_outputs(args, hw) -> None:
+    """Every output is checked before anything runs: a bad path fails now, not at the end."""
+    from tvflow.core import output_path
+
     if args.json:
         output_path("--json", args.json)
     if hw.record:
@@ -203,113 +259,145 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
         if store.is_dir() and any(store.iterdir()) and not (store / "zarr.json").exists():
             raise UsageError(f"--frames {args.frames!r} is a folder but not a zarr store")
         output_path("--frames", store / "zarr.json")
-    # A calibration file is checked now, before the loop's parts are built.
-    file_calibration = None
-    if kind is HardwareKind.NIDAQ or (
-        kind is HardwareKind.SIM and hw.calibration not in ("auto", "true")
-    ):
-        file_calibration = _calibration(args, hw)
 
-    if kind is HardwareKind.LABVIEW:
-        from tvflow._cmd_serve import serve
-        from tvflow._safety import resolve_token
 
-        token = resolve_token(token=None, token_file=None, labview=hw.labview)
-        with rerun_from_args(args, scenario.name) as rerun:
-            return serve(
-                scenario,
-                host=hw.labview.host,
-                port=hw.labview.port,
-                seed=args.seed,
-                arch=args.arch,
-                rerun=rerun,
-                token=token,
-                hw=hw,
-                record=hw.record,
-                json_out=args.json,
-            )
-    if hw.safe_field is not None:  # the controller samples only paths inside it
-        from tvflow._safety import safe_field_for, within_safe_field
+def _serve_labview(args, scenario, hw) -> int:
+    """`--hardware labview`: LabVIEW keeps camera and AOD; decisions are served."""
+    from tvflow._cmd_serve import serve
+    from tvflow._rerun_args import rerun_from_args
+    from tvflow._safety import resolve_token
 
-        scenario = within_safe_field(scenario, safe_field_for(hw))
-    # [model] calibrate defaults to "online" on a rig, and decisions overlap the scans.
-    sim_diffusion = hw.sim.diffusion if kind is HardwareKind.SIM else None
-    setup = loop_setup(
-        scenario,
-        seed=args.seed,
-        arch=args.arch,
-        calibrate_default="online",
-        pipeline_default=True,
-        diffusion=sim_diffusion,
-    )
-    sim = None
-    if kind is HardwareKind.SIM:
-        sim = sim_rig(scenario, hw, setup, arch=args.arch)
-        if hw.camera == "pylon-emulator":
-            from tvflow.hardware import PylonEmulatorCamera
-
-            camera = PylonEmulatorCamera(sim.camera)
-        elif hw.camera in (None, "sim"):
-            camera = sim.camera
-        else:
-            raise UsageError(
-                f"{args.config}: hardware.camera = {hw.camera!r} cannot image the simulated "
-                "sample (use 'sim' or 'pylon-emulator')"
-            )
-        calibration = file_calibration or _calibration(args, hw, sim=sim)
-        sim.faults = hw.sim.faults  # injected only after calibrating on the clean rig
-        scanner = sim.scanner
-        scanner.start_trigger = hw.nidaq.start_trigger  # the sim honours a start trigger
-        scanner.calibration = calibration
-        clock, truth = sim.clock, (lambda: sim.positions)
-    else:
-        from tvflow.hardware import NidaqChannels, NidaqScanner
-
-        calibration = file_calibration
-        scanner = NidaqScanner(
-            channels=NidaqChannels(hw.nidaq.x, hw.nidaq.y, hw.nidaq.amplitude),
-            calibration=calibration,
-            sample_rate=hw.nidaq.sample_rate,
-            amplitude_full_scale=hw.nidaq.amplitude_full_scale,
-            start_trigger=hw.nidaq.start_trigger,
-            camera_trigger=hw.nidaq.camera_trigger,
-            camera_rate=1.0 / (hw.period or scenario.period),
+    token = resolve_token(token=None, token_file=None, labview=hw.labview)
+    with rerun_from_args(args, scenario.name) as rerun:
+        return serve(
+            scenario,
+            host=hw.labview.host,
+            port=hw.labview.port,
+            seed=args.seed,
+            arch=args.arch,
+            rerun=rerun,
+            token=token,
+            hw=hw,
+            record=hw.record,
+            json_out=args.json,
         )
-        # A DAQ counter that triggers the camera pulses from now (the camera must be set
-        # to external trigger on that line in its own configuration).
-        scanner.start_camera_trigger()
-        camera = real_camera(hw)
-        clock, truth = None, None
+
+
+@dataclass(frozen=True)
+class _RigDevices:
+    """The rig's camera and scanner, its calibration, and (simulated) clock and truth."""
+
+    camera: Any
+    scanner: Any
+    calibration: Any
+    clock: Any = None
+    truth: Callable[[], np.ndarray] | None = None
+
+
+def _rig_devices(args, scenario, hw, kind, setup, file_calibration) -> _RigDevices:
+    """The simulated microscope's devices, or the NI-DAQ scanner and a real camera; the
+    calibration saved where `hardware.save_calibration` says, and checked against the
+    controller's window."""
+    from tvflow.hardware import HardwareKind
+
+    if kind is HardwareKind.SIM:
+        rig = _sim_devices(args, scenario, hw, setup, file_calibration)
+    else:
+        rig = _nidaq_devices(scenario, hw, file_calibration)
     if hw.save_calibration:
-        calibration.save(hw.save_calibration)
-    warning = _field_warning(scenario, calibration)
+        rig.calibration.save(hw.save_calibration)
+    warning = _field_warning(scenario, rig.calibration)
     if warning is not None:
         print(warning, file=sys.stderr, flush=True)
+    return rig
+
+
+def _sim_devices(args, scenario, hw, setup, file_calibration) -> _RigDevices:
+    """The simulated microscope (its camera, or the pylon emulator over it), calibrated
+    on the clean rig before its faults are injected."""
+    from tvflow._rig_setup import sim_rig
+
+    sim = sim_rig(scenario, hw, setup, arch=args.arch)
+    if hw.camera == "pylon-emulator":
+        from tvflow.hardware import PylonEmulatorCamera
+
+        camera = PylonEmulatorCamera(sim.camera)
+    elif hw.camera in (None, "sim"):
+        camera = sim.camera
+    else:
+        raise UsageError(
+            f"{args.config}: hardware.camera = {hw.camera!r} cannot image the simulated "
+            "sample (use 'sim' or 'pylon-emulator')"
+        )
+    calibration = file_calibration or _calibration(args, hw, sim=sim)
+    sim.faults = hw.sim.faults  # injected only after calibrating on the clean rig
+    scanner = sim.scanner
+    scanner.start_trigger = hw.nidaq.start_trigger  # the sim honours a start trigger
+    scanner.calibration = calibration
+    return _RigDevices(camera, scanner, calibration, sim.clock, lambda: sim.positions)
+
+
+def _nidaq_devices(scenario, hw, calibration) -> _RigDevices:
+    """The AOD through NI-DAQmx, and the configured real camera."""
+    from tvflow.hardware import NidaqChannels, NidaqScanner, real_camera
+
+    scanner = NidaqScanner(
+        channels=NidaqChannels(hw.nidaq.x, hw.nidaq.y, hw.nidaq.amplitude),
+        calibration=calibration,
+        sample_rate=hw.nidaq.sample_rate,
+        amplitude_full_scale=hw.nidaq.amplitude_full_scale,
+        start_trigger=hw.nidaq.start_trigger,
+        camera_trigger=hw.nidaq.camera_trigger,
+        camera_rate=1.0 / (hw.period or scenario.period),
+    )
+    # A DAQ counter that triggers the camera pulses from now (the camera must be set
+    # to external trigger on that line in its own configuration).
+    scanner.start_camera_trigger()
+    return _RigDevices(real_camera(hw), scanner, calibration)
+
+
+def _rig_plant(scenario, hw, setup, rig: _RigDevices):
+    """The `RigPlant` over the rig's devices, at `[hardware] period` or the scenario's."""
+    from tvflow.hardware import Detector, RigPlant, RigSettings
+
+    return RigPlant(
+        rig.camera,
+        rig.scanner,
+        bead_count=len(setup.targets),
+        settings=RigSettings(
+            period=hw.period or scenario.period,
+            power=hw.power,
+            min_fresh_fraction=hw.min_fresh_fraction,
+            safe_field=hw.safe_field,
+        ),
+        detector=Detector(rig.calibration),
+        flow=scenario.flow,
+        clock=rig.clock,
+        truth=rig.truth,
+    )
+
+
+def _run_params(args, hw, scenario):
+    """The scenario's `[run]` with the rig's limits: `--max-steps`, then `[hardware]`'s
+    max_steps, stop_rms, timeout and decision_latency (seconds: it wins over the
+    scenario's decision_time)."""
     run_p = scenario.run
-    # [hardware] decision_latency (seconds) wins; else the scenario's decision_time.
-    params = replace(
+    return replace(
         run_p,
         max_steps=args.max_steps or hw.max_steps or run_p.max_steps,
         stop_rms=run_p.stop_rms if hw.stop_rms is None else hw.stop_rms,
         timeout=hw.timeout,
         decision_time=run_p.decision_time if hw.decision_latency is None else hw.decision_latency,
     )
-    period = hw.period or scenario.period
-    plant = RigPlant(
-        camera,
-        scanner,
-        bead_count=len(setup.targets),
-        settings=RigSettings(
-            period=period,
-            power=hw.power,
-            min_fresh_fraction=hw.min_fresh_fraction,
-            safe_field=hw.safe_field,
-        ),
-        detector=Detector(calibration),
-        flow=scenario.flow,
-        clock=clock,
-        truth=truth,
-    )
+
+
+def _sinks(args, hw, kind, scenario, setup, params, plant, extra_sinks) -> list:
+    """The console printer (or progress bar), the frame store, the recorder and the
+    caller's extra sinks, in that order."""
+    from tvflow.engine import RunRecorder, recording_header
+    from tvflow.hardware import HardwareKind
+    from tvflow.viz import ProgressSink
+
     bar = None
     if not args.quiet and not args.verbose and sys.stdout.isatty():
         bar = ProgressSink(params.max_steps, stream=sys.stdout)
@@ -340,38 +428,4 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
         sinks.append(RunRecorder(hw.record, header=header, frame_index=index))
     if extra_sinks is not None:
         sinks += list(extra_sinks(plant))
-    rerun = rerun_from_args(args, scenario.name)
-    sinks += rerun.rig_sinks()
-    # While logging, records carry the model's predicted trajectory (every 100 scans).
-    params = replace(params, record_every=rerun.prepare(scenario).run.record_every)
-    runner = Runner(
-        plant,
-        setup.controller,
-        setup.targets,
-        params=params,
-        sinks=sinks,
-        seed=setup.seed,
-        scenario=scenario.name,
-        calibration=setup.calibration,
-        pipeline=setup.pipeline,
-        assignment_mode=scenario.assign,
-        goal=setup.goal,
-    )
-    if on_runner is not None:
-        on_runner(runner)
-    try:
-        with rerun:
-            try:
-                summary = runner.run()
-            except Exception as exc:  # the loop had started: a fault of the run, not usage
-                from tvflow._cli import RuntimeFault
-
-                raise RuntimeFault(f"{type(exc).__name__}: {exc}") from exc
-    finally:
-        scanner.close()
-        camera.close()
-        if args.json and runner.summary is not None:
-            with open(args.json, "w", encoding="utf-8") as fh:
-                json.dump(runner.summary.to_dict(), fh, indent=2, allow_nan=False)
-    print(summary_table(f"tvflow run {scenario.name}", summary_rows(summary.to_dict())))
-    return 0 if StopReason(summary.stop_reason) in NORMAL_ENDS else 1
+    return sinks

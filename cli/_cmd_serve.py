@@ -211,7 +211,7 @@ def _runner(plant, parts, scenario, *, rerun, record):
     limit); Ctrl-C, a signal or the server's stop end it."""
     from dataclasses import replace
 
-    from tvflow.engine import MEASURED, Runner
+    from tvflow.engine import MEASURED
 
     sinks: list = [] if rerun is None else rerun.rig_sinks()
     if record:
@@ -225,18 +225,9 @@ def _runner(plant, parts, scenario, *, rerun, record):
         timeout=None,
         decision_time=MEASURED,
     )
-    return Runner(
-        plant,
-        parts.controller,
-        None,  # the client's (or the scenario's), with every frame
-        params=params,
-        sinks=sinks,
-        seed=parts.seed,
-        scenario=scenario.name,
-        calibration=parts.calibration,
-        pipeline=parts.pipeline,
-        assignment_mode=scenario.assign,
-        info={"command": "serve"},
+    # Targets: the client's (or the scenario's), with every frame.
+    return parts.runner(
+        plant, scenario, None, params=params, sinks=sinks, info={"command": "serve"}
     )
 
 

@@ -24,18 +24,20 @@ from ._errors import (
     TvflowError,
     TvflowValueError,
 )
-from ._goals import (
+from ._goal_types import (
     BEAD_RADIUS_DEFAULT,
-    GOAL_MESSAGE_KEYS,
-    GOAL_OBJECTIVE_KEYS,
-    GOAL_TARGET_KEYS,
-    GOAL_TOP_KEYS,
     Goal,
     GoalSpecError,
     LayoutRing,
     PairSet,
     Placement,
     Stage,
+)
+from ._goals import (
+    GOAL_MESSAGE_KEYS,
+    GOAL_OBJECTIVE_KEYS,
+    GOAL_TARGET_KEYS,
+    GOAL_TOP_KEYS,
     goal_from_dict,
     goal_from_message,
     message_goal_keys,

@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ._goals import Goal
+from ._goal_types import Goal
 
 
 def frozen_array(a, dtype=np.float64) -> np.ndarray | None:

@@ -303,8 +303,7 @@ class RunSummary:
         v each step was decided with: the online estimate, or the fixed v),
         velocity_factor_sd_history, velocity_factor_final, velocity_factor_sd_final (null
         when not estimated), period_median_s (median step duration on the plant's clock),
-        busy_median_s, redecisions; plus `extra`.
-        sim_time_s, wall_time_s, final_positions_um; segments_history (per step, the
+        busy_median_s, redecisions; segments_history (per step, the
         scan program applied: a list of {"centre" [x, y] µm, "angle" rad, "length" µm,
         "duration" s}, [] when no scan), max_particle_temperature_rise_k (the hottest any
         particle got, from the plant; null where it does not say), stall_reason (when the
@@ -322,12 +321,22 @@ class RunSummary:
         JSONL holds every step); plus `extra`.
         """
         recs = self.records
-        decision_ms = [float(r.decision_ms) for r in recs]
-        candidates = [getattr(r.decision, "candidates_evaluated", None) for r in recs]
+        return {
+            **self._outcome_keys(),
+            **_decision_keys(recs),
+            **self._run_keys(),
+            **_scan_keys(recs, self.scan_length, stalled=self.stop_reason == _STALLED),
+            **_goal_keys(recs),
+            **self.extra,
+        }
+
+    def _outcome_keys(self) -> dict:
+        """Where the run got: its identity, stop, RMS and distance histories."""
+        recs = self.records
         observed_pairs = [float(min_pair_distance(r.positions)) for r in recs]
         if len(self.final_positions) >= 2:
             observed_pairs.append(float(min_pair_distance(self.final_positions)))
-        out = {
+        return {
             "scenario": self.scenario,
             "method": self.method,
             "seed": None if self.seed is None else int(self.seed),
@@ -343,12 +352,12 @@ class RunSummary:
             "min_pair_distance_observed_um": _finite(min(observed_pairs, default=math.nan)),
             "path_distance_history_um": [_finite(r.path_distance) for r in recs],
             "duration_history_s": [float(r.decision.duration) if r.applied else 0.0 for r in recs],
-            "decision_ms_history": decision_ms,
-            "candidates_history": candidates,
-            "decision_ms_median": _median(decision_ms),
-            "decision_ms_max": _finite(max(decision_ms, default=math.nan)),
-            "candidates_median": _median([c for c in candidates if c is not None]),
-            "detection_ms_median": _median([r.detection_ms for r in recs]),
+        }
+
+    def _run_keys(self) -> dict:
+        """How the run went: counts, times, the velocity factor, timing medians, strides."""
+        recs = self.records
+        return {
             "overruns": int(self.overruns),
             "glitches": int(self.glitches),
             "warning_count": int(self.warning_count),
@@ -369,32 +378,41 @@ class RunSummary:
             "work_median": _median(list(self.work_history)),
             "history_stride": int(self.history_stride),
             "rms_history_stride": int(self.rms_history_stride),
-            "segments_history": [
-                segments_json(r.decision, length=self.scan_length) if r.applied else []
-                for r in recs
-            ],
-            "max_particle_temperature_rise_k": _finite(
-                max(
-                    (
-                        r.peak_temperature_rise
-                        for r in recs
-                        if math.isfinite(r.peak_temperature_rise)
-                    ),
-                    default=math.nan,
-                )
-            ),
-            "stall_reason": (
-                getattr(recs[-1].decision, "stall_reason", None)
-                if recs and self.stop_reason == StopReason.STALLED.value
-                else None
-            ),
-            "stall_reasons_history": [
-                None if r.applied else getattr(r.decision, "stall_reason", None) for r in recs
-            ],
         }
-        out.update(_goal_keys(recs))
-        out.update(self.extra)
-        return out
+
+
+_STALLED = StopReason.STALLED.value
+
+
+def _decision_keys(recs) -> dict:
+    """The decisions' times [ms] and sizes (candidates), per step and their medians."""
+    decision_ms = [float(r.decision_ms) for r in recs]
+    candidates = [getattr(r.decision, "candidates_evaluated", None) for r in recs]
+    return {
+        "decision_ms_history": decision_ms,
+        "candidates_history": candidates,
+        "decision_ms_median": _median(decision_ms),
+        "decision_ms_max": _finite(max(decision_ms, default=math.nan)),
+        "candidates_median": _median([c for c in candidates if c is not None]),
+        "detection_ms_median": _median([r.detection_ms for r in recs]),
+    }
+
+
+def _scan_keys(recs, scan_length: float, *, stalled: bool) -> dict:
+    """The applied scans (segments, the hottest particle) and why steps stalled."""
+    rises = (r.peak_temperature_rise for r in recs if math.isfinite(r.peak_temperature_rise))
+    return {
+        "segments_history": [
+            segments_json(r.decision, length=scan_length) if r.applied else [] for r in recs
+        ],
+        "max_particle_temperature_rise_k": _finite(max(rises, default=math.nan)),
+        "stall_reason": (
+            getattr(recs[-1].decision, "stall_reason", None) if recs and stalled else None
+        ),
+        "stall_reasons_history": [
+            None if r.applied else getattr(r.decision, "stall_reason", None) for r in recs
+        ],
+    }
 
 
 def _goal_keys(recs) -> dict:

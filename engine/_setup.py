@@ -20,12 +20,16 @@ from tvflow.core import count
 
 from ._controller import Controller, controller_class, make_controller
 from ._goals import GoalTracker
+from ._loop import Runner
 from ._models import flow_model, make_models
 from ._pipeline import DecisionPipeline
 from ._sample import SimulatedSample
 from ._scenario import Scenario
 from ._scenario_reader import layout_positions
 from .calibration import CalibrateMode, OnlineCalibration
+
+_OWN = object()
+"""`LoopSetup.runner`'s default targets: the setup's own."""
 
 
 def check_seed(seed) -> int:
@@ -66,6 +70,29 @@ class LoopSetup:
     pipeline: DecisionPipeline | None = None
     goal: GoalTracker | None = None
 
+    def runner(self, plant, scenario: Scenario, targets=_OWN, **options) -> Runner:
+        """The `Runner` of this setup on `plant`: its controller, targets, seed,
+        calibration and pipeline, and the scenario's name and assignment.
+
+        Args:
+            plant: the `Plant` to drive.
+            scenario: the scenario the setup came from.
+            targets: overrides the setup's targets (None: the plant's observations').
+            options: more `Runner` arguments (params, sinks, on_step, hooks, info, and
+                ``goal=setup.goal`` to steer to the scenario's goal).
+        """
+        return Runner(
+            plant,
+            self.controller,
+            self.targets if targets is _OWN else targets,
+            seed=self.seed,
+            scenario=scenario.name,
+            calibration=self.calibration,
+            pipeline=self.pipeline,
+            assignment_mode=scenario.assign,
+            **options,
+        )
+
 
 def loop_setup(
     scenario: Scenario,
@@ -103,12 +130,7 @@ def loop_setup(
     seed = check_seed(scenario.seed if seed is None else seed)
     mode = mode or scenario.mode
     layout_ss, controller_ss, plant_ss = np.random.SeedSequence(seed).spawn(3)
-    layout_rng = np.random.default_rng(layout_ss)
-    positions = np.asarray(layout_positions(scenario.particles, layout_rng), dtype=np.float64)
-    if scenario.targets is None:
-        targets = positions.copy()  # no layout: the goal's stages say where to go
-    else:
-        targets = np.asarray(layout_positions(scenario.targets, layout_rng), dtype=np.float64)
+    positions, targets = _layout(scenario, np.random.default_rng(layout_ss))
     goal = None
     if scenario.goal is not None:
         goal = GoalTracker(scenario.goal, particle_count=len(positions))
@@ -119,33 +141,15 @@ def loop_setup(
     v0 = cal.initial_velocity_factor
     if v0 is not None and v0 != model.params.velocity_factor:
         model = flow_model(replace(model.params, velocity_factor=v0), mode=mode, arch=arch)
-    params = scenario.controller
     pipelined = scenario.run.pipelined
     if scenario.run.pipeline is None and pipeline_default is not None:
         pipelined = bool(pipeline_default)
-    scan_time = scenario.period
-    if pipelined:
-        params, scan_time = controller_class(params.method).pipelined_params(
-            params, period=scenario.period, reserve=scenario.pipeline.reserve_for(scenario.period)
-        )
-    controller_rng = np.random.default_rng(controller_ss)
-    controller = make_controller(
-        params,
-        model=model,
-        objective=scenario.objective,
-        period=scan_time,
-        rng=controller_rng,
-    )
+    controller = _controller(scenario, model, pipelined, np.random.default_rng(controller_ss))
     calibration = None
     if cal.online:
-        noise = {}
-        D = scenario.plant.diffusion if diffusion is None else diffusion
-        sigma = scenario.plant.detection_noise if detection_noise is None else detection_noise
-        if D > 0:
-            noise["diffusion"] = D
-        if sigma > 0:
-            noise["detection_noise"] = sigma
-        calibration = OnlineCalibration(controller, cal, **noise)
+        calibration = OnlineCalibration(
+            controller, cal, **_noise(scenario, diffusion, detection_noise)
+        )
     pipeline = None
     if pipelined:
         # Its own stream (the neighbourhood draws), so the controller's stays as it was.
@@ -166,6 +170,41 @@ def loop_setup(
         pipeline=pipeline,
         goal=goal,
     )
+
+
+def _layout(scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, targets) [µm], each (N, 2), drawn from the layout stream in that
+    order; without a target layout the targets are the positions (a goal says where)."""
+    positions = np.asarray(layout_positions(scenario.particles, rng), dtype=np.float64)
+    if scenario.targets is None:
+        return positions, positions.copy()
+    return positions, np.asarray(layout_positions(scenario.targets, rng), dtype=np.float64)
+
+
+def _controller(scenario: Scenario, model, pipelined: bool, rng: np.random.Generator):
+    """The scenario's controller on `model`; pipelined, its scans fit the period less the
+    reserve (the controller class's `pipelined_params`)."""
+    params, scan_time = scenario.controller, scenario.period
+    if pipelined:
+        params, scan_time = controller_class(params.method).pipelined_params(
+            params, period=scenario.period, reserve=scenario.pipeline.reserve_for(scenario.period)
+        )
+    return make_controller(
+        params, model=model, objective=scenario.objective, period=scan_time, rng=rng
+    )
+
+
+def _noise(scenario: Scenario, diffusion: float | None, detection_noise: float | None) -> dict:
+    """The online estimator's measurement noise: D [µm²/s] and σ [µm], the arguments'
+    or the scenario plant's, where > 0 (else the estimator's defaults)."""
+    noise = {}
+    D = scenario.plant.diffusion if diffusion is None else diffusion
+    sigma = scenario.plant.detection_noise if detection_noise is None else detection_noise
+    if D > 0:
+        noise["diffusion"] = D
+    if sigma > 0:
+        noise["detection_noise"] = sigma
+    return noise
 
 
 def simulated_sample(scenario: Scenario, setup: LoopSetup, *, plant=None) -> SimulatedSample:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from ._loop import Runner
 from ._results import RunSummary, StepRecord
 from ._scenario import Scenario
 from ._setup import loop_setup, simulated_sample
@@ -51,19 +50,13 @@ def simulate_scenario(
         calibrate=calibrate,
         calibrate_default=SIMULATE_CALIBRATE,
     )
-    runner = Runner(
+    runner = setup.runner(
         simulated_sample(scenario, setup),
-        setup.controller,
-        setup.targets,
+        scenario,
         params=scenario.run,
         sinks=sinks,
         on_step=on_step,
         hooks=hooks,
-        seed=setup.seed,
-        scenario=scenario.name,
-        calibration=setup.calibration,
-        pipeline=setup.pipeline,
-        assignment_mode=scenario.assign,
         goal=setup.goal,
     )
     return runner.run()

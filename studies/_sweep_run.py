@@ -21,6 +21,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
+from tvflow.core import count
+
 from ._sweep import BaseScenario, SweepSpec, aggregate_rows, apply_overrides
 
 
@@ -248,6 +250,20 @@ def ray_session(*, address: str | None = None, workers: int | None = None) -> It
         ray.shutdown()
 
 
+def task_threads(
+    session: RaySession, address: str | None, cpu_threads: int | None, *, concurrent: int
+) -> tuple[int, int]:
+    """(cpu_threads, task_cpus): Taichi's CPU threads per task and the Ray CPUs each task
+    reserves. On a Ray started here for this machine, the cores are shared among the
+    `concurrent` tasks and each reserves 1 CPU; on a cluster a task runs 1 thread unless
+    told, and reserves as many CPUs as threads (at most the cluster's)."""
+    local = session.started and address is None
+    if cpu_threads is None:
+        cpu_threads = max(1, (os.cpu_count() or 1) // concurrent) if local else 1
+    cpu_threads = count("cpu_threads", cpu_threads, lo=1)
+    return cpu_threads, 1 if local else min(cpu_threads, session.cpus)
+
+
 def run_sweep(
     spec: SweepSpec,
     *,
@@ -279,94 +295,113 @@ def run_sweep(
     cancels the runs in flight and returns the finished rows with `interrupted=True`.
     """
     import ray
-    from ray.exceptions import RayActorError
 
     runs = spec.runs()
     with ray_session(address=address, workers=workers) as session:
-        local = session.started and address is None
-        if cpu_threads is None:
-            cpu_threads = max(1, (os.cpu_count() or 1) // (workers or session.cpus)) if local else 1
-        if cpu_threads < 1:
-            raise ValueError(f"cpu_threads must be >= 1, got {cpu_threads!r}")
-        task_cpus = 1 if local else min(cpu_threads, session.cpus)
+        cpu_threads, task_cpus = task_threads(
+            session, address, cpu_threads, concurrent=workers or session.cpus
+        )
         worker_count = min(len(runs), workers or max(1, session.cpus // task_cpus))
         actor_cls = ray.remote(SweepWorker).options(
             num_cpus=task_cpus, max_restarts=0, scheduling_strategy="SPREAD"
         )
         cache_dir = os.environ.get("TVFLOW_CACHE_DIR")
-
-        def new_worker():
-            return actor_cls.remote(arch, cpu_threads, cache_dir)
-
-        base = ray.put(spec.base)
-        done: dict[int, tuple[dict, RunInfo | None]] = {}
-        pending: dict = {}  # ref -> (run index, worker)
-        idle = [new_worker() for _ in range(worker_count)]
-        queue = list(enumerate(runs))
-        errors = 0
-        t0 = time.perf_counter()
-        interrupted = False
+        pool = _Pool(
+            runs,
+            base=ray.put(spec.base),
+            mode=mode,
+            new_worker=lambda: actor_cls.remote(arch, cpu_threads, cache_dir),
+            worker_count=worker_count,
+        )
         interruption: KeyboardInterrupt | None = None
-
-        def report() -> None:
-            if on_progress is None:
-                return
-            elapsed = time.perf_counter() - t0
-            n = len(done)
-            eta = elapsed / n * (len(runs) - n) if n else None
-            on_progress(SweepProgress(n, len(pending), len(queue), errors, elapsed, eta))
-
-        def submit() -> None:
-            while queue and idle:
-                i, run = queue.pop(0)
-                worker = idle.pop()
-                pending[worker.run.remote(base, run.overrides, run.seed, mode)] = (i, worker)
-
         try:
-            submit()
-            while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1, timeout=progress_every_s)
-                for ref in ready:
-                    i, worker = pending.pop(ref)
-                    try:
-                        row, info = ray.get(ref)
-                        idle.append(worker)
-                    except Exception as exc:  # the worker died, or Ray failed the call
-                        run = runs[i]
-                        row = {"seed": run.seed, "overrides": dict(run.overrides)}
-                        row["error"] = f"{type(exc).__name__}: {exc}"
-                        info = None
-                        if isinstance(exc, RayActorError):
-                            ray.kill(worker)
-                            idle.append(new_worker())
-                        else:
-                            idle.append(worker)
-                    errors += "error" in row
-                    done[i] = (row, info)
-                submit()
-                report()
+            pool.submit()
+            while pool.pending:
+                pool.collect(progress_every_s)
+                pool.submit()
+                if on_progress is not None:
+                    on_progress(pool.progress())
         except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP raised the same way
-            interrupted = True
             interruption = exc
-        wall = time.perf_counter() - t0
-        busy = [w for _, w in pending.values()]
-        if not interrupted:
-            with contextlib.suppress(Exception):
-                ray.get([w.close.remote() for w in idle], timeout=60)
-        for w in idle + busy:
-            with contextlib.suppress(Exception):
-                ray.kill(w)
+        wall = time.perf_counter() - pool.t0
+        pool.close(graceful=interruption is None)
 
-    order = sorted(done)
-    rows = [done[i][0] for i in order]
+    order = sorted(pool.done)
+    rows = [pool.done[i][0] for i in order]
     return SweepResult(
         rows=rows,
         aggregate=aggregate_rows(rows, spec.metrics),
-        info=[done[i][1] for i in order],
+        info=[pool.done[i][1] for i in order],
         total=len(runs),
-        interrupted=interrupted,
+        interrupted=interruption is not None,
         interruption=interruption,
         workers=worker_count,
         cpu_threads=cpu_threads,
         wall_s=wall,
     )
+
+
+class _Pool:
+    """The sweep's Ray worker actors and its runs: queued, in flight, done."""
+
+    def __init__(self, runs, *, base, mode, new_worker, worker_count: int) -> None:
+        self.runs = runs
+        self.base, self.mode, self.new_worker = base, mode, new_worker
+        self.done: dict[int, tuple[dict, RunInfo | None]] = {}
+        self.pending: dict = {}  # ref -> (run index, worker)
+        self.idle = [new_worker() for _ in range(worker_count)]
+        self.queue = list(enumerate(runs))
+        self.errors = 0
+        self.t0 = time.perf_counter()
+
+    def submit(self) -> None:
+        """Hand queued runs to idle workers."""
+        while self.queue and self.idle:
+            i, run = self.queue.pop(0)
+            worker = self.idle.pop()
+            ref = worker.run.remote(self.base, run.overrides, run.seed, self.mode)
+            self.pending[ref] = (i, worker)
+
+    def collect(self, timeout_s: float) -> None:
+        """Take a finished run's row, waiting at most `timeout_s` [s]; a failed call is
+        an error row, and a dead worker is replaced."""
+        import ray
+        from ray.exceptions import RayActorError
+
+        ready, _ = ray.wait(list(self.pending), num_returns=1, timeout=timeout_s)
+        for ref in ready:
+            i, worker = self.pending.pop(ref)
+            try:
+                row, info = ray.get(ref)
+                self.idle.append(worker)
+            except Exception as exc:  # the worker died, or Ray failed the call
+                run = self.runs[i]
+                row = {"seed": run.seed, "overrides": dict(run.overrides)}
+                row["error"] = f"{type(exc).__name__}: {exc}"
+                info = None
+                if isinstance(exc, RayActorError):
+                    ray.kill(worker)
+                    self.idle.append(self.new_worker())
+                else:
+                    self.idle.append(worker)
+            self.errors += "error" in row
+            self.done[i] = (row, info)
+
+    def progress(self) -> SweepProgress:
+        """Where the sweep is, with an ETA from the mean time per finished run."""
+        elapsed = time.perf_counter() - self.t0
+        n = len(self.done)
+        eta = elapsed / n * (len(self.runs) - n) if n else None
+        return SweepProgress(n, len(self.pending), len(self.queue), self.errors, elapsed, eta)
+
+    def close(self, *, graceful: bool) -> None:
+        """End every worker; `graceful` lets idle ones close their runtime first."""
+        import ray
+
+        busy = [w for _, w in self.pending.values()]
+        if graceful:
+            with contextlib.suppress(Exception):
+                ray.get([w.close.remote() for w in self.idle], timeout=60)
+        for w in self.idle + busy:
+            with contextlib.suppress(Exception):
+                ray.kill(w)

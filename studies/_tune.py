@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tvflow.core import did_you_mean
+from tvflow.core import count, did_you_mean
 
 from ._sweep import (
     BOOL_FIELDS,
@@ -318,21 +318,14 @@ def run_tune(
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     import optuna
     from ray import tune
-    from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
-    from ray.tune.search.optuna import OptunaSearch
 
-    from ._sweep_run import ray_session
+    from ._sweep_run import ray_session, task_threads
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    trials = spec.trials if trials is None else trials
-    if trials < 1:
-        raise ValueError(f"trials must be >= 1, got {trials!r}")
+    trials = count("trials", spec.trials if trials is None else trials, lo=1)
     with ray_session(address=address, workers=workers) as session:
-        local = session.started and address is None
         concurrent = min(trials, workers or session.cpus)
-        if cpu_threads is None:
-            cpu_threads = max(1, (os.cpu_count() or 1) // concurrent) if local else 1
-        task_cpus = 1 if local else min(cpu_threads, session.cpus)
+        cpu_threads, task_cpus = task_threads(session, address, cpu_threads, concurrent=concurrent)
         trainable = tune.with_resources(
             tune.with_parameters(
                 _trial,
@@ -345,27 +338,46 @@ def run_tune(
             {"cpu": task_cpus},
         )
         storage = tempfile.mkdtemp(prefix="tvflow-tune-")
-        callbacks: list[Any] = [JsonLoggerCallback(), CSVLoggerCallback()]
-        if on_trial:
-            callbacks.append(_TrialCallback(spec, on_trial))
         try:
-            tuner = tune.Tuner(
-                trainable,
-                param_space=_space(spec.params),
-                tune_config=tune.TuneConfig(
-                    metric=spec.metric,
-                    mode=spec.direction,
-                    search_alg=OptunaSearch(seed=spec.search_seed),
-                    num_samples=trials,
-                    max_concurrent_trials=concurrent,
-                ),
-                run_config=tune.RunConfig(
-                    name="tvflow-tune", storage_path=storage, verbose=0, callbacks=callbacks
-                ),
-            )
-            results = tuner.fit()
+            results = _tuner(spec, trainable, trials, concurrent, storage, on_trial).fit()
         finally:
             shutil.rmtree(storage, ignore_errors=True)
+    done = _finished(spec, results)
+    sign = 1.0 if spec.direction == "min" else -1.0
+    best = min(done, key=lambda t: sign * t["metric"])
+    agg = {k: v for k, v in best["aggregate"].items() if not _is_tune_key(k)}
+    trials_out = [{k: t[k] for k in ("overrides", "metric", "errors")} for t in done]
+    return TuneResult(spec=spec, best=best["overrides"], best_aggregate=agg, trials=trials_out)
+
+
+def _tuner(spec: TuneSpec, trainable, trials: int, concurrent: int, storage: str, on_trial):
+    """The Ray Tune `Tuner`: Optuna's TPE (seeded) over `spec.params`, `trials` samples,
+    `concurrent` at once, JSON and CSV results under `storage`."""
+    from ray import tune
+    from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
+    from ray.tune.search.optuna import OptunaSearch
+
+    callbacks: list[Any] = [JsonLoggerCallback(), CSVLoggerCallback()]
+    if on_trial:
+        callbacks.append(_TrialCallback(spec, on_trial))
+    return tune.Tuner(
+        trainable,
+        param_space=_space(spec.params),
+        tune_config=tune.TuneConfig(
+            metric=spec.metric,
+            mode=spec.direction,
+            search_alg=OptunaSearch(seed=spec.search_seed),
+            num_samples=trials,
+            max_concurrent_trials=concurrent,
+        ),
+        run_config=tune.RunConfig(
+            name="tvflow-tune", storage_path=storage, verbose=0, callbacks=callbacks
+        ),
+    )
+
+
+def _finished(spec: TuneSpec, results) -> list[dict]:
+    """The trials that reported the metric: overrides, metric, errors and aggregate."""
     done = []
     for r in (results[i] for i in range(len(results))):
         if r.metrics and spec.metric in r.metrics:
@@ -379,11 +391,7 @@ def run_tune(
             )
     if not done:
         raise RuntimeError("no trial finished")
-    sign = 1.0 if spec.direction == "min" else -1.0
-    best = min(done, key=lambda t: sign * t["metric"])
-    agg = {k: v for k, v in best["aggregate"].items() if not _is_tune_key(k)}
-    trials_out = [{k: t[k] for k in ("overrides", "metric", "errors")} for t in done]
-    return TuneResult(spec=spec, best=best["overrides"], best_aggregate=agg, trials=trials_out)
+    return done
 
 
 _TUNE_KEYS = {

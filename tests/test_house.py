@@ -46,17 +46,8 @@ def test_no_argparse_and_no_print_outside_the_command_line():
 MODULE_MAX_LINES = 500
 FUNCTION_MAX_LINES = 80
 
-OVER_THE_LIMITS = {
-    # Still over at the docs helper's last landing for issue 17 (item 6): each entry goes
-    # when it is split. Nothing may join this list.
-    "core/_goals.py",
-    "engine/_results.py:to_dict",
-    "engine/_setup.py:loop_setup",
-    "engine/calibration/_offline.py:fit_velocity_factor",
-    "studies/_sweep_run.py:run_sweep",
-    "studies/_tune.py:run_tune",
-    "cli/_cmd_run.py:run",
-}
+# Every entry of issue 17 (item 6) is split. Nothing may join this set.
+OVER_THE_LIMITS: set[str] = set()
 """Modules ("folder/file.py") and functions ("folder/file.py:name") known to be too long."""
 
 

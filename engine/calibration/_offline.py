@@ -22,6 +22,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import finite_real
 
 from ._errors import VelocityCalibrationError
 from ._predictor import ScanPredictor
@@ -104,23 +105,10 @@ def fit_velocity_factor(
     data = [s for s in steps if s.program]
     if not data:
         raise VelocityCalibrationError("the recording has no step with a scan: nothing to fit v to")
-    v: float = float(model.params.velocity_factor if initial is None else initial)
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"initial velocity factor must be > 0, got {initial!r}")
+    start = model.params.velocity_factor if initial is None else initial
+    v = finite_real("initial velocity factor", start, lo=0, lo_open=True)
     predictor = ScanPredictor(model, cache_size=4)
-    starts, ends, masks, programs = [], [], [], []
-    for s in data:
-        x0 = np.asarray(s.start, dtype=np.float64)
-        x1 = np.asarray(s.end, dtype=np.float64)
-        if x0.shape != x1.shape or x0.ndim != 2 or x0.shape[1] != 2:
-            raise ValueError(f"a recorded step has positions of shapes {x0.shape} and {x1.shape}")
-        ok = np.isfinite(x0).all(1) & np.isfinite(x1).all(1)
-        if s.valid is not None:
-            ok &= np.asarray(s.valid, dtype=bool)
-        starts.append(x0)
-        ends.append(x1)
-        masks.append(ok)
-        programs.append(list(s.program))
+    starts, ends, masks, programs = _step_arrays(data)
     # Which particles the scans move measurably (judged once, at the starting v).
     for k, (x0, prog) in enumerate(zip(starts, programs, strict=True)):
         ok = masks[k]
@@ -134,22 +122,9 @@ def fit_velocity_factor(
             f"no particle was moved by at least {min_displacement:g} µm by a scan: "
             "nothing to fit v to"
         )
-    converged = False
-    iterations = 0
-    for iterations in range(1, max_iterations + 1):  # noqa: B007
-        res, sens, owner = _linearise(predictor, starts, ends, masks, programs, v)
-        r, sens, _ = _gated(res, sens, owner, gate)
-        info = float(sens @ sens)
-        if info <= 0:
-            raise VelocityCalibrationError("the recorded scans carry no information on v")
-        v_new: float = max(v + float(sens @ r) / info, 0.2 * v)
-        change = abs(v_new - v)
-        v = v_new
-        if change <= tolerance * v:
-            converged = True
-            break
-    res, sens, owner = _linearise(predictor, starts, ends, masks, programs, v)
-    r, sens, owner = _gated(res, sens, owner, gate)
+    fit = _FitData(predictor, starts, ends, masks, programs)
+    v, iterations, converged = _gauss_newton(fit, v, gate, tolerance, max_iterations)
+    r, sens, owner = fit.gated(v, gate)
     info = float(sens @ sens)
     sigma = math.sqrt(float(r @ r) / max(len(r) - 1, 1))
     used_steps = len({int(o) // _STEP_ID for o in owner.tolist()})
@@ -162,6 +137,63 @@ def fit_velocity_factor(
         iterations=iterations,
         converged=converged,
     )
+
+
+def _step_arrays(data: Sequence[CalibrationStep]):
+    """(starts, ends, masks, programs): each step's positions [µm] (N, 2) as floats, the
+    beads fit for the fit (finite at both frames and valid), and its program as a list."""
+    starts, ends, masks, programs = [], [], [], []
+    for s in data:
+        x0 = np.asarray(s.start, dtype=np.float64)
+        x1 = np.asarray(s.end, dtype=np.float64)
+        if x0.shape != x1.shape or x0.ndim != 2 or x0.shape[1] != 2:
+            raise ValueError(f"a recorded step has positions of shapes {x0.shape} and {x1.shape}")
+        ok = np.isfinite(x0).all(1) & np.isfinite(x1).all(1)
+        if s.valid is not None:
+            ok &= np.asarray(s.valid, dtype=bool)
+        starts.append(x0)
+        ends.append(x1)
+        masks.append(ok)
+        programs.append(list(s.program))
+    return starts, ends, masks, programs
+
+
+@dataclass(frozen=True, eq=False)
+class _FitData:
+    """The fit's steps: the predictor, start and end positions [µm], the beads used
+    (masks) and the programs, one entry per step."""
+
+    predictor: ScanPredictor
+    starts: list
+    ends: list
+    masks: list
+    programs: list
+
+    def gated(self, v: float, gate: float):
+        """Residuals, sensitivities and owners at `v`, gated (`_gated`)."""
+        res, sens, owner = _linearise(
+            self.predictor, self.starts, self.ends, self.masks, self.programs, v
+        )
+        return _gated(res, sens, owner, gate)
+
+
+def _gauss_newton(fit: _FitData, v: float, gate: float, tolerance: float, max_iterations: int):
+    """(v, iterations, converged): Gauss–Newton from `v` on the gated residuals of `fit`,
+    each step at least 0.2 v."""
+    converged = False
+    iterations = 0
+    for iterations in range(1, max_iterations + 1):  # noqa: B007
+        r, sens, _ = fit.gated(v, gate)
+        info = float(sens @ sens)
+        if info <= 0:
+            raise VelocityCalibrationError("the recorded scans carry no information on v")
+        v_new: float = max(v + float(sens @ r) / info, 0.2 * v)
+        change = abs(v_new - v)
+        v = v_new
+        if change <= tolerance * v:
+            converged = True
+            break
+    return v, iterations, converged
 
 
 _STEP_ID = 1_000_000
