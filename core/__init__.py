@@ -19,20 +19,13 @@ and never each other, so there are no mirror classes and no duck-typed glue:
 
 from ._errors import (
     CalibrationError,
+    GoalSpecError,
     PlantClosed,
     PlantGlitch,
     TvflowError,
     TvflowValueError,
 )
-from ._goal_types import (
-    BEAD_RADIUS_DEFAULT,
-    Goal,
-    GoalSpecError,
-    LayoutRing,
-    PairSet,
-    Placement,
-    Stage,
-)
+from ._goal_types import BEAD_RADIUS_DEFAULT, Goal, PairSet, Placement, Stage
 from ._goals import (
     GOAL_MESSAGE_KEYS,
     GOAL_OBJECTIVE_KEYS,
@@ -46,7 +39,7 @@ from ._goals import (
 from ._plant import ActOutcome, Observation, Plant, frozen_array
 from ._scan import ScanSegment, scan_segments, segments_json
 from ._stop import NORMAL_ENDS, StopReason
-from ._transport import TransportPath, grid_positions, ring_positions
+from ._transport import LayoutRing, TransportPath, grid_positions, ring_positions
 from ._validate import (
     COORDINATE_LIMIT_UM,
     ValidationError,

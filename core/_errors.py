@@ -2,7 +2,8 @@
 
 TvflowError                    root: ``except TvflowError`` catches every one
 ├── TvflowValueError           a bad argument or input (also a `ValueError`)
-│   └── ValidationError        (the validator's, `_validate.py`)
+│   ├── ValidationError        (the validator's, `_validate.py`)
+│   └── GoalSpecError          a goal key (scenario or bridge message), named
 ├── CalibrationError           a calibration could not be fitted, read or trusted
 │                              (the hardware's scanner calibration and the engine's
 │                              velocity calibration both subclass it)
@@ -24,6 +25,10 @@ class TvflowValueError(TvflowError, ValueError):
 
     Also a `ValueError`, so the command line reports it as a usage error (exit 2).
     """
+
+
+class GoalSpecError(TvflowValueError):
+    """A goal key is invalid; the one-line message names it."""
 
 
 class CalibrationError(TvflowError):

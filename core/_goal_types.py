@@ -1,7 +1,6 @@
 """The shapes of goals beyond fixed targets: `Goal` (stages in order and protected zones),
-`Stage`, `PairSet`, `Placement`, `LayoutRing`, and `GoalSpecError`. Each validates
-itself; `goal_from_dict` (core/_goals.py) reads them from scenario keys and the bridge's
-``targets`` message."""
+`Stage`, `PairSet` and `Placement`. Each validates itself; `goal_from_dict`
+(core/_goals.py) reads them from scenario keys and the bridge's ``targets`` message."""
 
 from __future__ import annotations
 
@@ -11,15 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._errors import TvflowValueError
-from ._transport import TransportPath, ring_positions
+from ._transport import TransportPath
 from ._zones import Zone
 
 __all__ = [
     "BEAD_RADIUS_DEFAULT",
     "Goal",
-    "GoalSpecError",
-    "LayoutRing",
     "PairSet",
     "Placement",
     "Stage",
@@ -204,21 +200,3 @@ class Goal:
                 for p in stage.paths:
                     if p.crossing(zone):
                         raise ValueError(f"{where}.path of bead {p.particle} crosses zones[{z}]")
-
-
-class GoalSpecError(TvflowValueError):
-    """A goal key is invalid; the one-line message names it."""
-
-
-@dataclass(frozen=True)
-class LayoutRing:
-    """`count` points evenly round a circle of `radius` [µm] about `centre` [µm], the
-    first on +x (``ring = { count, radius, centre }``)."""
-
-    count: int
-    radius: float
-    centre: tuple[float, float] = (0.0, 0.0)
-
-    def positions(self) -> np.ndarray:
-        """The ring's points [µm], shape (count, 2)."""
-        return ring_positions(self.count, self.radius, self.centre)

@@ -16,16 +16,9 @@ import math
 
 import numpy as np
 
-from ._goal_types import (
-    BEAD_RADIUS_DEFAULT,
-    Goal,
-    GoalSpecError,
-    LayoutRing,
-    PairSet,
-    Placement,
-    Stage,
-)
-from ._transport import TransportPath, grid_positions
+from ._errors import GoalSpecError
+from ._goal_types import BEAD_RADIUS_DEFAULT, Goal, PairSet, Placement, Stage
+from ._transport import LayoutRing, TransportPath, grid_positions
 from ._validate import member
 from ._zones import Zone
 

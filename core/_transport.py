@@ -1,4 +1,5 @@
-"""Transport along paths: a bead's target moving along a polyline at a constant speed.
+"""Transport along paths: a bead's target moving along a polyline at a constant speed;
+and the layouts of patterns (`grid_positions`, `ring_positions`, `LayoutRing`).
 
 `TransportPath.position_at(t)` is where the target is t seconds after the path started:
 at arc length s = speed · t along the polyline, held at the last point once s passes the
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["TransportPath", "ring_positions"]
+__all__ = ["LayoutRing", "TransportPath", "grid_positions", "ring_positions"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,3 +110,17 @@ def grid_positions(rows: int, cols: int, spacing: float, centre=(0.0, 0.0)) -> n
     iy = (np.arange(rows) - (rows - 1) / 2) * spacing + centre[1]
     yy, xx = np.meshgrid(iy, ix, indexing="ij")
     return np.column_stack([xx.ravel(), yy.ravel()])
+
+
+@dataclass(frozen=True)
+class LayoutRing:
+    """`count` points evenly round a circle of `radius` [µm] about `centre` [µm], the
+    first on +x (``ring = { count, radius, centre }``)."""
+
+    count: int
+    radius: float
+    centre: tuple[float, float] = (0.0, 0.0)
+
+    def positions(self) -> np.ndarray:
+        """The ring's points [µm], shape (count, 2)."""
+        return ring_positions(self.count, self.radius, self.centre)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from tvflow.core import ActOutcome, Goal, Observation, goal_from_message, segments_json
 
-from ._loop import Runner, RunParams
+from ._loop import RunParams
 from ._recording import RecordedRun, RecordError
 from ._results import RunSummary, StepRecord
 
@@ -266,18 +266,13 @@ def replay_run(
     params = RunParams(
         max_steps=recorded.step_count, stop_rms=0.0, max_stalled_steps=0, decision_time=0.0
     )
-    runner = Runner(
+    runner = setup.runner(
         ReplayPlant(recorded),
-        setup.controller,
+        scenario,
         recorded.targets,
         params=params,
         sinks=[judge, *sinks],
-        seed=int(header["seed"]),
-        scenario=scenario.name,
-        assignment_mode=scenario.assign,
         info={"replay_of": recorded.path},
-        calibration=setup.calibration,
-        pipeline=setup.pipeline,
         goal=setup.goal,
     )
     summary = runner.run()
