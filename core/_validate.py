@@ -119,7 +119,10 @@ def finite_real(
     """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise error(f"{name} {_not_a('a number', value)}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond any float
+        raise error(f"{name} must be finite, got {plain(value)}") from None
     if not math.isfinite(v):
         raise error(f"{name} must be finite, got {plain(v)}")
     if (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):

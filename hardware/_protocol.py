@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import enum
 import json
-import math
-import numbers
 import re
 import reprlib
 import socket
@@ -45,6 +43,8 @@ from tvflow.core import (
     COORDINATE_LIMIT_UM,
     GOAL_MESSAGE_KEYS,
     Goal,
+    count,
+    finite_real,
     goal_from_message,
 )
 
@@ -213,17 +213,10 @@ def decode_json(body: bytes) -> dict:
 
 
 def _number(value, field: str, *, limit: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ProtocolError(f"{field} must be a number, got {short_repr(value)}")
-    try:
-        value = float(value)
-    except OverflowError:
-        raise ProtocolError(f"{field} must be finite, got {short_repr(value)}") from None
-    if not math.isfinite(value):
-        raise ProtocolError(f"{field} must be finite, got {value!r}")
-    if limit is not None and abs(value) > limit:
-        raise ProtocolError(f"{field} = {value:g} µm is outside ±{limit:g} µm")
-    return value
+    """A finite number (not a boolean), within ±`limit` µm where given."""
+    if limit is None:
+        return finite_real(field, value, error=ProtocolError)
+    return finite_real(field, value, lo=-limit, hi=limit, unit="µm", error=ProtocolError)
 
 
 def _points(
@@ -283,10 +276,7 @@ def parse_client_message(
     if "frame" not in obj:
         raise ProtocolError("positions message has no 'frame'")
     frame = obj["frame"]
-    if isinstance(frame, bool) or not isinstance(frame, int):
-        raise ProtocolError(f"frame must be an integer, got {short_repr(frame)}")
-    if not -(2**63) <= frame < 2**63:
-        raise ProtocolError(f"frame must fit in 64 bits, got {short_repr(frame)}")
+    frame = count("frame", frame, lo=-(2**63), hi=2**63 - 1, error=ProtocolError)  # 64 bits
     t = obj.get("time")
     time = None if t is None else _number(t, "time")
     positions = _points(

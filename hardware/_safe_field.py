@@ -15,7 +15,7 @@ import numpy as np
 from tvflow.core import COORDINATE_LIMIT_UM
 
 from ._errors import HardwareValueError
-from ._validate import finite
+from ._validate import finite, in_range
 
 
 @dataclass(frozen=True)
@@ -33,11 +33,8 @@ class SafeField:
 
     def __post_init__(self) -> None:
         for name in ("xmin", "ymin", "xmax", "ymax"):
-            value = finite(getattr(self, name), f"safe_field.{name}")
-            if abs(value) > COORDINATE_LIMIT_UM:
-                raise HardwareValueError(
-                    f"safe_field.{name} = {value:g} µm is outside ±{COORDINATE_LIMIT_UM:g} µm"
-                )
+            lim = COORDINATE_LIMIT_UM
+            value = in_range(getattr(self, name), f"safe_field.{name}", -lim, lim, unit="µm")
             object.__setattr__(self, name, value)
         if not (self.xmin < self.xmax and self.ymin < self.ymax):
             raise HardwareValueError(

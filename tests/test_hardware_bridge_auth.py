@@ -191,7 +191,7 @@ def test_the_controller_window_is_cut_to_the_safe_field():
         ([0, 0, 1], "xmin, ymin, xmax, ymax"),
         ([10, 0, -10, 5], "xmin < xmax"),
         ([0, 0, float("nan"), 1], "finite"),
-        ([-1e9, -1, 1, 1], "±5000"),
+        ([-1e9, -1, 1, 1], r"^safe_field\.xmin must be in \[-5000, 5000\] µm, got -1000000000\.0$"),
         ("abcd", "must be a number"),
     ],
 )

@@ -86,8 +86,14 @@ def assert_good_client_served(c: FakeLabVIEW, frame: int = 99) -> None:
 @pytest.mark.parametrize(
     ("message", "match"),
     [
-        ({"type": "targets", "positions": [[1e13, 0.0], [0.0, 0.0]]}, "outside ±5000"),
-        (_positions(1, [[1e200, 0.0], [0.0, -1e200]]), "outside ±5000"),
+        (
+            {"type": "targets", "positions": [[1e13, 0.0], [0.0, 0.0]]},
+            r"^positions\[0\]\[0\] must be in \[-5000, 5000\] µm, got 10000000000000\.0$",
+        ),
+        (
+            _positions(1, [[1e200, 0.0], [0.0, -1e200]]),
+            r"^positions\[0\]\[0\] must be in \[-5000, 5000\] µm, got 1e\+200$",
+        ),
         ({"type": "targets", "positions": [[float(i), 0.0] for i in range(10_000)]}, "at most"),
         (_positions(2, [[0.0, 0.0]] * 101), "at most 100"),
     ],

@@ -14,12 +14,15 @@ from tvflow.hardware import (
     Calibration,
     DetectionSettings,
     HardwareValueError,
+    ProtocolError,
+    SafeField,
     ScanProgram,
     SimCameraSettings,
     SimMicroscope,
     compile_waveform,
     hardware_config,
 )
+from tvflow.hardware._protocol import parse_client_message
 from tvflow.hardware._waveform import DEFAULT_SAMPLE_RATE
 
 BEADS = np.array([[0.0, 0.0], [20.0, 0.0]])
@@ -85,3 +88,38 @@ def test_a_pair_of_counts_names_the_bad_element():
         hardware_config({"sim": {"shape": [16, 4]}})
     with _raises("hardware.sim.shape must be [height, width] in px, got [16]"):
         hardware_config({"sim": {"shape": [16]}})
+
+
+# -- the bridge's wire messages: the same validator, raising ProtocolError ---------------
+def _positions_message(**fields) -> dict:
+    return {"type": "positions", "frame": 1, "positions": [[0.0, 0.0]], **fields}
+
+
+def test_a_wire_coordinate_names_its_place_range_and_value():
+    with pytest.raises(ProtocolError, match=r"^positions\[0\]\[1\] must be in \[-5000, 5000\] µm"):
+        parse_client_message(_positions_message(positions=[[0.0, -6000.0]]))
+    with pytest.raises(ProtocolError, match=r"^positions\[0\]\[0\] must be a number, got True"):
+        parse_client_message(_positions_message(positions=[[True, 0.0]]))
+    with pytest.raises(ProtocolError, match=r"^time must be finite, got inf$"):
+        parse_client_message(_positions_message(time=float("inf")))
+    # an integer past any float is refused like infinity (no OverflowError)
+    with pytest.raises(ProtocolError, match=r"^time must be finite, got "):
+        parse_client_message(_positions_message(time=10**400))
+
+
+def test_a_wire_frame_counter_fits_64_bits():
+    top = 2**63 - 1
+    assert parse_client_message(_positions_message(frame=top)).frame == top
+    with _raises_protocol(f"frame must be an integer in [{-(2**63)}, {top}], got {top + 1}"):
+        parse_client_message(_positions_message(frame=top + 1))
+    with _raises_protocol("frame must be an integer, got 1.5"):
+        parse_client_message(_positions_message(frame=1.5))
+
+
+def test_a_safe_field_edge_lies_within_the_coordinate_limit():
+    with _raises("safe_field.xmax must be in [-5000, 5000] µm, got 6000.0"):
+        SafeField.of([-10.0, -10.0, 6000.0, 10.0])
+
+
+def _raises_protocol(match: str):
+    return pytest.raises(ProtocolError, match="^" + re.escape(match) + "$")

@@ -91,6 +91,11 @@ def test_count():
         count("max_candidates", 10**12, lo=1, hi=10**7)
 
 
+def test_an_integer_beyond_any_float_is_not_finite():
+    with pytest.raises(ValidationError, match=r"^x must be finite, got 1000"):
+        finite_real("x", 10**400)
+
+
 def test_points_shapes_and_empty_input():
     out = points("targets", [[0, 0], [10, -5]])
     assert out.dtype == np.float64 and out.flags.c_contiguous
