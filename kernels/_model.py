@@ -12,7 +12,7 @@ from tvflow.core import finite_real, member
 
 from . import _quadrature as quad
 from ._params import FlowParams
-from ._runtime import init
+from ._runtime import init, to_device
 from ._validate import as_paths, as_points, as_positive_int
 
 if TYPE_CHECKING:
@@ -92,11 +92,8 @@ class FlowModel:
         self.table_spacing = float(table_spacing)
         self.runtime = init(arch)
         self.arch = self.runtime.arch
-        import taichi as ti
-
         from . import _ti_flow
 
-        self._ti = ti
         self._k = _ti_flow.make(self.precision)
         self._k64 = _ti_flow.make("f64")
         self._real = np.float64 if self.precision == "f64" else np.float32
@@ -107,14 +104,14 @@ class FlowModel:
         coef_h, coef_q = quad.special_function_coefficients()
         tau, w = quad.path_nodes(p)
         self._coef = {
-            r: (self._nd(coef_h, r), self._nd(coef_q, r), self._nd(tau, r), self._nd(w, r))
+            r: (to_device(coef_h, r), to_device(coef_q, r), to_device(tau, r), to_device(w, r))
             for r in {np.float64, self._real}
         }
         x_half, y_half = quad.table_box(p)
         self._box = (x_half, y_half)
         mp = quad.multipole_coefficients(p)
         self._mp_host = mp
-        self._mp = {r: self._nd(mp, r) for r in {np.float64, self._real}}
+        self._mp = {r: to_device(mp, r) for r in {np.float64, self._real}}
         self._table: _FieldTable | None = None
         self._maps: StepMapCache | None = None
         self.map_options: StepMapOptions | None = None
@@ -160,9 +157,9 @@ class FlowModel:
         t = _build_table(self, "f64")
         return MapConstants(
             table=t.coefficients,
-            table_geo=self._nd(np.array(self._table_geo(t)), np.float64),
+            table_geo=to_device(self._table_geo(t), np.float64),
             multipole=self._mp[np.float64],
-            far=self._nd(np.array([self._a2, self._box[1], self._scale]), np.float64),
+            far=to_device([self._a2, self._box[1], self._scale], np.float64),
             scale=self._scale,
             params=self.params,
             table_spacing=self.table_spacing,
@@ -171,14 +168,6 @@ class FlowModel:
         )
 
     # -- helpers ---------------------------------------------------------------------
-    def _nd(self, array: np.ndarray, real) -> object:
-        a = np.ascontiguousarray(array, dtype=real)
-        nd = self._ti.ndarray(
-            dtype=self._ti.f64 if real is np.float64 else self._ti.f32, shape=a.shape
-        )
-        nd.from_numpy(a)
-        return nd
-
     def _exact_args(self) -> tuple:
         """The quadrature kernels' constant arguments, in their order."""
         ch, cq, tau, w = self._coef[self._real]
@@ -246,7 +235,9 @@ class FlowModel:
         U = self.params.scan_speed
         tau = np.array([U * t])
         a2 = quad.amplitude_squared(self.params, tau)
-        return self._nodes_f64(pts, self._nd(tau, np.float64), self._nd(a2, np.float64), -0.25 * U)
+        return self._nodes_f64(
+            pts, to_device(tau, np.float64), to_device(a2, np.float64), -0.25 * U
+        )
 
     def scan_displacement(self, points) -> np.ndarray:
         """Net displacement of ONE scan times the velocity factor [µm], shape (M, 2).
@@ -432,8 +423,8 @@ def _build_table(model: FlowModel, precision: str) -> _FieldTable:
     values = values.reshape(len(ys), len(xs), 2)
     coef = quad.bspline_prefilter(quad.bspline_prefilter(values, 0), 1)
     table = _FieldTable(
-        coefficients=model._nd(coef, real),
-        multipole=model._nd(model._mp_host, real),
+        coefficients=to_device(coef, real),
+        multipole=to_device(model._mp_host, real),
         x_half=x_half,
         y_half=y_half,
         x_origin=float(xs[0]),

@@ -6,6 +6,7 @@ import enum
 import os
 from dataclasses import dataclass
 
+import numpy as np
 from tvflow.core import member
 
 
@@ -101,3 +102,20 @@ def cuda_available() -> bool:
     import ctypes.util
 
     return ctypes.util.find_library("cuda") is not None
+
+
+def to_device(array, dtype=None):
+    """A Taichi ndarray holding a copy of `array`, on the running arch.
+
+    Args:
+        array: the values, any shape.
+        dtype: NumPy float64, float32 or int32 to convert to first; None keeps the array's
+            own (int32 and float32 stay so, anything else becomes f64).
+    """
+    import taichi as ti
+
+    a = np.ascontiguousarray(array, dtype=dtype)
+    kind = {np.dtype(np.int32): ti.i32, np.dtype(np.float32): ti.f32}.get(a.dtype, ti.f64)
+    nd = ti.ndarray(dtype=kind, shape=a.shape)
+    nd.from_numpy(a)
+    return nd

@@ -23,6 +23,7 @@ import numpy as np
 from . import _ti_spline as spline
 from . import _ti_stepmap as tsm
 from . import _ti_stepmap_build as build
+from ._runtime import to_device
 
 PAD = 16
 """Padding nodes beyond each grid's valid rectangle: the prefilter's boundary choice
@@ -150,12 +151,6 @@ class Builder:
     def _alloc(self, size: int):
         return self._ti.ndarray(dtype=self._ti.f64, shape=(max(1, size),))
 
-    def _upload(self, a: np.ndarray):
-        dt = self._ti.i32 if a.dtype == np.int32 else self._ti.f64
-        nd = self._ti.ndarray(dtype=dt, shape=a.shape)
-        nd.from_numpy(np.ascontiguousarray(a))
-        return nd
-
     def _index(self, rects: tuple[Rect, ...]) -> tuple[np.ndarray, np.ndarray]:
         """The box's grid index (coarsest painted first, finest last) and the meta row."""
         idx = np.full((self._niy, self._nix), -1, dtype=np.int32)
@@ -213,7 +208,7 @@ class Builder:
                     todo.append(g)
             coef.from_numpy(new)
         idx, meta = self._index(rects)
-        device = (coef, self._upload(rows), self._upload(idx[None]), self._upload(meta[None]))
+        device = (coef, to_device(rows), to_device(idx[None]), to_device(meta[None]))
         self._fill(coef, rows, todo, a, b)
         return Level(scans, coef, rows, idx, meta, device, rects), todo
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _stepmap_disk as disk
+from ._runtime import to_device
 from ._stepmap import MapConstants, StepMap, StepMapOptions
 
 ESTIMATE_GROWTH = 30.0
@@ -320,12 +321,4 @@ def _upload_set(
 ):
     """Device copies of a map set's arrays, as the kernels take them (the coefficients
     as `coef_dtype`: f64 for trajectories and Jacobians, f32 for the scoring kernel)."""
-    import taichi as ti
-
-    out = []
-    for a in (coef.astype(coef_dtype, copy=False), grids, index, meta):
-        kind = {np.dtype(np.int32): ti.i32, np.dtype(np.float32): ti.f32}.get(a.dtype, ti.f64)
-        nd = ti.ndarray(dtype=kind, shape=a.shape)
-        nd.from_numpy(np.ascontiguousarray(a))
-        out.append(nd)
-    return tuple(out)
+    return (to_device(coef, coef_dtype), to_device(grids), to_device(index), to_device(meta))
