@@ -9,8 +9,10 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from types import SimpleNamespace
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -188,6 +190,80 @@ def test_a_slow_disk_drops_frames_and_never_blocks_the_loop(tmp_path):
     kept = [k for k, i in enumerate(indices) if i is not None]
     assert stored.step.tolist() == kept
     np.testing.assert_array_equal(stored.image(stored.count - 1), frame)
+
+
+class _Watched(FrameRecorder):
+    """`tvflow run --frames`'s recorder with a 2-frame queue, watching the control loop:
+    the thread of every `on_step`, whether its queue put could block, and the frames in
+    flight (queued, not yet written) when it came."""
+
+    made: ClassVar[list[_Watched]] = []
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **{**kw, "queue_size": 2})
+        self.step_threads: set[int] = set()
+        self.blocking_puts = 0
+        self.in_flight: list[int] = []
+        self._in_step = False
+        put = self._queue.put
+
+        def watched_put(item, block=True, timeout=None):
+            if self._in_step:
+                self.blocking_puts += bool(block)
+            return put(item, block, timeout)
+
+        self._queue.put = watched_put  # type: ignore[method-assign]
+        _Watched.made.append(self)
+
+    def on_step(self, record) -> None:
+        self.step_threads.add(threading.get_ident())
+        self.in_flight.append(self._queued - self.frames_written)
+        self._in_step = True
+        try:
+            super().on_step(record)
+        finally:
+            self._in_step = False
+
+
+def test_a_slow_disk_in_a_run_drops_frames_and_the_loop_never_waits(tmp_path, monkeypatch):
+    """Issue 21's back-pressure bar, functionally (its timing is
+    benchmarks/frames_backpressure.py): a real-clock sim-rig run at T = 0.2 s whose every
+    frame write takes 1 s. Frames are dropped and counted; the control loop only ever
+    offers a frame without blocking, the frames in flight never pass the queue's bound,
+    every write happens off the control thread, and every step's frame is accounted for
+    (written, with its index in the JSONL, or dropped, with null)."""
+    import tvflow.viz
+    from tvflow.viz import _frames
+
+    writers: set[int] = set()
+    append = _frames._FrameStore.append
+
+    def watched_append(store, image, row):
+        writers.add(threading.get_ident())
+        return append(store, image, row)
+
+    monkeypatch.setattr(_frames._FrameStore, "append", watched_append)
+    monkeypatch.setattr(tvflow.viz, "FrameRecorder", _Watched)
+    _Watched.made.clear()
+    cfg = tmp_path / "slow.toml"
+    text = CONFIG.replace('calibration = "true"', 'calibration = "true"\nclock = "real"')
+    cfg.write_text(text + "[hardware.sim.faults]\nslow_writer_s = 1.0\n")
+    store, record, out = tmp_path / "S.zarr", tmp_path / "S.jsonl", tmp_path / "S.json"
+    argv = ["run", str(cfg), "--quiet", "--no-rerun", "--max-steps", "15"]
+    argv += ["--frames", str(store), "--record", str(record), "--json", str(out)]
+    assert main(argv) == 0
+    (rec,) = _Watched.made
+    summary = json.loads(out.read_text())
+    assert summary["steps"] == 15
+    assert summary["frames_dropped"] > 0
+    assert summary["frames_written"] + summary["frames_dropped"] == 15
+    assert rec.blocking_puts == 0  # the loop never waited for room
+    assert max(rec.in_flight) <= rec.queue_size + 1  # the queue and the frame being written
+    assert writers and not writers & rec.step_threads  # no write on the control thread
+    index = [s["frame_index"] for s in _lines(record) if s["type"] == "step"]
+    assert sum(i is None for i in index) == summary["frames_dropped"]
+    assert [i for i in index if i is not None] == list(range(summary["frames_written"]))
+    assert RecordedFrames.read(store).count == summary["frames_written"]
 
 
 def test_on_a_virtual_clock_the_recorder_waits_instead(tmp_path):
