@@ -121,8 +121,6 @@ class _Recorder(FakeController):
 def test_serve_needs_no_particles_and_is_ready_before_it_listens(
     tmp_path, monkeypatch, capsys, with_targets
 ):
-    from types import SimpleNamespace
-
     import tvflow.engine
     import tvflow.hardware
 
@@ -130,13 +128,15 @@ def test_serve_needs_no_particles_and_is_ready_before_it_listens(
 
     def parts(scenario, **options):
         t = tvflow.engine.layout_positions(scenario.targets, np.random.default_rng(0))
-        return SimpleNamespace(
-            controller=controller,
+        return tvflow.engine.LoopSetup(
+            seed=0,
             positions=t,
             targets=t,
-            calibration=None,
-            pipeline=None,
-            seed=0,
+            controller=controller,
+            model=None,
+            plant_model=None,
+            controller_seed=np.random.SeedSequence(0),
+            plant_seed=np.random.SeedSequence(1),
             mode=None,
         )
 
