@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import math
 import time
+from dataclasses import asdict
 from functools import reduce
 
 import numpy as np
@@ -126,18 +127,14 @@ class SampledController(Controller):
         self.work.settle(evaluated)  # random search may stop inside a chunk
         ms = 1e3 * (time.perf_counter() - start)
         if found is None:
-            return Decision(
-                path=None,
-                duration=0.0,
-                scan_count=0,
-                predicted_objective=sigma_now,
-                current_objective=sigma_now,
-                candidates_evaluated=evaluated,
+            why = self._stall_reason(p, sigma_now, evaluated) + self._deadline_note(evaluated)
+            return Decision.idle(
+                p,
+                sigma_now,
                 decision_ms=ms,
-                predicted_positions=p,
+                evaluated=evaluated,
                 candidate_paths=self._candidate_sample,
-                stall_reason=self._stall_reason(p, sigma_now, evaluated)
-                + self._deadline_note(evaluated),
+                stall_reason=why,
             )
         path, duration, n, sigma, predicted, index = found
         dist = float(nearest_distance(path[None], p, self.model.params.half_length)[0])
@@ -248,16 +245,10 @@ class SampledController(Controller):
 
     def _score(self, p, goal, paths, counts) -> np.ndarray:
         """σ (C,) of each path after its own scan count, from the fused kernel."""
-        o = self.objective
+        # ObjectiveParams' fields are the kernel's weights: γ, δ, 2d and ε.
+        weights = asdict(self.objective)
         return self.model.score_candidates(
-            p,
-            paths,
-            scan_counts=counts,
-            targets=goal,
-            rms_weight=o.rms_weight,
-            repulsion_weight=o.repulsion_weight,
-            critical_distance=o.critical_distance,
-            well_depth=o.well_depth,
+            p, paths, scan_counts=counts, targets=goal, **weights
         ).sigma
 
     def _predict(self, p, path, n: int) -> np.ndarray:

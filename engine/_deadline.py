@@ -201,3 +201,20 @@ def missed_deadline(controller, deadline: float | None, *, start: float) -> bool
     setting = getattr(getattr(controller, "params", None), "deadline", DEADLINE_AUTO)
     effective = effective_deadline(setting, deadline, start=start)
     return effective is not None and time.perf_counter() - effective > DEADLINE_MISS_S
+
+
+class DeadlineProposer:
+    """Calls a controller's `propose` with ``deadline=`` where it takes one
+    (`accepts_deadline`, asked once, at the first call), else without."""
+
+    def __init__(self) -> None:
+        self._takes: bool | None = None
+
+    def propose(self, controller, positions, targets, *, assignment, deadline: float | None):
+        """``controller.propose(positions, targets, assignment=..., [deadline=...])``."""
+        propose = controller.propose
+        if self._takes is None:
+            self._takes = accepts_deadline(propose)
+        if self._takes:
+            return propose(positions, targets, assignment=assignment, deadline=deadline)
+        return propose(positions, targets, assignment=assignment)

@@ -247,6 +247,33 @@ class Decision:
         object.__setattr__(self, "candidate_paths", frozen_array(self.candidate_paths))
         object.__setattr__(self, "predicted_positions", frozen_array(self.predicted_positions))
 
+    @classmethod
+    def idle(
+        cls,
+        positions,
+        sigma: float,
+        *,
+        decision_ms: float,
+        evaluated: int = 0,
+        candidate_paths=None,
+        stall_reason: str | None = None,
+    ) -> Decision:
+        """A stalled decision: no scan, σ stays `sigma`, the particles are predicted where
+        they are (`positions` [µm], (N, 2)); after `evaluated` candidate outcomes in
+        `decision_ms` [ms], with one line on why (`stall_reason`) where known."""
+        return cls(
+            path=None,
+            duration=0.0,
+            scan_count=0,
+            predicted_objective=sigma,
+            current_objective=sigma,
+            candidates_evaluated=evaluated,
+            decision_ms=decision_ms,
+            predicted_positions=positions,
+            candidate_paths=candidate_paths,
+            stall_reason=stall_reason,
+        )
+
     @property
     def stalled(self) -> bool:
         """True when no scan is applied this step."""

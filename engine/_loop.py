@@ -36,7 +36,7 @@ import numpy as np
 from tvflow.core import Observation, Plant, PlantClosed, PlantGlitch, StopReason
 
 from ._assignment import TargetAssignment, assign
-from ._deadline import accepts_deadline, loop_deadline
+from ._deadline import DeadlineProposer, loop_deadline
 from ._loop_decide import decide, planner
 from ._loop_record import step_record, wait_out
 from ._loop_state import (
@@ -147,7 +147,7 @@ class Runner:
             PlantGlitch,
             *(getattr(plant, "glitch_errors", ()) or ()),
         )
-        self._takes_deadline: bool | None = None
+        self._proposer = DeadlineProposer()
 
     # -- control ------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -369,7 +369,7 @@ class Runner:
         velocity = velocity_state(self.calibration, self.controller)
         s = self._setting(tally.steps, t_obs, assignment)
         decision, decision_ms, full = decide(
-            self.controller, self.pipeline, tally, obs, s, **self._dl(s.deadline)
+            self.controller, self.pipeline, self._proposer, tally, obs, s
         )
         replaced = self._hook("before_act", obs, decision)
         if replaced is not None:
@@ -436,12 +436,6 @@ class Runner:
             self._glitch(tally, exc)
             return None
         return out
-
-    def _dl(self, deadline) -> dict:
-        """``deadline=`` for controllers whose `propose` takes it."""
-        if self._takes_deadline is None:
-            self._takes_deadline = accepts_deadline(self.controller.propose)
-        return {"deadline": deadline} if self._takes_deadline else {}
 
     def _deadline(self, now: float, period: float) -> float:
         """The loop's deadline for a decision at the frame (`loop_deadline`)."""

@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 from tvflow.core import Observation
 
-from ._deadline import missed_deadline, plan_deadline
+from ._deadline import DeadlineProposer, missed_deadline, plan_deadline
 from ._loop_state import RunTally, StepSetting
 
 
@@ -19,9 +19,16 @@ def count_late(controller, tally: RunTally, deadline: float | None, start: float
         tally.deadline_misses += 1
 
 
-def decide(controller, pipeline, tally: RunTally, obs: Observation, s: StepSetting, **deadline):
+def decide(
+    controller,
+    pipeline,
+    proposer: DeadlineProposer,
+    tally: RunTally,
+    obs: Observation,
+    s: StepSetting,
+):
     """(decision, decision_ms, full): the pipeline's (checked plan or a fresh one) or the
-    controller's (`deadline`: ``deadline=`` where its `propose` takes it); `full` when it
+    controller's (through `proposer`: ``deadline=`` where it takes it); `full` when it
     was decided afresh (a deadline miss counts then). The work done joins the tally."""
     if pipeline is not None:
         redecided, had_plan = pipeline.redecisions, pipeline.plan is not None
@@ -32,7 +39,9 @@ def decide(controller, pipeline, tally: RunTally, obs: Observation, s: StepSetti
         decision_ms = 1e3 * serial
         tally.work.append(pipeline.work)
     else:
-        decision = controller.propose(obs.positions, s.targets, assignment=s.assignment, **deadline)
+        decision = proposer.propose(
+            controller, obs.positions, s.targets, assignment=s.assignment, deadline=s.deadline
+        )
         measured_ms = 1e3 * (time.perf_counter() - s.wall0)
         decision_ms = float(getattr(decision, "decision_ms", None) or measured_ms)
         tally.work.append(int(getattr(decision, "candidates_evaluated", 0) or 0))

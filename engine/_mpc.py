@@ -133,15 +133,11 @@ class ModelPredictive(SegmentRefinement, SegmentChecks, SampledController):
         ms = 1e3 * (time.perf_counter() - start)
         if not plans:
             shortest = len(self.schedule) - 1
-            return Decision(
-                path=None,
-                duration=0.0,
-                scan_count=0,
-                predicted_objective=sigma_now,
-                current_objective=sigma_now,
-                candidates_evaluated=self._evaluated,
+            return Decision.idle(
+                p,
+                sigma_now,
                 decision_ms=ms,
-                predicted_positions=p,
+                evaluated=self._evaluated,
                 candidate_paths=self._candidate_sample,
                 stall_reason=explain_stall(
                     positions=p,

@@ -27,13 +27,13 @@ check plus the longest scan fit in one period.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from tvflow.core import count, finite_real
 
-from ._deadline import accepts_deadline
+from ._deadline import DeadlineProposer
 from ._decision import Decision
 from ._objective import objective
 
@@ -59,27 +59,15 @@ class PipelineParams:
     reserve: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("tolerance", "spread", "angle_spread"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not (math.isfinite(v) and v >= 0)
-            ):
-                raise ValueError(f"PipelineParams.{name} must be a number >= 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        v = self.neighbours
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ValueError(f"PipelineParams.neighbours must be an integer >= 0, got {v!r}")
+        set_ = object.__setattr__
+        for name, unit in (("tolerance", "µm"), ("spread", "µm"), ("angle_spread", "rad")):
+            v = finite_real(f"PipelineParams.{name}", getattr(self, name), lo=0, unit=unit)
+            set_(self, name, v)
+        set_(self, "neighbours", count("PipelineParams.neighbours", self.neighbours, lo=0))
         if self.reserve is not None:
-            r = self.reserve
-            if (
-                isinstance(r, bool)
-                or not isinstance(r, (int, float))
-                or not (math.isfinite(r) and r >= 0)
-            ):
-                raise ValueError(f"PipelineParams.reserve must be a number >= 0 s, got {r!r}")
-            object.__setattr__(self, "reserve", float(r))
+            set_(
+                self, "reserve", finite_real("PipelineParams.reserve", self.reserve, lo=0, unit="s")
+            )
 
     def reserve_for(self, period: float) -> float:
         """The check reserve [s] for a period T."""
@@ -109,7 +97,7 @@ class DecisionPipeline:
         """Candidates (or iterations) of the full decision behind the last `decide`: the
         plan's, or the fresh decision's."""
         self.plan_work = 0
-        self._takes_deadline: bool | None = None
+        self._proposer = DeadlineProposer()
 
     def reset(self) -> None:
         """Forget the plan (the next `decide` is a full decision)."""
@@ -138,8 +126,8 @@ class DecisionPipeline:
             else:
                 self.redecisions += 1
         if decision is None:
-            decision = self.controller.propose(
-                obs, targets, assignment=assignment, **self._dl(deadline)
+            decision = self._proposer.propose(
+                self.controller, obs, targets, assignment=assignment, deadline=deadline
             )
             self.work = int(getattr(decision, "candidates_evaluated", 0) or 0)
         else:
@@ -154,34 +142,20 @@ class DecisionPipeline:
         """
         w0 = time.perf_counter()
         start = np.asarray(decision.predicted_positions, dtype=np.float64)
-        self.plan = self.controller.propose(
-            start, targets, assignment=assignment, **self._dl(deadline)
+        self.plan = self._proposer.propose(
+            self.controller, start, targets, assignment=assignment, deadline=deadline
         )
         self.plan_from = start
         self.plan_work = int(getattr(self.plan, "candidates_evaluated", 0) or 0)
         return time.perf_counter() - w0
 
     # ------------------------------------------------------------------ internals
-    def _dl(self, deadline) -> dict:
-        """``deadline=`` for controllers whose `propose` takes it."""
-        if self._takes_deadline is None:
-            self._takes_deadline = accepts_deadline(self.controller.propose)
-        return {"deadline": deadline} if self._takes_deadline else {}
 
     def _stalled(self, p, targets, assignment, seconds: float) -> Decision:
         c = self.controller
         goal = np.asarray(targets, dtype=np.float64)[np.asarray(assignment)]
         sigma = float(objective(p, goal, c.objective))
-        return Decision(
-            path=None,
-            duration=0.0,
-            scan_count=0,
-            predicted_objective=sigma,
-            current_objective=sigma,
-            candidates_evaluated=0,
-            decision_ms=1e3 * seconds,
-            predicted_positions=p,
-        )
+        return Decision.idle(p, sigma, decision_ms=1e3 * seconds)
 
     def _rescore(self, p, targets, plan: Decision, *, assignment) -> Decision | None:
         """The controller's `refine_plan` of `plan` on the observed `p`, if acceptable."""

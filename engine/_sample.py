@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from tvflow.core import ActOutcome, Observation, count, finite_real, scan_segments
+from tvflow.core import ActOutcome, Observation, count, finite_real, points, scan_segments
 
 from ._objective import min_pair_distance
 
@@ -84,13 +84,9 @@ class SimulatedSample:
     def __init__(
         self, model, positions, *, period: float, params: PlantParams | None = None, rng=None
     ) -> None:
-        p = np.array(positions, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 2 or not np.isfinite(p).all():
-            raise ValueError(f"positions must be finite, shape (N, 2), got shape {p.shape}")
-        if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
+        p = points("positions", positions, max_abs=None, what="[x, y] positions in µm")
         self.model = model
-        self.period = float(period)
+        self.period = finite_real("period", period, lo=0, lo_open=True, unit="s")
         self.params = params or PlantParams()
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         from tvflow.kernels import bead_radii
@@ -254,10 +250,8 @@ class SimulatedSample:
             `peak_temperature_rise` [K] of any particle at those frames, each under the
             path scanned then (0 when no scan was applied).
         """
-        if not (math.isfinite(decision_time) and decision_time >= 0):
-            raise ValueError(f"decision_time must be >= 0 s, got {decision_time!r}")
-        if not (math.isfinite(overlap_time) and overlap_time >= 0):
-            raise ValueError(f"overlap_time must be >= 0 s, got {overlap_time!r}")
+        decision_time = finite_real("decision_time", decision_time, lo=0, unit="s")
+        overlap_time = finite_real("overlap_time", overlap_time, lo=0, unit="s")
         frames = [self._positions[:, None, :]]
         self._diffuse(decision_time)
         self._peak = 0.0

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import finite_real
 
 SCORE_PARTICLES_MAX = 256
 """Most particles the fused kernel scores with repulsion (their final positions stay in
@@ -31,15 +32,6 @@ class CandidateScores:
 
     sigma: np.ndarray
     best: int
-
-
-def _weight(name: str, value, *, positive: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (positive and v == 0):
-        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {v!r}")
-    return v
 
 
 LOCALITY_MIN_CANDIDATES = 4096
@@ -95,10 +87,10 @@ def score_candidates(
     """
     from . import _ti_stepmap_eval
 
-    gamma = _weight("rms_weight", rms_weight, positive=True)
-    delta = _weight("repulsion_weight", repulsion_weight, positive=False)
-    cd = _weight("critical_distance", critical_distance, positive=True)
-    eps = _weight("well_depth", well_depth, positive=False)
+    gamma = finite_real("rms_weight", rms_weight, lo=0, lo_open=True)
+    delta = finite_real("repulsion_weight", repulsion_weight, lo=0)
+    cd = finite_real("critical_distance", critical_distance, lo=0, lo_open=True, unit="µm")
+    eps = finite_real("well_depth", well_depth, lo=0)
     C, N = len(paths), len(particles)
     if targets.shape != particles.shape:
         raise ValueError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -114,6 +115,21 @@ def test_measured_decisions_default_to_the_pipeline():
 def test_bad_pipeline_keys_are_named(extra, field):
     with pytest.raises(ScenarioError, match=field):
         scenario(extra=extra)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"neighbours": -1}, "PipelineParams.neighbours must be an integer >= 0, got -1"),
+        ({"tolerance": math.nan}, "PipelineParams.tolerance must be finite, got nan"),
+        ({"spread": -0.5}, "PipelineParams.spread must be >= 0 µm, got -0.5"),
+        ({"reserve": -0.1}, "PipelineParams.reserve must be >= 0 s, got -0.1"),
+    ],
+)
+def test_pipeline_params_refuse_bad_values_naming_field_range_and_value(kwargs, message):
+    with pytest.raises(ValueError) as err:
+        PipelineParams(**kwargs)
+    assert str(err.value) == message
 
 
 MPC_TEXT = TEXT.replace(

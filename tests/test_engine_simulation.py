@@ -145,3 +145,13 @@ def test_plant_params_validation_names_the_field(kwargs, field):
 def test_plant_rejects_nan_positions(model):
     with pytest.raises(ValueError, match="finite"):
         SimulatedSample(model, np.array([[0.0, math.nan]]), period=1.0)
+
+
+def test_plant_refuses_a_bad_period_and_decision_time_naming_the_value(model):
+    with pytest.raises(ValueError, match=r"^period must be > 0 s, got 0$"):
+        SimulatedSample(model, np.zeros((1, 2)), period=0)
+    with pytest.raises(ValueError, match=r"^positions must have shape \(M, 2\) .*\(2, 3\)$"):
+        SimulatedSample(model, np.zeros((2, 3)), period=1.0)
+    plant = SimulatedSample(model, np.zeros((1, 2)), period=1.0)
+    with pytest.raises(ValueError, match=r"^decision_time must be >= 0 s, got -0.5$"):
+        plant.advance(None, scan_count=0, duration=0.0, decision_time=-0.5)

@@ -110,8 +110,17 @@ def test_fused_edge_cases_and_errors():
         model.score_candidates(
             particles, paths, scan_counts=np.array([1.5, 2.0]), targets=particles, rms_weight=1.0
         )
-    with pytest.raises(ValueError, match="rms_weight"):
+    with pytest.raises(ValueError, match=r"^rms_weight must be > 0, got 0$"):
         model.score_candidates(particles, paths, scan_counts=5, targets=particles, rms_weight=0)
+    with pytest.raises(ValueError, match=r"^critical_distance must be > 0 µm, got -1.0$"):
+        model.score_candidates(
+            particles,
+            paths,
+            scan_counts=5,
+            targets=particles,
+            rms_weight=1.0,
+            critical_distance=-1.0,
+        )
     many = np.random.default_rng(0).uniform(-50, 50, (SCORE_PARTICLES_MAX + 1, 2))
     with pytest.raises(ValueError, match="up to 256 particles"):
         model.score_candidates(
