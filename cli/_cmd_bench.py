@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ._flags import add_arch
+
 SECTIONS = ("kernels", "builds", "decisions")
 
 
@@ -45,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--blinks", type=int, default=10, help="latency --blink: blinks measured (default 10)"
     )
-    parser.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
+    add_arch(parser)
     parser.add_argument("--json", default=None, help="where to write the JSON results")
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
     parser.add_argument(

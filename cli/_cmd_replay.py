@@ -12,6 +12,8 @@ import math
 import sys
 from pathlib import Path
 
+from ._flags import add_arch, add_json, add_mode, add_verbose
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `tvflow replay`."""
@@ -22,18 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S.toml",
         help="re-decide with this scenario's controller and model (default: the recorded one)",
     )
-    parser.add_argument(
-        "--json",
-        metavar="OUT",
-        default=None,
-        help="write the replay summary as JSON to OUT ('-' for standard output)",
-    )
-    parser.add_argument(
-        "--mode",
-        choices=("exact", "table", "map"),
-        default=None,
-        help="override the kernels' mode (default: the recorded one)",
-    )
+    add_json(parser, "the replay summary")
+    add_mode(parser, "override the kernels' mode (default: the recorded one)")
     parser.add_argument(
         "--calibrate",
         action="store_true",
@@ -52,10 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="tvflow",
         help="the detector for --frames (trackpy needs tvflow[trackpy]; default tvflow)",
     )
-    parser.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="kernels' arch")
-    parser.add_argument(
-        "-v", "--verbose", action="store_true", help="print one line per step to standard error"
-    )
+    add_arch(parser, "kernels' arch")
+    add_verbose(parser)
     from tvflow._rerun_args import add_rerun_args
 
     add_rerun_args(parser)

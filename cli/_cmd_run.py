@@ -21,6 +21,7 @@ import numpy as np
 from tvflow.core import did_you_mean
 
 from ._cli import UsageError
+from ._flags import add_arch
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="RUN.zarr",
         help="write every camera frame to this OME-Zarr image (needs tvflow[frames])",
     )
-    parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
+    add_arch(parser, "kernels' arch")
     parser.add_argument(
         "--quiet", action="store_true", help="no per-step lines and no progress bar"
     )

@@ -19,6 +19,7 @@ import sys
 from typing import Any
 
 from ._cli import UsageError
+from ._flags import add_arch
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "`tvflow simulate`; default: paper flow, 1.67 s, targets from the client",
     )
     parser.add_argument("--seed", type=int, default=None, help="controller seed")
-    parser.add_argument("--arch", default="cpu", choices=("cpu", "cuda"), help="kernels' arch")
+    add_arch(parser, "kernels' arch")
     parser.add_argument(
         "--client-timeout",
         type=float,

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ._cli import UsageError
+from ._flags import add_arch, add_json, add_mode, add_verbose
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,33 +20,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a scenario .toml file, or the name of a built-in scenario (see --list)",
     )
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    parser.add_argument(
-        "--json",
-        metavar="OUT",
-        default=None,
-        help="write the run summary as JSON to OUT ('-' for standard output)",
-    )
+    add_json(parser, "the run summary")
     parser.add_argument(
         "--record",
         metavar="RUN.jsonl",
         default=None,
         help="record the run as JSON lines for `tvflow replay` (flushed line by line)",
     )
-    parser.add_argument(
-        "--mode",
-        choices=("exact", "table", "map"),
-        default=None,
-        help="override the scenario's [model] mode",
-    )
-    parser.add_argument(
-        "--arch",
-        choices=("cpu", "cuda"),
-        default="cpu",
-        help="where the kernels run (default: cpu)",
-    )
-    parser.add_argument(
-        "-v", "--verbose", action="store_true", help="print one line per step to standard error"
-    )
+    add_mode(parser, "override the scenario's [model] mode")
+    add_arch(parser)
+    add_verbose(parser)
     parser.add_argument(
         "--calibrate",
         choices=("online", "off"),

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from ._flags import add_mode
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `tvflow sweep`."""
@@ -17,12 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--png", metavar="OUT", help="save a plot of the aggregate (needs matplotlib: [plot])"
     )
-    parser.add_argument(
-        "--mode",
-        choices=("exact", "table", "map"),
-        default=None,
-        help="override every run's [model] mode",
-    )
+    add_mode(parser, "override every run's [model] mode")
 
 
 def add_ray_arguments(parser: argparse.ArgumentParser) -> None:

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ._cmd_sweep import add_ray_arguments, check_output, check_ray_arguments
+from ._flags import add_mode
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,12 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--trials", type=int, metavar="N", default=None, help="trials (default: the file's)"
     )
     parser.add_argument("--json", metavar="OUT", help="write the best settings and every trial")
-    parser.add_argument(
-        "--mode",
-        choices=("exact", "table", "map"),
-        default=None,
-        help="override every run's [model] mode",
-    )
+    add_mode(parser, "override every run's [model] mode")
 
 
 def run(args: argparse.Namespace) -> int:
