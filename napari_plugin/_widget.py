@@ -33,16 +33,33 @@ class _Bridge(QObject):
 
 
 class _LoopSink:
-    """A `Runner` sink in the loop thread: hands every record to the GUI thread."""
+    """A `Runner` sink in the loop thread: hands the latest record to the GUI thread.
+
+    A loop faster than the GUI draws (a virtual clock, a short period) must not queue a
+    backlog of records the GUI works through long after: the sink keeps the newest record
+    and signals only when the GUI has taken the last one (`take`), so the view shows the
+    loop's present and the end is shown right after the last step."""
 
     def __init__(self, bridge: _Bridge) -> None:
         self.bridge = bridge
+        self._lock = threading.Lock()
+        self._latest = None
 
     def on_start(self, start) -> None:
         self.bridge.started.emit(start)
 
     def on_step(self, record) -> None:
-        self.bridge.step.emit(record)
+        with self._lock:
+            waiting = self._latest is not None
+            self._latest = record
+        if not waiting:
+            self.bridge.step.emit(self)
+
+    def take(self):
+        """The newest record not yet shown, or None (GUI thread)."""
+        with self._lock:
+            record, self._latest = self._latest, None
+        return record
 
 
 class LoopWidget(QWidget):
@@ -85,7 +102,7 @@ class LoopWidget(QWidget):
         self._half_length = math.nan
         self._bridge = _Bridge()
         self._bridge.started.connect(self._on_started)
-        self._bridge.step.connect(self._on_step)
+        self._bridge.step.connect(self._on_step_ready)
         self._bridge.ended.connect(self._on_ended)
         self._build_ui()
         self.image_layer = None
@@ -192,6 +209,11 @@ class LoopWidget(QWidget):
         if len(self.targets_layer.data) == 0:
             with self.targets_layer.events.data.blocker():
                 self.targets_layer.data = np.asarray(start.targets)[:, ::-1]
+
+    def _on_step_ready(self, sink: _LoopSink) -> None:
+        record = sink.take()
+        if record is not None:
+            self._on_step(record)
 
     def _on_step(self, record) -> None:
         self.last_record = record

@@ -122,4 +122,6 @@ def test_the_widget_runs_the_loop_to_drawn_targets_and_follows_a_moved_one(
     qtbot.waitUntil(lambda: widget.summary is not None, timeout=30_000)
     assert not widget.running
     assert widget.summary.stop_reason == "cancelled" and widget.error is None
+    # The view kept up with the loop (newest record only, no backlog): it shows the last step.
+    assert widget.last_record.step == widget.summary.steps - 1
     assert (tmp_path / "r.jsonl").read_text().splitlines()[-1].startswith('{"type": "end"')
