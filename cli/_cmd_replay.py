@@ -7,12 +7,11 @@ again on the recorded frames and report how far they are from the recorded posit
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
-from ._flags import add_arch, add_json, add_mode, add_verbose
+from ._flags import add_arch, add_json, add_mode, add_verbose, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -106,12 +105,7 @@ def run(args: argparse.Namespace) -> int:
             f"{recorded.header['flow']['velocity_factor']:g})",
             file=out,
         )
-    if args.json is not None:
-        text = json.dumps(summary, indent=2, allow_nan=False)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n", encoding="utf-8")
+    write_json(args.json, summary)
     return 0
 
 

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from ._cli import UsageError
-from ._flags import add_arch, add_json, add_mode, add_verbose
+from ._flags import add_arch, add_json, add_mode, add_verbose, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -114,12 +112,7 @@ def run(args: argparse.Namespace) -> int:
         )
     summary = result.to_dict()
     _print_report(scenario, seed, result, summary, out)
-    if args.json is not None:
-        text = json.dumps(summary, indent=2, allow_nan=False)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n", encoding="utf-8")
+    write_json(args.json, summary)
     return 0
 
 

@@ -1,9 +1,12 @@
 """Options several commands share, each defined once: the kernels' mode and arch, the
-JSON summary, and one line per step (the flags are contracts: their spelling stays)."""
+JSON summary (and its writer), and one line per step (the flags are contracts: their
+spelling stays)."""
 
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 KERNEL_MODES = ("exact", "table", "map")
 """The kernels' modes (`tvflow.kernels`' `[model] mode`)."""
@@ -30,6 +33,18 @@ def add_json(parser: argparse.ArgumentParser, what: str) -> None:
         default=None,
         help=f"write {what} as JSON to OUT ('-' for standard output)",
     )
+
+
+def write_json(target: str | None, data: dict) -> None:
+    """`data` as the ``--json`` output: indented, NaN refused; to standard output for
+    '-', to the file `target` otherwise, nothing for None."""
+    if target is None:
+        return
+    text = json.dumps(data, indent=2, allow_nan=False)
+    if target == "-":
+        print(text)
+    else:
+        Path(target).write_text(text + "\n", encoding="utf-8")
 
 
 def add_verbose(parser: argparse.ArgumentParser) -> None:

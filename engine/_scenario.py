@@ -18,7 +18,6 @@ from tvflow.core import (
     GOAL_TARGET_KEYS,
     GOAL_TOP_KEYS,
     Goal,
-    GoalSpecError,
     goal_from_dict,
 )
 from tvflow.kernels import FlowParams, Mode
@@ -343,17 +342,15 @@ def _goal(
             "targets.random cannot carry placement, paths or pairs: use positions, grid or ring"
         )
     pattern = None if targets is None else layout_positions(targets, np.random.default_rng(0))
-    try:
-        goal = goal_from_dict(
-            data,
-            particle_count=count,
-            pattern=pattern,
-            stop_rms=stop_rms,
-            fixed_assignment=assign_mode == TargetAssignment.FIXED.value,
-            radii=radius,
-        )
-    except GoalSpecError as exc:
-        raise r.fail(str(exc)) from None
+    goal = r.validated(
+        goal_from_dict,
+        data,
+        particle_count=count,
+        pattern=pattern,
+        stop_rms=stop_rms,
+        fixed_assignment=assign_mode == TargetAssignment.FIXED.value,
+        radii=radius,
+    )
     return goal, goal_given_keys(data)
 
 

@@ -166,17 +166,20 @@ class ScenarioReader:
             raise self.fail(f"{key} must be a table ([{key}]), got {value!r}")
         return value
 
-    def number(self, value, field: str, *, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
+    def validated(self, check, *args, **kwargs):
+        """`check(*args, **kwargs)`, a `tvflow.core` validator or reader; its error (which
+        names the field: a `ValidationError` or `GoalSpecError`) as this file's
+        `ScenarioError`."""
         try:
-            return finite_real(field, value, lo=lo, hi=hi, lo_open=lo_open)
-        except ValidationError as exc:
+            return check(*args, **kwargs)
+        except (ValidationError, GoalSpecError) as exc:
             raise self.fail(str(exc)) from None
 
+    def number(self, value, field: str, *, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
+        return self.validated(finite_real, field, value, lo=lo, hi=hi, lo_open=lo_open)
+
     def integer(self, value, field: str, *, lo: int = 0, hi: int | None = None) -> int:
-        try:
-            return count(field, value, lo=lo, hi=hi)
-        except ValidationError as exc:
-            raise self.fail(str(exc)) from None
+        return self.validated(count, field, value, lo=lo, hi=hi)
 
     def boolean(self, value, field: str) -> bool:
         if not isinstance(value, bool):
@@ -185,10 +188,7 @@ class ScenarioReader:
 
     def choice(self, value, enum_type, field: str) -> str:
         """The value of the `enum_type` member that `value` names (a "did you mean" else)."""
-        try:
-            return member(field, value, enum_type).value
-        except ValidationError as exc:
-            raise self.fail(str(exc)) from None
+        return self.validated(member, field, value, enum_type).value
 
     def string(self, value, field: str) -> str:
         if not isinstance(value, str):
@@ -247,10 +247,7 @@ class ScenarioReader:
         if not isinstance(value, dict):
             raise self.fail(f"{field} must be an inline table, got {value!r}")
         if kind == "ring":
-            try:
-                return ring_layout(value, field)
-            except GoalSpecError as exc:
-                raise self.fail(str(exc)) from None
+            return self.validated(ring_layout, value, field)
         self.keys(value, LAYOUT_FIELDS[kind], field)
         if kind == "random":
             for key in ("count", "window"):
