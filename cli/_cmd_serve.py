@@ -319,8 +319,7 @@ def run(args: argparse.Namespace) -> int:
 
     # refuse bad flags before building anything
     check_host(args.host, token=check_token(token))
-    if not 0 <= args.port <= 65535:
-        raise ValueError(f"--port must be in 0..65535, got {args.port}")
+    count("--port", args.port, lo=0, hi=65535)
     positive = {"lo": 0.0, "lo_open": True, "error": HardwareValueError}
     finite_real("--client-timeout", args.client_timeout, **positive)
     if args.decision_budget is not None:

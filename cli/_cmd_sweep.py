@@ -49,10 +49,12 @@ def add_ray_arguments(parser: argparse.ArgumentParser) -> None:
 
 def check_ray_arguments(args: argparse.Namespace) -> None:
     """Refuse bad --workers/--threads, and say how to get Ray where it is missing."""
+    from tvflow.core import count
+
     for flag in ("workers", "threads"):
         value = getattr(args, flag)
-        if value is not None and value < 1:
-            raise ValueError(f"--{flag} must be >= 1, got {value}")
+        if value is not None:
+            count(f"--{flag}", value, lo=1)
     try:
         import ray  # noqa: F401
     except ImportError:

@@ -24,11 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Tune; print each trial on standard error and the best settings as TOML."""
+    from tvflow.core import count
     from tvflow.studies import load_tune, run_tune, scenario_snippet
 
     check_ray_arguments(args)
-    if args.trials is not None and args.trials < 1:
-        raise ValueError(f"--trials must be >= 1, got {args.trials}")
+    if args.trials is not None:
+        count("--trials", args.trials, lo=1)
     check_output(args.json, "--json")
     spec = load_tune(args.tune)
     trials = spec.trials if args.trials is None else args.trials

@@ -252,7 +252,7 @@ def test_snippet_is_toml_that_sets_the_settings():
     ("args", "message"),
     [
         (["missing.toml"], "no such file"),
-        (["BAD", "--workers", "0"], "--workers must be >= 1, got 0"),
+        (["BAD", "--workers", "0"], "--workers must be an integer >= 1, got 0"),
         (["BAD"], "did you mean 'scenario'"),
         (["GOOD", "--json", "no/such/folder/out.json"], "--json no/such/folder/out.json"),
     ],
@@ -276,6 +276,10 @@ def test_tune_command_usage_error_exits_2(tmp_path, capsys):
     assert main(["tune", str(path)]) == 2
     err = capsys.readouterr().err
     assert "did you mean 'steps_median'" in err and "Traceback" not in err
+    good = sweep_file(tmp_path, TUNE, "good.toml")
+    assert main(["tune", str(good), "--trials", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--trials must be an integer >= 1, got 0" in err and "Traceback" not in err
 
 
 def test_an_unreachable_cluster_fails_fast_with_one_line(tmp_path, capsys):

@@ -22,7 +22,7 @@ TOKEN = "lab-token-0123456789"
         (["--host", "0.0.0.0"], "not loopback"),
         (["--host", ""], "empty host"),
         (["--host", "10.1.2.3"], "needs a shared token"),
-        (["--port", "99999"], "--port must be in 0..65535"),
+        (["--port", "99999"], "--port must be an integer in [0, 65535], got 99999"),
         (["--client-timeout", "-1"], "--client-timeout must be > 0"),
         (["--client-timeout", "nan"], "--client-timeout must be finite"),
         (["--max-connections", "0"], "--max-connections must be an integer >= 1"),
