@@ -147,6 +147,30 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
     assert replay["model_residual_rms_um"] is not None
 
 
+def test_tvflow_run_steers_to_the_scenario_goal_and_replays(tmp_path):
+    """A goal beyond fixed targets (issue 20) on the rig: the pattern is placed freely at
+    every step (centred on the observed beads, the pattern's 10 µm kept), and the
+    recording replays identically."""
+    import numpy as np
+    from tvflow._cli import main
+
+    cfg = tmp_path / "goal.toml"
+    text = CONFIG.replace('calibration = "auto"', 'calibration = "true"')
+    cfg.write_text(text.replace("[run]", 'placement = "rigid"\n[run]'))
+    record, out = tmp_path / "goal.jsonl", tmp_path / "goal.json"
+    argv = ["run", str(cfg), "--quiet", "--no-rerun", "--record", str(record)]
+    assert main([*argv, "--json", str(out)]) == 0
+    placed = json.loads(out.read_text())["placement_history"]
+    steps = [json.loads(s) for s in record.read_text().splitlines()[1:-1]]
+    assert len(placed) == len(steps) == 4
+    for p, s in zip(placed, steps, strict=True):
+        np.testing.assert_allclose(p["centre_um"], np.mean(s["observed_um"], axis=0), atol=1e-9)
+        assert np.hypot(*np.subtract(*p["points_um"])) == pytest.approx(10.0, abs=1e-9)
+    rep = tmp_path / "replay.json"
+    assert main(["replay", str(record), "--json", str(rep), "--no-rerun"]) == 0
+    assert json.loads(rep.read_text())["replay_match_history"] == [True] * 4
+
+
 def test_tvflow_run_rejects_unknown_hardware_keys(tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(CONFIG.replace("[hardware]", "[hardware]\nlaser = 3"))
