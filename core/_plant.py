@@ -46,6 +46,11 @@ class Observation:
         frame_time: when `frame` was exposed, on the plant's clock [s]: the camera's
             hardware or driver timestamp where it gives one; None without a camera.
         exposure: the exposure time of `frame` [s], or None.
+        positions_time: when the beads were where `positions` says, on the plant's clock
+            [s]: the middle of the exposure for a camera, the time the simulated sample
+            sampled them under `[run] latency`; None: `time` less the `Runner`'s
+            `RunParams.latency`. The `Runner` predicts positions this old forward through
+            the scans that ran after it (latency compensation).
         time: the plant's clock at this observation, where the step's timing starts [s]
             (a served client's message arrived); None: the `Runner` reads `now()` just
             before `observe`.
@@ -67,6 +72,7 @@ class Observation:
     time: float | None = None
     targets: np.ndarray | None = None
     goal: Goal | None = None
+    positions_time: float | None = None
 
     def __post_init__(self) -> None:
         p = np.array(self.positions, dtype=np.float64)
@@ -77,8 +83,9 @@ class Observation:
         object.__setattr__(self, "true_positions", frozen_array(self.true_positions))
         object.__setattr__(self, "fresh", frozen_array(self.fresh, bool))
         object.__setattr__(self, "targets", frozen_array(self.targets))
-        if self.time is not None:
-            object.__setattr__(self, "time", float(self.time))
+        for name in ("time", "positions_time"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, float(getattr(self, name)))
         if self.frame is not None:
             f = np.asarray(self.frame)
             if f.flags.writeable:
@@ -113,6 +120,9 @@ class ActOutcome:
         program: what the plant applied (for viewers: e.g. a hardware `ScanProgram`).
         peak_temperature_rise: the largest temperature rise any particle saw during the
             step [K], where the plant knows it (the simulated sample does), else None.
+        scan_start: when the scan began, on the plant's clock [s] (a rig's waveform
+            start); None: the step's time plus the charged decision time (the simulated
+            sample's timeline). Latency compensation integrates the scan from here.
     """
 
     applied: bool
@@ -123,6 +133,7 @@ class ActOutcome:
     warnings: tuple[str, ...] = ()
     program: object | None = None
     peak_temperature_rise: float | None = None
+    scan_start: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "trajectory", frozen_array(self.trajectory))

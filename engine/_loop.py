@@ -37,6 +37,7 @@ from tvflow.core import Observation, Plant, PlantClosed, PlantGlitch, StopReason
 
 from ._assignment import TargetAssignment, assign
 from ._deadline import DeadlineProposer, loop_deadline
+from ._latency import LatencyCompensation
 from ._loop_decide import decide, planner
 from ._loop_record import step_record, wait_out
 from ._loop_state import (
@@ -148,6 +149,8 @@ class Runner:
             *(getattr(plant, "glitch_errors", ()) or ()),
         )
         self._proposer = DeadlineProposer()
+        self.latency = LatencyCompensation(self.params.latency)
+        """Latency compensation: the scans run lately, to carry old frames forward."""
 
     # -- control ------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -198,6 +201,8 @@ class Runner:
         ends. KeyboardInterrupt and errors propagate after the cleanup; `self.summary`
         holds what was done either way."""
         plant, tally = self.plant, RunTally()
+        self.latency.reset()
+        self.latency.latency = float(self.params.latency)
         wall0 = time.perf_counter()
         t0 = math.nan
         started: list = []
@@ -259,8 +264,11 @@ class Runner:
 
     def _next(self, tally: RunTally):
         """The next observation, the plant's time of it [s] and its assignment (or goal
-        aim); counted in the tally."""
+        aim); counted in the tally. An old frame's positions are carried forward through
+        the scans run since it was taken (`LatencyCompensation`): every controller, the
+        hooks and the records see them at the start of the coming scan."""
         obs, t_obs = self._observe(tally)
+        obs = self.latency.observe(obs, t_obs, getattr(self.controller, "model", None))
         tally.observed = obs.positions
         assignment = self._assign(obs.positions, t_obs)
         tally.seen(*self._truth(obs, assignment))
@@ -385,6 +393,8 @@ class Runner:
         out = self._act(tally, s, decision, wait)
         if out is None:
             return None
+        start = out.scan_start if out.scan_start is not None else s.t_obs + wait
+        self.latency.acted(decision, start=start, applied=bool(out.applied))
         record = step_record(
             self,
             tally,

@@ -99,6 +99,8 @@ def run_summary(
         work_history=tuple(tally.work),
         history_stride=tally.records.stride,
         rms_history_stride=tally.rms_history.stride,
+        latency=runner.latency.median_age,
+        latency_compensated=runner.latency.compensated,
     )
 
 

@@ -112,6 +112,8 @@ def scenario_to_dict(scenario) -> dict:
         run["true_amplitude"] = scenario.true_flow.amplitude
     if scenario.run.pipeline is not None:
         run["pipeline"] = bool(scenario.run.pipeline)
+    if scenario.run.latency:
+        run["latency"] = scenario.run.latency
     pipe = scenario.pipeline
     run["pipeline_tolerance"] = pipe.tolerance
     if pipe.reserve is not None:

@@ -251,6 +251,10 @@ class RunSummary:
             the per-step histories of `to_dict` come from them).
         rms_history_stride: steps between the kept `rms_history` entries (1 up to
             `RMS_KEPT` steps).
+        latency: the median age of the frames when they reached the controller [s]
+            (`[run] latency`, or the plant's stamps); their positions were carried
+            forward through the scans run since.
+        latency_compensated: observations carried forward through some scan.
     """
 
     converged: bool
@@ -282,6 +286,8 @@ class RunSummary:
     work_history: tuple[int, ...] = ()
     history_stride: int = 1
     rms_history_stride: int = 1
+    latency: float = 0.0
+    latency_compensated: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rms_history", frozen_array(self.rms_history))
@@ -318,7 +324,9 @@ class RunSummary:
         outcomes of the full decision behind each step) and work_median; history_stride
         and rms_history_stride (steps between kept history entries: 1 unless the run was
         longer than the Runner keeps, then the histories are evenly decimated and the
-        JSONL holds every step); plus `extra`.
+        JSONL holds every step); latency_s (the median age of the frames when they
+        reached the controller) and latency_compensated_steps (observations carried
+        forward through the scans run since their frame); plus `extra`.
         """
         recs = self.records
         return {
@@ -378,6 +386,8 @@ class RunSummary:
             "work_median": _median(list(self.work_history)),
             "history_stride": int(self.history_stride),
             "rms_history_stride": int(self.rms_history_stride),
+            "latency_s": _finite(self.latency),
+            "latency_compensated_steps": int(self.latency_compensated),
         }
 
 

@@ -29,6 +29,11 @@ class RunParams:
             with the glitch's error.
         pipeline: decide step k+1 while step k's scan runs (see `DecisionPipeline`);
             None = where it helps: whenever the decision time is "measured".
+        latency: [s] the age of a frame's positions when they reach the controller
+            (exposure/2 + readout + detection), where the plant does not stamp them
+            (`Observation.positions_time`); the `Runner` predicts them forward through
+            the scans run since (`tvflow.engine` latency compensation), and the
+            simulated sample shows positions this old.
     """
 
     max_steps: int = 200
@@ -39,6 +44,7 @@ class RunParams:
     timeout: float | None = None
     max_glitches: int = 5
     pipeline: bool | None = None
+    latency: float = 0.0
 
     @property
     def pipelined(self) -> bool:
@@ -52,6 +58,7 @@ class RunParams:
         for name, lo in (("max_steps", 0), ("max_stalled_steps", 0), ("max_glitches", 1)):
             set_(self, name, count(f"RunParams.{name}", getattr(self, name), lo=lo))
         set_(self, "stop_rms", finite_real("RunParams.stop_rms", self.stop_rms, lo=0, unit="µm"))
+        set_(self, "latency", finite_real("RunParams.latency", self.latency, lo=0, unit="s"))
         if self.decision_time != MEASURED:
             v = finite_real(
                 "RunParams.decision_time", self.decision_time, lo=0, unit=f"s (or {MEASURED!r})"

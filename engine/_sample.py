@@ -15,6 +15,12 @@ and lets the particles diffuse away from the positions the decision was made on.
 
 Pipelined, the next decision (τ_o) runs during the scan: the step lasts
 max(period, τ_d + max(d, τ_o)), τ_d being only the check of the plan.
+
+With a `latency` L > 0 (`[run] latency`), a frame shows the beads where they were L
+before it reaches the controller (`Observation.positions_time`): the sample takes their
+positions at that moment of the step before, splitting the scan chunk or the rest
+running then at the nearest scan boundary (`tvflow.engine` latency compensation counts
+the scans the same way). The true positions of the observation are those of now.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tvflow.core import ActOutcome, Observation, count, finite_real, points, scan_segments
 
+from ._latency import scans_done
 from ._objective import min_pair_distance
 
 
@@ -79,14 +86,24 @@ class SimulatedSample:
         period: the feedback period [s].
         params: diffusion, detection noise and sampling.
         rng: a numpy Generator (or seed) for diffusion and detection noise.
+        latency: L [s], 0 <= L <= period: each observation shows the positions of L
+            earlier (see the module docstring).
     """
 
     def __init__(
-        self, model, positions, *, period: float, params: PlantParams | None = None, rng=None
+        self,
+        model,
+        positions,
+        *,
+        period: float,
+        params: PlantParams | None = None,
+        rng=None,
+        latency: float = 0.0,
     ) -> None:
         p = points("positions", positions, max_abs=None, what="[x, y] positions in µm")
         self.model = model
         self.period = finite_real("period", period, lo=0, lo_open=True, unit="s")
+        self.latency = finite_real("latency", latency, lo=0, hi=self.period, unit="s")
         self.params = params or PlantParams()
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         from tvflow.kernels import bead_radii
@@ -102,6 +119,7 @@ class SimulatedSample:
             self.contacts = ContactRule(self.radii)
             p = resolve_contacts(p, self.contacts)
         self._positions = p
+        self._seen = p.copy()  # the positions the next frame shows (latency > 0)
         self._peak = 0.0
         self.time = 0.0
         """Simulated time since the start [s]."""
@@ -111,11 +129,13 @@ class SimulatedSample:
         return self._positions.copy()
 
     def observed_positions(self) -> np.ndarray:
-        """The camera's view: true positions plus detection noise [µm], shape (N, 2)."""
+        """The camera's view: true positions (`latency` ago) plus detection noise [µm],
+        shape (N, 2)."""
+        seen = self._seen if self.latency > 0 else self._positions
         s = self.params.detection_noise
         if s == 0.0:
-            return self._positions.copy()
-        return self._positions + self.rng.normal(0.0, s, size=self._positions.shape)
+            return seen.copy()
+        return seen + self.rng.normal(0.0, s, size=seen.shape)
 
     # -- the Plant protocol --------------------------------------------------------------
     def now(self) -> float:
@@ -125,7 +145,13 @@ class SimulatedSample:
     def observe(self) -> Observation:
         """One frame: observed positions (with detection noise) and the true ones."""
         true = self._positions.copy()
-        return Observation(positions=self.observed_positions(), true_positions=true)
+        if self.latency == 0:
+            return Observation(positions=self.observed_positions(), true_positions=true)
+        return Observation(
+            positions=self.observed_positions(),
+            true_positions=true,
+            positions_time=self.time - self.latency,
+        )
 
     def act(self, decision, *, decision_time: float = 0.0, during=None) -> ActOutcome:
         """`advance` by one decision's scan program (`scan_segments`: its `.segments`, or
@@ -157,7 +183,13 @@ class SimulatedSample:
         """Rest (laser off, diffusing) until time `t` [s]; `act` already rests to the
         period, so this only acts when a caller waits longer."""
         if t > self.time + 1e-9 * max(1.0, abs(t)):
-            self._diffuse(t - self.time)
+            rest = t - self.time
+            if 0 < self.latency <= rest:  # the next frame is taken during this rest
+                self._diffuse(rest - self.latency)
+                self._seen = self._positions.copy()
+                self._diffuse(self.latency)
+            else:  # (a rest shorter than L keeps the frame taken in the step before)
+                self._diffuse(t - self.time)
             self.time = float(t)
 
     def _diffuse(self, dt: float) -> None:
@@ -252,26 +284,16 @@ class SimulatedSample:
         """
         decision_time = finite_real("decision_time", decision_time, lo=0, unit="s")
         overlap_time = finite_real("overlap_time", overlap_time, lo=0, unit="s")
-        frames = [self._positions[:, None, :]]
-        self._diffuse(decision_time)
-        self._peak = 0.0
         if segments is None:
             segments = [] if path is None or scan_count <= 0 else [(path, scan_count, duration)]
         else:
             segments = [(s.path, s.scan_count, s.duration) for s in segments]
-        scan_time = 0.0
-        for seg_path, seg_count, seg_duration in segments:
-            seg_path = np.asarray(seg_path, dtype=np.float64)
-            scan_time += float(seg_duration)
-            chunks = self.params.diffusion_substeps if self.params.diffusion > 0 else 1
-            counts = [len(c) for c in np.array_split(np.arange(seg_count), chunks)]
-            for m in counts:
-                if m == 0:
-                    continue
-                frames.append(self._scan(seg_path, m))
-                self._diffuse(float(seg_duration) * m / seg_count)
+        scan_time = sum(float(d) for _, _, d in segments)
         elapsed = max(self.period, decision_time + max(scan_time, overlap_time))
-        self._diffuse(elapsed - decision_time - scan_time)
+        self._peak = 0.0
+        frames = [self._positions[:, None, :]]
+        pieces = self._pieces(segments, decision_time, elapsed - decision_time - scan_time)
+        self._run_pieces(pieces, frames, snap=elapsed - self.latency if self.latency else None)
         frames.append(self._positions[:, None, :])
         self.time += elapsed
         traj = np.concatenate(frames, axis=1)
@@ -282,3 +304,52 @@ class SimulatedSample:
             min_pair_distance=float(np.min(min_pair_distance(np.swapaxes(traj, 0, 1)))),
             peak_temperature_rise=self._peak,
         )
+
+    def _pieces(self, segments, decision_time: float, rest: float) -> list[tuple]:
+        """The step as pieces (path or None, scans, seconds, segment start [s], segment
+        scans, segment seconds, scans of the segment before the piece), in order: the
+        decision's wait, each segment's diffusion chunks, the rest."""
+        pieces: list[tuple] = [(None, 0, decision_time, 0.0, 0, 0.0, 0)]
+        t = decision_time
+        for seg_path, seg_count, seg_duration in segments:
+            seg_path = np.asarray(seg_path, dtype=np.float64)
+            d = float(seg_duration)
+            chunks = self.params.diffusion_substeps if self.params.diffusion > 0 else 1
+            before = 0
+            for c in np.array_split(np.arange(seg_count), chunks):
+                if len(c):
+                    m = len(c)
+                    pieces.append((seg_path, m, d * m / seg_count, t, seg_count, d, before))
+                    before += m
+            t += d
+        pieces.append((None, 0, rest, t, 0, 0.0, 0))
+        return pieces
+
+    def _run_pieces(self, pieces, frames: list, *, snap: float | None) -> None:
+        """Apply the pieces (scans, then their diffusion); with `snap` [s into the step],
+        keep the positions at that moment (the nearest scan boundary within a scan) for
+        the next frame."""
+        t = 0.0
+        for path, m, dt, seg_t, seg_n, seg_d, before in pieces:
+            if snap is not None and t <= snap < t + dt:
+                if path is None:
+                    self._diffuse(snap - t)
+                    self._seen = self._positions.copy()
+                    self._diffuse(t + dt - snap)
+                else:
+                    m1 = min(m, max(0, scans_done(snap - seg_t, seg_d, seg_n) - before))
+                    for part, keep in ((m1, True), (m - m1, False)):
+                        if part:
+                            frames.append(self._scan(path, part))
+                            self._diffuse(seg_d * part / seg_n)
+                        if keep:
+                            self._seen = self._positions.copy()
+                snap = None
+            elif path is None:
+                self._diffuse(dt)
+            else:
+                frames.append(self._scan(path, m))
+                self._diffuse(dt)
+            t += dt
+        if snap is not None:  # at the step's very end (rounding)
+            self._seen = self._positions.copy()

@@ -242,6 +242,11 @@ def _run(r: ScenarioReader, run_t: dict, particles_t: dict, period: float):
             run_kw[key] = r.integer(run_t[key], f"run.{key}", lo=0)
     if "stop_rms" in run_t:
         run_kw["stop_rms"] = r.number(run_t["stop_rms"], "run.stop_rms", lo=0.0)
+    if "latency" in run_t:
+        latency = r.number(run_t["latency"], "run.latency", lo=0.0)
+        if latency > period:
+            raise r.fail(f"run.latency must not exceed the period {period:g} s, got {latency!r}")
+        run_kw["latency"] = latency
     if "record_every" in run_t:
         run_kw["record_every"] = r.integer(run_t["record_every"], "run.record_every", lo=1)
     if "pipeline" in run_t:

@@ -124,6 +124,7 @@ SCENARIO_FIELDS = {
         "pipeline",
         "pipeline_tolerance",
         "pipeline_reserve",
+        "latency",
     },
     "model": {
         "mode",

@@ -219,4 +219,5 @@ def simulated_sample(scenario: Scenario, setup: LoopSetup, *, plant=None) -> Sim
         period=scenario.period,
         params=scenario.plant if plant is None else plant,
         rng=np.random.default_rng(setup.plant_seed),
+        latency=scenario.run.latency,
     )

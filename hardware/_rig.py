@@ -232,6 +232,9 @@ class RigPlant:
             detection_ms=float(detection.elapsed_ms),
             frame_time=self._frame_time,
             exposure=float(frame.exposure),
+            # the beads were where the frame shows them at mid-exposure (the timestamp
+            # marks its end): the `Runner` predicts them forward from there
+            positions_time=self._frame_time - 0.5 * float(frame.exposure),
         )
 
     def act(self, decision, *, decision_time: float, during=None) -> ActOutcome:
@@ -266,6 +269,7 @@ class RigPlant:
             busy=float(self.clock.now() - t_seen),
             warnings=refused,
             program=program,
+            scan_start=t_start if math.isfinite(t_start) else None,
         )
 
     def _blind(self) -> tuple[str, ...]:
