@@ -294,10 +294,17 @@ def _check_port(host: str, port: int) -> None:
 
 
 def _warm_up(controller, targets) -> None:
-    """One throw-away decision: compiles the kernels and builds the step maps of every
-    scan duration, which depend on neither the bead count nor the targets."""
+    """The step maps of every scan duration (dose) built, and one throw-away decision
+    that compiles the kernels; neither depends on the bead count or the targets. The
+    served controller shares the model and its maps, so that its first decision is as
+    fast as the rest, and maps for a new v are then built in the background."""
     import numpy as np
+    from tvflow.engine import LatencyCompensation, MapBuilds
 
+    MapBuilds(controller).prebuild()
+    model = getattr(controller, "model", None)
+    if model is not None:
+        LatencyCompensation.warm(model)
     goal = np.zeros((1, 2)) if targets is None else np.asarray(targets, dtype=float)
     controller.propose(goal + 1.0, goal)
 

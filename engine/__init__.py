@@ -26,7 +26,9 @@ velocity calibration is `tvflow.engine.calibration`; sweeps and tuning are
 from ._assignment import assign
 from ._controller import Controller, make_controller
 from ._decision import DEFAULT_METHOD, ControllerParams, Decision
+from ._latency import LatencyCompensation
 from ._loop import MEASURED, Runner, RunParams
+from ._map_builds import MapBuilds
 from ._models import clear_flow_models, flow_model
 from ._objective import ObjectiveParams, min_pair_distance, objective, pair_distances, rms_distance
 from ._pipeline import PipelineParams
@@ -63,8 +65,10 @@ __all__ = [
     "ControllerParams",
     "Decision",
     "GoalRecord",
+    "LatencyCompensation",
     "LayoutGrid",
     "LoopSetup",
+    "MapBuilds",
     "MemorySink",
     "ObjectiveParams",
     "PipelineParams",

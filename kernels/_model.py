@@ -298,6 +298,21 @@ class FlowModel:
         """The tabulated step Φ for `scan_count` (mode "map"), built or loaded on first use."""
         return self._require_map("step_map").get(as_positive_int(scan_count, "scan_count"))
 
+    def has_step_map(self, scan_count: int) -> bool:
+        """Whether the step map for `scan_count` is in memory (mode "map"; other modes
+        need none: True), so that using it builds nothing."""
+        if self._maps is None:
+            return True
+        return self._maps.held(as_positive_int(scan_count, "scan_count"))
+
+    def load_step_map(self, scan_count: int) -> bool:
+        """The step map for `scan_count` into memory from the disk cache, where another
+        process built it (mode "map"; True for other modes); False where it is in
+        neither: it is never built here."""
+        if self._maps is None:
+            return True
+        return self._maps.load(as_positive_int(scan_count, "scan_count"))
+
     def step_jacobian(self, particles, paths, *, scan_count: int) -> np.ndarray:
         """∂X_final/∂X_0 of one step, from the step map's spline, shape (C, N, 2, 2)."""
         maps = self._require_map("step_jacobian")

@@ -92,6 +92,26 @@ class StepMapCache:
         return disk.map_path(self.options, self.key(scan_count))
 
     # -- building ----------------------------------------------------------------------
+    def held(self, scan_count: int) -> bool:
+        """Whether the map for `scan_count` is in memory (a look-up needs no build)."""
+        return self.store.get(("map", self._field_key, self.key(scan_count))) is not None
+
+    def load(self, scan_count: int) -> bool:
+        """The map for `scan_count` into memory from the disk cache (another process
+        built it); False when it is in neither (using it would build it)."""
+        mkey = ("map", self._field_key, self.key(scan_count))
+        if self.store.get(mkey) is not None:
+            return True
+        if not self.options.disk_cache:
+            return False
+        t0 = time.perf_counter()
+        m = disk.load_map(self.path(scan_count), scan_count)
+        if m is None:
+            return False
+        m.info["loaded_s"] = time.perf_counter() - t0
+        self.store.put(mkey, m, 2 * m.nbytes)
+        return True
+
     def get(self, scan_count: int) -> StepMap:
         """The map for `scan_count`, from memory, disk, or built now."""
         mkey = ("map", self._field_key, self.key(scan_count))

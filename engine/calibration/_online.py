@@ -7,6 +7,12 @@ path: milliseconds), folds the observed positions into the estimator, and, when 
 moved by more than `tolerance` (relative) from the controller model's v, hands the
 controller a model at v̂ (`FlowModel.with_velocity_factor` where the kernels offer it,
 which shares the per-scan table and rebuilds step maps cheaply; else a new model).
+
+In a loop whose decisions are charged their measured wall time (`tvflow run`, `serve`),
+the step maps of the new model are built in the background (`MapBuilds`): the controller
+keeps deciding on the model it has and gets the new one at the first observation after
+its maps are ready. With a fixed decision time, and called outside a `Runner`, the new
+model is built and handed over at once, so that a seed reproduces the run.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tvflow.core import member
 
+from .._map_builds import MapBuilds
 from ._estimator import (
     DEFAULT_DETECTION_NOISE,
     DEFAULT_DIFFUSION,
@@ -119,6 +126,8 @@ class OnlineCalibration:
         params: `CalibrationParams` (online or off; off only records the model's v).
         diffusion: D [µm²/s] for the measurement noise.
         detection_noise: σ [µm] for the measurement noise.
+        builds: the `MapBuilds` that hands the controller its new models; None = one
+            that builds step maps (tests pass one with a fake builder).
     """
 
     def __init__(
@@ -128,6 +137,7 @@ class OnlineCalibration:
         *,
         diffusion: float = DEFAULT_DIFFUSION,
         detection_noise: float = DEFAULT_DETECTION_NOISE,
+        builds: MapBuilds | None = None,
     ) -> None:
         self.controller = controller
         self.params = params
@@ -145,7 +155,11 @@ class OnlineCalibration:
         )
         self.predictor = ScanPredictor(controller.model)
         self.rebuilds = 0
-        """How often the controller got a new model."""
+        """How often a new model was asked for (`builds` hands it over)."""
+        self.builds = builds if builds is not None else MapBuilds(controller)
+        self.background = False
+        """Whether new models' maps are built in the background (set from the `Runner`:
+        its decisions charged their measured time)."""
         self.last: EstimatorUpdate | None = None
 
     @property
@@ -158,8 +172,11 @@ class OnlineCalibration:
 
         The step's start is the record's observed positions, its end this observation's;
         beads not freshly detected at either frame are left out; a step that applied no
-        scan only lets the estimator forget.
+        scan only lets the estimator forget. First, a model whose maps were built in
+        the background since the last observation is handed to the controller.
         """
+        self.background = _measured(runner)
+        self.builds.poll()
         if last_record is None or not self.params.online:
             return
         elapsed = float(last_record.elapsed)
@@ -228,9 +245,18 @@ class OnlineCalibration:
         return self.last
 
     def _follow(self) -> None:
-        model = self.controller.model
+        model = self.builds.target  # the model in use, or the newest being built
         v_model = model.params.velocity_factor
         v = self.estimator.velocity_factor
         if abs(v - v_model) > self.params.tolerance * v_model:
-            self.controller.model = model_with_velocity_factor(model, v)
+            new = model_with_velocity_factor(model, v)
+            self.builds.request(new, background=self.background)
             self.rebuilds += 1
+
+
+def _measured(runner) -> bool:
+    """Whether `runner` charges decisions their measured wall time (real time)."""
+    from .._run_params import MEASURED
+
+    params = getattr(runner, "params", None)
+    return getattr(params, "decision_time", None) == MEASURED
