@@ -8,7 +8,7 @@ and never each other, so there are no mirror classes and no duck-typed glue:
   `ActOutcome`; why a run ended: `StopReason` (`NORMAL_ENDS`);
 - the scan program of a step: `ScanSegment`, read with `scan_segments` and written as JSON
   with `segments_json`;
-- the one validator (`count`, `finite_real`, `points`, `output_path`, `plain`,
+- the one validator (`count`, `finite_real`, `flag`, `points`, `output_path`, `plain`,
   `did_you_mean`, `member`, `COORDINATE_LIMIT_UM`, `ValidationError`);
 - the error roots: `TvflowError`, `TvflowValueError`, `CalibrationError`, `PlantGlitch`,
   `PlantClosed`;
@@ -46,6 +46,7 @@ from ._validate import (
     count,
     did_you_mean,
     finite_real,
+    flag,
     member,
     output_path,
     plain,
@@ -83,6 +84,7 @@ __all__ = [
     "count",
     "did_you_mean",
     "finite_real",
+    "flag",
     "frozen_array",
     "goal_from_dict",
     "goal_from_message",

@@ -19,7 +19,7 @@ import numpy as np
 from ._errors import GoalSpecError
 from ._goal_types import BEAD_RADIUS_DEFAULT, Goal, PairSet, Placement, Stage
 from ._transport import LayoutRing, TransportPath, grid_positions
-from ._validate import member
+from ._validate import flag, member
 from ._zones import Zone
 
 __all__ = [
@@ -67,12 +67,6 @@ def _int(value, key: str, *, lo: int = 0) -> int:
     return int(value)
 
 
-def _flag(value, key: str) -> bool:
-    if not isinstance(value, bool):
-        raise _fail(f"{key} must be true or false, got {value!r}")
-    return value
-
-
 def _points(value, key: str, *, least: int = 1) -> np.ndarray:
     if not isinstance(value, list) or len(value) < least:
         raise _fail(f"{key} must be a list of at least {least} [x, y] points in µm")
@@ -101,7 +95,7 @@ def _pairs(table: dict, key: str, *, count: int | None, allow_all: bool) -> np.n
     """The [i, j] pairs (None for ``all = true``); indices checked against `count` beads
     where it is known."""
     if allow_all and table.get("all", False) is not False:
-        _flag(table["all"], f"{key}.all")
+        flag(f"{key}.all", table["all"], error=GoalSpecError)
         if "pairs" in table:
             raise _fail(f"{key} takes pairs or all = true, not both")
         return None
@@ -160,7 +154,7 @@ def _paths(targets: dict, key: str, count: int | None) -> tuple[TransportPath, .
         speed = _num(t["speed"], f"{where}.speed")
         if speed <= 0:
             raise _fail(f"{where}.speed must be > 0 µm/s, got {t['speed']!r}")
-        loop = _flag(t.get("loop", False), f"{where}.loop")
+        loop = flag(f"{where}.loop", t.get("loop", False), error=GoalSpecError)
         pts = _points(t["points"], f"{where}.points", least=2)
         out.append(TransportPath(particle=i, points=pts, speed=speed, loop=loop))
     return tuple(out)
@@ -228,7 +222,8 @@ def _zones(data: dict) -> tuple[Zone, ...]:
     for k, t in enumerate(_tables(data.get("zones", []), "zones")):
         where = f"zones[{k}]"
         _keys(t, _ZONE_KEYS, where)
-        kw: dict = {"keep_out": _flag(t.get("keep_out", False), f"{where}.keep_out")}
+        keep_out = flag(f"{where}.keep_out", t.get("keep_out", False), error=GoalSpecError)
+        kw: dict = {"keep_out": keep_out}
         if "max_temperature_rise" in t:
             kw["max_temperature_rise"] = _num(
                 t["max_temperature_rise"], f"{where}.max_temperature_rise", lo=0.0, lo_open=True

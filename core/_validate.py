@@ -10,6 +10,8 @@ the field and shows the bad value as plain text: ``nan``, not ``np.float64(nan)`
     finite_real("period", 1.67, lo=0, lo_open=True)    -> 1.67
     count("max_candidates", 10**12, lo=1, hi=10**7)    -> ValidationError: max_candidates
         must be an integer in [1, 10000000], got 1000000000000
+    flag("keep_out", 1)                                -> ValidationError: keep_out must
+        be true or false, got 1
     points("targets", [[0, 0], [10, 0]])               -> float64 array, shape (2, 2)
 
 `COORDINATE_LIMIT_UM` is the documented physical range of any coordinate in the sample
@@ -40,6 +42,7 @@ __all__ = [
     "count",
     "did_you_mean",
     "finite_real",
+    "flag",
     "member",
     "output_path",
     "plain",
@@ -131,6 +134,13 @@ def finite_real(
             f"{name} must be {_range_text(lo, hi, lo_open, hi_open)}{suffix}, got {plain(value)}"
         )
     return v
+
+
+def flag(name: str, value: Any, *, error: type[ValueError] = ValidationError) -> bool:
+    """`value` as a bool: True or False (numpy's too); numbers and text refused."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise error(f"{name} {_not_a('true or false', value)}")
+    return bool(value)
 
 
 def count(

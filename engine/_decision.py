@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import ScanSegment, count, finite_real, frozen_array, plain
+from tvflow.core import ScanSegment, count, finite_real, flag, frozen_array, plain
 
 from ._deadline import deadline_setting
 from ._registry import controller_names, resolve_controller
@@ -176,12 +176,7 @@ class ControllerParams:
         set_(
             self, "min_path_distance", _number("min_path_distance", self.min_path_distance, lo=0.0)
         )
-        if not isinstance(self.distance_cap, (bool, np.bool_)):
-            raise ValueError(
-                "ControllerParams.distance_cap must be true or false, "
-                f"got {plain(self.distance_cap)}"
-            )
-        set_(self, "distance_cap", bool(self.distance_cap))
+        set_(self, "distance_cap", flag("ControllerParams.distance_cap", self.distance_cap))
         set_(self, "deadline", deadline_setting(self.deadline))
         set_(
             self,

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-from tvflow.core import count, finite_real
+from tvflow.core import count, finite_real, flag
 
 MEASURED = "measured"
 """`RunParams.decision_time` value: charge each decision's measured wall time, as in the lab."""
@@ -69,9 +68,5 @@ class RunParams:
         if self.timeout is not None:
             v = finite_real("RunParams.timeout", self.timeout, lo=0, lo_open=True, unit="s")
             set_(self, "timeout", v)
-        if self.pipeline is not None and not isinstance(self.pipeline, (bool, np.bool_)):
-            raise ValueError(
-                f"RunParams.pipeline must be true, false or None, got {self.pipeline!r}"
-            )
-        if self.pipeline is not None:
-            object.__setattr__(self, "pipeline", bool(self.pipeline))
+        if self.pipeline is not None:  # None: where it helps
+            set_(self, "pipeline", flag("RunParams.pipeline", self.pipeline))

@@ -29,7 +29,15 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from tvflow.core import ActOutcome, Observation, count, finite_real, points, scan_segments
+from tvflow.core import (
+    ActOutcome,
+    Observation,
+    count,
+    finite_real,
+    flag,
+    points,
+    scan_segments,
+)
 
 from ._latency import scans_done
 from ._objective import min_pair_distance
@@ -68,10 +76,8 @@ class PlantParams:
             object.__setattr__(self, name, v)
         v = finite_real("PlantParams.radius", self.radius, lo=0, lo_open=True)
         object.__setattr__(self, "radius", v)
-        if not isinstance(self.excluded_volume, bool):
-            raise ValueError(
-                f"PlantParams.excluded_volume must be True or False, got {self.excluded_volume!r}"
-            )
+        volume = flag("PlantParams.excluded_volume", self.excluded_volume)
+        object.__setattr__(self, "excluded_volume", volume)
         for name, lo in (("diffusion_substeps", 1), ("frames_per_step", 0)):
             object.__setattr__(self, name, count(f"PlantParams.{name}", getattr(self, name), lo=lo))
 

@@ -22,6 +22,7 @@ from tvflow.core import (
     count,
     did_you_mean,
     finite_real,
+    flag,
     grid_positions,
     member,
     ring_layout,
@@ -183,9 +184,7 @@ class ScenarioReader:
         return self.validated(count, field, value, lo=lo, hi=hi)
 
     def boolean(self, value, field: str) -> bool:
-        if not isinstance(value, bool):
-            raise self.fail(f"{field} must be true or false, got {value!r}")
-        return value
+        return self.validated(flag, field, value)
 
     def choice(self, value, enum_type, field: str) -> str:
         """The value of the `enum_type` member that `value` names (a "did you mean" else)."""

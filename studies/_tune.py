@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tvflow.core import count, did_you_mean
+from tvflow.core import count, did_you_mean, flag
 
 from ._sweep import (
     BOOL_FIELDS,
@@ -165,8 +165,7 @@ def _param(key: str, value, source: str) -> TuneParam:
         bounds.append(float(v))  # type: ignore[arg-type]
     low, high = bounds
     log = value.get("log", kind == "log")
-    if not isinstance(log, bool):
-        raise SweepError(f"{source}: {where}.log must be true or false, got {log!r}")
+    log = flag(f"{source}: {where}.log", log, error=SweepError)
     if not low < high:
         raise SweepError(f"{source}: {where} needs low < high, got low = {low}, high = {high}")
     if log and low <= 0:

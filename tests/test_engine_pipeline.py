@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from tvflow.engine import (
     PipelineParams,
+    RunParams,
     ScenarioError,
     loop_setup,
     parse_scenario,
@@ -130,6 +131,15 @@ def test_pipeline_params_refuse_bad_values_naming_field_range_and_value(kwargs, 
     with pytest.raises(ValueError) as err:
         PipelineParams(**kwargs)
     assert str(err.value) == message
+
+
+def test_run_params_pipeline_is_true_false_or_none():
+    with pytest.raises(
+        ValueError, match=r"^RunParams.pipeline must be true or false, got the text 'on'$"
+    ):
+        RunParams(pipeline="on")
+    assert RunParams(pipeline=None).pipeline is None
+    assert RunParams(pipeline=np.bool_(True)).pipeline is True
 
 
 MPC_TEXT = TEXT.replace(

@@ -135,6 +135,7 @@ def test_same_seed_same_plant(model):
         ({"detection_noise": math.inf}, "detection_noise"),
         ({"diffusion_substeps": 0}, "diffusion_substeps"),
         ({"frames_per_step": -1}, "frames_per_step"),
+        ({"excluded_volume": 0}, r"^PlantParams.excluded_volume must be true or false, got 0$"),
     ],
 )
 def test_plant_params_validation_names_the_field(kwargs, field):

@@ -13,6 +13,7 @@ from tvflow.core import (
     ValidationError,
     count,
     finite_real,
+    flag,
     plain,
     points,
 )
@@ -89,6 +90,17 @@ def test_count():
         match=r"^max_candidates must be an integer in \[1, 10000000\], got 1000000000000$",
     ):
         count("max_candidates", 10**12, lo=1, hi=10**7)
+
+
+def test_flag_takes_true_or_false_only():
+    assert flag("keep_out", True) is True
+    assert flag("keep_out", np.bool_(False)) is False
+    with pytest.raises(ValidationError, match=r"^keep_out must be true or false, got 1$"):
+        flag("keep_out", 1)
+    with pytest.raises(
+        ValidationError, match=r"^keep_out must be true or false, got the text 'yes'$"
+    ):
+        flag("keep_out", "yes")
 
 
 def test_an_integer_beyond_any_float_is_not_finite():

@@ -19,11 +19,10 @@ from __future__ import annotations
 
 import enum
 import math
-import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
-from tvflow.core import member
+from tvflow.core import finite_real, flag, member
 
 from .._map_builds import MapBuilds
 from ._estimator import (
@@ -42,15 +41,6 @@ class CalibrateMode(str, enum.Enum):
     """Estimate v every step and let the controller's model follow it."""
     OFF = "off"
     """Keep the configured v."""
-
-
-def _positive_number(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a number > 0, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a number > 0, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -84,13 +74,10 @@ class CalibrationParams:
             v = getattr(self, name)
             if v is None and name in ("initial_velocity_factor", "forgetting_time"):
                 continue
-            object.__setattr__(self, name, _positive_number(f"CalibrationParams.{name}", v))
-        if not isinstance(self.estimate_drift, (bool, np.bool_)):
-            raise ValueError(
-                "CalibrationParams.estimate_drift must be true or false, "
-                f"got {self.estimate_drift!r}"
-            )
-        object.__setattr__(self, "estimate_drift", bool(self.estimate_drift))
+            v = finite_real(f"CalibrationParams.{name}", v, lo=0, lo_open=True)
+            object.__setattr__(self, name, v)
+        drift = flag("CalibrationParams.estimate_drift", self.estimate_drift)
+        object.__setattr__(self, "estimate_drift", drift)
 
     def resolve(self, default: str) -> CalibrationParams:
         """These parameters with `calibrate` set to `default` where it is None."""
