@@ -113,4 +113,5 @@ def sim_rig(scenario, hw, setup, *, arch: str = "cpu"):
         arch=arch,
         exposure=hw.exposure,
         frame_delay=hw.sim.frame_delay_s,
+        stuck=setup.stuck,
     )

@@ -8,8 +8,8 @@ and never each other, so there are no mirror classes and no duck-typed glue:
   `ActOutcome`; why a run ended: `StopReason` (`NORMAL_ENDS`);
 - the scan program of a step: `ScanSegment`, read with `scan_segments` and written as JSON
   with `segments_json`;
-- the one validator (`count`, `finite_real`, `flag`, `points`, `output_path`, `plain`,
-  `did_you_mean`, `member`, `COORDINATE_LIMIT_UM`, `ValidationError`);
+- the one validator (`count`, `finite_real`, `flag`, `indices`, `points`, `output_path`,
+  `plain`, `did_you_mean`, `member`, `COORDINATE_LIMIT_UM`, `ValidationError`);
 - the error roots: `TvflowError`, `TvflowValueError`, `CalibrationError`, `PlantGlitch`,
   `PlantClosed`;
 - the shapes of goals beyond fixed targets, validated the same for scenario files and the
@@ -47,6 +47,7 @@ from ._validate import (
     did_you_mean,
     finite_real,
     flag,
+    indices,
     member,
     output_path,
     plain,
@@ -89,6 +90,7 @@ __all__ = [
     "goal_from_dict",
     "goal_from_message",
     "grid_positions",
+    "indices",
     "member",
     "message_goal_keys",
     "output_path",

@@ -43,6 +43,7 @@ __all__ = [
     "did_you_mean",
     "finite_real",
     "flag",
+    "indices",
     "member",
     "output_path",
     "plain",
@@ -159,6 +160,36 @@ def count(
         want = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
         raise error(f"{name} must be {want}, got {v}")
     return v
+
+
+def indices(
+    name: str,
+    value: Any,
+    *,
+    size: int | None = None,
+    error: type[ValueError] = ValidationError,
+) -> tuple[int, ...]:
+    """`value` (a list of integers) as a tuple of distinct indices in [0, size) (`size=None`:
+    any >= 0), in the order given; a duplicate, a negative or an out-of-range index is named.
+
+        indices("run.stuck", [0, 9], size=9)  -> ValidationError: run.stuck must hold
+            indices in [0, 8] (9 particles), got 9 at position 1
+    """
+    if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+        raise error(f"{name} must be a list of particle indices, got {plain(value)}")
+    out: list[int] = []
+    hi = None if size is None else size - 1
+    for k, v in enumerate(list(value)):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+            raise error(f"{name} {_not_a('a list of integers', v)} at position {k}")
+        i = int(v)
+        if i < 0 or (hi is not None and i > hi):
+            want = ">= 0" if hi is None else f"in [0, {hi}] ({size} particles)"
+            raise error(f"{name} must hold indices {want}, got {i} at position {k}")
+        if i in out:
+            raise error(f"{name} must not repeat an index, got {i} twice")
+        out.append(i)
+    return tuple(out)
 
 
 def _shape_text(shape: Sequence[int | None]) -> str:

@@ -54,6 +54,7 @@ from ._scenario_reader import (
 )
 from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
+from ._stuck import StuckBead, StuckDetector, StuckParams, assign_free
 from ._temperature import peak_rise
 
 __all__ = [
@@ -85,7 +86,11 @@ __all__ = [
     "SimulatedSample",
     "Sink",
     "StepRecord",
+    "StuckBead",
+    "StuckDetector",
+    "StuckParams",
     "assign",
+    "assign_free",
     "builtin_scenarios",
     "clear_flow_models",
     "flow_model",

@@ -22,7 +22,8 @@ from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
-from tvflow.core import finite_real
+from tvflow.core import finite_real, indices
+from tvflow.kernels import PinnedFlow
 
 from ._decision import PAPER_CANDIDATES, ControllerParams, Decision
 from ._objective import ObjectiveParams, objective
@@ -80,10 +81,36 @@ class Controller(abc.ABC):
                 f"objective must be an ObjectiveParams, got {type(objective).__name__}"
             )
         self.params = params
+        self._stuck: tuple[int, ...] = ()
         self.model = model
         self.objective = objective
         self.period = finite_real("period", period, lo=0, lo_open=True, unit="s")
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+    @property
+    def model(self):
+        """The controller's `FlowModel`; with stuck beads (`set_stuck`) a
+        `tvflow.kernels.PinnedFlow` over it that holds them in place. Setting it (online
+        calibration does) keeps the pins."""
+        return self._model
+
+    @model.setter
+    def model(self, model) -> None:
+        if isinstance(model, PinnedFlow):
+            model = model.base
+        self._model = PinnedFlow(model, self._stuck) if self._stuck else model
+
+    @property
+    def stuck(self) -> tuple[int, ...]:
+        """Indices of the beads this controller treats as stuck (obstacles), sorted."""
+        return self._stuck
+
+    def set_stuck(self, stuck) -> None:
+        """Beads found stuck (`tvflow.engine.StuckDetector`): from now on the model's
+        predictions hold them where they are (they stay in the repulsion term, apart
+        pairs and contacts as obstacles; the loop gives each the goal to stay)."""
+        self._stuck = tuple(sorted(indices("stuck", stuck)))
+        self.model = self._model
 
     @property
     def method(self) -> str:

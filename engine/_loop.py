@@ -52,6 +52,7 @@ from ._loop_summary import end_sinks, run_start, run_summary, stop_reason
 from ._objective import rms_distance
 from ._results import RunStart, RunSummary, StepRecord
 from ._run_params import MEASURED, RunParams
+from ._stuck import assign_free, free_rms, steered_targets
 
 __all__ = ["MEASURED", "RunParams", "Runner"]
 
@@ -89,6 +90,11 @@ class Runner:
             previous scan, checked on the new frame, and the next plan is made while the
             plant scans (`Plant.act(..., during=...)`). With a fixed `decision_time` τ, the
             plan is charged τ overlapping the scan, plus τ serially when decided afresh.
+        stuck: a `StuckDetector` (a hook, after the calibration): a bead it finds stuck is
+            steered to stay where it is (the controller holds it as an obstacle), the
+            targets are reassigned among the free beads (`assign_free`; with a goal
+            beyond fixed targets it is only marked), and the RMS of the stop test and of
+            the records is over the free beads (`Runner.rms`).
 
     The stop test uses the observed RMS (all a real loop knows); the records and the
     summary report the true RMS where the plant knows it.
@@ -111,6 +117,7 @@ class Runner:
         info: dict | None = None,
         assignment_mode: str = "hungarian",
         goal=None,
+        stuck=None,
     ) -> None:
         if not callable(getattr(controller, "propose", None)):
             raise ValueError(
@@ -133,6 +140,9 @@ class Runner:
         if calibration is not None:
             self.hooks.insert(0, calibration)
         self.pipeline = pipeline
+        self.stuck = stuck
+        if stuck is not None:
+            self.hooks.append(stuck)
         self.seed = seed
         self.scenario = scenario
         self.info = dict(info or {})
@@ -221,7 +231,10 @@ class Runner:
                     pass  # paused: no decision, no scan
                 if self._take_targets():
                     assignment = self._assign(obs.positions, t_obs)
+                found = self.stuck_beads
                 self._hook("after_observe", obs, tally.last)
+                if self.stuck_beads != found:  # reassigned among the free beads
+                    assignment = self._assign(obs.positions, t_obs)
                 reason = self._stop_reason(obs, assignment, tally, wall0)
                 if reason is not None:
                     break
@@ -335,6 +348,9 @@ class Runner:
                     f"particles, {len(self.targets)} targets"
                 )
             return np.arange(len(positions))
+        if self.stuck_beads:
+            contact = 2.0 * self.stuck.params.radius
+            return assign_free(positions, self.targets, self.stuck_beads, contact=contact)
         return assign(positions, self.targets)
 
     def _targets(self, assignment) -> np.ndarray:
@@ -345,7 +361,17 @@ class Runner:
 
     def _truth(self, obs: Observation, assignment) -> tuple[np.ndarray, float]:
         positions = obs.positions if obs.true_positions is None else obs.true_positions
-        return positions, float(rms_distance(positions, self._targets(assignment)))
+        return positions, self.rms(positions, self._targets(assignment))
+
+    @property
+    def stuck_beads(self) -> tuple[int, ...]:
+        """The beads found stuck so far (`stuck`), sorted; none without a detector."""
+        return () if self.stuck is None else self.stuck.stuck
+
+    def rms(self, positions, goal) -> float:
+        """RMS distance [µm] of the free beads (all but `stuck_beads`) to their goals."""
+        stuck = self.stuck_beads
+        return free_rms(positions, goal, stuck) if stuck else float(rms_distance(positions, goal))
 
     def _hook(self, name: str, *args):
         result = None
@@ -360,8 +386,7 @@ class Runner:
         if isinstance(assignment, GoalAim):
             converged = self.goal.done
         else:
-            rms = float(rms_distance(obs.positions, self.targets[assignment]))
-            converged = rms < self.params.stop_rms
+            converged = self.rms(obs.positions, self.targets[assignment]) < self.params.stop_rms
         return stop_reason(
             self.params,
             self.plant,
@@ -375,7 +400,7 @@ class Runner:
     def _step(self, tally: RunTally, obs: Observation, t_obs: float, assignment):
         """Decide and act on one observation; the record, or None after a glitch."""
         velocity = velocity_state(self.calibration, self.controller)
-        s = self._setting(tally.steps, t_obs, assignment)
+        s = self._setting(tally.steps, t_obs, assignment, obs.positions)
         decision, decision_ms, full = decide(
             self.controller, self.pipeline, self._proposer, tally, obs, s
         )
@@ -410,12 +435,15 @@ class Runner:
         tally.steps += 1
         return record
 
-    def _setting(self, k: int, t_obs: float, assignment) -> StepSetting:
+    def _setting(self, k: int, t_obs: float, assignment, observed) -> StepSetting:
         """Step k's setting: the targets the controller steers to (a goal's plan
-        targets, one per particle, in order), the clock and the decision's deadline."""
+        targets, one per particle, in order; a stuck bead's target is where it was
+        `observed`), the clock and the decision's deadline."""
         measured = self.params.decision_time == MEASURED
         aim = assignment if isinstance(assignment, GoalAim) else None
         targets = self.targets if aim is None else aim.state.plan_targets
+        if aim is None and self.stuck_beads:  # a stuck bead's goal: where it is
+            targets = steered_targets(targets, assignment, observed, self.stuck_beads)
         if aim is not None:
             assignment = np.arange(len(targets))
         period = float(self.plant.period)

@@ -11,7 +11,7 @@ from tvflow.core import ActOutcome, Observation
 
 from ._geometry import nearest_distance
 from ._loop_state import RunTally, StepSetting, half_length
-from ._objective import min_pair_distance, rms_distance
+from ._objective import min_pair_distance
 from ._results import StepRecord
 
 
@@ -93,7 +93,7 @@ def step_record(
         observed=obs.positions,
         targets=now,
         assignment=s.assignment if aim is None else aim.state.assignment,
-        rms=float(rms_distance(positions, now)),
+        rms=runner.rms(positions, now),
         objective=float(getattr(decision, "current_objective", math.nan)),
         decision=decision,
         path_distance=_path_distance(
@@ -114,7 +114,7 @@ def step_record(
         detection_ms=obs.detection_ms,
         busy=float(timing.busy),
         overrun=bool(timing.overrun),
-        rms_observed=float(rms_distance(obs.positions, now)),
+        rms_observed=runner.rms(obs.positions, now),
         frame=obs.frame,
         frame_time=obs.frame_time,
         exposure=obs.exposure,
@@ -124,4 +124,5 @@ def step_record(
         velocity_factor_sd=velocity[1],
         peak_temperature_rise=math.nan if rise is None else float(rise),
         goal=None if aim is None else aim.record(decision, applied, runner.controller),
+        stuck=runner.stuck_beads,
     )

@@ -90,7 +90,11 @@ def run_summary(
         scenario=runner.scenario,
         method=getattr(ctl, "method", None),
         final_observed=tally.observed,
-        extra={**plant_extra(runner.plant), **sink_extra(runner.sinks)},
+        extra={
+            **plant_extra(runner.plant),
+            **sink_extra(runner.sinks),
+            **({} if runner.stuck is None else runner.stuck.summary_extra()),
+        },
         velocity_factor_final=v,
         velocity_factor_sd_final=v_sd,
         redecisions=0 if runner.pipeline is None else int(runner.pipeline.redecisions),

@@ -42,6 +42,7 @@ from ._controllers import SampledController
 from ._decision import METHOD_OPTIONS, MPC_PATHS, Decision
 from ._geometry import nearest_distance
 from ._mpc_checks import SegmentChecks
+from ._mpc_contacts import ContactChecks
 from ._mpc_refine import SegmentRefinement
 from ._mpc_search import (
     SegmentPlan,
@@ -85,7 +86,7 @@ HORIZON_AUTO = 2
 """Steps of lookahead tried when the greedy step stalls and `horizon` is left out."""
 
 
-class ModelPredictive(SegmentRefinement, SegmentChecks, SampledController):
+class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledController):
     """The default controller (method "mpc"); see the module docstring.
 
     `durations` replaces the dose ladder; `max_candidates` is the batch of paths per
@@ -123,10 +124,10 @@ class ModelPredictive(SegmentRefinement, SegmentChecks, SampledController):
         p, goal, sigma_now, _ = self._prepare(positions, targets, assignment)
         self._candidate_sample = None
         self._best_seen = (math.inf, -1)
-        self._blocked = False
+        self._blocked = self._jammed = False
         self._evaluated = 0
         plans = self._plan_segments(p, goal, sigma_now)
-        if not plans and (self.horizon is None or self.horizon > 1) and len(p):
+        if not plans and (self.horizon is None or self.horizon > 1) and len(p) and not self.jammed:
             first = plan_horizon(self, p, goal, sigma_now, horizon=self.horizon or HORIZON_AUTO)
             if first is not None:
                 plans = [first]
@@ -149,6 +150,7 @@ class ModelPredictive(SegmentRefinement, SegmentChecks, SampledController):
                     smallest_dose_best=len(self.schedule) > 1 and self._best_seen[1] == shortest,
                     smallest_duration=self.schedule[shortest][0],
                     temperature_blocked=self._blocked,
+                    jammed=self._jammed,
                 ),
             )
         segments = tuple(
@@ -288,25 +290,23 @@ class ModelPredictive(SegmentRefinement, SegmentChecks, SampledController):
         best: SegmentPlan | None = plans[0] if plans else None
         if best is not None:
             best = self._dose_search(p, goal, best, rungs)
+        # [model] contacts: the best few re-predicted with hard spheres (a jam is noted).
+        if best is not None and self.contact_radius is not None:
+            best = self.contact_checked(p, goal, [best, *plans, *self.pool_plans(p, pool)])
         # With repulsion on, beads must not pass through each other during the segment:
         # the best plan that keeps every pair PAIR_CLEARANCE apart at its frames.
         if best is not None and self.objective.repulsion_weight > 0 and not self._clear(p, best):
-            raw = [SegmentPlan(path, j, sigma, self.final(p, path, j)) for sigma, path, j in pool]
+            raw = self.pool_plans(p, pool)
             best = next((pl for pl in [*plans, *raw] if self._clear(p, pl)), None)
         # The temperature limit along the segment: the best plan that keeps it, refined
         # ones first, then the rest of the batch's pool in order of σ.
         if best is not None and self.t_max is not None and not self.segment_cool(p, best):
             self._blocked = True
-            best = None
-            raw = [SegmentPlan(path, j, sigma, self.final(p, path, j)) for sigma, path, j in pool]
-            for plan in [*plans, *raw]:
-                if self.segment_cool(p, plan):
-                    best = plan
-                    break
+            raw = self.pool_plans(p, pool)
+            best = next((pl for pl in [*plans, *raw] if self.segment_cool(p, pl)), None)
         # The hard constraints along the trajectory: the best plan that keeps them.
         if best is not None and self.constraints.on_frames and not self.feasible(p, [best])[0]:
-            raw = [SegmentPlan(path, j, sigma, self.final(p, path, j)) for sigma, path, j in pool]
-            rest = [pl for pl in [*plans, *raw] if pl is not best]
+            rest = [pl for pl in [*plans, *self.pool_plans(p, pool)] if pl is not best]
             ok = self.feasible(p, rest)
             best = rest[int(np.argmax(ok))] if ok.any() else None
         return best

@@ -41,6 +41,16 @@ class SegmentChecks:
             raise ValueError(f"constraints must be Constraints, got {type(constraints).__name__}")
         self.constraints = constraints
 
+    def pool_plans(self, p, pool) -> list[SegmentPlan]:
+        """A batch's pool [(σ, path, rung)] as `SegmentPlan`s, final positions predicted."""
+        schedule = self.schedule
+        return [
+            SegmentPlan(
+                path, j, sigma, self.model.trajectories(p, path[None], scan_count=schedule[j][1])[0]
+            )
+            for sigma, path, j in pool
+        ]
+
     def feasible(self, p, plans) -> np.ndarray:
         """Mask (len(plans),): each plan's trajectory from p (N, 2), sampled every
         n / `CONSTRAINT_FRAMES` scans, keeps the frame constraints (`Constraints`)."""

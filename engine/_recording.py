@@ -20,7 +20,8 @@ nothing already done):
   chosen path should take the particles, in the order of ``observed_um``), ``rms_um``,
   ``rms_observed_um``, ``objective``, ``path_distance_um``, ``min_pair_distance_um``,
   ``elapsed_s``, ``decision_ms``, ``decision_time_s``, ``detection_ms``, ``busy_s``,
-  ``overrun``, ``warnings``; with a frames store (`tvflow run --frames`) also
+  ``overrun``, ``warnings``, ``stuck`` (the beads found stuck so far, `StuckDetector`);
+  with a frames store (`tvflow run --frames`) also
   ``frame_index``, the step's frame in it (null: dropped).
 - a served session (`tvflow serve --record`) also has one ``{"type": "targets", ...}`` line
   before the first step and before each step whose frame came under a new `targets`
@@ -110,6 +111,8 @@ def scenario_to_dict(scenario) -> dict:
         run["true_velocity_factor"] = scenario.true_flow.velocity_factor
     if scenario.true_flow.amplitude != scenario.flow.amplitude:
         run["true_amplitude"] = scenario.true_flow.amplitude
+    run["stuck"] = list(scenario.plant.stuck)
+    run["detect_stuck"] = bool(scenario.detect_stuck)
     if scenario.run.pipeline is not None:
         run["pipeline"] = bool(scenario.run.pipeline)
     if scenario.run.latency:
@@ -130,6 +133,7 @@ def scenario_to_dict(scenario) -> dict:
             model[key] = value
     model["calibration_tolerance"] = cal.tolerance
     model["estimate_drift"] = cal.estimate_drift
+    model["contacts"] = bool(scenario.model_contacts)
     return {
         "name": scenario.name,
         "description": scenario.description,
@@ -232,6 +236,7 @@ def step_line(record: StepRecord, *, length: float) -> dict:
             "busy_s": record.busy,
             "overrun": record.overrun,
             "warnings": list(record.warnings),
+            "stuck": list(record.stuck),
         }
     )
 

@@ -137,6 +137,9 @@ class StepRecord:
         exposure: the exposure time of `frame` [s], or None.
         goal: stage, placement, tracking errors and zone heating (`GoalRecord`) when the
             run has a goal beyond fixed targets; else None.
+        stuck: indices of the beads found stuck up to this step (`StuckDetector`): each
+            is steered to stay (its `targets` row is where it was observed) and left out
+            of `rms` and `rms_observed`.
     """
 
     step: int
@@ -174,8 +177,10 @@ class StepRecord:
     frame_time: float | None = None
     exposure: float | None = None
     goal: GoalRecord | None = None
+    stuck: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "stuck", tuple(int(i) for i in self.stuck))
         for name in (
             "positions",
             "observed",

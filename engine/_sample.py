@@ -35,6 +35,7 @@ from tvflow.core import (
     count,
     finite_real,
     flag,
+    indices,
     points,
     scan_segments,
 )
@@ -60,6 +61,11 @@ class PlantParams:
         radius: bead radius [µm] (3 µm beads).
         radius_sd: standard deviation of the radii [µm] (polydisperse beads, drawn once
             from the plant's seed, clipped to ±50 %); 0: all `radius`.
+        stuck: indices of beads stuck to the glass (fault injection): they ignore the
+            flow (`tvflow.kernels.PinnedFlow`) but still diffuse and still take part in
+            excluded volume.
+        stuck_fraction: instead of `stuck`, this fraction in [0, 1) of the beads,
+            round(fraction · N) of them, drawn once from the plant's seed.
     """
 
     diffusion: float = 0.0
@@ -69,8 +75,19 @@ class PlantParams:
     excluded_volume: bool = True
     radius: float = 1.5
     radius_sd: float = 0.0
+    stuck: tuple[int, ...] = ()
+    stuck_fraction: float = 0.0
 
     def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "stuck", indices("PlantParams.stuck", self.stuck))
+        f = finite_real("PlantParams.stuck_fraction", self.stuck_fraction, lo=0, hi=1, hi_open=True)
+        set_(self, "stuck_fraction", f)
+        if self.stuck and f > 0:
+            raise ValueError(
+                f"PlantParams.stuck = {list(self.stuck)} and PlantParams.stuck_fraction = "
+                f"{f:g} exclude each other: give one"
+            )
         for name in ("diffusion", "detection_noise", "radius_sd"):
             v = finite_real(f"PlantParams.{name}", getattr(self, name), lo=0)
             object.__setattr__(self, name, v)
@@ -118,17 +135,34 @@ class SimulatedSample:
         sizes = self.rng.spawn(1)[0] if self.params.radius_sd > 0 else None
         self.radii = bead_radii(len(p), self.params.radius, self.params.radius_sd, sizes)
         """Bead radii [µm], shape (N,)."""
+        self.stuck = self._stuck(len(p))
+        """Indices of the beads stuck to the glass (they ignore the flow, and contacts do
+        not move them), sorted."""
         self.contacts = None
         if self.params.excluded_volume and len(p) >= 2:
             from tvflow.kernels import ContactRule, resolve_contacts
 
-            self.contacts = ContactRule(self.radii)
+            self.contacts = ContactRule(self.radii, fixed=self.stuck)
             p = resolve_contacts(p, self.contacts)
         self._positions = p
         self._seen = p.copy()  # the positions the next frame shows (latency > 0)
+        self._flow = model
+        if self.stuck:
+            from tvflow.kernels import PinnedFlow
+
+            self._flow = PinnedFlow(model, self.stuck)
         self._peak = 0.0
         self.time = 0.0
         """Simulated time since the start [s]."""
+
+    def _stuck(self, n: int) -> tuple[int, ...]:
+        """`params.stuck` checked against the n beads, or `stuck_fraction`'s draw (from a
+        child stream: the diffusion and noise stream is left as it was)."""
+        if self.params.stuck_fraction > 0:
+            from tvflow.kernels import choose_stuck
+
+            return choose_stuck(n, self.params.stuck_fraction, self.rng.spawn(1)[0])
+        return tuple(sorted(indices("run.stuck", self.params.stuck, size=n)))
 
     def true_positions(self) -> np.ndarray:
         """The true positions now [µm], shape (N, 2) (a copy)."""
@@ -229,11 +263,11 @@ class SimulatedSample:
         """`_scan` for point particles: the frames (N, K, 2)."""
         start = self._positions
         if want == 0:
-            end = self.model.trajectories(start, path[None], scan_count=count)[0]
+            end = self._flow.trajectories(start, path[None], scan_count=count)[0]
             frames = np.stack([start, end], axis=1)
         else:
             k = max(1, count // want)
-            end, hist = self.model.trajectories(start, path[None], scan_count=count, record_every=k)
+            end, hist = self._flow.trajectories(start, path[None], scan_count=count, record_every=k)
             end, frames = end[0], hist[0]
             if count % k:
                 frames = np.concatenate([frames, end[:, None, :]], axis=1)
@@ -246,12 +280,12 @@ class SimulatedSample:
 
         start = self._positions
         if want == 0:
-            end = advance_with_contacts(self.model, start, path, count, self.contacts)
+            end = advance_with_contacts(self._flow, start, path, count, self.contacts)
             frames = np.stack([start, end], axis=1)
         else:
             k = max(1, count // want)
             end, frames = advance_with_contacts(
-                self.model, start, path, count, self.contacts, record_every=k
+                self._flow, start, path, count, self.contacts, record_every=k
             )
             if count % k:
                 frames = np.concatenate([frames, end[:, None, :]], axis=1)

@@ -73,6 +73,10 @@ class Scenario:
         goal: placement, pair objectives, paths, stages and zones (`Goal`), or None for
             plain fixed targets; `targets` is then None when the goal needs no layout.
         goal_keys: the goal's keys as given (for recordings), {} without a goal.
+        detect_stuck: the loop looks for stuck beads (`[run] detect_stuck`, default
+            true; `StuckDetector`).
+        model_contacts: the controller re-predicts its best candidates with hard spheres
+            of `plant.radius` (`[model] contacts`, default false; method "mpc").
     """
 
     name: str
@@ -93,6 +97,8 @@ class Scenario:
     assign: str = TargetAssignment.HUNGARIAN.value
     goal: Goal | None = None
     goal_keys: dict = field(default_factory=dict)
+    detect_stuck: bool = True
+    model_contacts: bool = False
 
 
 def scenario_from_dict(
@@ -118,6 +124,8 @@ def scenario_from_dict(
     run_t = r.table(data, "run")
     r.keys(run_t, SCENARIO_FIELDS["run"], "run")
     run, plant, pipeline = _run(r, run_t, r.table(data, "particles"), period)
+    r.indices(plant.stuck, "run.stuck", size=layout_count(particles))
+    detect_stuck = r.boolean(run_t.get("detect_stuck", True), "run.detect_stuck")
     goal, goal_keys = _goal(
         r, data, targets, layout_count(particles), run.stop_rms, assign_mode, plant.radius
     )
@@ -128,6 +136,9 @@ def scenario_from_dict(
                 f"controller that keeps hard constraints), got {controller.method!r}"
             )
     mode, calibration = _model(r, data)
+    contacts = r.boolean(r.table(data, "model").get("contacts", False), "model.contacts")
+    if contacts and not hasattr(controller_class(controller.method), "set_contacts"):
+        raise r.fail(f"model.contacts needs controller.method = 'mpc', got {controller.method!r}")
     return Scenario(
         name=label,
         description=description,
@@ -147,6 +158,8 @@ def scenario_from_dict(
         assign=assign_mode,
         goal=goal,
         goal_keys=goal_keys,
+        detect_stuck=detect_stuck,
+        model_contacts=contacts,
     )
 
 
@@ -278,6 +291,12 @@ def _run(r: ScenarioReader, run_t: dict, particles_t: dict, period: float):
             plant_kw[key] = r.integer(run_t[key], f"run.{key}", lo=lo)
     if "excluded_volume" in run_t:
         plant_kw["excluded_volume"] = r.boolean(run_t["excluded_volume"], "run.excluded_volume")
+    if "stuck" in run_t:
+        plant_kw["stuck"] = r.indices(run_t["stuck"], "run.stuck")
+    if "stuck_fraction" in run_t:
+        plant_kw["stuck_fraction"] = r.number(
+            run_t["stuck_fraction"], "run.stuck_fraction", lo=0.0, hi=1.0, hi_open=True
+        )
     plant_kw.update(_bead_sizes(r, particles_t))
     run = r.build(RunParams, run_kw, "run")
     plant = r.build(PlantParams, plant_kw, "run")

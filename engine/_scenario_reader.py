@@ -24,6 +24,7 @@ from tvflow.core import (
     finite_real,
     flag,
     grid_positions,
+    indices,
     member,
     ring_layout,
 )
@@ -121,6 +122,9 @@ SCENARIO_FIELDS = {
         "diffusion_substeps",
         "frames_per_step",
         "excluded_volume",
+        "stuck",
+        "stuck_fraction",
+        "detect_stuck",
         "record_every",
         "pipeline",
         "pipeline_tolerance",
@@ -134,6 +138,7 @@ SCENARIO_FIELDS = {
         "forgetting_time",
         "calibration_tolerance",
         "estimate_drift",
+        "contacts",
     },
 }
 TOP_FIELDS = {"seed", "name", "description", *SCENARIO_FIELDS, *GOAL_TOP_KEYS}
@@ -177,11 +182,19 @@ class ScenarioReader:
         except (ValidationError, GoalSpecError) as exc:
             raise self.fail(str(exc)) from None
 
-    def number(self, value, field: str, *, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
-        return self.validated(finite_real, field, value, lo=lo, hi=hi, lo_open=lo_open)
+    def number(
+        self, value, field: str, *, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False
+    ) -> float:
+        return self.validated(
+            finite_real, field, value, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open
+        )
 
     def integer(self, value, field: str, *, lo: int = 0, hi: int | None = None) -> int:
         return self.validated(count, field, value, lo=lo, hi=hi)
+
+    def indices(self, value, field: str, *, size: int | None = None) -> tuple[int, ...]:
+        """Distinct particle indices in [0, size) (`tvflow.core.indices`)."""
+        return self.validated(indices, field, value, size=size)
 
     def boolean(self, value, field: str) -> bool:
         return self.validated(flag, field, value)

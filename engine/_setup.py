@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from tvflow.core import count
+from tvflow.kernels import choose_stuck
 
 from ._controller import Controller, controller_class, make_controller
 from ._goals import GoalTracker
@@ -26,10 +27,13 @@ from ._pipeline import DecisionPipeline
 from ._sample import SimulatedSample
 from ._scenario import Scenario
 from ._scenario_reader import layout_positions
+from ._stuck import StuckDetector, StuckParams
 from .calibration import CalibrateMode, OnlineCalibration
 
 _OWN = object()
 """`LoopSetup.runner`'s default targets: the setup's own."""
+STUCK_STREAM = 0x57C
+"""The spawn key of `[run] stuck_fraction`'s draw under the plant's seed."""
 
 
 def check_seed(seed) -> int:
@@ -55,6 +59,10 @@ class LoopSetup:
         pipeline: the `DecisionPipeline` (`[run] pipeline`), or None for the serial loop.
         goal: the `GoalTracker` of a scenario with placement, pairs, paths, stages or
             zones (hand it to `Runner(goal=...)`), or None for fixed targets.
+        stuck: the beads stuck in the simulated plants (`[run] stuck`, or the seeded draw
+            of `stuck_fraction`), sorted indices: fault injection, hand it to both plants.
+        stuck_detector: the loop's `StuckDetector` (`[run] detect_stuck`, on by
+            default; hand it to `Runner(stuck=...)`), or None.
     """
 
     seed: int
@@ -69,6 +77,8 @@ class LoopSetup:
     calibration: OnlineCalibration | None = None
     pipeline: DecisionPipeline | None = None
     goal: GoalTracker | None = None
+    stuck: tuple[int, ...] = ()
+    stuck_detector: StuckDetector | None = None
 
     def runner(self, plant, scenario: Scenario, targets=_OWN, **options) -> Runner:
         """The `Runner` of this setup on `plant`: its controller, targets, seed,
@@ -79,7 +89,8 @@ class LoopSetup:
             scenario: the scenario the setup came from.
             targets: overrides the setup's targets (None: the plant's observations').
             options: more `Runner` arguments (params, sinks, on_step, hooks, info, and
-                ``goal=setup.goal`` to steer to the scenario's goal).
+                ``goal=setup.goal`` to steer to the scenario's goal). The setup's
+                `stuck_detector` finds stuck beads.
         """
         return Runner(
             plant,
@@ -90,6 +101,7 @@ class LoopSetup:
             calibration=self.calibration,
             pipeline=self.pipeline,
             assignment_mode=scenario.assign,
+            stuck=self.stuck_detector,
             **options,
         )
 
@@ -156,6 +168,8 @@ def loop_setup(
         pipeline = DecisionPipeline(
             controller, scenario.pipeline, rng=np.random.default_rng(controller_ss.spawn(1)[0])
         )
+    if scenario.model_contacts:
+        controller.set_contacts(scenario.plant.radius)  # type: ignore[attr-defined]
     return LoopSetup(
         seed=seed,
         positions=positions,
@@ -169,6 +183,8 @@ def loop_setup(
         calibration=calibration,
         pipeline=pipeline,
         goal=goal,
+        stuck=_stuck_beads(scenario, len(positions), plant_ss),
+        stuck_detector=_stuck_detector(scenario, diffusion, detection_noise),
     )
 
 
@@ -207,17 +223,38 @@ def _noise(scenario: Scenario, diffusion: float | None, detection_noise: float |
     return noise
 
 
+def _stuck_beads(scenario: Scenario, n: int, plant_ss) -> tuple[int, ...]:
+    """`[run] stuck`, or `stuck_fraction`'s draw from its own child of the plant's seed
+    (made without spawning, so the plant's own streams stay as they were)."""
+    plant = scenario.plant
+    if plant.stuck_fraction == 0:
+        return tuple(sorted(plant.stuck))
+    ss = np.random.SeedSequence(plant_ss.entropy, spawn_key=(*plant_ss.spawn_key, STUCK_STREAM))
+    return choose_stuck(n, plant.stuck_fraction, np.random.default_rng(ss))
+
+
+def _stuck_detector(scenario: Scenario, diffusion, detection_noise) -> StuckDetector | None:
+    """The loop's `StuckDetector`, its noise scale from the plant (defaults where 0)."""
+    if not scenario.detect_stuck:
+        return None
+    noise = _noise(scenario, diffusion, detection_noise)
+    return StuckDetector(StuckParams(radius=scenario.plant.radius, **noise))
+
+
 def simulated_sample(scenario: Scenario, setup: LoopSetup, *, plant=None) -> SimulatedSample:
     """The `SimulatedSample` of `setup`: its positions, true model and plant stream.
 
     Args:
         plant: `PlantParams` overriding `scenario.plant`.
     """
+    params = scenario.plant if plant is None else plant
+    if plant is None and params.stuck_fraction > 0:  # the setup's draw, as for a rig
+        params = replace(params, stuck=setup.stuck, stuck_fraction=0.0)
     return SimulatedSample(
         setup.plant_model,
         setup.positions,
         period=scenario.period,
-        params=scenario.plant if plant is None else plant,
+        params=params,
         rng=np.random.default_rng(setup.plant_seed),
         latency=scenario.run.latency,
     )

@@ -8,6 +8,14 @@ import numpy as np
 
 from ._decision import DEFAULT_METHOD
 
+JAMMED = "jammed"
+"""The first word of the stall reason when contacts block every improving path."""
+JAM_LINE = (
+    f"{JAMMED}: contacts block every path that lowers σ (beads pushed into each other, or "
+    "into a stuck bead, cannot pass); separate them first: raise objective.repulsion_weight, "
+    "or move the targets apart"
+)
+
 WINDOW_REACH = 40.0
 """[µm] A particle farther than this (plus l) outside the centre window is out of reach."""
 
@@ -24,6 +32,7 @@ def explain_stall(
     smallest_dose_best: bool = False,
     smallest_duration: float | None = None,
     temperature_blocked: bool = False,
+    jammed: bool = False,
 ) -> str:
     """One line: why no candidate was applied this step, and what to change.
 
@@ -38,6 +47,8 @@ def explain_stall(
         smallest_dose_best: the best outcome came from the shortest dose.
         smallest_duration: the shortest dose [s].
         temperature_blocked: candidates were refused for the temperature limit.
+        jammed: with `[model] contacts`, beads block each other on every path that
+            lowers σ as points (`JAM_LINE`, starting with `JAMMED`).
     """
     p = np.asarray(positions, dtype=np.float64)
     x0, y0, x1, y1 = window
@@ -63,6 +74,8 @@ def explain_stall(
             "every path that lowers σ would heat a particle above "
             "controller.max_temperature_rise; raise the limit"
         )
+    if jammed:
+        return JAM_LINE
     if smallest_dose_best and smallest_duration is not None:
         return (
             f"the smallest dose is too strong: even {smallest_duration:g} s scans overshoot "

@@ -58,6 +58,9 @@ class SimMicroscope:
             the seed, clipped to ±50 %).
         frame_delay: [s] each frame reaches the host this long after its exposure ends
             (an injected latency, `SimCamera`); 0: at once.
+        stuck: indices of beads stuck to the glass (fault injection, `[run] stuck`;
+            a scenario's `stuck_fraction` is drawn once by the engine's `loop_setup`):
+            they ignore the flow, still diffuse and still take part in excluded volume.
     """
 
     def __init__(
@@ -81,6 +84,7 @@ class SimMicroscope:
         radius: float = 1.5,
         radius_sd: float = 0.0,
         frame_delay: float = 0.0,
+        stuck=(),
     ) -> None:
         from tvflow.kernels import FlowParams
 
@@ -122,6 +126,7 @@ class SimMicroscope:
             substep=substep,
             arch=arch or _arch(),
             radii=radii if excluded_volume else None,
+            stuck=stuck,
         )
         self.camera = SimCamera(self, exposure=exposure, frame_delay=frame_delay)
         self.scanner = SimScanner(self, calibration=calibration or self.true_calibration)
@@ -155,11 +160,12 @@ class SimMicroscope:
         """Temporarily replace the beads (a calibration slide: fixed known points)."""
         sample = self.sample
         saved, saved_d, saved_r = sample.state()
+        saved_stuck = sample.stuck
         sample.replace(positions, diffusion)
         try:
             yield self
         finally:
-            sample.replace(saved, saved_d, saved_r)
+            sample.replace(saved, saved_d, saved_r, stuck=saved_stuck)
 
     def close(self) -> None:
         self.scanner.close()

@@ -17,7 +17,9 @@ import threading
 from typing import Any
 
 import numpy as np
+from tvflow.core import indices
 
+from ._errors import HardwareValueError
 from ._program import ScanProgram
 from ._validate import at_least, finite, points, positive
 
@@ -44,6 +46,9 @@ class SimSample:
         substep: longest interval [s] between Brownian kicks during a scan.
         arch: Taichi arch for the true model.
         radii: bead radii [µm], shape (N,), for excluded volume; None: point particles.
+        stuck: indices of beads stuck to the glass (fault injection): the flow leaves
+            them in place (`tvflow.kernels.PinnedFlow`); they still diffuse and still
+            take part in excluded volume.
     """
 
     def __init__(
@@ -57,13 +62,16 @@ class SimSample:
         substep: float = 0.05,
         arch: str = "cpu",
         radii: np.ndarray | None = None,
+        stuck=(),
     ) -> None:
         self._pos = points(positions, "positions").copy()
+        self.stuck = self._checked_stuck(stuck)
+        """Indices of the beads stuck to the glass (contacts do not move them), sorted."""
         self._contacts = None
         if radii is not None and len(self._pos) >= 2:
             from tvflow.kernels import ContactRule, resolve_contacts
 
-            self._contacts = ContactRule(radii)
+            self._contacts = ContactRule(radii, fixed=self.stuck)
             self._pos = resolve_contacts(self._pos, self._contacts)
         self.params = params
         self.diffusion = at_least(diffusion, "diffusion", 0.0, unit="µm²/s")
@@ -132,15 +140,23 @@ class SimSample:
             self._scan = None
             self.spot = None
 
-    def replace(self, positions, diffusion: float | None = None, radii=None) -> None:
+    def _checked_stuck(self, stuck) -> tuple[int, ...]:
+        return tuple(sorted(indices("stuck", stuck, size=len(self._pos), error=HardwareValueError)))
+
+    def replace(self, positions, diffusion: float | None = None, radii=None, stuck=()) -> None:
         """Swap in other beads (e.g. a calibration slide) at the clock's now; `radii`
-        [µm] (N,) for the new beads, None: point particles."""
+        [µm] (N,) for the new beads, None: point particles; `stuck` their stuck ones."""
         from tvflow.kernels import ContactRule
 
         with self._lock:
             self.advance_to(self._clock.now())
             self._pos = points(positions, "positions").copy()
-            self._contacts = None if radii is None or len(self._pos) < 2 else ContactRule(radii)
+            self.stuck = self._checked_stuck(stuck)
+            self._contacts = (
+                None
+                if radii is None or len(self._pos) < 2
+                else ContactRule(radii, fixed=self.stuck)
+            )
             if diffusion is not None:
                 self.diffusion = finite(diffusion, "diffusion")
 
@@ -216,14 +232,17 @@ class SimSample:
     def _flow(self, scan: _ActiveScan, scans: int) -> None:
         if scans <= 0 or scan.model is None or len(self._pos) == 0:
             return
+        model = scan.model
+        if self.stuck:
+            from tvflow.kernels import PinnedFlow
+
+            model = PinnedFlow(model, self.stuck)
         if self._contacts is not None:
             from tvflow.kernels import advance_with_contacts
 
-            self._pos = advance_with_contacts(
-                scan.model, self._pos, scan.path, scans, self._contacts
-            )
+            self._pos = advance_with_contacts(model, self._pos, scan.path, scans, self._contacts)
         else:
-            self._pos = scan.model.trajectories(self._pos, scan.path[None, :], scan_count=scans)[0]
+            self._pos = model.trajectories(self._pos, scan.path[None, :], scan_count=scans)[0]
         self.scans_applied += scans
 
     def _diffuse(self, dt: float) -> None:

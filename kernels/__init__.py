@@ -8,6 +8,7 @@ from ._contacts import ContactRule, advance_with_contacts, bead_radii, resolve_c
 from ._decide import SCORE_PARTICLES_MAX, CandidateScores
 from ._model import FlowModel, Mode, Precision
 from ._params import Amplitude, FlowParams
+from ._pinned import PinnedFlow, choose_stuck
 from ._progress import ProgressCallback, ProgressEvent, set_progress_callback
 from ._runtime import Arch, RuntimeInfo, cuda_available, init, shutdown
 from ._stepmap import StepMap, StepMapOptions
@@ -22,6 +23,7 @@ __all__ = [
     "FlowModel",
     "FlowParams",
     "Mode",
+    "PinnedFlow",
     "Precision",
     "ProgressCallback",
     "ProgressEvent",
@@ -30,6 +32,7 @@ __all__ = [
     "StepMapOptions",
     "advance_with_contacts",
     "bead_radii",
+    "choose_stuck",
     "clear_step_map_cache",
     "cuda_available",
     "default_cache_dir",

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import indices
 
 from ._validate import as_points
 
@@ -39,12 +40,15 @@ class ContactRule:
         tolerance: overlap left after resolution, as a fraction of the contact distance.
         approach: most two beads may approach each other within one chunk of scans [µm].
         max_sweeps: projection sweeps per resolution at most.
+        fixed: bead indices the projection does not move (stuck to the glass): a free
+            bead overlapping one moves by the whole overlap, two fixed ones by half each.
     """
 
     radii: np.ndarray
     tolerance: float = 1e-3
     approach: float = 0.15
     max_sweeps: int = 400
+    fixed: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         r = np.array(self.radii, dtype=np.float64).reshape(-1)
@@ -54,11 +58,20 @@ class ContactRule:
             raise ValueError(f"contacts take at most {PARTICLES_MAX} beads, got {len(r)}")
         r.setflags(write=False)
         object.__setattr__(self, "radii", r)
+        fixed = indices("ContactRule.fixed", self.fixed, size=len(r))
+        object.__setattr__(self, "fixed", tuple(sorted(fixed)))
         for name in ("tolerance", "approach"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ContactRule.{name} must be > 0, got {v!r}")
             object.__setattr__(self, name, v)
+
+
+def _mobility(rule: ContactRule) -> np.ndarray:
+    """(N,) 1 for a free bead, 0 for a fixed one."""
+    m = np.ones(len(rule.radii))
+    m[list(rule.fixed)] = 0.0
+    return m
 
 
 def bead_radii(count: int, radius: float, sd: float, rng) -> np.ndarray:
@@ -97,9 +110,10 @@ def _resolve(positions: np.ndarray, rule: ContactRule) -> tuple[np.ndarray, np.n
     gaps = np.zeros(len(pos))
     limit = -rule.tolerance * 2.0 * float(radii.min())
     cell = 2.0 * float(radii.max()) + GAP_REACH
+    mobility = _mobility(rule)
     for _ in range(rule.max_sweeps):
         order, start, count, cell_of, nx, ny = _cells(pos, cell)
-        k.sweep(pos, radii, order, start, count, cell_of, nx, ny, out, gaps)
+        k.sweep(pos, radii, mobility, order, start, count, cell_of, nx, ny, out, gaps)
         if float(gaps.min()) >= limit:
             return pos, np.minimum(gaps, GAP_REACH)  # the sweep found nothing to fix
         pos, out = out, pos

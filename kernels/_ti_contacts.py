@@ -3,7 +3,9 @@
 Only the kernel lives here (imported after `ti.init`); `_contacts.py` builds the cell
 list and launches it. Every bead reads the old positions and writes its own new one, so a
 sweep is deterministic and free of races: each overlapping pair (i, j), centres r apart
-with r < s = R_i + R_j, moves i by ½ (s − r) along (x_i − x_j)/r. Neighbours come from a
+with r < s = R_i + R_j, moves i by w_i (s − r) along (x_i − x_j)/r, w_i = m_i / (m_i + m_j)
+from the mobilities m (½ for equal ones, 0 for a bead stuck to the glass against a free
+one, ½ again between two stuck ones). Neighbours come from a
 cell list: cells of side `cell` ≥ the largest contact distance, beads sorted by cell
 (`order`), `start[c]`/`count[c]` the range of cell c = cy · nx + cx.
 """
@@ -21,6 +23,7 @@ gap1 = ti.types.ndarray(dtype=f64, ndim=1)
 def sweep(
     pos: pos2,
     radii: vec1,
+    mobility: vec1,
     order: int1,
     start: int1,
     count: int1,
@@ -65,8 +68,11 @@ def sweep(
                                 elif i < j:  # coincident centres: split along x
                                     ux = -1.0
                                 overlap = s - r
-                                dx += 0.5 * overlap * ux
-                                dy += 0.5 * overlap * uy
+                                w = 0.5
+                                if mobility[i] + mobility[j] > 0.0:
+                                    w = mobility[i] / (mobility[i] + mobility[j])
+                                dx += w * overlap * ux
+                                dy += w * overlap * uy
         out[i, 0] = xi + dx
         out[i, 1] = yi + dy
         worst[i] = nearest

@@ -333,3 +333,30 @@ def test_goal_runs_log_the_placed_pattern_and_the_stage_changes(tmp_path):
     assert sorted(ents["/stages"].steps) == [0, 2]
     texts = [t for t in ents["/stages"].values["TextLog:text"] if t]
     assert [t[0] for t in texts] == ["stage 0", "stage 1"]
+
+
+def test_a_stuck_bead_gets_a_halo_and_a_label_from_the_step_it_was_found(tmp_path):
+    from dataclasses import replace
+
+    from tvflow.viz._rerun_sink import RerunSink
+
+    start, records, result = _records()
+    records = [replace(r, stuck=(1,) if r.step >= 2 else ()) for r in records]
+    f = tmp_path / "stuck.rrd"
+    rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
+    rec.save(str(f))
+    sink = RerunSink(rec)
+    sink.on_start(start)
+    for r in records:
+        sink.on_step(r)
+    sink.on_end(result)
+    rec.flush()
+    rec.disconnect()
+    verify(f)
+    ents = read_recording(f)
+    stuck = ents["/stuck"]
+    assert stuck.static_rows == 1 and sorted(stuck.steps) == [2, 3]
+    labels = [batch for batch in stuck.values["Points2D:labels"] if batch]
+    assert labels and all(batch == ["stuck 1"] for batch in labels)
+    positions = [batch for batch in stuck.values["Points2D:positions"] if batch]
+    np.testing.assert_allclose(np.array(positions[-1]), records[-1].positions[[1]])

@@ -29,6 +29,7 @@ from ._rerun_style import (
     PATH_COLOR,
     SCALE_COLOR,
     STEP_TIMELINE,
+    STUCK_COLOR,
     TARGET_COLOR,
     TIME_TIMELINE,
     WINDOW_COLOR,
@@ -97,6 +98,7 @@ class RerunSink:
         self.max_image_side = int(max_image_side)
         self.half_length = 0.0
         self.steps_logged = 0
+        self._stuck_shown = False
         self._t0 = 0.0
         self._image_scale: tuple[float, float] | None = None
         self._image_placed = False
@@ -152,6 +154,30 @@ class RerunSink:
         goal = getattr(record, "goal", None)
         if goal is not None:
             self.log_goal(goal, targets=record.targets)
+        stuck = tuple(getattr(record, "stuck", ()) or ())
+        if stuck or self._stuck_shown:
+            self.log_stuck(self._particles(record), stuck)
+
+    def _log_styles(self, r: float) -> None:
+        """Static styles of the entities drawn only when needed (`stuck`)."""
+        import rerun as rr
+
+        style = rr.Points2D.from_fields(
+            radii=1.4 * r, colors=STUCK_COLOR, show_labels=True, draw_order=39.0
+        )
+        self.recording.log("stuck", style, static=True)
+
+    def log_stuck(self, positions, stuck) -> None:
+        """`stuck`: a red halo and a label "stuck i" on each bead found stuck (on the
+        current step's time; an empty row once none is left)."""
+        import rerun as rr
+
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)[list(stuck)]
+        self.recording.log(
+            "stuck",
+            rr.Points2D.from_fields(positions=pos, labels=[f"stuck {i}" for i in stuck]),
+        )
+        self._stuck_shown = bool(stuck)
 
     def log_goal(self, goal, *, targets) -> None:
         """`targets/placed` (the placed pattern, else this step's targets) and a `stages`
@@ -230,6 +256,7 @@ class RerunSink:
             rr.Points2D.from_fields(radii=r, colors=colors, draw_order=40.0),
             static=True,
         )
+        self._log_styles(r)
         rec.log(
             "assignment",
             rr.LineStrips2D.from_fields(radii=0.2, colors=ASSIGNMENT_COLOR, draw_order=15.0),

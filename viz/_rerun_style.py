@@ -61,6 +61,8 @@ ASSIGNMENT_COLOR = (200, 200, 200, 110)
 CANDIDATE_COLOR = (255, 255, 255, 40)
 SCALE_COLOR = (230, 230, 230, 255)
 WINDOW_COLOR = (110, 110, 130, 120)
+STUCK_COLOR = (255, 40, 40, 220)
+"""The halo and label of a bead found stuck (`stuck`, issue 19)."""
 
 # Okabe–Ito and Tableau hues, distinct on a dark background; golden-ratio hues beyond.
 _PALETTE = (
@@ -141,6 +143,7 @@ def default_blueprint(*, bounds=None, extra_views: Sequence = (), playback_speed
             "+ /assignment",
             "+ /scan/**",
             "+ /particles",
+            "+ /stuck",
             "+ /scale_bar",
         ],
         visual_bounds=None

@@ -26,7 +26,7 @@ from ._offline import (
     steps_from_recording,
     steps_from_records,
 )
-from ._online import CalibrateMode, CalibrationParams, OnlineCalibration
+from ._online import CalibrateMode, CalibrationParams, OnlineCalibration, StepResiduals
 from ._predictor import ScanPredictor, model_with_velocity_factor, scan_program
 
 __all__ = [
@@ -36,6 +36,7 @@ __all__ = [
     "EstimatorUpdate",
     "OnlineCalibration",
     "ScanPredictor",
+    "StepResiduals",
     "VelocityCalibrationError",
     "VelocityEstimator",
     "VelocityFit",

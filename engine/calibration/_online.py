@@ -89,6 +89,34 @@ class CalibrationParams:
         return self.calibrate == CalibrateMode.ONLINE.value
 
 
+@dataclass(frozen=True, eq=False)
+class StepResiduals:
+    """One step's per-bead residuals, as the calibration computed them: what a bead did
+    against what the model predicted from the same start.
+
+    Attributes:
+        start: observed positions at the step's start [µm], shape (N, 2).
+        predicted: the model's prediction from `start` at `velocity_factor` [µm], (N, 2)
+            (NaN rows where `start` was not finite).
+        observed: observed positions at the step's end [µm], (N, 2).
+        valid: beads freshly detected at both frames, (N,) bool.
+        elapsed: the step's duration [s].
+        velocity_factor: the v of `predicted`.
+    """
+
+    start: np.ndarray
+    predicted: np.ndarray
+    observed: np.ndarray
+    valid: np.ndarray
+    elapsed: float
+    velocity_factor: float
+
+    @property
+    def residuals(self) -> np.ndarray:
+        """observed − predicted [µm], (N, 2)."""
+        return self.observed - self.predicted
+
+
 ITERATIONS = 4
 """Most linearisations of one step's update (iterated extended Kalman filter)."""
 ITERATION_TOLERANCE = 0.005
@@ -148,6 +176,9 @@ class OnlineCalibration:
         """Whether new models' maps are built in the background (set from the `Runner`:
         its decisions charged their measured time)."""
         self.last: EstimatorUpdate | None = None
+        self.residuals: StepResiduals | None = None
+        """The per-bead residuals of the last step folded in (None after a step
+        without a scan): what `StuckDetector` reads."""
 
     @property
     def online(self) -> bool:
@@ -158,10 +189,12 @@ class OnlineCalibration:
         """`Runner` hook: fold in the step that led to this observation.
 
         The step's start is the record's observed positions, its end this observation's;
-        beads not freshly detected at either frame are left out; a step that applied no
-        scan only lets the estimator forget. First, a model whose maps were built in
-        the background since the last observation is handed to the controller.
+        beads not freshly detected at either frame, and beads the runner has found stuck
+        (`Runner.stuck_beads`), are left out; a step that applied no scan only lets the
+        estimator forget. First, a model whose maps were built in the background since the
+        last observation is handed to the controller.
         """
+        self.residuals = None
         self.background = _measured(runner)
         self.builds.poll()
         if last_record is None or not self.params.online:
@@ -180,6 +213,10 @@ class OnlineCalibration:
         if start.shape != end.shape:
             self.last = self.estimator.skip(elapsed)
             return
+        stuck = [i for i in getattr(runner, "stuck_beads", ()) if i < len(start)]
+        if stuck:  # found stuck (`StuckDetector`): they do not follow the flow
+            valid = np.ones(len(start), dtype=bool) if valid is None else valid.copy()
+            valid[stuck] = False
         self.after_step(start, last_record.decision, end, elapsed=elapsed, valid=valid)
 
     @property
@@ -223,6 +260,14 @@ class OnlineCalibration:
                 model_velocity_factor=v,
                 elapsed=elapsed,
                 valid=valid,
+            )
+            self.residuals = StepResiduals(
+                np.asarray(start, dtype=np.float64),
+                predicted,
+                np.asarray(observed, dtype=np.float64),
+                np.ones(len(predicted), dtype=bool) if valid is None else np.asarray(valid, bool),
+                float(elapsed),
+                v,
             )
             v_new = _quantised(est.velocity_factor)
             if abs(v_new - v) <= ITERATION_TOLERANCE * v:
