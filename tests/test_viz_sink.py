@@ -170,10 +170,13 @@ def _records(n_steps: int = 4, *, stall_last: bool = True):
     return start, records, result
 
 
-def _log(path: Path, **options) -> None:
+def _log(path: Path, *, change=None, **options) -> None:
+    """Log the made-up run to `path` (each record through `change` first, if given)."""
     from tvflow.viz._rerun_sink import RerunSink
 
     start, records, result = _records()
+    if change is not None:
+        records = [change(r) for r in records]
     rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
     rec.save(str(path))
     sink = RerunSink(rec, **options)
@@ -338,20 +341,8 @@ def test_goal_runs_log_the_placed_pattern_and_the_stage_changes(tmp_path):
 def test_a_stuck_bead_gets_a_halo_and_a_label_from_the_step_it_was_found(tmp_path):
     from dataclasses import replace
 
-    from tvflow.viz._rerun_sink import RerunSink
-
-    start, records, result = _records()
-    records = [replace(r, stuck=(1,) if r.step >= 2 else ()) for r in records]
     f = tmp_path / "stuck.rrd"
-    rec = rr.RecordingStream("tvflow-test", make_default=False, make_thread_default=False)
-    rec.save(str(f))
-    sink = RerunSink(rec)
-    sink.on_start(start)
-    for r in records:
-        sink.on_step(r)
-    sink.on_end(result)
-    rec.flush()
-    rec.disconnect()
+    _log(f, change=lambda r: replace(r, stuck=(1,) if r.step >= 2 else ()))
     verify(f)
     ents = read_recording(f)
     stuck = ents["/stuck"]
@@ -359,4 +350,5 @@ def test_a_stuck_bead_gets_a_halo_and_a_label_from_the_step_it_was_found(tmp_pat
     labels = [batch for batch in stuck.values["Points2D:labels"] if batch]
     assert labels and all(batch == ["stuck 1"] for batch in labels)
     positions = [batch for batch in stuck.values["Points2D:positions"] if batch]
+    _, records, _ = _records()
     np.testing.assert_allclose(np.array(positions[-1]), records[-1].positions[[1]])
