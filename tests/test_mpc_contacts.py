@@ -101,7 +101,7 @@ def test_the_key_needs_mpc_and_a_boolean():
     s = scenario_from_dict({**base, "model": {"contacts": True}})
     assert s.model_contacts
     assert not scenario_from_dict(base).model_contacts
-    with pytest.raises(ScenarioError, match=r"model\.contacts must be true or false, got 'yes'"):
+    with pytest.raises(ScenarioError, match=r"model\.contacts must be true or false, got .*'yes'"):
         scenario_from_dict({**base, "model": {"contacts": "yes"}})
     with pytest.raises(ScenarioError, match=r"model\.contacts needs controller\.method = 'mpc'"):
         scenario_from_dict(
