@@ -5,12 +5,12 @@
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ._transport import TransportPath
+from ._validate import finite_real, member
 from ._zones import Zone
 
 __all__ = [
@@ -98,19 +98,14 @@ class Stage:
     stop_rms: float = 0.5
 
     def __post_init__(self) -> None:
-        try:
-            object.__setattr__(self, "placement", Placement(self.placement).value)
-        except ValueError:
-            choices = ", ".join(repr(m.value) for m in Placement)
-            raise ValueError(
-                f"placement must be one of {choices}, got {self.placement!r}"
-            ) from None
+        placement = member("placement", self.placement, Placement)
+        object.__setattr__(self, "placement", placement.value)
         if self.pattern is not None:
             pts = np.array(self.pattern, dtype=np.float64).reshape(-1, 2)
             pts.setflags(write=False)
             object.__setattr__(self, "pattern", pts)
-        if not (math.isfinite(self.anchor_weight) and self.anchor_weight >= 0):
-            raise ValueError(f"anchor_weight must be >= 0, got {self.anchor_weight!r}")
+        weight = finite_real("anchor_weight", self.anchor_weight, lo=0)
+        object.__setattr__(self, "anchor_weight", weight)
 
     def driven(self) -> set[int]:
         """Beads a path or a contact pair drives (not the pattern)."""

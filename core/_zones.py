@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._validate import finite_real
+
 __all__ = ["Zone"]
 
 SAMPLE_SPACING = 0.25
@@ -77,8 +79,8 @@ class Zone:
         if circle:
             if self.centre is None or self.radius is None:
                 raise ValueError("zone.circle needs centre and radius")
-            if not (math.isfinite(self.radius) and self.radius > 0):
-                raise ValueError(f"zone.circle.radius must be > 0 µm, got {self.radius!r}")
+            radius = finite_real("zone.circle.radius", self.radius, lo=0, lo_open=True, unit="µm")
+            object.__setattr__(self, "radius", radius)
             object.__setattr__(self, "centre", tuple(float(v) for v in self.centre))
         else:
             pts = np.array(self.polygon, dtype=np.float64)
@@ -89,8 +91,9 @@ class Zone:
             pts.setflags(write=False)
             object.__setattr__(self, "polygon", pts)
         t = self.max_temperature_rise
-        if t is not None and not (math.isfinite(t) and t > 0):
-            raise ValueError(f"zone.max_temperature_rise must be > 0 K, got {t!r}")
+        if t is not None:
+            t = finite_real("zone.max_temperature_rise", t, lo=0, lo_open=True, unit="K")
+            object.__setattr__(self, "max_temperature_rise", t)
         if t is None and not self.keep_out:
             raise ValueError("zone needs max_temperature_rise or keep_out = true (or both)")
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Generic, TypeVar
 
+from tvflow.core import count
+
 T = TypeVar("T")
 
 RECORDS_KEPT = 2048
@@ -30,9 +32,7 @@ class Decimated(Generic[T]):
     """
 
     def __init__(self, capacity: int) -> None:
-        if capacity < 2:
-            raise ValueError(f"capacity must be at least 2, got {capacity}")
-        self.capacity = int(capacity)
+        self.capacity = count("capacity", capacity, lo=2)
         self.stride = 1
         """Steps between kept entries (1 until the series first fills)."""
         self.count = 0

@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import Placement
+from tvflow.core import Placement, finite_real, member
 
 from ._assignment import assign
 
@@ -112,19 +112,14 @@ def place(
     Returns:
         The `PlacedTargets`.
     """
-    try:
-        mode = Placement(placement)
-    except ValueError:
-        choices = ", ".join(repr(m.value) for m in Placement)
-        raise ValueError(f"placement must be one of {choices}, got {placement!r}") from None
+    mode = member("placement", placement, Placement)
     p = np.asarray(positions, dtype=np.float64)
     q = np.asarray(pattern, dtype=np.float64)
     if p.shape != q.shape or p.ndim != 2 or p.shape[1] != 2:
         raise ValueError(
             f"positions and pattern must both have shape (N, 2), got {p.shape} and {q.shape}"
         )
-    if not math.isfinite(anchor_weight) or anchor_weight < 0:
-        raise ValueError(f"anchor_weight must be finite and >= 0, got {anchor_weight!r}")
+    anchor_weight = finite_real("anchor_weight", anchor_weight, lo=0)
     q_bar = q.mean(axis=0)
     a = q_bar if anchor is None else np.asarray(anchor, dtype=np.float64)
     if mode is Placement.FIXED:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+from tvflow.core import finite_real
 from tvflow.kernels import Amplitude, FlowParams
 
 
@@ -43,8 +44,7 @@ def path_distance_cap(
         improvement: p, the required fractional improvement, 0 < p <= 1.
         rms: L [µm], the current RMS particle–target distance; L = 0 gives +inf.
     """
-    if not 0.0 < improvement <= 1.0:
-        raise ValueError(f"improvement must be in (0, 1], got {improvement!r}")
+    improvement = finite_real("improvement", improvement, lo=0, lo_open=True, hi=1)
     if rms <= 0.0:
         return math.inf
     b = params.velocity_factor * action_prefactor(params)

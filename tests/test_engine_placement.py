@@ -130,8 +130,21 @@ def test_ring_positions_are_on_the_circle_and_evenly_spaced():
 
 
 def test_bad_placement_names_the_choices():
-    with pytest.raises(ValueError, match=r"placement must be one of 'fixed'"):
-        place(np.zeros((1, 2)), np.zeros((1, 2)), placement="mirror")
+    with pytest.raises(ValueError, match=r"placement must be one of 'fixed'.*'rigid'"):
+        place(np.zeros((1, 2)), np.zeros((1, 2)), placement="rigd")
+    with pytest.raises(ValueError, match=r"did you mean 'rigid'\?"):
+        place(np.zeros((1, 2)), np.zeros((1, 2)), placement="rigd")
+    with pytest.raises(ValueError, match=r"^anchor_weight must be >= 0, got -1\.0$"):
+        place(np.zeros((1, 2)), np.zeros((1, 2)), placement="translate", anchor_weight=-1.0)
+
+
+def test_a_zone_refuses_a_bad_radius_and_heat_limit_naming_unit_and_value():
+    from tvflow.core import Zone
+
+    with pytest.raises(ValueError, match=r"^zone.circle.radius must be > 0 µm, got 0$"):
+        Zone(centre=(0.0, 0.0), radius=0, keep_out=True)
+    with pytest.raises(ValueError, match=r"^zone.max_temperature_rise must be > 0 K, got -1.0$"):
+        Zone(centre=(0.0, 0.0), radius=1.0, max_temperature_rise=-1.0)
 
 
 def test_aligning_a_goal_onto_outcomes_is_the_labelled_placement():

@@ -28,10 +28,10 @@ current v), so a large initial mismatch converges as a recursive Gauss–Newton 
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import finite_real
 
 DEFAULT_DIFFUSION = 0.01
 """D [µm²/s] assumed when the caller does not know it (3 µm beads in 60 % glycerol)."""
@@ -50,13 +50,7 @@ ROBUST_SCALE = 1.5
 def _positive(name: str, value, *, allow_none: bool = False, allow_zero: bool = False):
     if value is None and allow_none:
         return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"VelocityEstimator {name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"VelocityEstimator {name} must be finite and {bound}, got {value!r}")
-    return v
+    return finite_real(f"VelocityEstimator {name}", value, lo=0, lo_open=not allow_zero)
 
 
 @dataclass(frozen=True)
