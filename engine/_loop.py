@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
-from tvflow.core import Observation, Plant, PlantClosed, PlantGlitch, StopReason
+from tvflow.core import Observation, Plant, PlantClosed, PlantGlitch, StopReason, points
 
 from ._assignment import TargetAssignment, assign
 from ._deadline import DeadlineProposer, loop_deadline
@@ -174,11 +174,7 @@ class Runner:
     def set_targets(self, targets) -> None:
         """New target positions [µm] (N, 2), same N, taken at the next step (thread-safe:
         a GUI thread calls it while the loop runs)."""
-        tgt = np.array(targets, dtype=np.float64)
-        if tgt.shape != self.targets.shape or not np.isfinite(tgt).all():
-            raise ValueError(
-                f"targets must be finite, shape {self.targets.shape}, got shape {tgt.shape}"
-            )
+        tgt = points("targets", targets, shape=self.targets.shape, max_abs=None)
         tgt.setflags(write=False)
         with self._target_lock:
             self._new_targets = tgt

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from tvflow.core import points
 
 from ._goals import GoalState
 from ._history import RECORDS_KEPT, RMS_KEPT, Decimated
@@ -20,9 +21,7 @@ from ._results import WARNINGS_KEPT, GoalRecord, RunStart, RunSummary, StepRecor
 
 def checked_targets(targets) -> np.ndarray:
     """Target positions [µm] as a read-only float array, shape (N, 2); finite."""
-    tgt = np.array(targets, dtype=np.float64)
-    if tgt.ndim != 2 or tgt.shape[1] != 2 or not np.isfinite(tgt).all():
-        raise ValueError(f"targets must be finite, shape (N, 2), got shape {tgt.shape}")
+    tgt = points("targets", targets, max_abs=None)
     tgt.setflags(write=False)
     return tgt
 

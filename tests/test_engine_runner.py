@@ -216,6 +216,10 @@ def test_bad_targets_and_a_count_mismatch_are_value_errors():
     runner = Runner(Plant([[0.0, 0.0]]), HalfwayController(), TARGETS)
     with pytest.raises(ValueError, match="shows 1 particles but there are 2 targets"):
         runner.run()
+    with pytest.raises(ValueError, match=r"^targets must have shape \(2, 2\), got shape \(1, 2\)$"):
+        runner.set_targets([[0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"^targets must be finite, got inf at \[1, 0\]$"):
+        runner.set_targets([[0.0, 0.0], [np.inf, 0.0]])
 
 
 CONTRACT_KEYS = {
