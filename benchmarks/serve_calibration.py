@@ -8,7 +8,8 @@ serve's default, "online". One client sends a frame every period: 9 beads on a 1
 grid that barely move whatever is scanned (stuck, jittering by `--jitter` µm), so the
 velocity estimate runs away and new step maps are asked for every few frames. They are
 built in the background; the bar is that every frame gets `scan` or `idle` within the
-period. The first frame after "listening" is reported apart (it must be as fast as the
+period (`--calibrate off` gives the baseline on the same machine). The first frame
+after "listening" is reported apart (it must be as fast as the
 rest: every map was built before listening).
 
     python benchmarks/serve_calibration.py [--frames 40] [--json OUT]
@@ -44,6 +45,8 @@ batch = {batch}
 window = [-60.0, -60.0, 60.0, 60.0]
 [targets]
 grid = {{ rows = 3, cols = 3, spacing = 10.0, centre = [0.0, 0.0] }}
+[model]
+calibrate = "{calibrate}"
 """
 
 
@@ -73,18 +76,30 @@ def main(argv=None) -> int:
     ap.add_argument("--cap", type=int, default=20000)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--jitter", type=float, default=0.3)
+    ap.add_argument(
+        "--calibrate", default="online", choices=("online", "off"), help="off: the baseline"
+    )
+    ap.add_argument(
+        "--no-rerun", action="store_true", help="serve without its default rerun recording"
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     folder = tempfile.mkdtemp(prefix="tvflow-serve-bench-")
     cfg = os.path.join(folder, "serve.toml")
     with open(cfg, "w", encoding="utf-8") as fh:
-        fh.write(SCENARIO.format(period=args.period, batch=args.batch, cap=args.cap))
+        fh.write(
+            SCENARIO.format(
+                period=args.period, batch=args.batch, cap=args.cap, calibrate=args.calibrate
+            )
+        )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "tvflow", "serve", "--port", "0", "--scenario", cfg]
     cmd += ["--json", os.path.join(folder, "summary.json")]
+    if args.no_rerun:
+        cmd.append("--no-rerun")
     load_before = os.getloadavg()[0]
     t_start = time.perf_counter()
-    with subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env) as proc:
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env, cwd=folder) as proc:
         assert proc.stdout is not None
         line = ""
         while "listening on" not in line:
@@ -119,6 +134,8 @@ def main(argv=None) -> int:
     answered = sum(k in ("scan", "idle") for k in kinds)
     out = {
         "period_s": args.period,
+        "calibrate": args.calibrate,
+        "rerun": not args.no_rerun,
         "batch": args.batch,
         "frames": args.frames,
         "answered_scan_or_idle": answered,

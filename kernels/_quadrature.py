@@ -14,6 +14,7 @@ below e^{−32}, so h = 0 and q = 1/s to 1e-14 relative.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -29,8 +30,18 @@ NODES_PER_PANEL = 16
 """Gauss–Legendre nodes per panel of the scan path."""
 
 
-def _gauss(n: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+@functools.cache
+def _legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on [−1, 1] (computed once per n: every flow
+    model, one per velocity factor under online calibration, asks for the same)."""
     x, w = np.polynomial.legendre.leggauss(n)
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
+
+
+def _gauss(n: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    x, w = _legendre(n)
     half = 0.5 * (hi - lo)
     return lo + half * (x + 1.0), half * w
 
