@@ -38,6 +38,10 @@ SAME_SHARE = 0.01
 """The re-check stops at the first plan that is not blocked and whose σ moved by less
 than this share of its gain under contacts (contacts did not matter to it)."""
 
+CONTACT_FRAMES = 64
+"""Frames of a re-predicted segment (unused but for their launches: where no pair can
+touch within several frames, one launch covers them)."""
+
 CONTACT_APPROACH = 0.5
 """[µm] the controller's chunks: no bead closes on its neighbour by more than this within
 one (the plants use 0.15 µm; the projection is the same)."""
@@ -91,7 +95,10 @@ class ContactChecks:
             return self.model.trajectories(p, np.asarray(path)[None], scan_count=n)[0]
         from tvflow.kernels import advance_with_contacts
 
-        return advance_with_contacts(self.model, p, np.asarray(path, dtype=np.float64), n, rule)
+        # With frames asked for, spans where no pair can touch take one launch each.
+        every = max(1, n // CONTACT_FRAMES)
+        path = np.asarray(path, dtype=np.float64)
+        return advance_with_contacts(self.model, p, path, n, rule, record_every=every)[0]
 
     def contact_checked(self, p, goal, plans: list[SegmentPlan]) -> SegmentPlan | None:
         """The best of `plans` re-predicted with contacts (σ and final positions the
