@@ -141,5 +141,8 @@ def _print_report(scenario, seed: int, result, summary: dict, out) -> None:
             f"{summary['velocity_factor_sd_final']:.2g}",
             file=out,
         )
+    if summary.get("stuck_particles"):
+        found = ", ".join(f"{b['particle']} (step {b['step']})" for b in summary["stuck_particles"])
+        print(f"stuck beads found: {found}; their targets went to the free beads", file=out)
     if summary.get("stall_reason"):
         print(f"stalled: {summary['stall_reason']}", file=out)

@@ -354,3 +354,37 @@ def test_with_online_calibration_the_detector_reads_its_residuals_and_v_stays_un
     assert out["stuck_particles"][0]["step"] <= 15
     assert out["converged"]
     assert abs(out["velocity_factor_final"] / 7.2 - 1) < 0.1  # the stuck bead is left out
+
+
+def test_simulate_prints_the_stuck_beads_and_writes_them_to_json(tmp_path, capsys):
+    from tvflow._cli import main
+
+    f = tmp_path / "stuck.toml"
+    f.write_text(
+        "[flow]\nvelocity_factor = 9.0\n[step]\nduration = 3.35\n"
+        "[particles]\npositions = [[0.0, 0.0], [40.0, 0.0], [0.0, 40.0]]\n"
+        "[targets]\npositions = [[-20.0, 0.0], [20.0, 0.0], [0.0, 20.0]]\n"
+        "[run]\nmax_steps = 8\nstuck = [0]\ndiffusion = 0.01\n"
+    )
+    out = tmp_path / "out.json"
+    assert main(["simulate", str(f), "--no-rerun", "--json", str(out)]) in (0, 1)
+    summary = json.loads(out.read_text())
+    assert [b["particle"] for b in summary["stuck_particles"]] == [0]
+    step = summary["stuck_particles"][0]["step"]
+    assert f"stuck beads found: 0 (step {step})" in capsys.readouterr().out
+
+
+def test_a_fixed_bead_takes_none_of_the_overlap_and_two_fixed_ones_half_each():
+    from tvflow.kernels import ContactRule, resolve_contacts
+
+    radii = np.array([1.5, 1.0])
+    pos = np.array([[0.0, 0.0], [1.2, 0.9]])  # 1.5 apart, contact at 2.5
+    u = (pos[1] - pos[0]) / 1.5
+    out = resolve_contacts(pos, ContactRule(radii, fixed=(0,)))
+    np.testing.assert_array_equal(out[0], pos[0])
+    np.testing.assert_allclose(out[1], pos[0] + 2.5 * u, atol=1e-12)  # the whole 1 µm
+    both = resolve_contacts(pos, ContactRule(radii, fixed=(0, 1)))
+    np.testing.assert_allclose(both[0], pos[0] - 0.5 * u, atol=1e-12)
+    np.testing.assert_allclose(both[1], pos[1] + 0.5 * u, atol=1e-12)
+    with pytest.raises(ValueError, match=r"ContactRule\.fixed must hold indices in \[0, 1\]"):
+        ContactRule(radii, fixed=(2,))
