@@ -178,7 +178,7 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
     from tvflow._rerun_args import rerun_from_args
     from tvflow._rig_setup import read_config
     from tvflow.core import NORMAL_ENDS, StopReason, count
-    from tvflow.engine import loop_setup
+    from tvflow.engine import MapBuilds, loop_setup
     from tvflow.hardware import HardwareKind
     from tvflow.viz import summary_table
 
@@ -214,6 +214,8 @@ def run(args: argparse.Namespace, *, extra_sinks=None, on_runner=None) -> int:
         pipeline_default=True,
         diffusion=hw.sim.diffusion if kind is HardwareKind.SIM else None,
     )
+    # every dose's step maps now, before the rig starts: the first decision builds none
+    MapBuilds(setup.controller).prebuild()
     rig = _rig_devices(args, scenario, hw, kind, setup, file_calibration)
     plant = _rig_plant(scenario, hw, setup, rig)
     params = _run_params(args, hw, scenario)
