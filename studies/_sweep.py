@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from tvflow.core import did_you_mean
+from tvflow.core import count, did_you_mean
 from tvflow.engine import LAYOUT_FIELDS, SCENARIO_FIELDS, builtin_scenarios
 
 if sys.version_info >= (3, 11):
@@ -257,8 +257,7 @@ def seed_list(value, source: str) -> tuple[int, ...]:
         return tuple(range(value))
     if isinstance(value, list) and value:
         for i, s in enumerate(value):
-            if not is_int(s) or s < 0:
-                raise _fail(source, f"seeds[{i}] must be an integer >= 0, got {s!r}")
+            count(f"{source}: seeds[{i}]", s, lo=0, error=SweepError)
         if len(set(value)) != len(value):
             raise _fail(source, f"seeds has repeated values: {value!r}")
         return tuple(value)
@@ -285,8 +284,7 @@ def read_metrics(table, source: str) -> SweepMetrics:
                 )
         chosen[key] = tuple(value)
     k = table.get("steady_steps", DEFAULT_STEADY_STEPS)
-    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
-        raise _fail(source, f"metrics.steady_steps must be an integer >= 1, got {k!r}")
+    k = count(f"{source}: metrics.steady_steps", k, lo=1, error=SweepError)
     return SweepMetrics(chosen["fields"], chosen["statistics"], k)
 
 

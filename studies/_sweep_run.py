@@ -221,8 +221,8 @@ def ray_session(*, address: str | None = None, workers: int | None = None) -> It
     and left running. A local Ray has no dashboard, no usage statistics and no worker logs
     on the console; it is shut down on exit.
     """
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    if workers is not None:
+        count("workers", workers, lo=1)
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     import ray
 

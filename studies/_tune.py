@@ -200,10 +200,7 @@ def tune_from_dict(data: dict, *, source: str = "<tune>", relative_to: Path | No
         raise SweepError(f"{source}: direction must be 'min' or 'max', got {direction!r}")
     ints = {}
     for key, default, lo in (("trials", 20, 1), ("search_seed", 0, 0)):
-        v = data.get(key, default)
-        if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-            raise SweepError(f"{source}: {key} must be an integer >= {lo}, got {v!r}")
-        ints[key] = v
+        ints[key] = count(f"{source}: {key}", data.get(key, default), lo=lo, error=SweepError)
     search = data["search"]
     if not isinstance(search, dict) or not search:
         raise SweepError(f"{source}: [search] must be a table of at least one range")

@@ -102,6 +102,14 @@ def test_base_scenario_path_is_relative_to_the_sweep_file(tmp_path):
         ('scenario = "grid3x3-approach"', "'seeds' is required"),
         ('scenario = "grid3x3-approach"\nseeds = 0', "seeds must be a count >= 1"),
         ('scenario = "grid3x3-approach"\nseeds = [1, -2]', r"seeds\[1\] must be an integer >= 0"),
+        (
+            'scenario = "grid3x3-approach"\nseeds = [1, 2.5]',
+            r"seeds\[1\] must be an integer, got 2\.5$",
+        ),
+        (
+            'scenario = "grid3x3-approach"\nseeds = 1\n[metrics]\nsteady_steps = 0',
+            r"metrics\.steady_steps must be an integer >= 1, got 0$",
+        ),
         ('scenario = "grid3x3-approach"\nseeds = [1, 1]', "repeated"),
         (
             'scenario = "grid3x3-approach"\nseeds = 1\n'
