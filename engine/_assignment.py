@@ -11,7 +11,7 @@ from __future__ import annotations
 import enum
 
 import numpy as np
-from tvflow.core import member
+from tvflow.core import member, points
 
 MUNKRES_MAX_COUNT = 12
 """Largest particle count that `AssignmentSolver.AUTO` hands to munkres (paper-faithful)."""
@@ -57,16 +57,10 @@ def assign(positions, targets, *, solver: str = "auto") -> np.ndarray:
         Σ_i |p_i − t_assignment[i]|².
     """
     which = member("solver", solver, AssignmentSolver)
-    p = np.asarray(positions, dtype=np.float64)
-    t = np.asarray(targets, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or t.ndim != 2 or t.shape[1] != 2:
-        raise ValueError(
-            f"positions and targets must have shape (N, 2), got {p.shape} and {t.shape}"
-        )
-    if len(p) != len(t):
-        raise ValueError(f"need as many targets as particles, got {len(t)} targets for {len(p)}")
-    if not (np.isfinite(p).all() and np.isfinite(t).all()):
-        raise ValueError("positions and targets must be finite")
+    p = points("positions", positions, max_abs=None)
+    t = points(
+        "targets", targets, shape=(len(p), 2), max_abs=None, what="as many targets as particles"
+    )
     n = len(p)
     if n == 0:
         return np.zeros(0, dtype=np.intp)

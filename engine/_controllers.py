@@ -19,6 +19,7 @@ from dataclasses import asdict
 from functools import reduce
 
 import numpy as np
+from tvflow.core import points
 
 from ._assignment import assign
 from ._controller import Controller
@@ -68,14 +69,10 @@ class SampledController(Controller):
 
     def _prepare(self, positions, targets, assignment):
         """Validate; return (positions (N, 2), assigned goals (N, 2), σ now, distance cap)."""
-        p = np.asarray(positions, dtype=np.float64)
-        t = np.asarray(targets, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 2 or t.shape != p.shape:
-            raise ValueError(
-                f"positions and targets must both have shape (N, 2), got {p.shape} and {t.shape}"
-            )
-        if not (np.isfinite(p).all() and np.isfinite(t).all()):
-            raise ValueError("positions and targets must be finite")
+        p = points("positions", positions, max_abs=None)
+        t = points(
+            "targets", targets, shape=p.shape, max_abs=None, what="as many targets as particles"
+        )
         if assignment is None:
             assignment = assign(p, t)
         assignment = np.asarray(assignment)
