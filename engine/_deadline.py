@@ -28,6 +28,8 @@ import math
 import time
 from collections.abc import Callable
 
+from tvflow.core import ValidationError, did_you_mean, finite_real, plain
+
 DEADLINE_AUTO = "auto"
 DEADLINE_OFF = "off"
 DEADLINE_MISS_S = 0.010
@@ -38,22 +40,16 @@ SAFETY = 1.25
 
 def deadline_setting(value) -> float | str:
     """`[controller] deadline`: "auto", "off", or seconds > 0 (returned as a float)."""
+    words = (DEADLINE_AUTO, DEADLINE_OFF)
     if isinstance(value, str):
-        if value in (DEADLINE_AUTO, DEADLINE_OFF):
+        if value in words:
             return value
-        raise ValueError(
+        raise ValidationError(
             f"ControllerParams.deadline must be seconds > 0, {DEADLINE_AUTO!r} or "
-            f"{DEADLINE_OFF!r}, got {value!r}"
+            f"{DEADLINE_OFF!r}, got {plain(value)}{did_you_mean(value, words)}"
         )
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(
-            f"ControllerParams.deadline must be seconds > 0, {DEADLINE_AUTO!r} or "
-            f"{DEADLINE_OFF!r}, got {value!r}"
-        )
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"ControllerParams.deadline must be seconds > 0, got {value!r}")
-    return v
+    unit = f"s (or {DEADLINE_AUTO!r}, {DEADLINE_OFF!r})"
+    return finite_real("ControllerParams.deadline", value, lo=0, lo_open=True, unit=unit)
 
 
 def serial_deadline(now: float, *, period: float, scan: float, reserve: float) -> float:

@@ -32,6 +32,10 @@ def test_deadline_setting_accepts_auto_off_and_seconds():
     for bad in ("soon", 0, -1.0, math.inf, True, None):
         with pytest.raises(ValueError, match="deadline"):
             deadline_setting(bad)
+    with pytest.raises(ValueError, match=r"got 'aut' \(did you mean 'auto'\?\)$"):
+        deadline_setting("aut")
+    with pytest.raises(ValueError, match=r"^ControllerParams.deadline must be > 0 s .*got -1.0$"):
+        deadline_setting(-1.0)
 
 
 def test_loop_deadlines():
