@@ -13,6 +13,7 @@
     python benchmarks/sample.py --cost                    # seconds
     python benchmarks/sample.py --bars grid3x3 grid10x10  # minutes each
     python benchmarks/sample.py --cost --bars --json benchmarks/results/sample.json
+    python benchmarks/sample.py --bars grid3x3-temperature-1K --model-contacts  # item 2
 
 Timings depend on the machine and its load (recorded with the results).
 """
@@ -77,7 +78,7 @@ def cost(repeats: int) -> list[dict]:
     return rows
 
 
-def bars(names: list[str], max_steps: int) -> list[dict]:
+def bars(names: list[str], max_steps: int, *, model_contacts: bool = False) -> list[dict]:
     from tvflow.benchmarks.controllers import cases, run_case
 
     table = cases(max_steps)
@@ -86,6 +87,8 @@ def bars(names: list[str], max_steps: int) -> list[dict]:
         for ev in (True, False):
             data = json.loads(json.dumps(table[name]))
             data.setdefault("run", {})["excluded_volume"] = ev
+            if model_contacts and ev:  # the controller models what the plant has
+                data.setdefault("model", {})["contacts"] = True
             if name.startswith("grid3x3-temperature"):
                 data["run"]["max_steps"] = 500
             for seed in BAR_CASES.get(name, [1]):
@@ -109,6 +112,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--bars", nargs="*", default=None, help=f"cases (default: {list(BAR_CASES)})")
     ap.add_argument("--precision-steps", type=int, default=400)
+    ap.add_argument(
+        "--model-contacts", action="store_true", help="the bars with [model] contacts = true"
+    )
     ap.add_argument("--json", type=Path, default=HERE / "results" / "sample.json")
     args = ap.parse_args(argv)
     out: dict = {
@@ -120,7 +126,9 @@ def main(argv=None) -> int:
     if args.cost:
         out["cost"] = cost(args.repeats)
     if args.bars is not None:
-        out["bars"] = bars(args.bars or list(BAR_CASES), args.precision_steps)
+        out["bars"] = bars(
+            args.bars or list(BAR_CASES), args.precision_steps, model_contacts=args.model_contacts
+        )
     out["load_after"] = list(os.getloadavg())
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1, default=float) + "\n")
