@@ -81,16 +81,26 @@ class HardwareKind(str, enum.Enum):
     """What `tvflow run --hardware` drives."""
 
     SIM = "sim"
+    """The simulated microscope (`SimMicroscope`): camera, AOD and sample in software."""
     LABVIEW = "labview"
+    """The lab's LabVIEW program keeps camera and AOD; tvflow serves decisions over TCP."""
     NIDAQ = "nidaq"
+    """tvflow drives the AOD through NI-DAQmx and reads a Basler or Micro-Manager camera."""
 
 
 class CameraKind(str, enum.Enum):
+    """Which camera `[hardware] camera` names."""
+
     SIM = "sim"
+    """The simulated microscope's camera."""
     PYLON = "pylon"
+    """A Basler camera through pypylon (`tvflow[basler]`)."""
     PYLON_EMULATOR = "pylon-emulator"
+    """pypylon's camera emulator, fed the simulated microscope's frames."""
     MICROMANAGER = "micromanager"
+    """A camera through Micro-Manager (pymmcore-plus, `[hardware.micromanager] config`)."""
     MICROMANAGER_DEMO = "micromanager-demo"
+    """Micro-Manager's DemoCamera (no hardware)."""
 
 
 @dataclass(frozen=True)

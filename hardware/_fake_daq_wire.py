@@ -40,24 +40,41 @@ class DaqError(Exception):
 
 
 class AcquisitionType(enum.Enum):
+    """nidaqmx's sample modes (`nidaqmx.constants.AcquisitionType`), by their DAQmx codes."""
+
     FINITE = 10178
+    """A set number of samples, then the task is done (DAQmx_Val_FiniteSamps)."""
     CONTINUOUS = 10123
+    """Samples until stopped (DAQmx_Val_ContSamps)."""
     HW_TIMED_SINGLE_POINT = 12522
+    """One sample per clock tick, each written in time (DAQmx_Val_HWTimedSinglePoint)."""
 
 
 class RegenerationMode(enum.Enum):
+    """nidaqmx's output regeneration (`nidaqmx.constants.RegenerationMode`)."""
+
     ALLOW_REGENERATION = 10097
+    """The buffer repeats until new samples are written (DAQmx_Val_AllowRegen)."""
     DONT_ALLOW_REGENERATION = 10158
+    """Every sample is output once; running dry is an error (DAQmx_Val_DoNotAllowRegen)."""
 
 
 class VoltageUnits(enum.Enum):
+    """nidaqmx's voltage units (`nidaqmx.constants.VoltageUnits`)."""
+
     VOLTS = 10348
+    """Samples in volts (DAQmx_Val_Volts)."""
     FROM_CUSTOM_SCALE = 10065
+    """Samples in a custom scale's units (DAQmx_Val_FromCustomScale)."""
 
 
 class Edge(enum.Enum):
+    """nidaqmx's trigger edges (`nidaqmx.constants.Edge`)."""
+
     RISING = 10280
+    """A rising edge triggers (DAQmx_Val_Rising)."""
     FALLING = 10171
+    """A falling edge triggers (DAQmx_Val_Falling)."""
 
 
 WAIT_INFINITELY = -1.0

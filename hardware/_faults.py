@@ -34,9 +34,13 @@ class FaultKind(str, enum.Enum):
     """What an injected fault did."""
 
     CAMERA_ERROR = "camera_error"
+    """A snap raised a `HardwareGlitch`."""
     BLANK_FRAME = "blank_frame"
+    """A frame came back without beads."""
     LOST_BEAD = "lost_bead"
+    """A bead was missing from a frame."""
     SCANNER_ERROR = "scanner_error"
+    """An applied program raised a `HardwareGlitch` (laser blanked)."""
 
 
 @dataclass(frozen=True)

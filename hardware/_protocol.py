@@ -95,15 +95,25 @@ def clip(text: str, limit: int = 200) -> str:
 
 
 class ClientMessageType(str, enum.Enum):
+    """The ``type`` of a message a bridge client sends (docs/bridge.md)."""
+
     TARGETS = "targets"
+    """The client's target positions (and goal keys); no reply unless invalid."""
     POSITIONS = "positions"
+    """One frame's bead positions; answered by exactly one `scan`, `idle` or `error`."""
     HEARTBEAT = "heartbeat"
+    """Nothing to say: keeps a quiet client from timing out."""
 
 
 class ServerMessageType(str, enum.Enum):
+    """The ``type`` of the bridge's reply (docs/bridge.md)."""
+
     SCAN = "scan"
+    """Sweep the path (or each segment in turn) for its duration, then blank."""
     IDLE = "idle"
+    """No path is worth applying: keep the laser off this period."""
     ERROR = "error"
+    """The message was invalid or no decision could be made; the connection stays open."""
 
 
 @dataclass(frozen=True, eq=False)

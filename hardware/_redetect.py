@@ -27,7 +27,9 @@ class DetectorKind(str, enum.Enum):
     """Which detector finds the beads again."""
 
     TVFLOW = "tvflow"
+    """tvflow's own detector (`Detector`), as the run used."""
     TRACKPY = "trackpy"
+    """trackpy's locate (`tvflow[trackpy]`), an independent peer."""
 
 
 def import_trackpy():

@@ -24,7 +24,9 @@ class Precision(str, enum.Enum):
     """Floating-point type of the field arithmetic (positions always accumulate in f64)."""
 
     F64 = "f64"
+    """Double precision (float64) everywhere: the reference."""
     F32 = "f32"
+    """Single precision (float32) for the field arithmetic; positions stay float64."""
 
 
 class Mode(str, enum.Enum):

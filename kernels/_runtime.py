@@ -14,7 +14,9 @@ class Arch(str, enum.Enum):
     """Where the kernels run."""
 
     CPU = "cpu"
+    """Taichi's CPU backend (multithreaded)."""
     CUDA = "cuda"
+    """An NVIDIA GPU through CUDA (no silent fallback to the CPU)."""
 
 
 @dataclass(frozen=True)

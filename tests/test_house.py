@@ -82,3 +82,36 @@ def test_no_new_module_over_500_lines_and_no_new_function_over_80():
 def test_the_size_check_counts_what_it_should():
     over = _over({"a/b.py": 501, "a/b.py:f": 81, "a/c.py": 500, "a/c.py:g": 80})
     assert over == {"a/b.py", "a/b.py:f"}
+
+
+def _is_enum(node: ast.ClassDef) -> bool:
+    names = {b.attr if isinstance(b, ast.Attribute) else getattr(b, "id", "") for b in node.bases}
+    return bool(names & {"Enum", "IntEnum", "StrEnum", "Flag", "IntFlag"})
+
+
+def _is_docstring(node: ast.AST) -> bool:
+    return (
+        isinstance(node, ast.Expr)
+        and isinstance(node.value, ast.Constant)
+        and isinstance(node.value.value, str)
+    )
+
+
+def test_every_library_enum_and_member_says_what_it_means():
+    """A closed set is an enum, and each member has a one-line docstring (docs/api)."""
+    undocumented = []
+    for path in sorted(p for d in (*LIBRARY, "cli") for p in (ROOT / d).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not (isinstance(node, ast.ClassDef) and _is_enum(node)):
+                continue
+            if not _is_docstring(node.body[0]):
+                undocumented.append(f"{_where(path, node)} {node.name}")
+            for i, stmt in enumerate(node.body):
+                member = (
+                    isinstance(stmt, ast.Assign)
+                    and isinstance(stmt.targets[0], ast.Name)
+                    and stmt.targets[0].id.isupper()
+                )
+                if member and not (i + 1 < len(node.body) and _is_docstring(node.body[i + 1])):
+                    undocumented.append(f"{_where(path, stmt)} {node.name}.{stmt.targets[0].id}")
+    assert undocumented == []

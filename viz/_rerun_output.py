@@ -28,9 +28,13 @@ class RerunTarget(str, enum.Enum):
     """Where a recording goes."""
 
     SPAWN = "spawn"
+    """Open the native rerun viewer and stream to it."""
     CONNECT = "connect"
+    """Stream to a running viewer at a URL."""
     SERVE_WEB = "serve-web"
+    """Serve a web viewer from this process."""
     RRD = "rrd"
+    """Save the recording to an .rrd file."""
 
 
 def display_available() -> bool:
