@@ -388,3 +388,22 @@ def test_a_fixed_bead_takes_none_of_the_overlap_and_two_fixed_ones_half_each():
     np.testing.assert_allclose(both[1], pos[1] + 0.5 * u, atol=1e-12)
     with pytest.raises(ValueError, match=r"ContactRule\.fixed must hold indices in \[0, 1\]"):
         ContactRule(radii, fixed=(2,))
+
+
+def test_tvflow_run_on_the_simulated_microscope_finds_its_stuck_bead(tmp_path):
+    # Camera frames, detection, tracking and online calibration: the rig's whole loop.
+    from tvflow._cli import main
+
+    f = tmp_path / "rig.toml"
+    f.write_text(
+        "[flow]\nvelocity_factor = 9.0\n[step]\nduration = 3.35\n"
+        "[particles]\npositions = [[0.0, 0.0], [40.0, 0.0], [0.0, 40.0]]\n"
+        "[targets]\npositions = [[-20.0, 0.0], [20.0, 0.0], [0.0, 20.0]]\n"
+        '[run]\nmax_steps = 10\nstuck = [0]\ndiffusion = 0.01\n[hardware]\ncalibration = "true"\n'
+    )
+    out = tmp_path / "out.json"
+    assert main(["run", str(f), "--hardware", "sim", "--no-rerun", "--json", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert [b["particle"] for b in summary["stuck_particles"]] == [0]
+    assert summary["stuck_particles"][0]["step"] <= 15
+    assert summary["converged"]  # the two free beads, bead 0's target left empty
