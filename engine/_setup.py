@@ -146,13 +146,10 @@ def loop_setup(
     goal = None
     if scenario.goal is not None:
         goal = GoalTracker(scenario.goal, particle_count=len(positions))
-    model, plant_model = make_models(scenario.flow, scenario.true_flow, mode=mode, arch=arch)
     cal = scenario.calibration.resolve(calibrate_default)
     if calibrate is not None:
         cal = replace(cal, calibrate=calibrate)
-    v0 = cal.initial_velocity_factor
-    if v0 is not None and v0 != model.params.velocity_factor:
-        model = flow_model(replace(model.params, velocity_factor=v0), mode=mode, arch=arch)
+    model, plant_model = _models(scenario, cal.initial_velocity_factor, mode=mode, arch=arch)
     pipelined = scenario.run.pipelined
     if scenario.run.pipeline is None and pipeline_default is not None:
         pipelined = bool(pipeline_default)
@@ -186,6 +183,15 @@ def loop_setup(
         stuck=_stuck_beads(scenario, len(positions), plant_ss),
         stuck_detector=_stuck_detector(scenario, diffusion, detection_noise),
     )
+
+
+def _models(scenario: Scenario, v0: float | None, *, mode: str, arch: str):
+    """(controller's model, plant's true model); the controller's starts at `v0` where
+    given (`[model] initial_velocity_factor`), the plant keeps the scenario's true flow."""
+    model, plant_model = make_models(scenario.flow, scenario.true_flow, mode=mode, arch=arch)
+    if v0 is not None and v0 != model.params.velocity_factor:
+        model = flow_model(replace(model.params, velocity_factor=v0), mode=mode, arch=arch)
+    return model, plant_model
 
 
 def _layout(scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
