@@ -107,14 +107,11 @@ def serve(
         json_out: the summary (`RunSummary.to_dict()`) to write at exit.
     """
     from tvflow._safety import safe_field_for, within_safe_field
-    from tvflow.hardware import BridgePlant
 
     token, port = _check_flags(
         host, port, token=token, client_timeout=client_timeout, outputs=(json_out, record)
     )
     labview = None if hw is None else hw.labview
-    if decision_budget is None and labview is not None:
-        decision_budget = labview.decision_budget
     safe_field = safe_field_for(hw)
     scenario = within_safe_field(scenario, safe_field)
     print(
@@ -122,15 +119,8 @@ def serve(
         flush=True,
     )
     parts = _warm_parts(scenario, seed=seed, arch=arch, with_targets=with_targets)
-    plant = BridgePlant(
-        period=scenario.period,
-        targets=parts.targets if with_targets else None,
-        scan_length=scenario.flow.scan_length,
-        default_duration=scenario.period,
-        safe_field=safe_field,
-        max_points=100 if labview is None else labview.max_particles,
-        **({} if decision_budget is None else {"decision_budget": decision_budget}),
-    )
+    targets = parts.targets if with_targets else None
+    plant = _bridge_plant(scenario, targets, labview, safe_field, decision_budget)
     if max_connections is None:
         max_connections = 8 if labview is None else labview.max_connections
     server = _server(plant, host, port, token, client_timeout, max_connections)
@@ -193,6 +183,25 @@ def _server(plant, host, port, token, client_timeout, max_connections):
         )
     except OSError as exc:
         raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+
+
+def _bridge_plant(scenario, targets, labview, safe_field, decision_budget):
+    """The `BridgePlant` of a served session: the scenario's period and scan, `targets`
+    [µm] (None: the client's), the safe field, and `[hardware.labview]`'s limits where
+    the config has them (a `decision_budget` [s] given wins)."""
+    from tvflow.hardware import BridgePlant
+
+    if decision_budget is None and labview is not None:
+        decision_budget = labview.decision_budget
+    return BridgePlant(
+        period=scenario.period,
+        targets=targets,
+        scan_length=scenario.flow.scan_length,
+        default_duration=scenario.period,
+        safe_field=safe_field,
+        max_points=100 if labview is None else labview.max_particles,
+        **({} if decision_budget is None else {"decision_budget": decision_budget}),
+    )
 
 
 def _warm_parts(scenario, *, seed, arch: str, with_targets: bool):
