@@ -9,10 +9,14 @@
    approach without repulsion and the paper's 3 × 3 (closest pair ≥ 2.97 µm, converged);
    the 3 × 3 with `max_temperature_rise = 1.0` (3 seeds, ≤ 500 steps, hottest ≤ 1 K);
    precision, 9 and 25 beads (1.67 s, plant 20 % slower; steady RMS ≤ 0.30 / 0.40 µm).
+   Decisions are charged 0 s (`[run] decision_time`, the default), so every row is
+   deterministic under its seed and valid under any load; `verdicts` says per bar
+   whether each run meets it.
 
     python benchmarks/sample.py --cost                    # seconds
     python benchmarks/sample.py --bars grid3x3 grid10x10  # minutes each
     python benchmarks/sample.py --cost --bars --json benchmarks/results/sample.json
+    python benchmarks/sample.py --bars --excluded-volume on   # hard spheres only
     python benchmarks/sample.py --bars grid3x3-temperature-1K --model-contacts  # item 2
 
 Timings depend on the machine and its load (recorded with the results).
@@ -35,7 +39,7 @@ BAR_CASES = {
     "grid10x10": [1],
     "grid3x3": [1],
     "grid3x3-temperature-1K": [1, 2, 3],
-    "precision-9": [1],
+    "precision-9": [1, 2, 3],
     "precision-25": [1],
 }
 
@@ -78,20 +82,22 @@ def cost(repeats: int) -> list[dict]:
     return rows
 
 
-def bars(names: list[str], max_steps: int, *, model_contacts: bool = False) -> list[dict]:
+def bars(
+    names: list[str], max_steps: int, modes=(True, False), seeds=None, *, model_contacts=False
+) -> list[dict]:
     from tvflow.benchmarks.controllers import cases, run_case
 
     table = cases(max_steps)
     rows = []
     for name in names:
-        for ev in (True, False):
+        for ev in modes:
             data = json.loads(json.dumps(table[name]))
             data.setdefault("run", {})["excluded_volume"] = ev
             if model_contacts and ev:  # the controller models what the plant has
                 data.setdefault("model", {})["contacts"] = True
             if name.startswith("grid3x3-temperature"):
                 data["run"]["max_steps"] = 500
-            for seed in BAR_CASES.get(name, [1]):
+            for seed in seeds or BAR_CASES.get(name, [1]):
                 r = run_case(name, data, "mpc", seed)
                 r["excluded_volume"] = ev
                 rows.append(r)
@@ -106,6 +112,39 @@ def bars(names: list[str], max_steps: int, *, model_contacts: bool = False) -> l
     return rows
 
 
+BARS = {
+    "no-overlap": (("grid10x10", "grid3x3"), "closest pair >= 2.97 um and converged"),
+    "temperature": (("grid3x3-temperature-1K",), "converged within 500 steps, hottest <= 1.0 K"),
+    "precision-9": (("precision-9",), "steady RMS <= 0.30 um"),
+    "precision-25": (("precision-25",), "steady RMS <= 0.40 um"),
+}
+"""Issue 19's convergence bars: the cases each reads (hard spheres only) and what it asks."""
+
+
+def _row_meets(bar: str, r: dict) -> bool:
+    if bar == "no-overlap":
+        return bool(r["converged"]) and r["min_pair_distance_um"] >= 2.97
+    if bar == "temperature":
+        hot = r["max_temperature_rise_k"]
+        return bool(r["converged"]) and r["steps"] <= 500 and hot is not None and hot <= 1.0
+    limit = {"precision-9": 0.30, "precision-25": 0.40}[bar]
+    return r["steady_rms_um"] <= limit
+
+
+def verdicts(rows: list[dict]) -> dict:
+    """Per bar of `BARS`: the hard-sphere rows it reads (case, seed) and whether each and
+    all meet it; bars without rows are left out."""
+    out = {}
+    for bar, (names, asks) in BARS.items():
+        sel = [r for r in rows if r["case"] in names and r.get("excluded_volume", True)]
+        if sel:
+            each = [
+                {"case": r["case"], "seed": r["seed"], "meets": _row_meets(bar, r)} for r in sel
+            ]
+            out[bar] = {"asks": asks, "runs": each, "met": all(e["meets"] for e in each)}
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cost", action="store_true")
@@ -115,6 +154,13 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--model-contacts", action="store_true", help="the bars with [model] contacts = true"
     )
+    ap.add_argument(
+        "--excluded-volume",
+        choices=("both", "on", "off"),
+        default="both",
+        help="run the bars on hard spheres, on points, or both (default)",
+    )
+    ap.add_argument("--seeds", nargs="*", type=int, default=None, help="replace the cases' seeds")
     ap.add_argument("--json", type=Path, default=HERE / "results" / "sample.json")
     args = ap.parse_args(argv)
     out: dict = {
@@ -126,9 +172,14 @@ def main(argv=None) -> int:
     if args.cost:
         out["cost"] = cost(args.repeats)
     if args.bars is not None:
+        modes = {"both": (True, False), "on": (True,), "off": (False,)}[args.excluded_volume]
+        names = args.bars or list(BAR_CASES)
         out["bars"] = bars(
-            args.bars or list(BAR_CASES), args.precision_steps, model_contacts=args.model_contacts
+            names, args.precision_steps, modes, args.seeds, model_contacts=args.model_contacts
         )
+        out["verdicts"] = verdicts(out["bars"])
+        for bar, v in out["verdicts"].items():
+            print(f"bar {bar:14s} {'met' if v['met'] else 'NOT met'} ({v['asks']})")
     out["load_after"] = list(os.getloadavg())
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1, default=float) + "\n")

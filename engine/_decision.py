@@ -48,8 +48,9 @@ def _optional_count(name: str, value, hi: int) -> int | None:
     return count(f"ControllerParams.{name}", value, lo=1, hi=hi)
 
 
-SEGMENTS_MAX = 8
-"""Largest `segments` a scenario may ask for (paths per period)."""
+SEGMENTS_MAX = 16
+"""Largest `segments` a scenario may ask for (paths per period; "mpc" plans up to 16 under
+a temperature limit)."""
 
 HORIZON_MAX = 4
 """Largest `horizon` a scenario may ask for (steps of lookahead)."""

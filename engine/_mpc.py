@@ -15,7 +15,8 @@ each on the predicted outcome of the ones before (the AOD switches paths between
    only if the true σ (repulsion included) drops and the constraints hold. Then the
    neighbouring doses of the ladder are tried with the refined path.
 3. **Segments.** Another segment is planned while scan time is left and it lowers σ by
-   at least `SEGMENT_GAIN`.
+   at least `SEGMENT_GAIN` (under a temperature limit, up to `TEMPERATURE_SEGMENTS` of
+   `TEMPERATURE_SEGMENT_GAIN`: the paths keep away from every bead, so each gains little).
 4. **Horizon.** When no single segment lowers σ (a local minimum, e.g. two groups that
    must pass each other), a beam search over H steps (`_planner.plan_horizon`) looks for
    a first step whose H-step outcome is better, and applies it.
@@ -45,6 +46,9 @@ from ._mpc_checks import SegmentChecks
 from ._mpc_contacts import ContactChecks
 from ._mpc_refine import SegmentRefinement
 from ._mpc_search import (
+    TEMPERATURE_POOL,
+    TEMPERATURE_SEGMENT_GAIN,
+    TEMPERATURE_SEGMENTS,
     SegmentPlan,
     aimed_candidates,
     dose_ladder,
@@ -53,7 +57,7 @@ from ._mpc_search import (
 from ._objective import objective, rms_distance
 from ._planner import plan_horizon
 from ._stall import explain_stall
-from ._temperature import safe_distance
+from ._temperature import HotZone, safe_distance
 
 SEGMENTS_DEFAULT = 4
 """Most segments per period when `segments` is left to the controller."""
@@ -79,9 +83,6 @@ REFINE_SHARE = 0.5
 REPULSION_SHORTLIST = 128
 """Per dose, how many candidates (best by the RMS term) get the full σ with repulsion."""
 
-TEMPERATURE_POOL = 48
-"""Under a temperature limit: batch candidates kept per dose for the along-segment check."""
-
 HORIZON_AUTO = 2
 """Steps of lookahead tried when the greedy step stalls and `horizon` is left out."""
 
@@ -90,7 +91,7 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
     """The default controller (method "mpc"); see the module docstring.
 
     `durations` replaces the dose ladder; `max_candidates` is the batch of paths per
-    segment; `segments` caps the paths per period (default `SEGMENTS_DEFAULT`);
+    segment; `segments` caps the paths per period (default: see the module docstring);
     `horizon` sets the lookahead (default: greedy, `HORIZON_AUTO` steps when stalled);
     `required_improvement` is not used (any decrease of σ is taken).
     """
@@ -106,10 +107,13 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             self.schedule = dose_ladder(flow, self.period)
         self.schedule.sort(key=lambda s: -s[1])
         self.period_scans = flow.scan_count(self.period)
-        self.segments_max = params.segments or SEGMENTS_DEFAULT
+        cool = params.max_temperature_rise is not None  # far-field paths: small gains each
+        self.segments_max = params.segments or [SEGMENTS_DEFAULT, TEMPERATURE_SEGMENTS][cool]
+        self._gain = TEMPERATURE_SEGMENT_GAIN if cool else SEGMENT_GAIN
         self.horizon = params.horizon
         self.t_max = params.max_temperature_rise
-        self._t_safe = math.inf if self.t_max is None else safe_distance(flow, self.t_max)
+        self._hot = None if self.t_max is None else HotZone(flow, self.t_max)
+        self._t_safe = math.inf if self._hot is None else safe_distance(flow, self.t_max)
         self._blocked = False
         self._evaluated = 0
         self.constraints = Constraints()
@@ -268,7 +272,7 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             plan = self.best_segment(q, goal, rungs, count=count)
             if plan is None:
                 break
-            need = sigma * (1.0 - (SEGMENT_GAIN if k else FIRST_GAIN))
+            need = sigma * (1.0 - (self._gain if k else FIRST_GAIN))
             if not plan.sigma < need:
                 break
             plans.append(plan)
@@ -321,7 +325,7 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             p,
             goal,
             count,
-            safe_distance=self._t_safe,
+            hot=self._hot,
         )
         return paths[self._allowed(p, paths)]
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ._decision import MPC_PATHS
 from ._geometry import segment_distances
-from ._temperature import peak_rise
+from ._temperature import HotZone, peak_rise
 
 LADDER_MIN_FRACTION = 1.0 / 256.0
 """The shortest dose of the default ladder, as a fraction of the period's scans."""
@@ -24,6 +24,18 @@ FD_STEP = 1e-3
 
 TEMPERATURE_FRAMES = 8
 """Frames per segment (besides start and end) where the temperature limit is checked."""
+
+TEMPERATURE_POOL = 48
+"""Under a temperature limit: batch candidates kept per dose for the along-segment check."""
+
+TEMPERATURE_SEGMENTS = 16
+"""Most segments per period under a temperature limit (`segments` left out). The paths
+must keep every bead outside their hot zone, so near the goal only their far field acts
+on the beads they cannot reach (the centre of a 3 × 3 grid at 1 K): each segment gains
+a fraction of a per cent, and a period holds many."""
+
+TEMPERATURE_SEGMENT_GAIN = 1e-4
+"""Under a temperature limit, a further segment must lower σ by this fraction."""
 
 LM_DAMPING = (1.0, 8.0, 64.0, 512.0)
 """Damping factors tried at once in every Levenberg–Marquardt iteration (× λ)."""
@@ -67,7 +79,7 @@ class SegmentPlan:
 
 
 def aimed_candidates(
-    rng, window, half_length: float, p, goal, count: int, *, safe_distance: float = math.inf
+    rng, window, half_length: float, p, goal, count: int, *, hot: HotZone | None = None
 ) -> np.ndarray:
     """`count` candidate paths [cx µm, cy µm, θ rad], those inside `window` kept, shape
     (k, 3): part uniform in the window, part (`TARGETED_FRACTION`) aimed at the particles
@@ -80,8 +92,8 @@ def aimed_candidates(
         p: positions [µm], shape (N, 2).
         goal: each particle's target [µm], shape (N, 2).
         count: paths drawn.
-        safe_distance: [µm] under a temperature limit, the distance a path keeps from the
-            particles (finite: the aimed paths stay that far away).
+        hot: under a temperature limit, the path's `HotZone`: the aimed paths keep the
+            particle they aim at just outside it.
     """
     x0, y0, x1, y1 = window
     l = half_length
@@ -111,22 +123,22 @@ def aimed_candidates(
         ret = rng.random(aimed) < 1.0 / 3.0
         across = np.where(ret, rng.choice([-1.0, 1.0], aimed) * rng.uniform(7, 14, aimed), across)
         phi = np.where(ret, phi + math.pi, phi)
-        if math.isfinite(safe_distance):
-            # Under a temperature limit the path must keep d_safe from every particle:
-            # half the aimed paths sit on the particle's axis beyond it, on the far
-            # side from its target (the axial flow pushes it back), half beside it in
-            # the return flow, scanned against the error.
-            d = safe_distance
+        if hot is not None:
+            # Under a temperature limit the particle must stay outside the path's hot
+            # zone: half the aimed paths sit on the particle's axis beyond it, on the far
+            # side from its target (the axial flow pushes it back), their cool end
+            # towards it; half beside it in the return flow, scanned against the error.
             axial = rng.random(aimed) < 0.5
             phi = np.where(axial, phi_e, phi_e + math.pi)
             u = np.column_stack([np.cos(phi_e), np.sin(phi_e)])
             side = np.column_stack([-u[:, 1], u[:, 0]])
             gap = rng.uniform(0.5, 10.0, aimed)
-            along = np.where(axial, l + d + gap, rng.uniform(-l, l, aimed))
+            beside = rng.uniform(-l, l, aimed)
+            along = np.where(axial, hot.axial + gap, beside)
             across = np.where(
                 axial,
                 rng.normal(0.0, 1.5, aimed),
-                rng.choice([-1.0, 1.0], aimed) * (d + gap),
+                rng.choice([-1.0, 1.0], aimed) * (hot.offset(beside) + gap),
             )
         c = p[i] + along[:, None] * u + across[:, None] * side
         rows.append(np.column_stack([c, np.mod(phi, 2.0 * math.pi)]))

@@ -15,6 +15,8 @@ root of its derivative, −(π / l) tan(π τ / 2l) + (x − τ) / a² = 0, foun
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -80,3 +82,42 @@ def safe_distance(flow, limit: float) -> float:
     if ratio <= 1.0:
         return 0.0
     return flow.heat_spot_radius * math.sqrt(2.0 * math.log(ratio))
+
+
+@dataclass(frozen=True)
+class HotZone:
+    """Where, around one scan path, a particle would heat above `limit` [K].
+
+    In the path frame the zone is {(x, y): ΔT_peak(x, y) > limit}. ΔT_peak factors as
+    g(x) · exp(−y² / 2a²) with g(x) = ΔT_peak(x, 0), so its edge is |y| = `offset(x)`
+    exactly. Under the cos² amplitude the spot fades at the segment's ends, so the zone
+    reaches only `axial` [µm] along the axis (10.5 µm at the paper's parameters and 1 K,
+    against l + `safe_distance` = 15.9 µm): a path may end much closer to a particle
+    than it may pass beside it.
+
+    Attributes:
+        flow: the `tvflow.kernels.FlowParams`.
+        limit: [K] > 0, the largest allowed rise.
+    """
+
+    flow: object
+    limit: float
+
+    def offset(self, x) -> np.ndarray:
+        """[µm] The zone's half width |y| at path-frame x [µm] (array), 0 beyond `axial`."""
+        x = np.asarray(x, dtype=np.float64)
+        g = peak_rise_path_frame(np.stack([x, np.zeros_like(x)], axis=-1), self.flow)
+        ratio = np.maximum(g / self.limit, 1.0)
+        return self.flow.heat_spot_radius * np.sqrt(2.0 * np.log(ratio))
+
+    @cached_property
+    def axial(self) -> float:
+        """[µm] How far from the path's centre the zone reaches along its axis."""
+        lo, hi = 0.0, self.flow.half_length + safe_distance(self.flow, self.limit)
+        for _ in range(_BISECTIONS):  # g(x) falls for x >= 0
+            mid = 0.5 * (lo + hi)
+            if float(self.offset(np.array([mid]))[0]) > 0.0:
+                lo = mid
+            else:
+                hi = mid
+        return hi

@@ -82,6 +82,52 @@ def test_peak_temperature_rotates_with_the_path():
     assert got == pytest.approx(_scipy_peak(1.5, 2.5, FLOW), rel=1e-7)
 
 
+@pytest.mark.parametrize("amplitude", ["cos2", "constant"])
+def test_hot_zone_edge_is_where_scipy_finds_the_limit(amplitude):
+    """The zone's edge |y| = offset(x) and its reach along the axis against scipy: on the
+    edge the peak is the limit, 1 % inside it is hotter, 1 % outside cooler."""
+    from tvflow.engine._temperature import HotZone, safe_distance
+
+    flow = FlowParams(amplitude=amplitude)
+    hot = HotZone(flow, 1.0)
+    xs = np.array([0.0, 2.0, 5.0, 7.77, 9.0, 10.0])
+    ys = hot.offset(xs)
+    for x, y in zip(xs, ys, strict=True):
+        assert _scipy_peak(x, y, flow) == pytest.approx(1.0, rel=1e-6)
+        assert _scipy_peak(x, 0.99 * y, flow) > 1.0 > _scipy_peak(x, 1.01 * y, flow)
+    assert ys[0] == pytest.approx(safe_distance(flow, 1.0), rel=1e-9)  # A = 1 at the centre
+    assert _scipy_peak(hot.axial, 0.0, flow) == pytest.approx(1.0, rel=1e-6)
+    assert hot.offset(np.array([hot.axial * 1.01]))[0] == 0.0
+    if amplitude == "cos2":  # the spot fades at the ends: the zone is short along the axis
+        assert hot.axial < flow.half_length + 0.4 * safe_distance(flow, 1.0)
+
+
+def test_aimed_paths_under_a_limit_end_just_outside_the_hot_zone():
+    """Under a 1 K limit the aimed paths keep the bead cool (scipy's peak) yet close:
+    many within 2 µm of the zone's edge, closer than the safe distance from the segment
+    allows (the spot fades at the segment's ends)."""
+    from tvflow.engine._mpc_search import aimed_candidates
+    from tvflow.engine._temperature import HotZone, safe_distance
+
+    p = np.array([[0.0, 0.0]])
+    goal = np.array([[3.0, 1.0]])
+    far = (-1e4, -1e4, 1e4, 1e4)  # the uniform share lands far from the bead
+    rng = np.random.default_rng(5)
+    paths = aimed_candidates(rng, far, FLOW.half_length, p, goal, 600, hot=HotZone(FLOW, 1.0))
+    near = paths[np.hypot(paths[:, 0], paths[:, 1]) < 40.0]
+    assert len(near) >= 300  # the aimed 60 %
+    peaks, gaps = [], []
+    for cx, cy, th in near:
+        c, sn = math.cos(th), math.sin(th)
+        qx, qy = c * (0 - cx) + sn * (0 - cy), -sn * (0 - cx) + c * (0 - cy)
+        peaks.append(_scipy_peak(qx, qy, FLOW))
+        gaps.append(math.hypot(max(abs(qx) - FLOW.half_length, 0.0), qy))
+    peaks, gaps = np.array(peaks), np.array(gaps)
+    assert peaks.max() <= 1.0 + 1e-9
+    assert np.mean(peaks > 0.5) >= 0.05  # some near the edge (the limit is 1 K)
+    assert np.mean(gaps < safe_distance(FLOW, 1.0)) >= 0.3  # the cool ends, nearer than 8.2 µm
+
+
 def test_path_jacobian_matches_finite_differences(model):
     ctl = _controller(model)
     p = np.array([[1.0, 2.0], [-4.0, 6.0], [9.0, -3.0]])
