@@ -16,7 +16,8 @@ each on the predicted outcome of the ones before (the AOD switches paths between
    neighbouring doses of the ladder are tried with the refined path.
 3. **Segments.** Another segment is planned while scan time is left and it lowers σ by
    at least `SEGMENT_GAIN` (under a temperature limit, up to `TEMPERATURE_SEGMENTS` of
-   `TEMPERATURE_SEGMENT_GAIN`: the paths keep away from every bead, so each gains little).
+   `TEMPERATURE_SEGMENT_GAIN`, and doses down to `TEMPERATURE_LADDER_MIN_FRACTION`: the
+   paths keep away from every bead, so each gains little, and a near one few scans).
 4. **Horizon.** When no single segment lowers σ (a local minimum, e.g. two groups that
    must pass each other), a beam search over H steps (`_planner.plan_horizon`) looks for
    a first step whose H-step outcome is better, and applies it.
@@ -46,6 +47,8 @@ from ._mpc_checks import SegmentChecks
 from ._mpc_contacts import ContactChecks
 from ._mpc_refine import SegmentRefinement
 from ._mpc_search import (
+    LADDER_MIN_FRACTION,
+    TEMPERATURE_LADDER_MIN_FRACTION,
     TEMPERATURE_POOL,
     TEMPERATURE_SEGMENT_GAIN,
     TEMPERATURE_SEGMENTS,
@@ -103,11 +106,12 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
     def __init__(self, params, *, model, objective, period: float, rng=None) -> None:
         super().__init__(params, model=model, objective=objective, period=period, rng=rng)
         flow = model.params
+        cool = params.max_temperature_rise is not None  # far-field paths: small gains each
         if params.durations is None:
-            self.schedule = dose_ladder(flow, self.period)
+            shortest = [LADDER_MIN_FRACTION, TEMPERATURE_LADDER_MIN_FRACTION][cool]
+            self.schedule = dose_ladder(flow, self.period, shortest)
         self.schedule.sort(key=lambda s: -s[1])
         self.period_scans = flow.scan_count(self.period)
-        cool = params.max_temperature_rise is not None  # far-field paths: small gains each
         self.segments_max = params.segments or [SEGMENTS_DEFAULT, TEMPERATURE_SEGMENTS][cool]
         self._gain = TEMPERATURE_SEGMENT_GAIN if cool else SEGMENT_GAIN
         self.horizon = params.horizon

@@ -37,6 +37,12 @@ a fraction of a per cent, and a period holds many."""
 TEMPERATURE_SEGMENT_GAIN = 1e-4
 """Under a temperature limit, a further segment must lower σ by this fraction."""
 
+TEMPERATURE_LADDER_MIN_FRACTION = 1.0 / 2048.0
+"""Under a temperature limit, the shortest dose of the default ladder (4 scans at 6700).
+A path just outside a bead's hot zone moves it fast, so the small corrections the
+goal's last micrometre needs take a few scans of it: with n / 256 (32 scans) it would
+overshoot, and only far paths would be left."""
+
 LM_DAMPING = (1.0, 8.0, 64.0, 512.0)
 """Damping factors tried at once in every Levenberg–Marquardt iteration (× λ)."""
 
@@ -49,8 +55,11 @@ MAX_TURN = 0.5
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 
-def dose_ladder(flow, period: float) -> list[tuple[float, int]]:
-    """The default doses: the period's n scans, then powers of two down to n / 256.
+def dose_ladder(
+    flow, period: float, min_fraction: float = LADDER_MIN_FRACTION
+) -> list[tuple[float, int]]:
+    """The default doses: the period's n scans, then powers of two down to n ·
+    `min_fraction` (n / 256 by default).
 
     Returns [(duration s, scan count)], longest first. Powers of two are shared by every
     period (their step maps are reused) and compose: a dose of 2^j scans is two of 2^(j−1).
@@ -58,7 +67,7 @@ def dose_ladder(flow, period: float) -> list[tuple[float, int]]:
     n_full = flow.scan_count(period)
     out = [(n_full / flow.scan_frequency, n_full)]
     j = math.floor(math.log2(max(n_full * 0.75, 1)))
-    lo = max(1, math.ceil(n_full * LADDER_MIN_FRACTION))
+    lo = max(1, math.ceil(n_full * min_fraction))
     while j >= 0 and 2**j >= lo:
         n = 2**j
         if n < n_full:

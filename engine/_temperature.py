@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -100,7 +101,7 @@ class HotZone:
         limit: [K] > 0, the largest allowed rise.
     """
 
-    flow: object
+    flow: Any
     limit: float
 
     def offset(self, x) -> np.ndarray:
