@@ -233,6 +233,32 @@ def test_temperature_limit_holds_along_the_program_against_scipy(model):
         q = hist[0][:, -1]
 
 
+def test_temperature_limit_moves_the_unreachable_centre_bead_of_a_grid(model):
+    """Under 1 K no path may come near the centre of a 10 µm 3 × 3 grid (every path
+    keeps every bead out of its hot zone): only the far field moves the centre bead.
+    One decision still plans a program that lowers σ by a few per cent, brings the
+    centre bead nearer its target and keeps every bead at ≤ 1 K (scipy) all along."""
+    k = (np.arange(3) - 1) * 10.0
+    goal = np.stack(np.meshgrid(k, k), axis=-1).reshape(-1, 2)
+    p = goal + np.random.default_rng(0).normal(0.0, 0.1, goal.shape)
+    p[4] = [1.2, 0.9]  # the centre bead, 1.5 µm off
+    ctl = _controller(model, max_candidates=128, max_temperature_rise=1.0)
+    d = ctl.propose(p, goal, assignment=np.arange(9))
+    assert not d.stalled
+    assert d.predicted_objective <= 0.97 * d.current_objective
+    q = p
+    for s in d.segments:
+        _, hist = model.trajectories(q, s.path[None], scan_count=s.scan_count, record_every=1)
+        c, sn = math.cos(s.path[2]), math.sin(s.path[2])
+        frames = hist[0][:, :: max(1, s.scan_count // 8)].reshape(-1, 2)  # 8 a segment
+        for x, y in frames - s.path[:2]:
+            qx, qy = c * x + sn * y, -sn * x + c * y
+            if math.hypot(max(abs(qx) - FLOW.half_length, 0.0), qy) < 12.0:
+                assert _scipy_peak(qx, qy, FLOW) <= 1.0 + 0.05
+        q = hist[0][:, -1]
+    assert np.hypot(*q[4]) < np.hypot(*p[4])
+
+
 def test_temperature_limit_in_a_run_is_reported_and_kept(model):
     rng = np.random.default_rng(1)
     start = rng.uniform(-30, 30, (4, 2))
