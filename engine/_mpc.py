@@ -49,6 +49,7 @@ from ._mpc_refine import SegmentRefinement
 from ._mpc_search import (
     LADDER_MIN_FRACTION,
     TEMPERATURE_LADDER_MIN_FRACTION,
+    TEMPERATURE_MARGIN,
     TEMPERATURE_POOL,
     TEMPERATURE_SEGMENT_GAIN,
     TEMPERATURE_SEGMENTS,
@@ -115,7 +116,8 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
         self.segments_max = params.segments or [SEGMENTS_DEFAULT, TEMPERATURE_SEGMENTS][cool]
         self._gain = TEMPERATURE_SEGMENT_GAIN if cool else SEGMENT_GAIN
         self.horizon = params.horizon
-        self.t_max = params.max_temperature_rise
+        limit = params.max_temperature_rise  # planned to TEMPERATURE_MARGIN below it
+        self.t_max = None if limit is None else limit * (1.0 - TEMPERATURE_MARGIN)
         self._hot = None if self.t_max is None else HotZone(flow, self.t_max)
         self._t_safe = math.inf if self._hot is None else safe_distance(flow, self.t_max)
         self._blocked = False

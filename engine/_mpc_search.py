@@ -25,6 +25,13 @@ FD_STEP = 1e-3
 TEMPERATURE_FRAMES = 8
 """Frames per segment (besides start and end) where the temperature limit is checked."""
 
+TEMPERATURE_MARGIN = 0.02
+"""Relative margin "mpc" keeps below `max_temperature_rise`. It checks the limit at about
+`TEMPERATURE_FRAMES` frames of each segment's point-particle prediction; between them,
+and where contacts push a bead, the plant's frames came up to 0.2 % hotter (1.0019 K
+under a 1 K limit, 3 × 3 approach, seed 1). 2 % is about 40 nm of distance at the hot
+zone's edge."""
+
 TEMPERATURE_POOL = 48
 """Under a temperature limit: batch candidates kept per dose for the along-segment check."""
 
