@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from dataclasses import replace
 
 import numpy as np
@@ -50,6 +51,7 @@ from ._mpc_search import (
     LADDER_MIN_FRACTION,
     TEMPERATURE_LADDER_MIN_FRACTION,
     TEMPERATURE_MARGIN,
+    TEMPERATURE_PER_DOSE,
     TEMPERATURE_POOL,
     TEMPERATURE_SEGMENT_GAIN,
     TEMPERATURE_SEGMENTS,
@@ -384,8 +386,17 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             running = min(running, here)
             pool.extend((float(sigma[i]), int(i), j) for i in top if np.isfinite(sigma[i]))
         pool.sort()
-        size = 4 * REFINE_TOP if self.t_max is None else TEMPERATURE_POOL
-        return [(s, paths[i].copy(), j) for s, i, j in pool[:size]]
+        if self.t_max is None:
+            return [(s, paths[i].copy(), j) for s, i, j in pool[: 4 * REFINE_TOP]]
+        # The best overall, then each dose's best: where the long doses heat a bead on the
+        # way (checked along the segment), a shorter one may not.
+        chosen = pool[:TEMPERATURE_POOL]
+        per_dose = Counter(j for _, _, j in chosen)
+        for s, i, j in pool[TEMPERATURE_POOL:]:
+            if per_dose[j] < TEMPERATURE_PER_DOSE:
+                chosen.append((s, i, j))
+                per_dose[j] += 1
+        return [(s, paths[i].copy(), j) for s, i, j in chosen]
 
     def _track(self, sigma, j: int) -> None:
         if len(sigma) and float(np.min(sigma)) < self._best_seen[0]:

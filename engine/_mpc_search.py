@@ -35,6 +35,11 @@ zone's edge."""
 TEMPERATURE_POOL = 48
 """Under a temperature limit: batch candidates kept per dose for the along-segment check."""
 
+TEMPERATURE_PER_DOSE = 4
+"""Under a temperature limit: besides the best `TEMPERATURE_POOL`, each dose's best this
+many are kept for the along-segment check. Far from the goal the full period wins every
+place of the pool; where all of them heat a bead on the way, the step would stall."""
+
 TEMPERATURE_SEGMENTS = 16
 """Most segments per period under a temperature limit (`segments` left out). The paths
 must keep every bead outside their hot zone, so near the goal only their far field acts
