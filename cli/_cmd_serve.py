@@ -118,7 +118,7 @@ def serve(
         f"tvflow serve: preparing {scenario.controller.method} (kernels, step maps) ...",
         flush=True,
     )
-    parts = _warm_parts(scenario, seed=seed, arch=arch, with_targets=with_targets)
+    parts = _warm_parts(scenario, seed=seed, arch=arch, with_targets=with_targets, rerun=rerun)
     targets = parts.targets if with_targets else None
     plant = _bridge_plant(scenario, targets, labview, safe_field, decision_budget)
     if max_connections is None:
@@ -204,15 +204,17 @@ def _bridge_plant(scenario, targets, labview, safe_field, decision_budget):
     )
 
 
-def _warm_parts(scenario, *, seed, arch: str, with_targets: bool):
+def _warm_parts(scenario, *, seed, arch: str, with_targets: bool, rerun):
     """The loop's parts, after a throw-away decision on a twin built from the same seed:
     kernels compiled and step maps built (shared through the flow-model cache), while the
-    served controller's random stream starts untouched, as a replay's does."""
+    served controller's random stream starts untouched, as a replay's does. With `rerun`
+    (a `RerunOutput` or None), the trajectories it records are compiled for too."""
     from tvflow.engine import loop_setup
 
     # [model] calibrate defaults to "online": every frame teaches the model v.
     twin = loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
-    _warm_up(twin.controller, twin.targets if with_targets else None)
+    every = (scenario if rerun is None else rerun.prepare(scenario)).run.record_every
+    _warm_up(twin.controller, twin.targets if with_targets else None, every)
     return loop_setup(scenario, seed=seed, arch=arch, calibrate_default="online")
 
 
@@ -302,11 +304,13 @@ def _check_port(host: str, port: int) -> None:
         raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
 
 
-def _warm_up(controller, targets) -> None:
+def _warm_up(controller, targets, record_every: int | None = None) -> None:
     """The step maps of every scan duration (dose) built, and one throw-away decision
     that compiles the kernels; neither depends on the bead count or the targets. The
     served controller shares the model and its maps, so that its first decision is as
-    fast as the rest, and maps for a new v are then built in the background."""
+    fast as the rest, and maps for a new v are then built in the background. With
+    `record_every`, the recorded trajectory of that decision too: its kernel is another
+    compilation, which the first served frame would otherwise wait for."""
     import numpy as np
     from tvflow.engine import LatencyCompensation, MapBuilds
 
@@ -315,7 +319,9 @@ def _warm_up(controller, targets) -> None:
     if model is not None:
         LatencyCompensation.warm(model)
     goal = np.zeros((1, 2)) if targets is None else np.asarray(targets, dtype=float)
-    controller.propose(goal + 1.0, goal)
+    decision = controller.propose(goal + 1.0, goal)
+    if record_every is not None and hasattr(controller, "predicted_trajectory"):
+        controller.predicted_trajectory(goal + 1.0, decision, record_every=record_every)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -94,6 +94,7 @@ class RerunSink:
         self.log_candidates = count("log_candidates", log_candidates)
         self.frame_source = frame_source
         self.send_blueprint = send_blueprint
+        _load_rerun(blueprint=send_blueprint)
         self.extra_views = tuple(extra_views)
         self.max_image_side = int(max_image_side)
         self.half_length = 0.0
@@ -412,6 +413,28 @@ class RerunSink:
             "camera/image",
             rr.EncodedImage(contents=jpeg_bytes(u8), media_type="image/jpeg", draw_order=-10.0),
         )
+
+
+def _load_rerun(*, blueprint: bool) -> None:
+    """Build (not log) one of each archetype the sinks log, and load rerun.blueprint.
+
+    rerun loads its modules lazily, on first use: about 0.4 s for the blueprint and as
+    much again for the first archetype. Here, at set-up, rather than in the first frame,
+    which `tvflow serve` must answer as fast as the rest.
+    """
+    import rerun as rr
+
+    xy = [[0.0, 0.0]]
+    rr.Boxes2D(mins=xy[0], sizes=[1.0, 1.0])
+    rr.Points2D(xy)
+    rr.LineStrips2D([[*xy, [1.0, 1.0]]])
+    rr.Arrows2D(origins=xy, vectors=xy)
+    rr.Scalars(0.0)
+    rr.TextLog("")
+    if blueprint:
+        import rerun.blueprint as rrb
+
+        rrb.Blueprint(rrb.Spatial2DView())
 
 
 class RerunRigSink(RerunSink):
