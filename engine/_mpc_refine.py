@@ -7,12 +7,14 @@ and contact pairs re-aligned), the residual Jacobians of a path, Levenberg–Mar
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
 
 from ._alignment import align_goal, project_jacobian
 from ._constraints import Constraints
+from ._deadline import SAFETY
 from ._decision import ControllerParams
 from ._mpc_search import LM_DAMPING, SegmentPlan, lm_trial_steps, path_jacobians
 from ._objective import ObjectiveParams, objective
@@ -74,15 +76,20 @@ class SegmentRefinement:
         if self.work.remaining() <= 0:  # the deadline came: the batch's paths as they are
             final = self.model.trajectories(p, x, scan_count=n)
             return [SegmentPlan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
+        t0 = time.perf_counter()
         final, A = self.residual_jacobians(p, x, n)
+        # An iteration costs about a Jacobian call and a trajectory call of the trials:
+        # one starts only while it still fits before the deadline (the last one measured).
+        iteration = 2.0 * (time.perf_counter() - t0)
         best = np.array([self._sigma(f, goal) for f in final])
         lam = np.full(M, 0.1)
         active = np.ones(M, dtype=bool)
         damp = np.asarray(LM_DAMPING)
         L = len(damp)
         for _ in range(REFINE_ITERATIONS):
-            if not active.any() or self.work.remaining() <= 0:
+            if not active.any() or self.work.remaining() <= SAFETY * iteration:
                 break
+            t0 = time.perf_counter()
             idx = np.flatnonzero(active)
             try:
                 step = lm_trial_steps(
@@ -119,6 +126,7 @@ class SegmentRefinement:
             active[idx[~better]] = lam[idx[~better]] < 1e6
             if len(moved):
                 final[moved], A[moved] = self.residual_jacobians(p, x[moved], n)
+            iteration = time.perf_counter() - t0
         final = self.model.trajectories(p, x, scan_count=n)
         return [SegmentPlan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
 
