@@ -91,7 +91,9 @@ def default_scenario():
 
 
 def sim_rig(scenario, hw, setup, *, arch: str = "cpu"):
-    """A `SimMicroscope` for the scenario: its particles, its TRUE flow, its diffusion.
+    """A `SimMicroscope` for the scenario: its particles, its TRUE flow, its diffusion,
+    its beads' size and excluded volume (`[particles] radius`, `radius_sd`, `[run]
+    excluded_volume`).
 
     Args:
         scenario: the scenario.
@@ -114,4 +116,7 @@ def sim_rig(scenario, hw, setup, *, arch: str = "cpu"):
         exposure=hw.exposure,
         frame_delay=hw.sim.frame_delay_s,
         stuck=setup.stuck,
+        excluded_volume=scenario.plant.excluded_volume,
+        radius=scenario.plant.radius,
+        radius_sd=scenario.plant.radius_sd,
     )

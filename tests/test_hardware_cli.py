@@ -256,3 +256,34 @@ def test_tvflow_run_nidaq_needs_a_calibration_file(tmp_path):
     _cmd_run.add_arguments(parser)
     with pytest.raises(ValueError, match="calibration file"):
         _cmd_run.run(parser.parse_args([str(cfg), "--hardware", "nidaq"]))
+
+
+def test_the_sim_rig_takes_the_scenarios_bead_size_and_excluded_volume(monkeypatch):
+    """`tvflow run --hardware sim` builds its microscope with the scenario's beads: their
+    radius, spread and hard-sphere contacts (they were always the defaults)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import tvflow.hardware
+    from tvflow import _rig_setup
+    from tvflow.engine import scenario_from_dict
+
+    seen: dict = {}
+    monkeypatch.setattr(tvflow.hardware, "SimMicroscope", lambda *a, **k: seen.update(k))
+    grid = {"rows": 2, "cols": 2, "spacing": 10.0, "centre": [0.0, 0.0]}
+    sc = scenario_from_dict(
+        {
+            "particles": {"grid": grid, "radius": 2.5, "radius_sd": 0.2},
+            "targets": {"grid": grid},
+            "run": {"excluded_volume": False},
+        }
+    )
+    sim = SimpleNamespace(
+        seed=3, diffusion=None, shape=(64, 64), pixel_size=0.2, substep=0.01, frame_delay_s=0.0
+    )
+    hw = SimpleNamespace(sim=sim, clock=None, exposure=0.01)
+    setup = SimpleNamespace(
+        plant_seed=np.random.SeedSequence(1), positions=np.zeros((4, 2)), stuck=()
+    )
+    _rig_setup.sim_rig(sc, hw, setup)
+    assert (seen["radius"], seen["radius_sd"], seen["excluded_volume"]) == (2.5, 0.2, False)
