@@ -19,15 +19,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from tvflow import viz
 from tvflow.core import count, output_path
-from tvflow.viz import (
-    DEFAULT_CONNECT_URL,
-    RerunOutput,
-    RerunTarget,
-    default_rrd_path,
-    display_available,
-    open_recording,
-)
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
@@ -41,10 +34,10 @@ def add_rerun_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--connect",
         nargs="?",
-        const=DEFAULT_CONNECT_URL,
+        const=viz.DEFAULT_CONNECT_URL,
         default=None,
         metavar="URL",
-        help=f"stream to a running viewer (default {DEFAULT_CONNECT_URL})",
+        help=f"stream to a running viewer (default {viz.DEFAULT_CONNECT_URL})",
     )
     g.add_argument(
         "--serve-web",
@@ -66,7 +59,7 @@ def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
-def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False) -> RerunOutput:
+def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False) -> viz.RerunOutput:
     """Open the recording the flags of `add_rerun_args` ask for.
 
     Args:
@@ -76,25 +69,25 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
         quiet: do not print where the recording went.
     """
     if getattr(args, "no_rerun", False):
-        return open_recording(name, (), quiet=quiet, notify=_say)
+        return viz.open_recording(name, (), quiet=quiet, notify=_say)
     log_candidates = count("--log-candidates", getattr(args, "log_candidates", 0) or 0)
-    targets: list[RerunTarget] = []
+    targets: list[viz.RerunTarget] = []
     if getattr(args, "spawn", False):
-        targets.append(RerunTarget.SPAWN)
+        targets.append(viz.RerunTarget.SPAWN)
     if getattr(args, "connect", None):
-        targets.append(RerunTarget.CONNECT)
+        targets.append(viz.RerunTarget.CONNECT)
     if getattr(args, "serve_web", False):
-        targets.append(RerunTarget.SERVE_WEB)
+        targets.append(viz.RerunTarget.SERVE_WEB)
     rrd = getattr(args, "rrd", None)
     if rrd:
-        targets.append(RerunTarget.RRD)
+        targets.append(viz.RerunTarget.RRD)
     chosen = False
     if not targets:
-        if display_available():
-            targets.append(RerunTarget.SPAWN)
+        if viz.display_available():
+            targets.append(viz.RerunTarget.SPAWN)
         else:
-            targets.append(RerunTarget.RRD)
-            rrd = default_rrd_path(name)
+            targets.append(viz.RerunTarget.RRD)
+            rrd = viz.default_rrd_path(name)
             chosen = True
     rrd_path = None
     if rrd:
@@ -105,7 +98,7 @@ def rerun_from_args(args: argparse.Namespace, name: str, *, quiet: bool = False)
             _say(f"no display: saving the rerun recording to {rrd_path}{again}")
         elif again and not quiet:
             _say(f"rerun: overwriting {rrd_path}")
-    return open_recording(
+    return viz.open_recording(
         name,
         tuple(targets),
         connect_url=getattr(args, "connect", None),
