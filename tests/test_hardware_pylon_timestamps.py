@@ -1,0 +1,112 @@
+"""pylon's chunk timestamps reach `Frame.timestamp` (issue 21, item 3), tested offline
+against a stand-in for `pypylon.pylon` (the real SDK and camera are not needed): frames
+keep the camera's own spacing, in seconds of its tick clock, on the host's monotonic
+clock; a camera whose results carry no timestamp gets the host's arrival time."""
+
+from __future__ import annotations
+
+import sys
+from types import ModuleType, SimpleNamespace
+
+import numpy as np
+import pytest
+from tvflow.hardware import PylonCamera, _pylon
+
+TICK_HZ = 125e6
+"""A GigE camera's GevTimestampTickFrequency [Hz] (8 ns ticks)."""
+
+
+class _Result:
+    def __init__(self, ticks: int, shape=(4, 6)):
+        self.TimeStamp = ticks
+        self.Array = np.arange(np.prod(shape), dtype=np.uint16).reshape(shape)
+
+    def GrabSucceeded(self):
+        return True
+
+    def Release(self):
+        pass
+
+
+class _Device:
+    """The `InstantCamera` nodes and calls `PylonCamera` uses."""
+
+    def __init__(self, ticks: list[int], *, gige: bool = True):
+        self.ticks = list(ticks)
+        for node in ("PixelFormat", "TriggerSelector", "TriggerMode", "TriggerSource"):
+            setattr(self, node, SimpleNamespace(Value=None))
+        self.Width, self.Height = SimpleNamespace(Value=6), SimpleNamespace(Value=4)
+        self.ExposureTime = SimpleNamespace(Value=0.0)
+        if gige:
+            self.GevTimestampTickFrequency = SimpleNamespace(Value=TICK_HZ)
+        self.grabbing = False
+
+    def Open(self):
+        pass
+
+    def Close(self):
+        pass
+
+    def GetDeviceInfo(self):
+        return SimpleNamespace(GetDeviceClass=lambda: "BaslerGigE")
+
+    def StartGrabbing(self, strategy):
+        self.grabbing = True
+
+    def StopGrabbing(self):
+        self.grabbing = False
+
+    def IsGrabbing(self):
+        return self.grabbing
+
+    def WaitForFrameTriggerReady(self, ms, handling):
+        return True
+
+    def ExecuteSoftwareTrigger(self):
+        pass
+
+    def RetrieveResult(self, ms, handling):
+        return _Result(self.ticks.pop(0))
+
+
+def _fake_pylon(monkeypatch, device: _Device) -> None:
+    pylon = ModuleType("pypylon.pylon")
+    pylon.TlFactory = SimpleNamespace(
+        GetInstance=lambda: SimpleNamespace(CreateFirstDevice=lambda: "dev")
+    )
+    pylon.InstantCamera = lambda dev: device
+    pylon.GrabStrategy_OneByOne = 1
+    pylon.TimeoutHandling_ThrowException = 1
+    package = ModuleType("pypylon")
+    package.pylon = pylon
+    monkeypatch.setitem(sys.modules, "pypylon", package)
+    monkeypatch.setitem(sys.modules, "pypylon.pylon", pylon)
+
+
+def _host_clock(monkeypatch, times: list[float]) -> None:
+    """The host's monotonic clock as the pylon module reads it: `times`, one per frame."""
+    clock = iter(times)
+    monkeypatch.setattr(_pylon, "time", SimpleNamespace(monotonic=lambda: next(clock)))
+
+
+def test_frames_keep_the_cameras_tick_spacing_on_the_host_clock(monkeypatch):
+    # exposures 30 ms apart by the camera's clock; they reach the host 50 and 45 ms apart
+    start = 10**9  # ticks since the camera's epoch
+    ticks = [start, start + round(0.030 * TICK_HZ), start + round(0.061 * TICK_HZ)]
+    _fake_pylon(monkeypatch, _Device(ticks))
+    _host_clock(monkeypatch, [500.0, 500.050, 500.095])
+    cam = PylonCamera(exposure=0.002)
+    cam.start()
+    stamps = [cam.snap().timestamp for _ in ticks]
+    cam.close()
+    assert stamps[0] == pytest.approx(500.0)  # anchored at the first frame's arrival
+    assert np.diff(stamps) == pytest.approx([0.030, 0.031], abs=1e-9)  # the camera's spacing
+
+
+def test_a_camera_without_timestamps_gets_the_arrival_time(monkeypatch):
+    _fake_pylon(monkeypatch, _Device([0, 0], gige=False))
+    _host_clock(monkeypatch, [7.0, 7.25])
+    cam = PylonCamera()
+    cam.start()
+    assert [cam.snap().timestamp for _ in range(2)] == [7.0, 7.25]
+    cam.close()
