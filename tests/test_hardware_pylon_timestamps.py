@@ -71,14 +71,17 @@ class _Device:
 
 def _fake_pylon(monkeypatch, device: _Device) -> None:
     pylon = ModuleType("pypylon.pylon")
-    pylon.TlFactory = SimpleNamespace(
-        GetInstance=lambda: SimpleNamespace(CreateFirstDevice=lambda: "dev")
-    )
-    pylon.InstantCamera = lambda dev: device
-    pylon.GrabStrategy_OneByOne = 1
-    pylon.TimeoutHandling_ThrowException = 1
+    factory = SimpleNamespace(CreateFirstDevice=lambda: "dev")
+    names = {
+        "TlFactory": SimpleNamespace(GetInstance=lambda: factory),
+        "InstantCamera": lambda dev: device,
+        "GrabStrategy_OneByOne": 1,
+        "TimeoutHandling_ThrowException": 1,
+    }
+    for name, value in names.items():
+        setattr(pylon, name, value)
     package = ModuleType("pypylon")
-    package.pylon = pylon
+    setattr(package, "pylon", pylon)  # noqa: B010 - a module's attribute, for mypy
     monkeypatch.setitem(sys.modules, "pypylon", package)
     monkeypatch.setitem(sys.modules, "pypylon.pylon", pylon)
 
