@@ -1,7 +1,8 @@
-"""pylon's chunk timestamps reach `Frame.timestamp` (issue 21, item 3), tested offline
-against a stand-in for `pypylon.pylon` (the real SDK and camera are not needed): frames
-keep the camera's own spacing, in seconds of its tick clock, on the host's monotonic
-clock; a camera whose results carry no timestamp gets the host's arrival time."""
+"""Driver timestamps reach `Frame.timestamp` (issue 21, item 3): pylon's chunk timestamp
+(ticks of the camera's clock) and Micro-Manager's ``ElapsedTime-ms`` tag. Tested offline
+against stand-ins for `pypylon.pylon` and a Micro-Manager core (no SDK or camera needed):
+frames keep the driver's own spacing, on the host's monotonic clock; a frame that carries
+no timestamp gets the host's arrival time."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from types import ModuleType, SimpleNamespace
 
 import numpy as np
 import pytest
-from tvflow.hardware import PylonCamera, _pylon
+from tvflow.hardware import MicroManagerCamera, PylonCamera, _mmcore, _pylon
 
 TICK_HZ = 125e6
 """A GigE camera's GevTimestampTickFrequency [Hz] (8 ns ticks)."""
@@ -86,10 +87,10 @@ def _fake_pylon(monkeypatch, device: _Device) -> None:
     monkeypatch.setitem(sys.modules, "pypylon.pylon", pylon)
 
 
-def _host_clock(monkeypatch, times: list[float]) -> None:
-    """The host's monotonic clock as the pylon module reads it: `times`, one per frame."""
+def _host_clock(monkeypatch, times: list[float], module=_pylon) -> None:
+    """The host's monotonic clock as a driver module reads it: `times`, one per frame."""
     clock = iter(times)
-    monkeypatch.setattr(_pylon, "time", SimpleNamespace(monotonic=lambda: next(clock)))
+    monkeypatch.setattr(module, "time", SimpleNamespace(monotonic=lambda: next(clock)))
 
 
 def test_frames_keep_the_cameras_tick_spacing_on_the_host_clock(monkeypatch):
@@ -112,4 +113,52 @@ def test_a_camera_without_timestamps_gets_the_arrival_time(monkeypatch):
     cam = PylonCamera()
     cam.start()
     assert [cam.snap().timestamp for _ in range(2)] == [7.0, 7.25]
+    cam.close()
+
+
+class _Core:
+    """The `CMMCorePlus` calls `MicroManagerCamera` uses; frames tagged `elapsed_ms`."""
+
+    def __init__(self, elapsed_ms: list):
+        self.elapsed = list(elapsed_ms)
+
+    def getCameraDevice(self):
+        return "Camera"
+
+    def setExposure(self, ms):
+        self.exposure_ms = ms
+
+    def isSequenceRunning(self):
+        return False
+
+    def snapImage(self):
+        pass
+
+    def getTaggedImage(self):
+        ms = self.elapsed.pop(0)
+        tags = {} if ms is None else {"ElapsedTime-ms": ms}
+        return SimpleNamespace(tags=tags, pix=np.zeros((4, 6), dtype=np.uint16))
+
+    def getImageHeight(self):
+        return 4
+
+    def getImageWidth(self):
+        return 6
+
+
+def test_micromanager_frames_keep_their_elapsed_time_spacing(monkeypatch):
+    _host_clock(monkeypatch, [80.0, 80.2, 80.31], module=_mmcore)
+    cam = MicroManagerCamera(core=_Core(["1000.0", "1150.0", "1250.5"]))
+    cam.start()
+    stamps = [cam.snap().timestamp for _ in range(3)]
+    cam.close()
+    assert stamps[0] == pytest.approx(80.0)
+    assert np.diff(stamps) == pytest.approx([0.150, 0.1005], abs=1e-9)
+
+
+def test_a_micromanager_frame_without_the_tag_gets_the_arrival_time(monkeypatch):
+    _host_clock(monkeypatch, [3.0, 3.5], module=_mmcore)
+    cam = MicroManagerCamera(core=_Core([None, None]))
+    cam.start()
+    assert [cam.snap().timestamp for _ in range(2)] == [3.0, 3.5]
     cam.close()
