@@ -204,7 +204,7 @@ def _bridge_plant(scenario, targets, labview, safe_field, decision_budget):
     )
 
 
-def _warm_parts(scenario, *, seed, arch: str, with_targets: bool, rerun):
+def _warm_parts(scenario, *, seed, arch: str, with_targets: bool, rerun=None):
     """The loop's parts, after a throw-away decision on a twin built from the same seed:
     kernels compiled and step maps built (shared through the flow-model cache), while the
     served controller's random stream starts untouched, as a replay's does. With `rerun`
