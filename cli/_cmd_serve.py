@@ -280,13 +280,11 @@ class _SessionRecorder:
     def on_step(self, record) -> None:
         if self.recorder is None:
             return
-        from tvflow.hardware import TARGETS_STOP_RMS
-
         served = self.plant.served  # the message of this step's frame (observed last)
         if served is not None and served is not self._served:
             self._served = served
             self.recorder.on_targets(
-                record.step, served.positions, served.keys, stop_rms=TARGETS_STOP_RMS
+                record.step, served.positions, served.keys, stop_rms=served.stop_rms
             )
         self.recorder.on_step(record)
 

@@ -167,13 +167,15 @@ class BlinkSink:
         self.result = None
 
     def on_start(self, start) -> None:
-        from tvflow.hardware import blink_test, park_point
+        from tvflow.hardware import blink_test
 
         plant = self.plant
-        shape = plant.camera.snap().shape
-        at = park_point(plant.scanner.calibration, shape, start.observed)
         self.result = blink_test(
-            plant.camera, plant.scanner, at_um=at, clock=plant, settings=self.settings
+            plant.camera,
+            plant.scanner,
+            beads_um=start.observed,
+            clock=plant,
+            settings=self.settings,
         )
 
 

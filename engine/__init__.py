@@ -54,7 +54,6 @@ from ._scenario_reader import (
 )
 from ._setup import LoopSetup, loop_setup, simulated_sample
 from ._simulate import simulate_scenario
-from ._stuck import StuckBead, StuckDetector, StuckParams, assign_free
 from ._temperature import peak_rise
 
 __all__ = [
@@ -86,11 +85,7 @@ __all__ = [
     "SimulatedSample",
     "Sink",
     "StepRecord",
-    "StuckBead",
-    "StuckDetector",
-    "StuckParams",
     "assign",
-    "assign_free",
     "builtin_scenarios",
     "clear_flow_models",
     "flow_model",

@@ -106,7 +106,7 @@ class Controller(abc.ABC):
         return self._stuck
 
     def set_stuck(self, stuck) -> None:
-        """Beads found stuck (`tvflow.engine.StuckDetector`): from now on the model's
+        """Beads found stuck (the loop's stuck-bead detector): from now on the model's
         predictions hold them where they are (they stay in the repulsion term, apart
         pairs and contacts as obstacles; the loop gives each the goal to stay)."""
         self._stuck = tuple(sorted(indices("stuck", stuck)))

@@ -7,10 +7,10 @@ Test doubles (the wire-level NI-DAQmx fake, `FakeNidaqmx`) live in `tvflow.hardw
 outside these exports.
 """
 
-from ._blink import BlinkResult, BlinkSettings, blink_test, park_point
+from ._blink import BlinkSettings, blink_test
 from ._bridge import BridgeServer
 from ._bridge_access import check_host, check_token
-from ._bridge_plant import BridgePlant, ServedTargets
+from ._bridge_plant import BridgePlant
 from ._calibrate import calibrate, calibrate_sim, grid
 from ._calibration import Affine2D, Calibration, fit_affine
 from ._camera import Camera, Frame
@@ -31,7 +31,6 @@ from ._errors import (
 from ._mmcore import MicroManagerCamera
 from ._nidaq import NidaqChannels, NidaqScanner
 from ._program import ScanProgram
-from ._protocol import TARGETS_STOP_RMS
 from ._pylon import PylonCamera, PylonEmulatorCamera
 from ._redetect import DetectorKind, Redetection, redetect
 from ._render import SimCameraSettings
@@ -44,9 +43,7 @@ from ._tracking import Tracker
 from ._waveform import compile_waveform
 
 __all__ = [
-    "TARGETS_STOP_RMS",
     "Affine2D",
-    "BlinkResult",
     "BlinkSettings",
     "BridgePlant",
     "BridgeServer",
@@ -79,7 +76,6 @@ __all__ = [
     "ScanProgram",
     "Scanner",
     "ScannerCalibrationError",
-    "ServedTargets",
     "SimCameraSettings",
     "SimMicroscope",
     "Tracker",
@@ -94,7 +90,6 @@ __all__ = [
     "fit_affine",
     "grid",
     "hardware_config",
-    "park_point",
     "real_camera",
     "redetect",
     "rig_calibration",

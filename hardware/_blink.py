@@ -160,13 +160,16 @@ class _Window:
         return float(np.mean(frame.image[self.mask], dtype=np.float64))
 
 
-def blink_test(camera, scanner, *, at_um, clock, settings: BlinkSettings | None = None):
+def blink_test(
+    camera, scanner, *, at_um=None, beads_um=None, clock, settings: BlinkSettings | None = None
+):
     """Run the blink test (module docstring); the laser is blanked at the end.
 
     Args:
         camera: a started `Camera`.
         scanner: its `Scanner`, with the calibration (drive and camera maps) set.
-        at_um: where to park the spot [µm] (2,) (e.g. `park_point`).
+        at_um: where to park the spot [µm] (2,); None: `park_point` of the view, away
+            from `beads_um` [µm] (N, 2) (None: no beads).
         clock: the rig clock: ``now()`` [s] and ``sleep_until(t)`` (a `RigPlant`, or the
             simulated microscope's clock).
         settings: `BlinkSettings`.
@@ -176,14 +179,17 @@ def blink_test(camera, scanner, *, at_um, clock, settings: BlinkSettings | None 
     """
     s = settings or BlinkSettings()
     cal = scanner.calibration
-    spot = np.asarray(at_um, dtype=np.float64).reshape(2)
-    drive = cal.to_drive(spot[None])[0]
-    spot_px = cal.sample_to_pixels(spot[None])[0]
     rng = np.random.default_rng(s.seed)
     scanner.blank()
     returns: list[float] = []
     first = camera.snap()
     returns.append(clock.now())
+    if at_um is None:
+        beads = np.zeros((0, 2)) if beads_um is None else beads_um
+        at_um = park_point(cal, first.shape, beads)
+    spot = np.asarray(at_um, dtype=np.float64).reshape(2)
+    drive = cal.to_drive(spot[None])[0]
+    spot_px = cal.sample_to_pixels(spot[None])[0]
     window = _Window(first.shape, spot_px, s.window_px)
     latencies = np.full(s.blinks, math.nan)
     frames = np.zeros(s.blinks, dtype=np.int64)

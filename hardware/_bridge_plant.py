@@ -31,7 +31,15 @@ from tvflow.core import ActOutcome, Goal, Observation, PlantClosed, scan_segment
 from tvflow.core import points as checked_points
 
 from ._errors import HardwareValueError
-from ._protocol import MAX_POINT_COUNT, clip, error_reply, idle_reply, scan_reply, short_repr
+from ._protocol import (
+    MAX_POINT_COUNT,
+    TARGETS_STOP_RMS,
+    clip,
+    error_reply,
+    idle_reply,
+    scan_reply,
+    short_repr,
+)
 from ._safe_field import SafeField
 from ._validate import count, positive
 
@@ -49,11 +57,13 @@ class ServedTargets:
         positions: the targets [µm] (M, 2); (0, 2) where the goal keys alone give the goal.
         goal: the message's goal (placement, pairs, paths, stages, zones), or None.
         keys: the goal keys as sent (JSON-ready, ``assign`` included), {} without.
+        stop_rms: the stop RMS [µm] its goal's stages were built with.
     """
 
     positions: np.ndarray
     goal: Goal | None = None
     keys: dict = field(default_factory=dict)
+    stop_rms: float = TARGETS_STOP_RMS
 
 
 @dataclass(eq=False)

@@ -115,3 +115,12 @@ def test_every_library_enum_and_member_says_what_it_means():
                 if member and not (i + 1 < len(node.body) and _is_docstring(node.body[i + 1])):
                     undocumented.append(f"{_where(path, stmt)} {node.name}.{stmt.targets[0].id}")
     assert undocumented == []
+
+
+def test_engine_and_hardware_export_at_most_50_names():
+    """Issue 17: each package's `__all__` holds what users need, 50 names at most."""
+    import tvflow.engine
+    import tvflow.hardware
+
+    sizes = {m.__name__: len(m.__all__) for m in (tvflow.engine, tvflow.hardware)}
+    assert max(sizes.values()) <= 50, sizes

@@ -40,8 +40,8 @@ def _blink(frame_delay: float, **camera):
         SimCameraSettings,
         SimMicroscope,
         blink_test,
-        park_point,
     )
+    from tvflow.hardware._blink import park_point
 
     beads = [[-5.0, 3.0], [5.0, -3.0]]
     settings = SimCameraSettings(shape=(128, 128), **camera)

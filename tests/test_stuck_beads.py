@@ -19,14 +19,11 @@ from tvflow.engine import (
     PlantParams,
     ScenarioError,
     SimulatedSample,
-    StuckDetector,
-    StuckParams,
-    assign_free,
     flow_model,
     scenario_from_dict,
     simulate_scenario,
 )
-from tvflow.engine._stuck import free_rms
+from tvflow.engine._stuck import StuckDetector, StuckParams, assign_free, free_rms
 from tvflow.kernels import FlowParams, PinnedFlow, choose_stuck
 
 FLOW = FlowParams(velocity_factor=9.0)
