@@ -65,19 +65,13 @@ STUCK_COLOR = (255, 40, 40, 220)
 """The halo and label of a bead found stuck (`stuck`, issue 19)."""
 
 # Okabe–Ito and Tableau hues, distinct on a dark background; golden-ratio hues beyond.
-_PALETTE = (
-    (230, 159, 0),
-    (86, 180, 233),
-    (240, 228, 66),
-    (213, 94, 0),
-    (204, 121, 167),
-    (0, 158, 115),
-    (255, 127, 80),
-    (148, 103, 189),
-    (188, 189, 34),
-    (23, 190, 207),
-    (255, 152, 150),
-    (174, 199, 232),
+# Written as the palettes are published: hex codes.
+_PALETTE = tuple(
+    (int(code[1:3], 16), int(code[3:5], 16), int(code[5:7], 16))
+    for code in (
+        *("#e69f00", "#56b4e9", "#f0e442", "#d55e00", "#cc79a7", "#009e73"),
+        *("#ff7f50", "#9467bd", "#bcbd22", "#17becf", "#ff9896", "#aec7e8"),
+    )
 )
 
 METRICS: dict[str, tuple[str, tuple[int, int, int]]] = {
