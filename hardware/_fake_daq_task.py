@@ -5,12 +5,19 @@ task does to the outputs goes through its `Wire` (`tvflow.hardware._fake_daq_wir
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 
 from . import _fake_daq_wire as daq
 from ._fake_daq_wire import AcquisitionType, DaqError, Wire
 
 _UNSET = object()
+
+
+def _read_only(attr: str) -> property:
+    """A read-only property that returns ``self.<attr>``."""
+    return property(operator.attrgetter(attr))
 
 
 class _AOChannel:
@@ -21,11 +28,21 @@ class _AOChannel:
         self.ao_max = hi
 
 
-class AOChannelCollection:
+class _ChannelCollection:
+    """What nidaqmx's `ChannelCollection` shares: the task's channels, counted and iterated."""
+
     def __init__(self, task: Task) -> None:
         self._task = task
-        self._chans: list[_AOChannel] = []
+        self._chans: list = []
 
+    def __len__(self) -> int:
+        return len(self._chans)
+
+    def __iter__(self):
+        return iter(self._chans)
+
+
+class AOChannelCollection(_ChannelCollection):
     def add_ao_voltage_chan(
         self,
         physical_channel,
@@ -64,12 +81,6 @@ class AOChannelCollection:
                 _AOChannel(ch, name_to_assign_to_channel, float(min_val), float(max_val))
             )
         return self._chans[-1]
-
-    def __len__(self) -> int:
-        return len(self._chans)
-
-    def __iter__(self):
-        return iter(self._chans)
 
 
 class _Timing:
@@ -139,11 +150,7 @@ class _Triggers:
         self.start_trigger = _StartTrigger(task)
 
 
-class COChannelCollection:
-    def __init__(self, task: Task) -> None:
-        self._task = task
-        self._chans: list[dict] = []
-
+class COChannelCollection(_ChannelCollection):
     def add_co_pulse_chan_freq(
         self,
         counter,
@@ -171,12 +178,6 @@ class COChannelCollection:
         chan = {"counter": str(counter), "freq": float(freq), "duty_cycle": float(duty_cycle)}
         self._chans.append(chan)
         return chan
-
-    def __len__(self) -> int:
-        return len(self._chans)
-
-    def __iter__(self):
-        return iter(self._chans)
 
 
 class _OutStream:
@@ -213,29 +214,13 @@ class Task:
         self._out_stream = _OutStream(self)
 
     # -- properties ------------------------------------------------------------------
-    @property
-    def ao_channels(self) -> AOChannelCollection:
-        return self._ao_channels
-
-    @property
-    def co_channels(self) -> COChannelCollection:
-        return self._co_channels
-
-    @property
-    def triggers(self) -> _Triggers:
-        return self._triggers
-
-    @property
-    def timing(self) -> _Timing:
-        return self._timing
-
-    @property
-    def out_stream(self) -> _OutStream:
-        return self._out_stream
-
-    @property
-    def name(self) -> str:
-        return self._name
+    # nidaqmx's read-only properties, each the attribute of the same name behind "_".
+    name = _read_only("_name")
+    ao_channels = _read_only("_ao_channels")
+    co_channels = _read_only("_co_channels")
+    triggers = _read_only("_triggers")
+    timing = _read_only("_timing")
+    out_stream = _read_only("_out_stream")
 
     @property
     def channel_names(self) -> list[str]:
