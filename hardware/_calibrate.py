@@ -124,30 +124,21 @@ def calibrate(
     The caller puts the slide in for the first step and takes it out for the second.
     """
     cam_fit = calibrate_camera(camera, slide_um, guess=guess, settings=bead_settings)
-    return calibrate_drive_only(
-        camera,
-        scanner,
-        cam_fit,
-        drive_span=drive_span,
-        drive_count=drive_count,
-        margin=margin,
-        power=power,
-    )
+    volts = drive_grid(drive_span, drive_count)
+    return calibrate_drive_only(camera, scanner, cam_fit, volts, margin=margin, power=power)
+
+
+def drive_grid(drive_span: float, drive_count: int = 5) -> np.ndarray:
+    """The drive points [V], shape (drive_count², 2): a square grid of ±drive_span V."""
+    span = positive(drive_span, "drive_span")
+    return grid(drive_count, 2 * span / (drive_count - 1))
 
 
 def calibrate_drive_only(
-    camera,
-    scanner,
-    cam_fit: AffineFit,
-    *,
-    drive_span: float,
-    drive_count: int = 5,
-    margin: float = 0.0,
-    power: float = 0.05,
+    camera, scanner, cam_fit: AffineFit, volts, *, margin: float = 0.0, power: float = 0.05
 ) -> Calibration:
-    """Step 2 given step 1's fit; returns the whole `Calibration`."""
-    span = positive(drive_span, "drive_span")
-    volts = grid(drive_count, 2 * span / (drive_count - 1))
+    """Step 2 at the drive points `volts` [V] (N, 2), given step 1's fit; returns the whole
+    `Calibration`, its safe field the rectangle of the points seen, less `margin` [V]."""
     drive_fit, seen = calibrate_drive(camera, scanner, cam_fit.transform, volts, power=power)
     good = np.isfinite(seen).all(axis=1)
     lo, hi = volts[good].min(axis=0) + margin, volts[good].max(axis=0) - margin
@@ -228,9 +219,8 @@ def calibrate_sim(
                         "drive calibration: 0 V is at the edge of the view"
                     )
                 drive_span = room / um_per_v
-            return calibrate_drive_only(
-                cam, microscope.scanner, cam_fit, drive_span=drive_span, drive_count=drive_count
-            )
+            volts = drive_grid(drive_span, drive_count)
+            return calibrate_drive_only(cam, microscope.scanner, cam_fit, volts)
     finally:
         if not started:
             cam.stop()
