@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._flags import add_frames
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -21,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "rig (its [hardware] camera decides sim or NI-DAQmx; no SCENARIO then)",
     )
     parser.add_argument("--record", default=None, help="write one JSON line per cycle here")
-    parser.add_argument("--frames", default=None, metavar="RUN.zarr", help="write the frames")
+    add_frames(parser, "write the frames")
     parser.add_argument("--max-steps", type=int, default=None, help="override max_steps")
 
 

@@ -11,7 +11,7 @@ import math
 import sys
 from pathlib import Path
 
-from ._flags import add_arch, add_json, add_mode, add_verbose, write_json
+from ._flags import add_arch, add_frames, add_json, add_mode, add_verbose, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,12 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also fit the velocity factor v to the recorded steps and print v ± sd "
         "(--json: velocity_factor_fit, velocity_factor_fit_sd)",
     )
-    parser.add_argument(
-        "--frames",
-        default=None,
-        metavar="RUN.zarr",
-        help="the run's frames (tvflow run --frames): detect the beads on them again",
-    )
+    add_frames(parser, "the run's frames (tvflow run --frames): detect the beads on them again")
     parser.add_argument(
         "--detector",
         choices=("tvflow", "trackpy"),

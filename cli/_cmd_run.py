@@ -21,7 +21,7 @@ import numpy as np
 from tvflow.core import did_you_mean
 
 from ._cli import UsageError
-from ._flags import add_arch
+from ._flags import add_arch, add_frames
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,12 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="override max_steps")
     parser.add_argument("--record", default=None, help="write one JSON line per cycle here")
     parser.add_argument("--json", default=None, help="write the run summary here")
-    parser.add_argument(
-        "--frames",
-        default=None,
-        metavar="RUN.zarr",
-        help="write every camera frame to this OME-Zarr image (needs tvflow[frames])",
-    )
+    add_frames(parser, "write every camera frame to this OME-Zarr image (needs tvflow[frames])")
     add_arch(parser, "kernels' arch")
     parser.add_argument(
         "--quiet", action="store_true", help="no per-step lines and no progress bar"

@@ -35,6 +35,11 @@ def add_json(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+def add_frames(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--frames RUN.zarr``: a run's camera frames as OME-Zarr (`help` says read or written)."""
+    parser.add_argument("--frames", default=None, metavar="RUN.zarr", help=help)
+
+
 def write_json(target: str | None, data: dict) -> None:
     """`data` as the ``--json`` output: indented, NaN refused; to standard output for
     '-', to the file `target` otherwise, nothing for None."""
