@@ -1,16 +1,14 @@
-"""Excluded volume: hard-sphere beads that cannot overlap, resolved between chunks of scans.
+"""Excluded volume: hard-sphere beads that cannot overlap, resolved within every chunk of scans.
 
 A potential-free projection (Heyes & Melrose, J. Non-Newtonian Fluid Mech. 46, 1993):
 after each chunk of scans, overlapping pairs are pushed apart along their line of centres
-by half their overlap each (equal mobilities), in Jacobi sweeps of a Taichi kernel over a
-cell list (`_ti_contacts.sweep`), until no pair overlaps by more than `tolerance` of its
-contact distance. Chunks are sized so that no bead can close on its nearest neighbour by
-more than `approach` [µm] within one: a chunk holds at most min_i (gap_i + approach) /
-(2 u_i) scans, gap_i being bead i's smallest surface gap (seen up to `GAP_REACH`) and u_i
-a bound on its displacement per scan (1.5 × its own in the chunk before). Far from
-contact, where no bead can reach its neighbour in several frame intervals (gap_i ≥ 2 u_i
-× the span), one launch covers them all and records their frames; otherwise a sampled
-frame falls on a chunk's end, after its projection.
+(half their overlap each for equal mobilities), in Gauss–Seidel sweeps over a Verlet list
+built from a cell list, until no pair overlaps by more than `tolerance` of its contact
+distance. Chunks are sized so that no pair closes by more than `approach` [µm] beyond its
+gap within one (at 1.5 × its relative speed in the chunk before); a sampled frame falls
+on a chunk's end, after its projection. The scans and the projections of a whole call run
+in one serial Taichi launch (`_ti_contacts.make`): launched chunk by chunk from Python, a
+step of 100 touching beads took 40 × the same step of points.
 
 Everything is deterministic: the same positions give the same result, with no random
 draws. Nothing initialises Taichi at import; a resolution runs on the arch the caller's
@@ -23,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from tvflow.core import indices
+from tvflow.core import count, indices
 
 from ._validate import as_points
 
@@ -84,94 +82,101 @@ def bead_radii(count: int, radius: float, sd: float, rng) -> np.ndarray:
 
 def resolve_contacts(positions, rule: ContactRule) -> np.ndarray:
     """Positions (N, 2) [µm] with every overlap projected away (to `rule.tolerance`)."""
-    return _resolve(as_points(positions, "positions"), rule)[0]
-
-
-GAP_REACH = 3.0
-"""Surface gaps up to this [µm] are seen by the cell list (cells of 2 R_max + it)."""
-
-
-def _resolve(positions: np.ndarray, rule: ContactRule) -> tuple[np.ndarray, np.ndarray]:
-    """Resolved positions (N, 2) and each bead's smallest surface gap [µm] (N,), at most
-    `GAP_REACH`. Runs on the running Taichi arch (the CPU when none was started)."""
-    from ._runtime import init, running
-
-    if running() is None:
-        init("cpu")
-    from . import _ti_contacts as k
-
-    pos = np.ascontiguousarray(positions, dtype=np.float64)
-    radii = rule.radii
-    if len(pos) != len(radii):
-        raise ValueError(f"positions hold {len(pos)} beads, the rule {len(radii)} radii")
+    pos = as_points(positions, "positions")
     if len(pos) < 2:
-        return pos.copy(), np.full(len(pos), GAP_REACH)
-    out = np.empty_like(pos)
-    gaps = np.zeros(len(pos))
-    limit = -rule.tolerance * 2.0 * float(radii.min())
-    cell = 2.0 * float(radii.max()) + GAP_REACH
-    mobility = _mobility(rule)
-    for _ in range(rule.max_sweeps):
-        order, start, count, cell_of, nx, ny = _cells(pos, cell)
-        k.sweep(pos, radii, mobility, order, start, count, cell_of, nx, ny, out, gaps)
-        if float(gaps.min()) >= limit:
-            return pos, np.minimum(gaps, GAP_REACH)  # the sweep found nothing to fix
-        pos, out = out, pos
-    return pos, np.minimum(gaps, GAP_REACH)
+        return pos.copy()
+    return _launch(None, pos, np.zeros(3), 0, rule, 0)[0]
 
 
-def _cells(pos: np.ndarray, cell: float):
-    """A cell list of side `cell` [µm]: (order, start, count, cell_of, nx, ny), int32."""
-    lo = pos.min(axis=0)
-    ij = np.floor((pos - lo) / cell).astype(np.int64)
-    nx, ny = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
-    if nx * ny > 64 * len(pos):  # sparse beads over a wide field: hash by coarser cells
-        scale = math.sqrt(nx * ny / (64 * len(pos)))
-        return _cells(pos, cell * math.ceil(scale))
-    cell_of = (ij[:, 1] * nx + ij[:, 0]).astype(np.int32)
-    order = np.argsort(cell_of, kind="stable").astype(np.int32)
-    count = np.bincount(cell_of, minlength=nx * ny).astype(np.int32)
-    start = (np.cumsum(count) - count).astype(np.int32)
-    return order, start, count, cell_of, nx, ny
+SKIN = 1.5
+"""[µm] pairs closer than R_i + R_j + this are listed as neighbours (rebuilt whenever a
+bead moved half of it); no bead can close on an unlisted one within a chunk."""
+
+NEIGHBOURS = 64
+"""Neighbours a bead lists at first (doubled, and the call run again, where one has more)."""
 
 
 def advance_with_contacts(
     model, positions, path, scan_count: int, rule: ContactRule, *, record_every: int = 0
 ):
-    """`scan_count` scans of `path` (3,) by the flow `model` (a `FlowModel`), contacts
-    resolved after every chunk; returns the end positions (N, 2) [µm] and, with
-    `record_every` = k ≥ 1, the frames every k scans (N, scan_count // k + 1, 2) (frame 0
-    the start), each after its chunk's projection."""
-    pos, gap = _resolve(as_points(positions, "positions"), rule)
-    frames = [pos] if record_every else []
-    path_row = np.asarray(path, dtype=np.float64).reshape(1, 3)
-    k = record_every
-    done, speed = 0, np.zeros(len(pos))
-    while done < scan_count:
-        total = scan_count - done
-        if done == 0:  # one scan first, to bound each bead's speed
-            chunk = 1
-        else:
-            clear = int((np.maximum(gap, 0.0) / (2.0 * speed)).min())
-            if k and done % k == 0 and min(clear, total) >= 2 * k:
-                # No pair can touch for several frames: one launch, frames recorded in it.
-                m = min(clear, total) // k * k
-                end, hist = model.trajectories(pos, path_row, scan_count=m, record_every=k)
-                moves = np.linalg.norm(np.diff(hist[0], axis=1), axis=2).max(axis=1)
-                speed = np.maximum(1.5 * moves / k, 1e-9)
-                pos, gap = _resolve(end[0], rule)
-                frames += [hist[0][:, j] for j in range(1, m // k)] + [pos]
-                done += m
-                continue
-            room = (np.maximum(gap, 0.0) + rule.approach) / (2.0 * speed)
-            left = min(total, k - done % k) if k else total
-            chunk = max(1, min(left, int(room.min())))
-        new = model.trajectories(pos, path_row, scan_count=chunk)[0]
-        speed = np.maximum(1.5 * np.linalg.norm(new - pos, axis=1) / chunk, 1e-9)
-        pos, gap = _resolve(new, rule)
-        done += chunk
-        if k and done % k == 0:
-            frames.append(pos)
-    if record_every:
-        return pos, np.stack(frames, axis=1)
-    return pos
+    """`scan_count` scans of `path` (3,) by the flow `model` (a `FlowModel`, or a
+    `PinnedFlow` around one), contacts resolved within every chunk; returns the end
+    positions (N, 2) [µm] and, with `record_every` = k ≥ 1, the frames every k scans
+    (N, scan_count // k + 1, 2) (frame 0 the start), each after its chunk's projection."""
+    pos = as_points(positions, "positions")
+    n = count("scan_count", scan_count, lo=0)
+    k = count("record_every", record_every, lo=0)
+    row = np.asarray(path, dtype=np.float64).reshape(3)
+    if len(pos) < 2:  # nothing to collide with
+        return _alone(model, pos, row, n, k)
+    end, frames = _launch(model, pos, row, n, rule, k)
+    return (end, frames) if k else end
+
+
+def _alone(model, pos: np.ndarray, row: np.ndarray, n: int, k: int):
+    """`advance_with_contacts` of fewer than two beads: the model's own trajectories."""
+    if n == 0:
+        return (pos.copy(), pos[:, None, :].copy()) if k else pos.copy()
+    if not k:
+        return model.trajectories(pos, row[None], scan_count=n)[0]
+    end, hist = model.trajectories(pos, row[None], scan_count=n, record_every=k)
+    return end[0], hist[0]
+
+
+def _launch(model, pos: np.ndarray, path: np.ndarray, n: int, rule: ContactRule, k: int):
+    """The contact kernel on `model`'s field (None: projection only, n = 0): the end
+    positions (N, 2) and the frames (N, n // k + 1, 2) (None when k = 0)."""
+    from ._runtime import init, running
+
+    if running() is None:
+        init("cpu")
+    from . import _ti_contacts
+
+    radii = rule.radii
+    if len(pos) != len(radii):
+        raise ValueError(f"positions hold {len(pos)} beads, the rule {len(radii)} radii")
+    beads = len(pos)
+    model, moving = _unpinned(model, beads)
+    real, field = "f64", _NO_FIELD
+    if model is not None:
+        real, field = model.precision, model.field_kernel_args()
+    limit = rule.tolerance * 2.0 * float(radii.min())
+    settings = np.array([limit, rule.approach, SKIN, rule.max_sweeps], dtype=np.float64)
+    cells = np.zeros(2 * (4 * beads + 64) + 2 * beads, dtype=np.int32)
+    rec = np.zeros((beads, n // k + 1, 2) if k else (1, 1, 2))
+    cap = min(beads - 1, NEIGHBOURS)
+    while True:
+        end = pos.copy()
+        info = np.zeros(4, dtype=np.int32)
+        work = np.zeros((beads, 6))
+        nb = np.zeros((beads, cap + 1), dtype=np.int32)
+        _ti_contacts.make(real)(
+            end, path.reshape(1, 3), n, k, radii, _mobility(rule), moving, settings,
+            *field, work, nb, cells, rec, info,
+        )  # fmt: skip
+        if info[0] == 0 or cap >= beads - 1:
+            return end, (rec if k else None)
+        cap = min(beads - 1, 2 * cap)
+
+
+def _unpinned(model, beads: int) -> tuple:
+    """(the `FlowModel` under `model`, (beads,) 1 for a bead the flow moves, 0 for one a
+    `PinnedFlow` pins)."""
+    from ._pinned import PinnedFlow
+
+    moving = np.ones(beads)
+    if isinstance(model, PinnedFlow):
+        m = min(beads, len(model.pinned))
+        moving[:m][model.pinned[:m]] = 0.0
+        model = model.base
+    return model, moving
+
+
+def _no_field() -> tuple:
+    """Placeholder field arguments for a projection without scans (table mode, f64)."""
+    one = np.zeros(1)
+    return (False, one, one, 1.0, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(4),
+            np.zeros((1, 1, 2)), 1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0)  # fmt: skip
+
+
+_NO_FIELD = _no_field()

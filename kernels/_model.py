@@ -296,6 +296,22 @@ class FlowModel:
             return out, rec
         return out
 
+    def field_kernel_args(self) -> tuple:
+        """The per-scan field as a kernel beside this module's takes it (the contact
+        kernel, `tvflow.kernels.advance_with_contacts`): (exact, tau, w, 1/a², coef_h,
+        coef_q, multipole, table, X, Y, x_origin, y_origin, 1/h, a², scale); mode "exact"
+        evaluates by quadrature in the box [X, Y] (the table a placeholder), the others on
+        the per-scan table."""
+        tau, w, inv_a2, ch, cq, mp, x_half, y_half = self._exact_args()
+        if self.mode == Mode.EXACT.value:
+            tab = np.zeros((1, 1, 2), dtype=self._real)
+            geo: tuple[float, ...] = (x_half, y_half, 0.0, 0.0, 1.0, self._a2)
+        else:
+            tab, mp, *rest = self._table_args()
+            geo = tuple(rest)
+        exact = self.mode == Mode.EXACT.value
+        return (exact, tau, w, inv_a2, ch, cq, mp, tab, *geo, self._scale)
+
     def step_map(self, scan_count: int):
         """The tabulated step Φ for `scan_count` (mode "map"), built or loaded on first use."""
         return self._require_map("step_map").get(as_positive_int(scan_count, "scan_count"))

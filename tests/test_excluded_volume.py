@@ -1,9 +1,10 @@
 """Excluded volume: hard-sphere beads in both simulated plants.
 
 References are independent of the Taichi kernel and of the chunking: scipy's pdist for
-the contact distances, the analytic projection of two overlapping spheres, and a plain
-numpy scan-by-scan reference (one scan, then the two-sphere projection) for a head-on
-push.
+the contact distances, the analytic projection of two overlapping spheres, a plain numpy
+scan-by-scan reference (one scan, then the two-sphere projection) for a head-on push, on
+the table and on quadrature, and a bead pushed head-on into one stuck to the glass (it
+must end exactly touching it, on the line of centres).
 """
 
 from __future__ import annotations
@@ -18,7 +19,13 @@ from tvflow.engine import (
     flow_model,
     load_scenario,
 )
-from tvflow.kernels import ContactRule, FlowParams, advance_with_contacts, resolve_contacts
+from tvflow.kernels import (
+    ContactRule,
+    FlowParams,
+    PinnedFlow,
+    advance_with_contacts,
+    resolve_contacts,
+)
 
 FLOW = FlowParams(velocity_factor=9.0)
 
@@ -58,9 +65,11 @@ def test_two_overlapping_spheres_split_symmetrically_along_their_line():
     np.testing.assert_allclose(out.mean(axis=0), pos.mean(axis=0), atol=1e-12)
 
 
-def test_a_head_on_push_matches_a_scan_by_scan_reference(model):
+@pytest.mark.parametrize("mode", ["table", "exact"])
+def test_a_head_on_push_matches_a_scan_by_scan_reference(mode):
     # The bead on the path moves faster towards -x than the one 3.6 µm behind it: it
     # catches up and pushes it (points would come within 2.7 µm).
+    model = flow_model(FLOW, mode=mode)
     start = np.array([[0.0, 0.0], [-3.6, 0.05]])
     path = np.array([0.0, 0.0, 0.0])
     rule = ContactRule(np.full(2, 1.5))
@@ -79,6 +88,51 @@ def test_a_head_on_push_matches_a_scan_by_scan_reference(model):
     np.testing.assert_allclose(end, ref, atol=2e-3)
     gaps = [np.linalg.norm(frames[0, k] - frames[1, k]) for k in range(frames.shape[1])]
     assert min(gaps) >= 2.97
+
+
+def _frame_ratios(frames, radii):
+    """`_contact_ratio` of every frame of (N, K, 2)."""
+    return np.array([_contact_ratio(frames[:, k], radii) for k in range(frames.shape[1])])
+
+
+def test_a_bead_pushed_head_on_into_a_stuck_one_ends_exactly_touching(model):
+    # On the path's axis the flow is along x: the bead at 0 runs towards -x, into the
+    # stuck bead 3.6 µm away; points would pass it.
+    start = np.array([[-3.6, 0.0], [0.0, 0.0]])
+    path = np.array([0.0, 0.0, 0.0])
+    n = 1500
+    free = model.trajectories(start, path[None], scan_count=n)[0]
+    assert free[1, 0] < -3.6 - 1.0  # the point bead runs past the stuck one
+    flow = PinnedFlow(model, [0])
+    rule = ContactRule(np.full(2, 1.5), fixed=(0,))
+    end, frames = advance_with_contacts(flow, start, path, n, rule, record_every=50)
+    np.testing.assert_array_equal(end[0], start[0])
+    np.testing.assert_allclose(end[1], [-3.6 + 3.0, 0.0], atol=3e-3)  # touching, on the line
+    assert np.linalg.norm(end[1] - end[0]) >= 3.0 * (1 - 1e-3)
+    assert _frame_ratios(frames, rule.radii).min() >= 0.99
+
+
+@pytest.mark.parametrize("sd", [0.0, 0.2])
+def test_touching_beads_over_the_path_stay_apart_in_every_frame(model, sd):
+    rng = np.random.default_rng(3)
+    start = _grid(8, 3.0)  # 64 beads in contact
+    radii = np.clip(rng.normal(1.5, sd, len(start)), 0.75, 2.25) if sd else np.full(64, 1.5)
+    rule = ContactRule(radii)
+    path = np.array([1.0, -0.5, 0.7])
+    end, frames = advance_with_contacts(model, start, path, 1200, rule, record_every=40)
+    assert frames.shape == (64, 31, 2)
+    np.testing.assert_array_equal(frames[:, -1], end)
+    assert _frame_ratios(frames, radii).min() >= 0.99
+    assert np.linalg.norm(end - frames[:, 0], axis=1).max() > 3.0  # the flow pushed them
+    again = advance_with_contacts(model, start, path, 1200, rule, record_every=40)
+    np.testing.assert_array_equal(again[1], frames)  # deterministic
+
+
+def test_a_heap_denser_than_the_first_neighbour_list_is_resolved():
+    rng = np.random.default_rng(5)
+    pos = rng.uniform(-1.0, 1.0, (90, 2))  # every bead within reach of every other
+    radii = np.full(90, 1.0)
+    assert _contact_ratio(resolve_contacts(pos, ContactRule(radii)), radii) >= 0.99
 
 
 def _grid(n, spacing):
