@@ -55,15 +55,19 @@ class CandidateSampler:
         """
         x0, y0, x1, y1 = self.window
         u = self.rng.random((count, 4))
-        return np.column_stack(
-            [x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1], 2.0 * math.pi * u[:, 2], u[:, 3]]
-        )
+        # In place, column by column: x0 + (x1 − x0) u bit for bit, without copies.
+        u[:, 0] *= x1 - x0
+        u[:, 0] += x0
+        u[:, 1] *= y1 - y0
+        u[:, 1] += y0
+        u[:, 2] *= 2.0 * math.pi
+        return u
 
     def _take(self, count: int) -> np.ndarray:
         """The next `count` raw rows of the stream (pending rows first)."""
         if len(self._pending) < count:
             fresh = self.raw(max(count - len(self._pending), _CHUNK))
-            self._pending = np.concatenate([self._pending, fresh])
+            self._pending = np.concatenate([self._pending, fresh]) if len(self._pending) else fresh
         rows, self._pending = self._pending[:count], self._pending[count:]
         return rows
 
@@ -111,8 +115,13 @@ class CandidateSampler:
             rows_all.append(rows)
             used += len(rows)
             have += len(ok)
-        self._last_rows = np.concatenate(rows_all) if rows_all else np.zeros((0, 4))
-        self._last_index = np.concatenate(index_all) if index_all else np.zeros(0, np.intp)
+        if len(rows_all) == 1:  # one pass (always when unconstrained): no copies
+            self._last_rows, self._last_index = rows_all[0], index_all[0]
+            if len(self._last_index) == len(self._last_rows):
+                return self._last_rows, used
+        else:
+            self._last_rows = np.concatenate(rows_all) if rows_all else np.zeros((0, 4))
+            self._last_index = np.concatenate(index_all) if index_all else np.zeros(0, np.intp)
         return self._last_rows[self._last_index], used
 
     def unread(self, used: int) -> None:

@@ -47,21 +47,41 @@ def locality_order(paths: np.ndarray) -> np.ndarray | None:
     None for small batches.
 
     A particle lands at R(θ)(p − c) in a candidate's frame, so candidates close in (c, θ)
-    read the same table cells: consecutive look-ups then hit the cache. The scores are
-    put back in the candidates' order afterwards, so nothing else changes.
+    read the same table cells: consecutive look-ups then hit the cache. The kernel takes
+    the candidates in this order and writes each score at its own index, so nothing else
+    changes.
 
     Args:
         paths: candidate paths [cx µm, cy µm, θ rad], shape (C, 3).
+
+    Returns:
+        A permutation of range(C), int32, or None.
     """
     if len(paths) < LOCALITY_MIN_CANDIDATES:
         return None
-    lo = paths[:, :2].min(axis=0)
-    span = np.maximum(paths[:, :2].max(axis=0) - lo, 1e-9)
-    cell = ((paths[:, :2] - lo) * ((_CELLS - 1e-6) / span)).astype(np.uint16)
+    # One strided pass per column (a 2-column reduction along axis 0 is ten times slower).
+    x, y = paths[:, 0], paths[:, 1]
+    key = _cells(x, x.min(), x.max()) * np.uint16(_CELLS)
+    key += _cells(y, y.min(), y.max())
+    key *= np.uint16(_CELLS)
     sector = (np.mod(paths[:, 2], 2 * math.pi) * (_CELLS / (2 * math.pi))).astype(np.uint16)
-    sector = np.minimum(sector, _CELLS - 1)
-    key = (cell[:, 0] * _CELLS + cell[:, 1]) * _CELLS + sector
-    return np.argsort(key.astype(np.uint16), kind="stable")
+    key += np.minimum(sector, np.uint16(_CELLS - 1))
+    return np.argsort(key, kind="stable").astype(np.int32)
+
+
+def _cells(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Which of `_CELLS` equal cells over [lo, hi] each value falls in, uint16."""
+    scale = (_CELLS - 1e-6) / max(hi - lo, 1e-9)
+    return ((values - lo) * scale).astype(np.uint16)
+
+
+def _distinct_counts(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the distinct scan counts, ascending; each candidate's index into them, int32)."""
+    first = counts[0]
+    if (counts == first).all():  # one duration: no sort
+        return counts[:1], np.zeros(len(counts), dtype=np.int32)
+    distinct, which = np.unique(counts, return_inverse=True)
+    return distinct, which.astype(np.int32)
 
 
 def score_candidates(
@@ -108,17 +128,18 @@ def score_candidates(
                 f"particles, got {N}"
             )
         capacity = next(c for c in _CAPACITIES if c >= N)
-    distinct, which = np.unique(counts, return_inverse=True)
+    distinct, which = _distinct_counts(counts)
     arrays, scans = cache.map_set(tuple(int(n) for n in distinct))
     order = locality_order(paths)
-    if order is not None:
-        paths, which = paths[order], which[order]
+    if order is None:
+        order = np.arange(C, dtype=np.int32)
     sigma = np.empty(C)
     c = cache.constants
     _ti_stepmap_eval.score(
         np.ascontiguousarray(particles),
         np.ascontiguousarray(paths),
-        np.ascontiguousarray(which, dtype=np.int32),
+        order,
+        which,
         targets,
         *arrays,
         scans,
@@ -128,9 +149,7 @@ def score_candidates(
         capacity,
         sigma,
     )
-    if order is not None:
-        unsorted = np.empty_like(sigma)
-        unsorted[order] = sigma
-        sigma = unsorted
-    safe = np.where(np.isnan(sigma), np.inf, sigma)
-    return CandidateScores(sigma, int(np.argmin(safe)))
+    best = int(np.argmin(sigma))  # numpy's argmin stops at the first NaN
+    if math.isnan(sigma[best]):
+        best = int(np.argmin(np.where(np.isnan(sigma), np.inf, sigma)))
+    return CandidateScores(sigma, best)

@@ -76,11 +76,13 @@ def _repulsion(px: ti.template(), py: ti.template(), n_part, cd2, eps):
 
 @ti.kernel
 def score(
-    particles: f64_2, paths: f64_2, which: i32_1, targets: f64_2,
+    particles: f64_2, paths: f64_2, order: i32_1, which: i32_1, targets: f64_2,
     coef: f32_1, grids: f64_2, index: i32_3, meta: f64_2, scans: f64_1,
     mp: f64_1, far: f64_1, weights: f64_1, capacity: ti.template(), sigma: f64_1,
 ):  # fmt: skip
-    """σ = γ·L + δ·V_LJ per candidate c after Φ of map which[c] (paper eqs. 5–7).
+    """σ = γ·L + δ·V_LJ per candidate c after Φ of map which[c] (paper eqs. 5–7), the
+    candidates taken in the order `order` (a permutation of range(C): neighbours in it
+    read neighbouring table cells; each σ lands at its own c).
 
     The coefficients are f32 (half the memory traffic of the look-ups; the sums and
     positions stay f64): their rounding moves a position by < 0.01 nm, far below the
@@ -95,7 +97,8 @@ def score(
     cd = weights[2]
     eps = weights[3]
     cd2 = cd * cd
-    for c in range(paths.shape[0]):
+    for k in range(order.shape[0]):
+        c = order[k]
         m = which[c]
         co, sn = path_rotation(paths, c)
         cx = paths[c, 0]
