@@ -1,8 +1,10 @@
-"""Targets that move with the outcome: a placed pattern or a contact pair, re-placed onto
+"""Targets that move with the outcome: a group of beads (a contact pair) re-placed onto
 each candidate's predicted positions before it is scored.
 
-A free placement (``"translate"``, ``"rigid"``) and a contact pair care about where the
-beads are relative to each other, not where the group sits. Scoring a candidate against
+A contact pair cares about where the beads are relative to each other, not where the
+pair sits. (A freely placed pattern is not aligned this way: the goal tracker holds its
+placement for the step, so that a candidate drifting the whole group pays for it;
+docs/objectives.md.) Scoring a candidate against
 targets fixed where the group is now would charge it for moving the whole group; instead
 `align_goal` places the group's targets onto each predicted outcome (the mean shift, and
 for a rigid group the 2-D Kabsch rotation; an anchor pulls the centre as in `place`), so

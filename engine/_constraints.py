@@ -44,7 +44,7 @@ class Constraints:
         zones: the protected zones.
         radii: each bead's radius [µm], shape (N,) (for keep-out).
         groups: beads whose targets are re-placed onto every candidate's outcome before
-            it is scored (`AlignedGroup`: a freely placed pattern, a contact pair). Not a
+            it is scored (`AlignedGroup`: the contact pairs). Not a
             constraint, but like the others a property of the stage the controller needs.
     """
 

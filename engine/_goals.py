@@ -10,7 +10,10 @@ step (for the controller: a transport path's target moves meanwhile):
 - a bead in a contact pair goes to the pair's midpoint ± (r_i + r_j + gap)/2 along the
   pair's current axis (its mean over the pairs it is in);
 - the other beads go to the stage's pattern, assigned and placed (`place`), or, with no
-  pattern, stay where they were when the stage began.
+  pattern, stay where they were when the stage began. A free placement is held while it
+  fits nearly as well as a fresh one (`replace_held`), so the beads steer to a pattern
+  that stands still; the controller scores its candidates against it like fixed targets,
+  so moving the whole group costs travel like any other move.
 
 A stage is done once its RMS has been below its `stop_rms` (and its paths have ended) for
 1 + `hold_steps` observations in a row; the last stage's end converges the run. The
@@ -26,7 +29,7 @@ from tvflow.core import Goal, Placement, Stage
 
 from ._alignment import AlignedGroup
 from ._constraints import Constraints
-from ._placement import place
+from ._placement import PlacedTargets, place, replace_held
 
 __all__ = ["GoalState", "GoalTracker"]
 
@@ -74,6 +77,7 @@ class GoalTracker:
         self._t0: float | None = None
         self._hold: np.ndarray | None = None
         self._rotation: float | None = None
+        self._fit: PlacedTargets | None = None
 
     @property
     def current(self) -> Stage:
@@ -92,33 +96,19 @@ class GoalTracker:
         )
 
     def _groups(self) -> tuple[AlignedGroup, ...]:
-        """The current stage's freely placed pattern and its contact pairs (joined where
-        they share a bead), as groups re-placed onto each candidate's outcome."""
-        stage = self.current
-        out = []
-        if stage.pattern is not None and stage.placement != Placement.FIXED.value:
-            driven = stage.driven()
-            free = [i for i in range(self.n) if i not in driven]
-            anchor = None if stage.anchor is None else np.asarray(stage.anchor, dtype=float)
-            if stage.anchor is None and stage.anchor_weight > 0:
-                anchor = stage.pattern.mean(axis=0)
-            if len(free) >= 2:
-                out.append(
-                    AlignedGroup(
-                        np.array(free),
-                        rigid=stage.placement == Placement.RIGID.value,
-                        anchor=anchor,
-                        anchor_weight=stage.anchor_weight,
-                    )
-                )
+        """The current stage's contact pairs (joined where they share a bead), as groups
+        re-placed onto each candidate's outcome. A freely placed pattern is not one: its
+        placement is chosen per observation (`_state`) and held for the step, so a
+        candidate that drifts or turns the whole group is charged for it (re-placing it
+        onto each outcome made group drift free, and the beads travelled 0.94× of fixed
+        placement's median instead of 0.90×, 20 seeds, docs/objectives.md)."""
         parts: list[set[int]] = []
-        for s in stage.contact:
+        for s in self.current.contact:
             for i, j in s.pairs.tolist():
                 hit = [p for p in parts if i in p or j in p]
                 merged = {i, j}.union(*hit)
                 parts = [p for p in parts if p not in hit] + [merged]
-        out.extend(AlignedGroup(np.array(sorted(p)), rigid=True) for p in parts)
-        return tuple(out)
+        return tuple(AlignedGroup(np.array(sorted(p)), rigid=True) for p in parts)
 
     def observe(self, positions, time: float, *, period: float) -> GoalState:
         """The goal for an observation at `time` [s]; advances the stage once held.
@@ -152,6 +142,7 @@ class GoalTracker:
         self._hold = p.copy()
         self.held = 0
         self._rotation = None
+        self._fit = None
 
     def _state(self, p: np.ndarray, time: float, period: float) -> GoalState:
         stage = self.current
@@ -173,6 +164,17 @@ class GoalTracker:
                 anchor_weight=stage.anchor_weight,
                 start_rotation=self._rotation,
             )
+            if self._fit is not None and stage.placement != Placement.FIXED.value:
+                fit = replace_held(
+                    p[free],
+                    stage.pattern,
+                    self._fit,
+                    fit,
+                    fixed_assignment=self.goal.fixed_assignment,
+                    anchor=stage.anchor,
+                    anchor_weight=stage.anchor_weight,
+                )
+            self._fit = fit
             self._rotation = fit.rotation
             now[free] = fit.targets
             assignment[free] = fit.assignment

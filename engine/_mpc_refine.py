@@ -36,7 +36,7 @@ class SegmentRefinement:
     _allowed: Any  # `SegmentChecks._allowed(p, paths)`: (M,) bool, the paths it lets through
 
     def _aligned(self, final, goal):
-        """The goal with each placed pattern and contact pair re-placed onto `final`
+        """The goal with each contact pair (each `AlignedGroup`) re-placed onto `final`
         (..., N, 2) (`align_goal`); `goal` itself without such groups."""
         groups = self.constraints.groups
         return align_goal(final, goal, groups) if groups else goal

@@ -25,7 +25,7 @@ from tvflow.core import Placement, finite_real, member
 
 from ._assignment import assign
 
-__all__ = ["PlacedTargets", "place", "placed_points"]
+__all__ = ["PlacedTargets", "place", "placed_points", "replace_held"]
 
 RESTARTS = 16
 """Starting angles of the "rigid" search, evenly spaced over [0, 2π). Eight missed the
@@ -35,6 +35,14 @@ global optimum of a 3 × 3 grid for 2 of 40 random starts (cost up to 1.11×, ag
 
 ROUNDS_MAX = 20
 """Most assignment ↔ placement alternations per start."""
+
+HOLD_TOLERANCE = 0.25
+"""A run keeps its placement (`replace_held`) until a new fit costs less than the held one
+by more than this fraction of the new cost (hysteresis). The beads then steer to a
+placement that stands still instead of chasing one re-fitted to every observation: over 20
+random starts of 3 × 3 beads in a 30 µm square the median travel against fixed placement
+went 0.905× (re-placed every step) → 0.904×, less than fixed in 16 seeds instead of 14, at
+the same median steps (docs/objectives.md, "Measured")."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,3 +173,29 @@ def _alternate(p, q, p_c, q_c, centre, theta, fixed, anchor, weight) -> PlacedTa
     pts = placed_points(q, centre, theta)
     t = pts[pi]
     return PlacedTargets(t, pi, pts, np.array(centre), theta, _cost(p, t, centre, anchor, weight))
+
+
+def replace_held(
+    positions,
+    pattern,
+    held: PlacedTargets,
+    fresh: PlacedTargets,
+    *,
+    fixed_assignment: bool = False,
+    anchor=None,
+    anchor_weight: float = 0.0,
+    tolerance: float = HOLD_TOLERANCE,
+) -> PlacedTargets:
+    """`fresh` (this observation's fit) or `held` (the placement steered to so far),
+    re-assigned to `positions` (N, 2) [µm]: the held one while its cost is at most
+    (1 + `tolerance`) × the fresh one's (the anchor term included, with the anchor and
+    weight of `place`)."""
+    p = np.asarray(positions, dtype=np.float64)
+    q = np.asarray(pattern, dtype=np.float64)
+    a = q.mean(axis=0) if anchor is None else np.asarray(anchor, dtype=np.float64)
+    pts = placed_points(q, held.centre, held.rotation)
+    pi = np.arange(len(p)) if fixed_assignment else assign(p, pts, solver="scipy")
+    cost = _cost(p, pts[pi], held.centre, a, anchor_weight)
+    if cost > (1.0 + tolerance) * fresh.cost + 1e-12:
+        return fresh
+    return PlacedTargets(pts[pi], pi, pts, np.array(held.centre), held.rotation, cost)

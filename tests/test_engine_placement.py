@@ -207,3 +207,35 @@ def test_rigid_placement_of_a_3x3_grid_is_the_scanned_optimum(half):
         p = np.random.default_rng(seed).uniform(-half, half, (9, 2))
         got = place(p, q, placement="rigid")
         assert got.cost == pytest.approx(_scan_rigid(p, q), rel=1e-9, abs=1e-9), seed
+
+
+def _held_cost(p, q, centre, rotation):
+    """Σ |p − placed|² of a given placement under its best assignment, by every
+    permutation (the reference for `replace_held`)."""
+    pts = placed_points(q, centre, rotation)
+    return min(
+        float(np.sum((p - pts[list(perm)]) ** 2)) for perm in itertools.permutations(range(len(p)))
+    )
+
+
+def test_a_held_placement_stays_until_a_fresh_fit_is_clearly_better():
+    """The hysteresis of free placement: the held placement (re-assigned) is kept while
+    its cost is within the tolerance of the fresh fit's, else the fresh fit wins."""
+    from tvflow.engine.goals import replace_held
+
+    q = ring_positions(5, 8.0)
+    rng = np.random.default_rng(4)
+    held = place(placed_points(q, (0.0, 0.0), 0.3), q, placement="rigid")
+    # Beads a little off the held pattern, shuffled: the held one is kept, re-assigned.
+    p = placed_points(q, (0.5, -0.3), 0.35)[rng.permutation(5)] + rng.normal(0, 0.3, (5, 2))
+    fresh = place(p, q, placement="rigid")
+    want = _held_cost(p, q, held.centre, held.rotation)
+    assert want > 1.2 * fresh.cost  # the fresh fit is clearly better
+    edge = want / fresh.cost - 1.0  # kept while cost ≤ (1 + tolerance) × the fresh cost
+    got = replace_held(p, q, held, fresh, tolerance=1.001 * edge)
+    assert got.rotation == held.rotation and got.cost == pytest.approx(want, rel=1e-12)
+    np.testing.assert_allclose(got.centre, held.centre)
+    np.testing.assert_allclose(got.targets, got.points[got.assignment])
+    assert sorted(got.assignment.tolist()) == list(range(5))
+    # Just below that tolerance the fresh fit wins.
+    assert replace_held(p, q, held, fresh, tolerance=0.999 * edge) is fresh

@@ -148,9 +148,11 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
 
 
 def test_tvflow_run_steers_to_the_scenario_goal_and_replays(tmp_path):
-    """A goal beyond fixed targets (issue 20) on the rig: the pattern is placed freely at
-    every step (centred on the observed beads, the pattern's 10 µm kept), and the
-    recording replays identically."""
+    """A goal beyond fixed targets (issue 20) on the rig: the pattern is placed freely
+    (the pattern's 10 µm kept): first on the observed beads' centroid, then at every step
+    either re-fitted there or the last placement held, while it costs at most 1.25× the
+    best fit (for two beads d apart that is (d − 10)² / 2 µm²); the recording replays
+    identically."""
     import numpy as np
     from tvflow._cli import main
 
@@ -163,9 +165,19 @@ def test_tvflow_run_steers_to_the_scenario_goal_and_replays(tmp_path):
     placed = json.loads(out.read_text())["placement_history"]
     steps = [json.loads(s) for s in record.read_text().splitlines()[1:-1]]
     assert len(placed) == len(steps) == 4
+    last = None
     for p, s in zip(placed, steps, strict=True):
-        np.testing.assert_allclose(p["centre_um"], np.mean(s["observed_um"], axis=0), atol=1e-9)
-        assert np.hypot(*np.subtract(*p["points_um"])) == pytest.approx(10.0, abs=1e-9)
+        obs = np.array(s["observed_um"])
+        pts = np.array(p["points_um"])
+        assert np.hypot(*np.subtract(*pts)) == pytest.approx(10.0, abs=1e-9)
+        if last is None or not np.allclose(p["centre_um"], last["centre_um"], atol=1e-12):
+            np.testing.assert_allclose(p["centre_um"], obs.mean(axis=0), atol=1e-9)
+        else:
+            np.testing.assert_allclose(pts, last["points_um"], atol=1e-12)
+            held = min(np.sum((obs - pts) ** 2), np.sum((obs - pts[::-1]) ** 2))
+            best = (np.hypot(*np.subtract(*obs)) - 10.0) ** 2 / 2.0
+            assert held <= 1.25 * best + 1e-9
+        last = p
     rep = tmp_path / "replay.json"
     assert main(["replay", str(record), "--json", str(rep), "--no-rerun"]) == 0
     assert json.loads(rep.read_text())["replay_match_history"] == [True] * 4

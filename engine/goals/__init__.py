@@ -18,7 +18,7 @@ Typical use::
 
 from .._constraints import Constraints, zone_peak_rise
 from .._goals import GoalState, GoalTracker
-from .._placement import PlacedTargets, place, placed_points
+from .._placement import PlacedTargets, place, placed_points, replace_held
 
 __all__ = [
     "Constraints",
@@ -27,5 +27,6 @@ __all__ = [
     "PlacedTargets",
     "place",
     "placed_points",
+    "replace_held",
     "zone_peak_rise",
 ]
