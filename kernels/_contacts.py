@@ -107,10 +107,70 @@ def advance_with_contacts(
     n = count("scan_count", scan_count, lo=0)
     k = count("record_every", record_every, lo=0)
     row = np.asarray(path, dtype=np.float64).reshape(3)
+    if len(pos) != len(rule.radii):
+        raise ValueError(f"positions hold {len(pos)} beads, the rule {len(rule.radii)} radii")
     if len(pos) < 2:  # nothing to collide with
         return _alone(model, pos, row, n, k)
-    end, frames = _launch(model, pos, row, n, rule, k)
+    done, pos, before = _free_stretch(model, pos, row, n, rule, k)
+    if done == n and done > 0:  # no pair could touch: the points' run is the answer
+        return (pos, before) if k else pos
+    end, frames = _launch(model, pos, row, n - done, rule, k)
+    if k and before is not None:
+        frames = np.concatenate([before[:, :-1], frames], axis=1)
     return (end, frames) if k else end
+
+
+PROBE = 32
+"""Scans between the frames of a free run (`_free_stretch`) at most."""
+
+
+def _free_stretch(model, pos: np.ndarray, row: np.ndarray, n: int, rule: ContactRule, k: int):
+    """The scans from the start in which no pair can touch, run as points in one parallel
+    launch: (scans done, a multiple of k; positions (N, 2) then; their frames every k
+    (N, done // k + 1, 2), or None when k = 0 or none were done).
+
+    Where no pair is within R_i + R_j + `SKIN` at the start, the model runs all n scans,
+    recording every r ≤ `PROBE` scans (r divides k); the stretch ends at the first
+    interval in which a pair comes within its contact distance plus 1.5 × the two beads'
+    largest moves over an interval (`_first_touch`)."""
+    from scipy.spatial import cKDTree
+
+    radii = rule.radii
+    pairs = cKDTree(pos).query_pairs(2.0 * float(radii.max()) + SKIN, output_type="ndarray")
+    if n == 0 or (len(pairs) and (_pair_gaps(pos[None], radii, pairs) < SKIN).any()):
+        return 0, pos, None
+    r = max(d for d in range(1, PROBE + 1) if (k or PROBE) % d == 0)
+    end, hist = model.trajectories(pos, row[None], scan_count=n, record_every=r)
+    hist = np.concatenate([hist[0], end[0][:, None]], axis=1) if n % r else hist[0]
+    f = _first_touch(hist, radii)
+    done = n if f is None else min(n, f * r) // (k or 1) * (k or 1)
+    last = end[0] if done == n else hist[:, done // r]
+    if not k or done == 0:
+        return done, last, None
+    return done, last, hist[:, : done // r + 1 : k // r]
+
+
+def _pair_gaps(frames: np.ndarray, radii: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Surface gaps r_ij − R_i − R_j [µm] of `pairs` (P, 2) in frames (F, N, 2): (F, P)."""
+    d = frames[:, pairs[:, 0]] - frames[:, pairs[:, 1]]
+    return np.linalg.norm(d, axis=-1) - radii[pairs[:, 0]] - radii[pairs[:, 1]]
+
+
+def _first_touch(hist: np.ndarray, radii: np.ndarray) -> int | None:
+    """The first interval f of the frames (N, F, 2) in which a pair may touch (its gap at
+    frame f ≤ 1.5 × the two beads' largest moves between frames), or None."""
+    t = np.ascontiguousarray(np.moveaxis(hist, 2, 0))  # (2, N, F): fast reductions
+    moves = np.hypot(*np.diff(t, axis=2)).max(axis=1)  # (N,)
+    reach = radii + 1.5 * moves
+    lo, hi = t.min(axis=2) - reach, t.max(axis=2) + reach  # (2, N) boxes
+    near = ((lo[:, :, None] <= hi[:, None, :]) & (lo[:, None, :] <= hi[:, :, None])).all(axis=0)
+    i, j = np.nonzero(np.triu(near, 1))
+    if not len(i):
+        return None
+    gaps = np.hypot(*(t[:, i] - t[:, j])) - (radii[i] + radii[j])[:, None]  # (P, F)
+    touch = gaps <= 1.5 * (moves[i] + moves[j])[:, None]
+    frames = np.flatnonzero(touch.any(axis=0))
+    return int(frames[0]) if len(frames) else None
 
 
 def _alone(model, pos: np.ndarray, row: np.ndarray, n: int, k: int):
@@ -148,7 +208,7 @@ def _launch(model, pos: np.ndarray, path: np.ndarray, n: int, rule: ContactRule,
     while True:
         end = pos.copy()
         info = np.zeros(4, dtype=np.int32)
-        work = np.zeros((beads, 6))
+        work = np.zeros((beads, 8))
         nb = np.zeros((beads, cap + 1), dtype=np.int32)
         _ti_contacts.make(real)(
             end, path.reshape(1, 3), n, k, radii, _mobility(rule), moving, settings,

@@ -10,7 +10,8 @@ frame (contacts do not depend on the frame):
    record a frame where one falls (chunks never straddle one).
 
 Projection: Gauss–Seidel sweeps over the neighbour pairs, in a fixed order (so the result
-is deterministic): an overlapping pair (i, j), centres r apart with r < s = R_i + R_j,
+is deterministic; a sweep skips the pairs of which neither bead moved since their last
+check): an overlapping pair (i, j), centres r apart with r < s = R_i + R_j,
 moves i by w_i (s − r) along (x_i − x_j)/r and j the other way by w_j (s − r),
 w_i = m_i / (m_i + m_j) from the mobilities m (½ for equal ones, 0 for a bead stuck to the
 glass against a free one, ½ again between two stuck ones); sweeps end once one finds no
@@ -41,9 +42,10 @@ i32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
 BIG = 1e300
 T = ti.template()
 
-# Columns of `work` (N, 6): path-frame position, position at the last build, last
-# chunk's displacement by the flow.
-QX, QY, BX, BY, DX, DY = range(6)
+# Columns of `work` (N, 8): path-frame position, position at the last build, last
+# chunk's displacement by the flow, whether the bead's pairs are checked in this sweep and
+# in the next one (it moved since their last check).
+QX, QY, BX, BY, DX, DY, ACT, NEXT = range(8)
 # Entries of `rule` (4,) and `info` (4,).
 LIMIT, APPROACH, SKIN, MAX_SWEEPS = range(4)
 OVERFLOW, CHUNKS, SWEEPS, UNRESOLVED = range(4)
@@ -141,7 +143,8 @@ def _moved(work: T):
 
 @ti.func
 def _sweep(work: T, radii: T, mobility: T, nb: T):
-    """One Gauss–Seidel sweep over the listed pairs (i < j); the largest overlap met [µm]."""
+    """One Gauss–Seidel sweep over the listed pairs (i < j) with a bead that moved since
+    their last check (the others cannot have changed); the largest overlap met [µm]."""
     worst = 0.0
     for i in range(work.shape[0]):
         for t in range(nb[i, 0]):
@@ -150,7 +153,7 @@ def _sweep(work: T, radii: T, mobility: T, nb: T):
             ey = work[i, QY] - work[j, QY]
             s = radii[i] + radii[j]
             r2 = ex * ex + ey * ey
-            if j > i and r2 < s * s:
+            if j > i and work[i, ACT] + work[j, ACT] > 0.0 and r2 < s * s:
                 r = ti.sqrt(r2)
                 ux, uy = -1.0, 0.0  # coincident centres: split along x
                 if r > 1e-12:
@@ -164,7 +167,18 @@ def _sweep(work: T, radii: T, mobility: T, nb: T):
                 work[i, QY] += wi * overlap * uy
                 work[j, QX] -= (1.0 - wi) * overlap * ux
                 work[j, QY] -= (1.0 - wi) * overlap * uy
+                work[i, ACT], work[j, ACT], work[i, NEXT], work[j, NEXT] = 1.0, 1.0, 1.0, 1.0
+    for i in range(work.shape[0]):
+        work[i, ACT] = work[i, NEXT]
+        work[i, NEXT] = 0.0
     return worst
+
+
+@ti.func
+def _activate(work: T):
+    """Every bead's pairs checked in the next sweep."""
+    for i in range(work.shape[0]):
+        work[i, ACT] = 1.0
 
 
 @ti.func
@@ -174,6 +188,7 @@ def _project(work: T, radii: T, mobility: T, nb: T, cells: T, rule: T, info: T):
     skin = rule[SKIN]
     if _moved(work) > 0.5 * skin:
         info[OVERFLOW] |= _build(work, radii, nb, cells, skin)
+    _activate(work)
     done = 0
     sweeps = 0
     while done == 0:
@@ -181,6 +196,7 @@ def _project(work: T, radii: T, mobility: T, nb: T, cells: T, rule: T, info: T):
         sweeps += 1
         if _moved(work) > 0.5 * skin:
             info[OVERFLOW] |= _build(work, radii, nb, cells, skin)
+            _activate(work)
         elif worst <= rule[LIMIT]:
             done = 1
         if sweeps >= ti.cast(rule[MAX_SWEEPS], ti.i32) and done == 0:

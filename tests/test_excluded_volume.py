@@ -77,6 +77,14 @@ def test_a_head_on_push_matches_a_scan_by_scan_reference(mode):
     end, frames = advance_with_contacts(model, start, path, n, rule, record_every=10)
     free = model.trajectories(start, path[None], scan_count=n)[0]
     assert np.linalg.norm(free[0] - free[1]) < 2.8
+    np.testing.assert_allclose(end, _two_spheres_scan_by_scan(model, start, path, n), atol=2e-3)
+    gaps = [np.linalg.norm(frames[0, k] - frames[1, k]) for k in range(frames.shape[1])]
+    assert min(gaps) >= 2.97
+
+
+def _two_spheres_scan_by_scan(model, start, path, n):
+    """Two 3 µm beads after n scans, one scan at a time, each followed by the analytic
+    projection of the pair."""
     ref = start.copy()
     for _ in range(n):
         ref = model.trajectories(ref, path[None], scan_count=1)[0]
@@ -85,9 +93,25 @@ def test_a_head_on_push_matches_a_scan_by_scan_reference(mode):
         if r < 3.0:
             ref[0] += 0.5 * (3.0 - r) * d / r
             ref[1] -= 0.5 * (3.0 - r) * d / r
-    np.testing.assert_allclose(end, ref, atol=2e-3)
-    gaps = [np.linalg.norm(frames[0, k] - frames[1, k]) for k in range(frames.shape[1])]
-    assert min(gaps) >= 2.97
+    return ref
+
+
+def test_a_collision_from_afar_runs_as_points_until_the_beads_meet(model):
+    # 8 µm apart on the path's axis, the front bead runs into the one behind after ~800
+    # scans (points would come within 2.1 µm).
+    start = np.array([[0.0, 0.0], [-8.0, 0.05]])
+    path = np.array([0.0, 0.0, 0.0])
+    n = 1500
+    free = model.trajectories(start, path[None], scan_count=n, record_every=10)[1][0]
+    d = np.linalg.norm(free[0] - free[1], axis=1)
+    assert d.min() < 2.2
+    end, frames = advance_with_contacts(
+        model, start, path, n, ContactRule(np.full(2, 1.5)), record_every=10
+    )
+    apart = int(np.argmax(d < 3.0))  # the first frame at which points overlap
+    np.testing.assert_array_equal(frames[:, : apart - 5], free[:, : apart - 5])
+    assert _frame_ratios(frames, np.full(2, 1.5)).min() >= 0.99
+    np.testing.assert_allclose(end, _two_spheres_scan_by_scan(model, start, path, n), atol=2e-3)
 
 
 def _frame_ratios(frames, radii):
