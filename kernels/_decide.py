@@ -129,7 +129,7 @@ def score_candidates(
             )
         capacity = next(c for c in _CAPACITIES if c >= N)
     distinct, which = _distinct_counts(counts)
-    arrays, scans = cache.map_set(tuple(int(n) for n in distinct))
+    arrays, scans, tail = cache.map_set(tuple(int(n) for n in distinct))
     order = locality_order(paths)
     if order is None:
         order = np.arange(C, dtype=np.int32)
@@ -145,6 +145,7 @@ def score_candidates(
         scans,
         c.multipole,
         c.far,
+        tail,
         np.array([gamma, delta, cd, eps]),
         capacity,
         sigma,

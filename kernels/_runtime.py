@@ -121,3 +121,8 @@ def to_device(array, dtype=None):
     nd = ti.ndarray(dtype=kind, shape=a.shape)
     nd.from_numpy(a)
     return nd
+
+
+def to_host(array) -> np.ndarray:
+    """A NumPy copy of a Taichi ndarray (`to_device`'s inverse)."""
+    return np.asarray(array.to_numpy())

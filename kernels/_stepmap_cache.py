@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _stepmap_disk as disk
-from ._runtime import to_device
+from ._runtime import to_device, to_host
 from ._stepmap import MapConstants, StepMap, StepMapOptions
 
 ESTIMATE_GROWTH = 30.0
@@ -74,6 +74,7 @@ class StepMapCache:
         self.store = store if store is not None else MapStore(int(options.memory_limit_mb * 2**20))
         self._builder = None
         self._sets: dict[tuple[int, ...], tuple] = {}
+        self._tails: dict[int, np.ndarray] = {}
         self._keys: dict[int, tuple[int, str]] = {}
         self._field_key = json.dumps(constants.field_doc(), sort_keys=True)
 
@@ -253,14 +254,15 @@ class StepMapCache:
             m._device = _upload_set(m.coefficients, m.grids, m.index[None], m.meta[None])
         return m._device
 
-    def map_set(self, counts: tuple[int, ...]) -> tuple[tuple, np.ndarray]:
+    def map_set(self, counts: tuple[int, ...]) -> tuple[tuple, np.ndarray, object]:
         """The maps of `counts` as one set on the device, for one scoring kernel call:
-        ((coefficients f32, grids, index (J, ny, nx), meta (J, 5)), scan counts (J,))."""
+        ((coefficients f32, grids, index (J, ny, nx), meta (J, 5)), scan counts (J,),
+        far-field tail rows (J, TAIL_COLUMNS) on the device, see `_far_tail`)."""
         maps = [self.get(n) for n in counts]
         ident = tuple(id(m) for m in maps)
         held = self._sets.get(counts)
         if held is not None and held[0] == ident:
-            return held[1], held[2]
+            return held[1], held[2], held[3]
         if len(maps) == 1:
             m = maps[0]
             arrays = _upload_set(
@@ -290,10 +292,30 @@ class StepMapCache:
                 coef_dtype=np.float32,
             )
         scans = np.array([float(n) for n in counts])
+        tail = to_device(np.stack([self.tail_row(n) for n in counts]), np.float64)
         if len(self._sets) > 8:
             self._sets.clear()
-        self._sets[counts] = (ident, arrays, scans)
-        return arrays, scans
+        self._sets[counts] = (ident, arrays, scans, tail)
+        return arrays, scans, tail
+
+    def tail_row(self, scan_count: int) -> np.ndarray:
+        """The closed-form far-field tail of the map for `scan_count` (`_far_tail`),
+        computed once per scan count."""
+        row = self._tails.get(scan_count)
+        if row is None:
+            from . import _ti_stepmap_eval
+            from ._far_tail import check_rings, tail_coefficients, with_radius
+
+            c = self.constants
+            row = tail_coefficients(to_host(c.multipole), to_host(c.far), scan_count)
+            rings = check_rings(c, row)
+            err = np.empty(rings.shape[0] * rings.shape[1])
+            points = np.ascontiguousarray(rings.reshape(-1, 2))
+            _ti_stepmap_eval.tail_errors(
+                points, row[None], int(scan_count), c.multipole, c.far, err
+            )
+            row = self._tails[scan_count] = with_radius(row, rings, err)
+        return row
 
     def trajectories(self, particles, paths, n: int, repeats: int = 1) -> np.ndarray:
         """Lab positions after `repeats` × Φ_n, shape (C, N, 2)."""

@@ -11,6 +11,7 @@ Every function takes the floating-point type of its arithmetic as its last argum
 
 import taichi as ti
 
+from ._far_tail import TAIL_FIRST, TAIL_TERMS
 from ._quadrature import S_MAX, TAYLOR_DEGREE
 from ._ti_spline import sample_table
 
@@ -124,7 +125,8 @@ def field_table(x, y, tab: ti.template(), mp: ti.template(), geo, dt: ti.templat
 
 
 @ti.func
-def _far_field(qx, qy, mp: ti.template(), far: ti.template()):
+def far_scan(qx, qy, mp: ti.template(), far: ti.template()):
+    """The displacement [µm] of one scan at q beyond the near field, scale · ∫A²F."""
     fr, fi = field_far(qx, qy, mp, far[0], far[1], f64)
     return far[2] * fr, far[2] * fi
 
@@ -133,11 +135,73 @@ def _far_field(qx, qy, mp: ti.template(), far: ti.template()):
 def far_step(qx, qy, steps, mp: ti.template(), far: ti.template()):
     """q [µm] after one RK4 step of the scan-averaged flow dq/dk = v ΔX(q) over k = 0 … steps
     (multipole series mp, far = [a², Y, scale], scale = −(C/4) v)."""
-    k1x, k1y = _far_field(qx, qy, mp, far)
-    k2x, k2y = _far_field(qx + 0.5 * steps * k1x, qy + 0.5 * steps * k1y, mp, far)
-    k3x, k3y = _far_field(qx + 0.5 * steps * k2x, qy + 0.5 * steps * k2y, mp, far)
-    k4x, k4y = _far_field(qx + steps * k3x, qy + steps * k3y, mp, far)
+    k1x, k1y = far_scan(qx, qy, mp, far)
+    k2x, k2y = far_scan(qx + 0.5 * steps * k1x, qy + 0.5 * steps * k1y, mp, far)
+    k3x, k3y = far_scan(qx + 0.5 * steps * k2x, qy + 0.5 * steps * k2y, mp, far)
+    k4x, k4y = far_scan(qx + steps * k3x, qy + steps * k3y, mp, far)
     return (
         qx + steps / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
         qy + steps / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y),
     )
+
+
+# -- the far field over many scans in closed form (`_far_tail`), f64
+
+
+@ti.func
+def _cmul(ar, ai, br, bi):
+    return ar * br - ai * bi, ar * bi + ai * br
+
+
+@ti.func
+def far_tail(qx, qy, tail: ti.template(), m):
+    """q [µm] after the scans of map m by the closed-form tail (row m of `tail`, layout
+    in `_far_tail`): four series in s = 1/w² give g_k = n S G^(k)(w), k = 0 … 3, and D
+    their Taylor series in the scan count. No table is read."""
+    terms = ti.static(TAIL_TERMS)
+    inv_r2 = 1.0 / (qx * qx + qy * qy)
+    ur = qx * inv_r2  # u = 1/w = q/|q|²
+    ui = qy * inv_r2
+    sr, si = _cmul(ur, ui, ur, ui)
+    # Horner in s for the four polynomials P_k (k = 0 … 3), coefficients from column 5;
+    # P_k's term in D is ~(|D|/r)^k smaller, so it keeps `terms` − k of its terms
+    pr = ti.Vector([tail[m, TAIL_FIRST + k * terms + terms - 1 - k] for k in range(4)], dt=f64)
+    pi = ti.Vector.zero(f64, 4)
+    for jj in ti.static(range(terms - 1)):
+        j = ti.static(terms - 2 - jj)
+        for k in ti.static(range(4)):
+            if ti.static(j < terms - 1 - k):
+                pr[k], pi[k] = _cmul(pr[k], pi[k], sr, si)
+                pr[k] += tail[m, TAIL_FIRST + k * terms + j]
+    usr, usi = _cmul(ur, ui, sr, si)
+    s2r, s2i = _cmul(sr, si, sr, si)
+    us2r, us2i = _cmul(usr, usi, sr, si)
+    g0r, g0i = _cmul(sr, si, pr[0], pi[0])  # g0 = s P0
+    g1r, g1i = _cmul(usr, usi, pr[1], pi[1])  # g1 = u s P1
+    g2r, g2i = _cmul(s2r, s2i, pr[2], pi[2])  # g2 = s² P2
+    g3r, g3i = _cmul(us2r, us2i, pr[3], pi[3])  # g3 = u s² P3
+    # conjugates: h0 = ḡ0, h1 = ḡ1
+    h0r, h0i = g0r, -g0i
+    h1r, h1i = g1r, -g1i
+    m1 = g1r * g1r + g1i * g1i
+    # second and third order: g1 ḡ0, |g1|² g0, g2 ḡ0²
+    ar, ai = _cmul(g1r, g1i, h0r, h0i)
+    b0r, b0i = _cmul(h0r, h0i, h0r, h0i)
+    br, bi = _cmul(g2r, g2i, b0r, b0i)
+    dx = g0r + tail[m, 1] * ar + tail[m, 2] * m1 * g0r + tail[m, 3] * br
+    dy = g0i + tail[m, 1] * ai + tail[m, 2] * m1 * g0i + tail[m, 3] * bi
+    # fourth order: g3 ḡ0³ + 3 g0 g2 ḡ0 ḡ1 + g0² g1 ḡ2 + g1² ḡ0 ḡ1
+    e1r, e1i = _cmul(g3r, g3i, b0r, b0i)
+    e1r, e1i = _cmul(e1r, e1i, h0r, h0i)
+    f0r, f0i = _cmul(h0r, h0i, h1r, h1i)  # ḡ0 ḡ1
+    e2r, e2i = _cmul(g0r, g0i, g2r, g2i)
+    e2r, e2i = _cmul(e2r, e2i, f0r, f0i)
+    e3r, e3i = _cmul(g0r, g0i, g0r, g0i)
+    e3r, e3i = _cmul(e3r, e3i, g1r, g1i)
+    e3r, e3i = _cmul(e3r, e3i, g2r, -g2i)
+    e4r, e4i = _cmul(g1r, g1i, g1r, g1i)
+    e4r, e4i = _cmul(e4r, e4i, f0r, f0i)
+    c4 = tail[m, 4]
+    dx += c4 * (e1r + 3.0 * e2r + e3r + e4r)
+    dy += c4 * (e1i + 3.0 * e2i + e3i + e4i)
+    return qx + dx, qy + dy

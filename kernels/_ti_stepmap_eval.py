@@ -9,6 +9,7 @@ mp is the multipole series and far = [a², Y, scale] (see `_ti_stepmap`).
 
 import taichi as ti
 
+from ._ti_field import far_scan, far_tail
 from ._ti_paths import path_rotation, to_lab_frame, to_path_frame
 from ._ti_stepmap import apply, jacobian
 from ._ti_types import f32_1, f64_1, f64_2, f64_3, f64_4, i32_1, i32_3
@@ -78,15 +79,18 @@ def _repulsion(px: ti.template(), py: ti.template(), n_part, cd2, eps):
 def score(
     particles: f64_2, paths: f64_2, order: i32_1, which: i32_1, targets: f64_2,
     coef: f32_1, grids: f64_2, index: i32_3, meta: f64_2, scans: f64_1,
-    mp: f64_1, far: f64_1, weights: f64_1, capacity: ti.template(), sigma: f64_1,
+    mp: f64_1, far: f64_1, tail: f64_2, weights: f64_1, capacity: ti.template(),
+    sigma: f64_1,
 ):  # fmt: skip
     """σ = γ·L + δ·V_LJ per candidate c after Φ of map which[c] (paper eqs. 5–7), the
     candidates taken in the order `order` (a permutation of range(C): neighbours in it
     read neighbouring table cells; each σ lands at its own c).
 
-    The coefficients are f32 (half the memory traffic of the look-ups; the sums and
-    positions stay f64): their rounding moves a position by < 0.01 nm, far below the
-    map's 1 nm. weights = [γ, δ, 2d, ε]; targets[i] is particle i's (assigned) target. With
+    Map m's points with |q|² >= tail[m, 0] move by the closed-form far-field tail
+    (`_far_tail`, within 0.002 nm) instead of a look-up. The coefficients are f32 (half
+    the memory traffic of the look-ups; the sums and positions stay f64): their rounding
+    moves a position by < 0.01 nm, far below the map's 1 nm. weights = [γ, δ, 2d, ε];
+    targets[i] is particle i's (assigned) target. With
     capacity = 0, L only (δ is ignored); else the final positions stay in a local
     array of `capacity` >= N entries for the pair term. Nothing of shape (C, N, 2)
     is written.
@@ -108,7 +112,10 @@ def score(
         py = ti.Vector.zero(f64, max(capacity, 1))
         for i in range(n_part):
             qx, qy = to_path_frame(co, sn, cx, cy, particles[i, 0], particles[i, 1])
-            qx, qy = apply((coef, grids, index, meta), m, scans[m], qx, qy, mp, far)
+            if qx * qx + qy * qy >= tail[m, 0]:
+                qx, qy = far_tail(qx, qy, tail, m)
+            else:
+                qx, qy = apply((coef, grids, index, meta), m, scans[m], qx, qy, mp, far)
             lx, ly = to_lab_frame(co, sn, cx, cy, qx, qy)
             ex = lx - targets[i, 0]
             ey = ly - targets[i, 1]
@@ -120,3 +127,18 @@ def score(
         if ti.static(capacity > 0):
             s += delta * _repulsion(px, py, n_part, cd2, eps)
         sigma[c] = s
+
+
+@ti.kernel
+def tail_errors(points: f64_2, tail: f64_2, scans: i32, mp: f64_1, far: f64_1, out: f64_1):
+    """|far tail − `scans` steps of the discrete far-field flow| [µm] at path-frame points
+    (M, 2), for the tail row tail[0] (see `_far_tail.tail_row`)."""
+    for p in range(points.shape[0]):
+        x = points[p, 0]
+        y = points[p, 1]
+        for _ in range(scans):
+            dx, dy = far_scan(x, y, mp, far)
+            x += dx
+            y += dy
+        tx, ty = far_tail(points[p, 0], points[p, 1], tail, 0)
+        out[p] = ti.sqrt((tx - x) ** 2 + (ty - y) ** 2)
