@@ -19,8 +19,10 @@ measured on rings of points (`check_rings`, `with_radius`; `StepMapCache.tail_ro
 runs the check).
 
 A map's row of the tail array (f64, `TAIL_COLUMNS`):
-    [R², c2, c3a, c3b, c4, P0 (TAIL_TERMS), P1, P2, P3]
-R² [µm²]: the tail serves |q|² >= R² (+inf: never); P_k are the coefficients of
+    [R², R4², c2, c3a, c3b, c4, P0 (TAIL_TERMS), P1, P2, P3]
+R² [µm²]: the tail serves |q|² >= R² (+inf: never); the fourth order is added where
+|q|² < R4² (beyond, the third order alone is within the tolerance); P_k are the
+coefficients of
 g0 = s P0(s), g1 = u s P1(s), g2 = s² P2(s), g3 = u s² P3(s), u = 1/w.
 """
 
@@ -33,8 +35,10 @@ import numpy as np
 TAIL_TERMS = 5
 """Terms of each series in s = 1/w² (|l² s| <= 0.04 where the tail serves: 5 terms reach
 1e-8 relative)."""
-TAIL_FIRST = 5
+TAIL_FIRST = 6
 """Column of the first series coefficient in a tail row."""
+FOURTH_NEVER, FOURTH_ALWAYS, FOURTH_BY_RADIUS = range(3)
+"""When `_ti_field.far_tail` adds the fourth order: never, always, or inside R4."""
 TAIL_COLUMNS = TAIL_FIRST + 4 * TAIL_TERMS
 TAIL_TOLERANCE_NM = 0.002
 """Largest distance [nm] between the tail and n steps of the discrete far-field flow
@@ -64,6 +68,7 @@ def tail_coefficients(multipole: np.ndarray, far: np.ndarray, scans: int) -> np.
     k2 = 2 * j + 2
     row = np.empty(TAIL_COLUMNS)
     row[:TAIL_FIRST] = [
+        math.inf,
         math.inf,
         0.5 * (1 - 1 / n),
         (1 - 1 / n) * (1 - 2 / n) / 6,
@@ -97,17 +102,28 @@ def check_rings(constants, row: np.ndarray) -> np.ndarray:
 
 def with_radius(row: np.ndarray, rings: np.ndarray, errors_um: np.ndarray) -> np.ndarray:
     """`row` with R² set to the smallest ring radius from which the tail stays within
-    `TAIL_TOLERANCE_NM` on every ring (+inf when the outermost ring misses).
+    `TAIL_TOLERANCE_NM` on every ring (+inf when the outermost ring misses), and R4² to
+    the one from which the third order alone does.
 
     Args:
         row: the tail row.
         rings: `check_rings` (rings, points, 2) [µm].
-        errors_um: |tail − n steps of the discrete far-field flow| [µm] at those points.
+        errors_um: |tail − n steps of the discrete far-field flow| [µm] at those points,
+            shape (rings × points, 2): with the fourth order, and without.
     """
+    out = row.copy()
+    radii2 = np.sum(rings[:, 0] ** 2, axis=1)
+    first = _first_ring_within(rings, errors_um[:, 0])
+    if first < len(rings):
+        out[0] = radii2[first]
+        third = max(first, _first_ring_within(rings, errors_um[:, 1]))
+        out[1] = radii2[third] if third < len(rings) else math.inf
+    return out
+
+
+def _first_ring_within(rings: np.ndarray, errors_um: np.ndarray) -> int:
+    """The first ring from which every ring's worst error is within the tolerance
+    (len(rings) when the outermost one misses)."""
     worst_nm = errors_um.reshape(rings.shape[:2]).max(axis=1) * 1e3
     bad = np.flatnonzero(worst_nm > TAIL_TOLERANCE_NM)
-    first = 0 if len(bad) == 0 else int(bad[-1]) + 1
-    out = row.copy()
-    if first < len(rings):
-        out[0] = float(np.sum(rings[first, 0] ** 2))
-    return out
+    return 0 if len(bad) == 0 else int(bad[-1]) + 1

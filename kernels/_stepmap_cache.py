@@ -309,7 +309,7 @@ class StepMapCache:
             c = self.constants
             row = tail_coefficients(to_host(c.multipole), to_host(c.far), scan_count)
             rings = check_rings(c, row)
-            err = np.empty(rings.shape[0] * rings.shape[1])
+            err = np.empty((rings.shape[0] * rings.shape[1], 2))
             points = np.ascontiguousarray(rings.reshape(-1, 2))
             _ti_stepmap_eval.tail_errors(
                 points, row[None], int(scan_count), c.multipole, c.far, err

@@ -11,7 +11,7 @@ Every function takes the floating-point type of its arithmetic as its last argum
 
 import taichi as ti
 
-from ._far_tail import TAIL_FIRST, TAIL_TERMS
+from ._far_tail import FOURTH_ALWAYS, FOURTH_BY_RADIUS, TAIL_FIRST, TAIL_TERMS
 from ._quadrature import S_MAX, TAYLOR_DEGREE
 from ._ti_spline import sample_table
 
@@ -154,46 +154,64 @@ def _cmul(ar, ai, br, bi):
 
 
 @ti.func
-def far_tail(qx, qy, tail: ti.template(), m):
+def far_tail(qx, qy, tail: ti.template(), m, fourth: ti.template()):
     """q [µm] after the scans of map m by the closed-form tail (row m of `tail`, layout
-    in `_far_tail`): four series in s = 1/w² give g_k = n S G^(k)(w), k = 0 … 3, and D
-    their Taylor series in the scan count. No table is read."""
+    in `_far_tail`): series in s = 1/w² give g_k = n S G^(k)(w), k = 0 … 3, and D their
+    Taylor series in the scan count. No table is read. fourth: the fourth order where
+    |q|² < tail[m, 1] (FOURTH_BY_RADIUS), always (FOURTH_ALWAYS) or never (FOURTH_NEVER)."""
     terms = ti.static(TAIL_TERMS)
-    inv_r2 = 1.0 / (qx * qx + qy * qy)
+    r2 = qx * qx + qy * qy
+    inv_r2 = 1.0 / r2
     ur = qx * inv_r2  # u = 1/w = q/|q|²
     ui = qy * inv_r2
     sr, si = _cmul(ur, ui, ur, ui)
-    # Horner in s for the four polynomials P_k (k = 0 … 3), coefficients from column 5;
+    # Horner in s for the polynomials P_k (k = 0 … 2), coefficients from TAIL_FIRST;
     # P_k's term in D is ~(|D|/r)^k smaller, so it keeps `terms` − k of its terms
-    pr = ti.Vector([tail[m, TAIL_FIRST + k * terms + terms - 1 - k] for k in range(4)], dt=f64)
-    pi = ti.Vector.zero(f64, 4)
+    pr = ti.Vector([tail[m, TAIL_FIRST + k * terms + terms - 1 - k] for k in range(3)], dt=f64)
+    pi = ti.Vector.zero(f64, 3)
     for jj in ti.static(range(terms - 1)):
         j = ti.static(terms - 2 - jj)
-        for k in ti.static(range(4)):
+        for k in ti.static(range(3)):
             if ti.static(j < terms - 1 - k):
                 pr[k], pi[k] = _cmul(pr[k], pi[k], sr, si)
                 pr[k] += tail[m, TAIL_FIRST + k * terms + j]
     usr, usi = _cmul(ur, ui, sr, si)
     s2r, s2i = _cmul(sr, si, sr, si)
-    us2r, us2i = _cmul(usr, usi, sr, si)
     g0r, g0i = _cmul(sr, si, pr[0], pi[0])  # g0 = s P0
     g1r, g1i = _cmul(usr, usi, pr[1], pi[1])  # g1 = u s P1
     g2r, g2i = _cmul(s2r, s2i, pr[2], pi[2])  # g2 = s² P2
-    g3r, g3i = _cmul(us2r, us2i, pr[3], pi[3])  # g3 = u s² P3
-    # conjugates: h0 = ḡ0, h1 = ḡ1
-    h0r, h0i = g0r, -g0i
-    h1r, h1i = g1r, -g1i
     m1 = g1r * g1r + g1i * g1i
     # second and third order: g1 ḡ0, |g1|² g0, g2 ḡ0²
-    ar, ai = _cmul(g1r, g1i, h0r, h0i)
-    b0r, b0i = _cmul(h0r, h0i, h0r, h0i)
+    ar, ai = _cmul(g1r, g1i, g0r, -g0i)
+    b0r, b0i = _cmul(g0r, -g0i, g0r, -g0i)
     br, bi = _cmul(g2r, g2i, b0r, b0i)
-    dx = g0r + tail[m, 1] * ar + tail[m, 2] * m1 * g0r + tail[m, 3] * br
-    dy = g0i + tail[m, 1] * ai + tail[m, 2] * m1 * g0i + tail[m, 3] * bi
-    # fourth order: g3 ḡ0³ + 3 g0 g2 ḡ0 ḡ1 + g0² g1 ḡ2 + g1² ḡ0 ḡ1
+    dx = g0r + tail[m, 2] * ar + tail[m, 3] * m1 * g0r + tail[m, 4] * br
+    dy = g0i + tail[m, 2] * ai + tail[m, 3] * m1 * g0i + tail[m, 4] * bi
+    g = (sr, si, usr, usi, g0r, g0i, g1r, g1i, g2r, g2i, b0r, b0i)
+    if ti.static(fourth == FOURTH_ALWAYS):
+        ex, ey = _fourth_order(tail, m, *g)
+        dx += ex
+        dy += ey
+    if ti.static(fourth == FOURTH_BY_RADIUS):
+        if r2 < tail[m, 1]:
+            ex, ey = _fourth_order(tail, m, *g)
+            dx += ex
+            dy += ey
+    return qx + dx, qy + dy
+
+
+@ti.func
+def _fourth_order(tail: ti.template(), m, sr, si, usr, usi, g0r, g0i, g1r, g1i, g2r, g2i, b0r, b0i):
+    """c4 (g3 ḡ0³ + 3 g0 g2 ḡ0 ḡ1 + g0² g1 ḡ2 + g1² ḡ0 ḡ1), g3 = u s² P3 (b0 = ḡ0²)."""
+    terms = ti.static(TAIL_TERMS)
+    base = ti.static(TAIL_FIRST + 3 * terms)
+    pr = tail[m, base + 1] * sr + tail[m, base]  # P3 keeps two terms
+    pi = tail[m, base + 1] * si
+    us2r, us2i = _cmul(usr, usi, sr, si)
+    g3r, g3i = _cmul(us2r, us2i, pr, pi)
     e1r, e1i = _cmul(g3r, g3i, b0r, b0i)
-    e1r, e1i = _cmul(e1r, e1i, h0r, h0i)
-    f0r, f0i = _cmul(h0r, h0i, h1r, h1i)  # ḡ0 ḡ1
+    e1r, e1i = _cmul(e1r, e1i, g0r, -g0i)
+    f0r, f0i = _cmul(g0r, -g0i, g1r, -g1i)  # ḡ0 ḡ1
     e2r, e2i = _cmul(g0r, g0i, g2r, g2i)
     e2r, e2i = _cmul(e2r, e2i, f0r, f0i)
     e3r, e3i = _cmul(g0r, g0i, g0r, g0i)
@@ -201,7 +219,5 @@ def far_tail(qx, qy, tail: ti.template(), m):
     e3r, e3i = _cmul(e3r, e3i, g2r, -g2i)
     e4r, e4i = _cmul(g1r, g1i, g1r, g1i)
     e4r, e4i = _cmul(e4r, e4i, f0r, f0i)
-    c4 = tail[m, 4]
-    dx += c4 * (e1r + 3.0 * e2r + e3r + e4r)
-    dy += c4 * (e1i + 3.0 * e2i + e3i + e4i)
-    return qx + dx, qy + dy
+    c4 = tail[m, 5]
+    return c4 * (e1r + 3.0 * e2r + e3r + e4r), c4 * (e1i + 3.0 * e2i + e3i + e4i)
