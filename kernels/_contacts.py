@@ -125,14 +125,14 @@ PROBE = 32
 
 
 def _free_stretch(model, pos: np.ndarray, row: np.ndarray, n: int, rule: ContactRule, k: int):
-    """The scans from the start in which no pair can touch, run as points in one parallel
-    launch: (scans done, a multiple of k; positions (N, 2) then; their frames every k
+    """The scans from the start in which no pair can touch, run as points in parallel
+    launches: (scans done, a multiple of k; positions (N, 2) then; their frames every k
     (N, done // k + 1, 2), or None when k = 0 or none were done).
 
-    Where no pair is within R_i + R_j + `SKIN` at the start, the model runs all n scans,
-    recording every r ≤ `PROBE` scans (r divides k); the stretch ends at the first
-    interval in which a pair comes within its contact distance plus 1.5 × the two beads'
-    largest moves over an interval (`_first_touch`)."""
+    Where no pair is within R_i + R_j + `SKIN` at the start, the model runs windows of
+    n/8 scans, then twice as many each time, recording every r ≤ `PROBE` scans (r divides
+    k); the stretch ends at the first interval in which a pair comes within its contact
+    distance plus 1.5 × the two beads' largest moves over an interval (`_first_touch`)."""
     from scipy.spatial import cKDTree
 
     radii = rule.radii
@@ -140,14 +140,25 @@ def _free_stretch(model, pos: np.ndarray, row: np.ndarray, n: int, rule: Contact
     if n == 0 or (len(pairs) and (_pair_gaps(pos[None], radii, pairs) < SKIN).any()):
         return 0, pos, None
     r = max(d for d in range(1, PROBE + 1) if (k or PROBE) % d == 0)
-    end, hist = model.trajectories(pos, row[None], scan_count=n, record_every=r)
-    hist = np.concatenate([hist[0], end[0][:, None]], axis=1) if n % r else hist[0]
-    f = _first_touch(hist, radii)
-    done = n if f is None else min(n, f * r) // (k or 1) * (k or 1)
-    last = end[0] if done == n else hist[:, done // r]
+    step = k or r  # windows of whole frames
+    window = max(step, n // 8 // step * step)
+    done, pieces = 0, list[np.ndarray]()
+    while done < n:
+        m = min(window, n - done)
+        end, hist = model.trajectories(pos, row[None], scan_count=m, record_every=r)
+        hist = np.concatenate([hist[0], end[0][:, None]], axis=1) if m % r else hist[0]
+        f = _first_touch(hist, radii)
+        got = m if f is None else min(m, f * r) // step * step
+        first = 1 if pieces else 0
+        pieces.append(hist[:, first : got // r + 1 : step // r])
+        pos = end[0] if got == m else hist[:, got // r]
+        done += got
+        if f is not None:
+            break
+        window *= 2
     if not k or done == 0:
-        return done, last, None
-    return done, last, hist[:, : done // r + 1 : k // r]
+        return done, pos, None
+    return done, pos, np.concatenate(pieces, axis=1)
 
 
 def _pair_gaps(frames: np.ndarray, radii: np.ndarray, pairs: np.ndarray) -> np.ndarray:
@@ -208,7 +219,7 @@ def _launch(model, pos: np.ndarray, path: np.ndarray, n: int, rule: ContactRule,
     while True:
         end = pos.copy()
         info = np.zeros(4, dtype=np.int32)
-        work = np.zeros((beads, 8))
+        work = np.zeros((beads, 7))
         nb = np.zeros((beads, cap + 1), dtype=np.int32)
         _ti_contacts.make(real)(
             end, path.reshape(1, 3), n, k, radii, _mobility(rule), moving, settings,

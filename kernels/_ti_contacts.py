@@ -42,10 +42,9 @@ i32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
 BIG = 1e300
 T = ti.template()
 
-# Columns of `work` (N, 8): path-frame position, position at the last build, last
-# chunk's displacement by the flow, whether the bead's pairs are checked in this sweep and
-# in the next one (it moved since their last check).
-QX, QY, BX, BY, DX, DY, ACT, NEXT = range(8)
+# Columns of `work` (N, 7): path-frame position, position at the last build, last
+# chunk's displacement by the flow, the projection sweep that last moved the bead.
+QX, QY, BX, BY, DX, DY, STAMP = range(7)
 # Entries of `rule` (4,) and `info` (4,).
 LIMIT, APPROACH, SKIN, MAX_SWEEPS = range(4)
 OVERFLOW, CHUNKS, SWEEPS, UNRESOLVED = range(4)
@@ -135,50 +134,67 @@ def _moved(work: T):
     """The largest distance a bead moved since the last build [µm]."""
     worst = 0.0
     for i in range(work.shape[0]):
-        ex = work[i, QX] - work[i, BX]
-        ey = work[i, QY] - work[i, BY]
-        worst = ti.max(worst, ti.sqrt(ex * ex + ey * ey))
+        worst = ti.max(worst, _since_build(work, i))
     return worst
 
 
 @ti.func
-def _sweep(work: T, radii: T, mobility: T, nb: T):
-    """One Gauss–Seidel sweep over the listed pairs (i < j) with a bead that moved since
-    their last check (the others cannot have changed); the largest overlap met [µm]."""
+def _sweep(work: T, radii: T, mobility: T, nb: T, sweep):
+    """Gauss–Seidel sweep number `sweep` over the listed pairs (i < j) with a bead that moved
+    in this sweep or the one before (the others cannot have changed since their last
+    check): (the largest overlap met, the largest move since the build of a bead it moved)
+    [µm]."""
     worst = 0.0
+    moved = 0.0
     for i in range(work.shape[0]):
         for t in range(nb[i, 0]):
             j = nb[i, t + 1]
-            ex = work[i, QX] - work[j, QX]
-            ey = work[i, QY] - work[j, QY]
-            s = radii[i] + radii[j]
-            r2 = ex * ex + ey * ey
-            if j > i and work[i, ACT] + work[j, ACT] > 0.0 and r2 < s * s:
-                r = ti.sqrt(r2)
-                ux, uy = -1.0, 0.0  # coincident centres: split along x
-                if r > 1e-12:
-                    ux, uy = ex / r, ey / r
-                overlap = s - r
-                worst = ti.max(worst, overlap)
-                wi = 0.5
-                if mobility[i] + mobility[j] > 0.0:
-                    wi = mobility[i] / (mobility[i] + mobility[j])
-                work[i, QX] += wi * overlap * ux
-                work[i, QY] += wi * overlap * uy
-                work[j, QX] -= (1.0 - wi) * overlap * ux
-                work[j, QY] -= (1.0 - wi) * overlap * uy
-                work[i, ACT], work[j, ACT], work[i, NEXT], work[j, NEXT] = 1.0, 1.0, 1.0, 1.0
-    for i in range(work.shape[0]):
-        work[i, ACT] = work[i, NEXT]
-        work[i, NEXT] = 0.0
-    return worst
+            if j > i:
+                if ti.max(work[i, STAMP], work[j, STAMP]) >= sweep - 1:
+                    ex = work[i, QX] - work[j, QX]
+                    ey = work[i, QY] - work[j, QY]
+                    s = radii[i] + radii[j]
+                    r2 = ex * ex + ey * ey
+                    if r2 < s * s:
+                        worst = ti.max(worst, _separate(work, mobility, i, j, ex, ey, s, r2))
+                        work[i, STAMP] = sweep
+                        work[j, STAMP] = sweep
+                        moved = ti.max(moved, _since_build(work, i), _since_build(work, j))
+    return worst, moved
 
 
 @ti.func
-def _activate(work: T):
-    """Every bead's pairs checked in the next sweep."""
+def _separate(work: T, mobility: T, i, j, ex, ey, s, r2):
+    """Push the overlapping pair (i, j) apart (offset ex, ey; contact distance s, r2 the
+    squared distance); returns the overlap [µm]."""
+    r = ti.sqrt(r2)
+    ux, uy = -1.0, 0.0  # coincident centres: split along x
+    if r > 1e-12:
+        ux, uy = ex / r, ey / r
+    overlap = s - r
+    wi = 0.5
+    if mobility[i] + mobility[j] > 0.0:
+        wi = mobility[i] / (mobility[i] + mobility[j])
+    work[i, QX] += wi * overlap * ux
+    work[i, QY] += wi * overlap * uy
+    work[j, QX] -= (1.0 - wi) * overlap * ux
+    work[j, QY] -= (1.0 - wi) * overlap * uy
+    return overlap
+
+
+@ti.func
+def _since_build(work: T, i):
+    """How far bead i moved since the last build [µm]."""
+    ex = work[i, QX] - work[i, BX]
+    ey = work[i, QY] - work[i, BY]
+    return ti.sqrt(ex * ex + ey * ey)
+
+
+@ti.func
+def _activate(work: T, sweep):
+    """Every bead's pairs checked in sweep number `sweep` + 1."""
     for i in range(work.shape[0]):
-        work[i, ACT] = 1.0
+        work[i, STAMP] = sweep
 
 
 @ti.func
@@ -186,17 +202,21 @@ def _project(work: T, radii: T, mobility: T, nb: T, cells: T, rule: T, info: T):
     """Sweeps until none finds an overlap beyond rule[LIMIT], rebuilding the list whenever a
     bead moved more than skin/2 since the last build; counts in info."""
     skin = rule[SKIN]
-    if _moved(work) > 0.5 * skin:
+    moved = _moved(work)
+    if moved > 0.5 * skin:
         info[OVERFLOW] |= _build(work, radii, nb, cells, skin)
-    _activate(work)
+        moved = 0.0
+    _activate(work, 0)
     done = 0
     sweeps = 0
     while done == 0:
-        worst = _sweep(work, radii, mobility, nb)
         sweeps += 1
-        if _moved(work) > 0.5 * skin:
+        worst, far = _sweep(work, radii, mobility, nb, sweeps)
+        moved = ti.max(moved, far)
+        if moved > 0.5 * skin:
             info[OVERFLOW] |= _build(work, radii, nb, cells, skin)
-            _activate(work)
+            _activate(work, sweeps)
+            moved = 0.0
         elif worst <= rule[LIMIT]:
             done = 1
         if sweeps >= ti.cast(rule[MAX_SWEEPS], ti.i32) and done == 0:

@@ -108,6 +108,7 @@ def test_a_collision_from_afar_runs_as_points_until_the_beads_meet(model):
     end, frames = advance_with_contacts(
         model, start, path, n, ContactRule(np.full(2, 1.5)), record_every=10
     )
+    assert frames.shape == (2, n // 10 + 1, 2)
     apart = int(np.argmax(d < 3.0))  # the first frame at which points overlap
     np.testing.assert_array_equal(frames[:, : apart - 5], free[:, : apart - 5])
     assert _frame_ratios(frames, np.full(2, 1.5)).min() >= 0.99
