@@ -339,7 +339,40 @@ def run_fused(arch: str, quick: bool) -> dict:
             }
         )
         print(f"{N:4d} {C:7d} {d:11.1f} {d / paper_ms:7.3f} {bar:6.3f} {k:9.1f}", flush=True)
+    _profile_fused(model, cases, n, o, rows)
     return {"paper_ms": paper_ms, "scan_count": n, "rounds": rounds, "rows": rows}
+
+
+def _profile_fused(model, cases, n: int, objective, rows: list[dict]) -> None:
+    """Where each case's decision time goes (`fused_profile`), into rows[i]["profile"]."""
+    from dataclasses import asdict
+
+    from tvflow.engine import ControllerParams, make_controller
+
+    try:
+        from benchmarks.fused_profile import HEADER, profile_case, row_line
+    except ImportError:  # run as a script from the repository root
+        from fused_profile import HEADER, profile_case, row_line  # type: ignore[no-redef]
+
+    print("# where the time goes [ms]: the kernel alone on the controller's candidates, with")
+    print("# and without the far-field tail (wall, process CPU), outside = decision - kernel")
+    print(HEADER)
+    for row, (N, C, _bar) in zip(rows, cases, strict=True):
+        rng = np.random.default_rng(N)
+        side = math.ceil(math.sqrt(N))
+        g = (np.arange(side) - (side - 1) / 2) * 10.0
+        targets = np.array([[x, y] for x in g for y in g])[:N]
+        positions = targets + rng.normal(0, 6.0, (N, 2))
+        ctl = make_controller(
+            ControllerParams(method="best-of-batch", max_candidates=C, batch=C),
+            model=model,
+            objective=objective,
+            period=PERIOD_S,
+            rng=0,
+        )
+        ctl.propose(positions, targets)  # warm-up
+        row["profile"] = profile_case(model, ctl, positions, targets, n, asdict(objective))
+        print(row_line(N, C, row["profile"]), flush=True)
 
 
 def run(arch: str, quick: bool, sections=("kernels", "builds", "decisions", "fused")) -> dict:

@@ -37,6 +37,12 @@ class CandidateScores:
 LOCALITY_MIN_CANDIDATES = 4096
 """Fewest candidates whose look-ups are reordered by `locality_order` (below it the
 tables' working set stays in cache anyway)."""
+LOCALITY_TAIL_FACTOR = 1.25
+"""The look-ups are reordered only where a map's far-field tail starts beyond this
+many table-box half-lengths (or it has none): with the tail from about one box length
+out (v = 9, n = 3340: 42 µm, 83 % of the benchmark's pairs) the order no longer paid
+for its sort (measured: 9 × 10⁵ the same or slower sorted, 25 × 10⁵ 4 % faster, about
+the sort's own cost)."""
 _CELLS = 32
 """Cells per axis of the candidates' centre box, and angle sectors, of the ordering key
 (32³ keys fit a uint16, which numpy sorts by radix in linear time)."""
@@ -130,7 +136,10 @@ def score_candidates(
         capacity = next(c for c in _CAPACITIES if c >= N)
     distinct, which = _distinct_counts(counts)
     arrays, scans, tail = cache.map_set(tuple(int(n) for n in distinct))
-    order = locality_order(paths)
+    radius2 = max(cache.tail_row(int(n))[0] for n in distinct)
+    order = None
+    if radius2 > (LOCALITY_TAIL_FACTOR * cache.constants.table_box[0]) ** 2:
+        order = locality_order(paths)
     if order is None:
         order = np.arange(C, dtype=np.int32)
     sigma = np.empty(C)
