@@ -36,13 +36,13 @@ global optimum of a 3 × 3 grid for 2 of 40 random starts (cost up to 1.11×, ag
 ROUNDS_MAX = 20
 """Most assignment ↔ placement alternations per start."""
 
-HOLD_TOLERANCE = 0.25
+HOLD_TOLERANCE = 0.10
 """A run keeps its placement (`replace_held`) until a new fit costs less than the held one
 by more than this fraction of the new cost (hysteresis). The beads then steer to a
 placement that stands still instead of chasing one re-fitted to every observation: over 20
 random starts of 3 × 3 beads in a 30 µm square the median travel against fixed placement
-went 0.905× (re-placed every step) → 0.904×, less than fixed in 16 seeds instead of 14, at
-the same median steps (docs/objectives.md, "Measured")."""
+went 0.905× (re-placed every step) → 0.893×, less than fixed in 16 seeds instead of 14, at
+the same median steps, 4 (0.25: 0.904×, 4.5 steps; docs/objectives.md, "Measured")."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -134,30 +134,30 @@ def test_stages_advance_after_the_hold_and_the_last_one_converges():
 
 
 def test_a_free_placement_is_held_until_a_fresh_fit_is_clearly_better():
-    """The tracker keeps the rigid placement it steers to while it costs at most 1.25×
+    """The tracker keeps the rigid placement it steers to while it costs at most 1.1×
     a fresh fit, re-fits beyond that, and gives the controller no group to re-place (it
     scores against the held placement like fixed targets)."""
-    ring = [[10.0 * math.cos(a), 10.0 * math.sin(a)] for a in np.arange(5) * 2 * math.pi / 5]
-    pattern = np.array([[0.0, 0.0], *ring])  # six beads, one at the centroid
-    tr = GoalTracker(Goal(stages=(Stage(pattern=pattern, placement="rigid"),)), particle_count=6)
+    ring = [[10.0 * math.cos(a), 10.0 * math.sin(a)] for a in np.arange(11) * 2 * math.pi / 11]
+    pattern = np.array([[0.0, 0.0], *ring])  # twelve beads, one at the centroid
+    tr = GoalTracker(Goal(stages=(Stage(pattern=pattern, placement="rigid"),)), particle_count=12)
     c, s = math.cos(0.4), math.sin(0.4)
     start = pattern @ np.array([[c, -s], [s, c]]).T + [3.0, 2.0]
     first = tr.observe(start, 0.0, period=1.0)
     assert first.rms == pytest.approx(0.0, abs=1e-9)
     assert tr.constraints().groups == ()
-    # The whole group 0.2 µm to the right: a fresh fit costs 0, the held one 6 · 0.04 µm²:
+    # The whole group 0.2 µm to the right: a fresh fit costs 0, the held one 12 · 0.04 µm²:
     # re-fitted.
     shift = np.array([0.2, 0.0])
     moved = tr.observe(start + shift, 1.0, period=1.0)
     np.testing.assert_allclose(moved.centre, first.centre + shift, atol=1e-9)
-    # The centre bead 1 µm off: a fresh fit shifts by 1/6 µm (no turn: the bead sits on
-    # the centroid) and costs 1 − 1/6 µm², the held one 1 µm², 1.2× that: held.
+    # The centre bead 1 µm off: a fresh fit shifts by 1/12 µm (no turn: the bead sits on
+    # the centroid) and costs 1 − 1/12 µm², the held one 1 µm², 12/11 ≈ 1.09× that: held.
     nudged = start + shift
     nudged[0, 1] += 1.0
     held = tr.observe(nudged, 2.0, period=1.0)
     np.testing.assert_allclose(held.centre, moved.centre, atol=1e-12)
     assert held.rotation == moved.rotation
-    assert held.rms == pytest.approx(math.sqrt(1.0 / 6.0))
+    assert held.rms == pytest.approx(math.sqrt(1.0 / 12.0))
 
 
 def test_contact_targets_sit_on_the_pair_axis_at_the_contact_distance():

@@ -36,7 +36,7 @@ def test_rigid_placement_of_a_turned_formation_saves_travel_and_steps():
     near the pattern's size and shape (a 3 × 3 grid of 10 µm turned by 0.5 rad, shuffled,
     each bead off by up to 3 µm). Against `fixed` placement centred on the starts'
     centroid, `rigid` converges in no more steps with ≤ 0.85× the total travel (summed over
-    every true frame). From random starts the benchmark measures 0.79× (5 seeds) to 0.90× (20
+    every true frame). From random starts the benchmark measures 0.78× (5 seeds) to 0.89× (20
     seeds) (docs/objectives.md)."""
     grid = LayoutGrid(3, 3, 10.0).positions()
     rng = np.random.default_rng(0)

@@ -150,7 +150,7 @@ def test_tvflow_run_on_the_sim_rig(tmp_path, capsys):
 def test_tvflow_run_steers_to_the_scenario_goal_and_replays(tmp_path):
     """A goal beyond fixed targets (issue 20) on the rig: the pattern is placed freely
     (the pattern's 10 µm kept): first on the observed beads' centroid, then at every step
-    either re-fitted there or the last placement held, while it costs at most 1.25× the
+    either re-fitted there or the last placement held, while it costs at most 1.1× the
     best fit (for two beads d apart that is (d − 10)² / 2 µm²); the recording replays
     identically."""
     import numpy as np
@@ -176,7 +176,7 @@ def test_tvflow_run_steers_to_the_scenario_goal_and_replays(tmp_path):
             np.testing.assert_allclose(pts, last["points_um"], atol=1e-12)
             held = min(np.sum((obs - pts) ** 2), np.sum((obs - pts[::-1]) ** 2))
             best = (np.hypot(*np.subtract(*obs)) - 10.0) ** 2 / 2.0
-            assert held <= 1.25 * best + 1e-9
+            assert held <= 1.1 * best + 1e-9
         last = p
     rep = tmp_path / "replay.json"
     assert main(["replay", str(record), "--json", str(rep), "--no-rerun"]) == 0
