@@ -2,8 +2,8 @@
 
 1. cost: one plant step (3340 scans, v = 4, frames every 104 scans) of 100 beads on the
    engine's `SimulatedSample`, with contacts and without, in the same run (median of
-   `--repeats`); a sparse 10 × 10 grid (12 µm) over the path, and a dense one (3.4 µm,
-   contacts everywhere).
+   `--repeats`); a sparse 10 × 10 grid (12 µm) over the path, a dense one (3.4 µm,
+   contacts everywhere), a touching one (3.0 µm) and two lines pushed head-on.
 2. bars, with `excluded_volume` on (the default) and, beside it, off (points), on the
    cases of benchmarks/controllers.py and the default controller: the 10 × 10 grid
    approach without repulsion and the paper's 3 × 3 (closest pair ≥ 2.97 µm, converged);
@@ -50,11 +50,8 @@ def cost(repeats: int) -> list[dict]:
     from tvflow.kernels import FlowParams
 
     model = flow_model(FlowParams(velocity_factor=4.0), mode="table")
-    path = np.array([0.0, 0.0, 0.3])
     rows = []
-    for name, spacing in (("sparse-12um", 12.0), ("dense-3.4um", 3.4)):
-        k = (np.arange(10) - 4.5) * spacing
-        start = np.stack(np.meshgrid(k, k), axis=-1).reshape(-1, 2)
+    for name, start, path in _cost_cases():
         times: dict[bool, list[float]] = {True: [], False: []}
         for _ in range(repeats + 1):  # the first round compiles
             for ev in (False, True):
@@ -80,6 +77,21 @@ def cost(repeats: int) -> list[dict]:
         )
         print(f"cost {name:12s} contacts {on:8.1f} ms  points {off:8.1f} ms  ratio {on / off:5.2f}")
     return rows
+
+
+def _cost_cases() -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(name, 100 start positions [µm], path) of the cost cases: 10 × 10 grids over the
+    path at 12 µm (no contact), 3.4 µm (0.4 µm gaps) and 3.0 µm (touching), and two
+    lines of 50 beads on the path's axis, 10 µm apart, pushed into each other (head-on)."""
+    cases = []
+    path = np.array([0.0, 0.0, 0.3])
+    for name, spacing in (("sparse-12um", 12.0), ("dense-3.4um", 3.4), ("touching-3.0um", 3.0)):
+        k = (np.arange(10) - 4.5) * spacing
+        cases.append((name, np.stack(np.meshgrid(k, k), axis=-1).reshape(-1, 2), path))
+    x = np.concatenate([np.arange(50) * 3.2 - 160.0, np.arange(50) * 3.2 + 10.0])
+    lines = np.stack([x, np.full(100, 0.05)], axis=1)
+    cases.append(("head-on-lines", lines, np.zeros(3)))
+    return cases
 
 
 def bars(
