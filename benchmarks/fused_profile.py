@@ -1,17 +1,15 @@
 """Where a fused decision's time goes (`benchmarks/kernels.py --sections fused`).
 
 Per (N, C) case, on the best-of-batch controller's own candidates (its sampler, its
-window): the engine's `decision_ms`; the sampler's draw; the locality order (what it
-would cost: the decision sorts only where the far-field tail starts far out); the scoring
-kernel alone (prepared arguments, wall and process CPU time: the kernel runs on every
-core, the Python around it on one); the same kernel with the far-field tail switched off
-(every pair looked up in the tables, as before the tail); and the share of
-candidate–particle pairs the tail serves. Medians of `repeats` calls.
+window): the engine's `decision_ms`; the sampler's draw; one `score_candidates` call on
+those candidates (the kernel and its few numpy steps; wall and process CPU time: the
+kernel runs on every core, the Python around it on one); the same call with the
+far-field tail switched off (every pair looked up in the tables, as before the tail);
+and the share of candidate–particle pairs the tail serves. Medians of `repeats` calls.
 """
 
 from __future__ import annotations
 
-import math
 import resource
 import time
 
@@ -37,53 +35,40 @@ def _timed(fn, repeats: int) -> tuple[float, float]:
 def profile_case(model, ctl, positions, targets, n: int, weights: dict, repeats: int = 5):
     """One case's pieces [ms] (see the module docstring); `ctl` is a warmed-up
     best-of-batch controller whose batch is all C candidates."""
-    from tvflow.kernels import _ti_stepmap_eval
-    from tvflow.kernels._decide import LOCALITY_TAIL_FACTOR, locality_order
-
     C = int(ctl.params.batch)
-    decision = float(
-        np.median([ctl.propose(positions, targets).decision_ms for _ in range(repeats)])
-    )
+    ms = [ctl.propose(positions, targets).decision_ms for _ in range(repeats)]
     p = np.ascontiguousarray(positions, dtype=float)
     goal = np.ascontiguousarray(targets, dtype=float)
     draw_ms, _ = _timed(lambda: ctl.sampler.draw(C, p, draw_budget=100 * C), repeats)
     paths = np.ascontiguousarray(ctl.sampler.draw(C, p, draw_budget=100 * C)[0][:, :3])
-    order_ms, _ = _timed(lambda: locality_order(paths), repeats)
-    cache = model._maps
-    arrays, scans, tail = cache.map_set((n,))
-    on = tail.to_numpy()
-    off = on.copy()
-    off[:, 0] = math.inf
-    sorts = on[0, 0] > (LOCALITY_TAIL_FACTOR * cache.constants.table_box[0]) ** 2
-    order = locality_order(paths) if sorts else None
-    if order is None:
-        order = np.arange(C, dtype=np.int32)
-    w = np.array([weights["rms_weight"], 0.0, weights["critical_distance"], weights["well_depth"]])
-    sigma = np.empty(C)
-    c = cache.constants
-    args = (p, paths, order, np.zeros(C, np.int32), goal, *arrays, scans, c.multipole, c.far)
-    kernel = _timed(lambda: _ti_stepmap_eval.score(*args, on, w, 0, sigma), repeats)
-    no_tail = _timed(lambda: _ti_stepmap_eval.score(*args, off, w, 0, sigma), repeats)
+
+    def score(tail: bool):
+        return model.score_candidates(
+            p, paths, scan_counts=n, targets=goal, far_tail=tail, **weights
+        )
+
+    score(False)  # its kernel's first launch with an all-tables tail
+    scored = _timed(lambda: score(True), repeats)
+    tables = _timed(lambda: score(False), repeats)
+    radius = model.far_tail_radius(n)
     d = p[None, :, :] - paths[:, None, :2]
-    share = float(np.mean(np.sum(d**2, axis=-1) >= on[0, 0]))
+    share = float(np.mean(np.sum(d**2, axis=-1) >= radius**2))
     return {
-        "decision_ms": decision,
+        "decision_ms": float(np.median(ms)),
         "sampling_ms": draw_ms,
-        "locality_order_ms": order_ms,
-        "kernel_ms": kernel[0],
-        "kernel_cpu_ms": kernel[1],
-        "kernel_no_tail_ms": no_tail[0],
-        "kernel_no_tail_cpu_ms": no_tail[1],
-        "outside_kernel_ms": decision - kernel[0],
-        "tail_radius_um": math.sqrt(on[0, 0]),
+        "score_ms": scored[0],
+        "score_cpu_ms": scored[1],
+        "score_no_tail_ms": tables[0],
+        "score_no_tail_cpu_ms": tables[1],
+        "outside_score_ms": float(np.median(ms)) - scored[0],
+        "tail_radius_um": radius,
         "tail_share": share,
-        "sorted": bool(sorts),
         "repeats": repeats,
     }
 
 
 HEADER = (
-    f"{'N':>4s} {'C':>7s} {'decision':>8s} {'draw':>5s} {'order':>5s} {'kernel':>6s} "
+    f"{'N':>4s} {'C':>7s} {'decision':>8s} {'draw':>5s} {'score':>6s} "
     f"{'(CPU)':>6s} {'no tail':>7s} {'(CPU)':>6s} {'outside':>7s} {'tail share':>10s}"
 )
 
@@ -92,7 +77,7 @@ def row_line(N: int, C: int, r: dict) -> str:
     """One printed line of the profile table (ms)."""
     return (
         f"{N:4d} {C:7d} {r['decision_ms']:8.1f} {r['sampling_ms']:5.1f} "
-        f"{r['locality_order_ms']:5.1f} {r['kernel_ms']:6.1f} {r['kernel_cpu_ms']:6.1f} "
-        f"{r['kernel_no_tail_ms']:7.1f} {r['kernel_no_tail_cpu_ms']:6.1f} "
-        f"{r['outside_kernel_ms']:7.1f} {r['tail_share']:10.2f}"
+        f"{r['score_ms']:6.1f} {r['score_cpu_ms']:6.1f} "
+        f"{r['score_no_tail_ms']:7.1f} {r['score_no_tail_cpu_ms']:6.1f} "
+        f"{r['outside_score_ms']:7.1f} {r['tail_share']:10.2f}"
     )

@@ -354,8 +354,8 @@ def _profile_fused(model, cases, n: int, objective, rows: list[dict]) -> None:
     except ImportError:  # run as a script from the repository root
         from fused_profile import HEADER, profile_case, row_line  # type: ignore[no-redef]
 
-    print("# where the time goes [ms]: the kernel alone on the controller's candidates, with")
-    print("# and without the far-field tail (wall, process CPU), outside = decision - kernel")
+    print("# where the time goes [ms]: one score_candidates call on the controller's candidates,")
+    print("# with and without the far-field tail (wall, process CPU), outside = decision - score")
     print(HEADER)
     for row, (N, C, _bar) in zip(rows, cases, strict=True):
         rng = np.random.default_rng(N)

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from tvflow.core import finite_real
 
+from ._far_tail import TAIL_COLUMNS
+from ._runtime import to_device
+
 SCORE_PARTICLES_MAX = 256
 """Most particles the fused kernel scores with repulsion (their final positions stay in
 a per-candidate local array); RMS-only scoring has no limit."""
@@ -101,6 +104,7 @@ def score_candidates(
     repulsion_weight: float,
     critical_distance: float,
     well_depth: float,
+    far_tail: bool = True,
 ) -> CandidateScores:
     """σ of every candidate (validated inputs; see `FlowModel.score_candidates`).
 
@@ -137,6 +141,9 @@ def score_candidates(
     distinct, which = _distinct_counts(counts)
     arrays, scans, tail = cache.map_set(tuple(int(n) for n in distinct))
     radius2 = max(cache.tail_row(int(n))[0] for n in distinct)
+    if not far_tail:  # every pair from the tables
+        tail = to_device(np.full((len(distinct), TAIL_COLUMNS), math.inf))
+        radius2 = math.inf
     order = None
     if radius2 > (LOCALITY_TAIL_FACTOR * cache.constants.table_box[0]) ** 2:
         order = locality_order(paths)

@@ -360,6 +360,7 @@ class FlowModel:
         repulsion_weight: float = 0.0,
         critical_distance: float = 8.8,
         well_depth: float = 1.0,
+        far_tail: bool = True,
     ):
         """σ = γ·L + δ·V_LJ of every candidate path, in one fused kernel (mode "map").
 
@@ -377,6 +378,8 @@ class FlowModel:
             repulsion_weight: δ (>= 0); with δ > 0 at most `SCORE_PARTICLES_MAX` particles.
             critical_distance: 2d [µm], where V_LJ starts to act.
             well_depth: ε.
+            far_tail: particles beyond `far_tail_radius` move by the closed-form far
+                field (within 0.002 nm); False looks every one up in the tables.
 
         Returns:
             `CandidateScores`: σ per candidate (C,) and the index of the smallest.
@@ -409,7 +412,15 @@ class FlowModel:
             repulsion_weight=repulsion_weight,
             critical_distance=critical_distance,
             well_depth=well_depth,
+            far_tail=bool(far_tail),
         )
+
+    def far_tail_radius(self, scan_count: int) -> float:
+        """The distance [µm] from a path's centre beyond which `score_candidates` moves a
+        particle by the closed-form far-field tail for `scan_count` scans instead of a
+        table look-up (+inf: never); measured once per scan count (mode "map")."""
+        cache = self._require_map("far_tail_radius")
+        return math.sqrt(cache.tail_row(as_positive_int(scan_count, "scan_count"))[0])
 
     def _require_map(self, what: str) -> StepMapCache:
         if self._maps is None:

@@ -59,3 +59,21 @@ def test_tail_of_one_and_two_scans_is_their_far_field():
         radius = math.sqrt(model._maps.tail_row(n)[0])
         q = np.array([[radius * 1.01, 0.0], [0.0, -radius * 1.5], [radius, radius]])
         assert _tail_distance_nm(model, ref_model, q, n).max() < 1e-4
+
+
+def test_scores_with_and_without_the_tail_agree():
+    model = FlowModel(
+        dataclasses.replace(PAPER, velocity_factor=9.0), mode="map", map_options=QUIET
+    )
+    radius = model.far_tail_radius(3340)
+    assert radius == math.sqrt(model._maps.tail_row(3340)[0])
+    rng = np.random.default_rng(5)
+    particles = rng.uniform(-20, 20, (9, 2))
+    targets = rng.uniform(-20, 20, (9, 2))
+    paths = np.column_stack([rng.uniform(-88, 88, (5000, 2)), rng.uniform(0, 2 * np.pi, 5000)])
+    kw = {"scan_counts": 3340, "targets": targets, "rms_weight": 0.023}
+    tail = model.score_candidates(particles, paths, **kw)
+    tables = model.score_candidates(particles, paths, far_tail=False, **kw)
+    # positions within 0.002 nm (tail) and the maps' own error: σ = γ·RMS moves by γ times that
+    np.testing.assert_allclose(tail.sigma, tables.sigma, rtol=0, atol=0.023 * 1e-5)
+    assert not np.array_equal(tail.sigma, tables.sigma)  # the tail did serve
