@@ -304,22 +304,13 @@ def _check_port(host: str, port: int) -> None:
 
 def _warm_up(controller, targets, record_every: int | None = None) -> None:
     """The step maps of every scan duration (dose) built, and one throw-away decision
-    that compiles the kernels; neither depends on the bead count or the targets. The
-    served controller shares the model and its maps, so that its first decision is as
-    fast as the rest, and maps for a new v are then built in the background. With
-    `record_every`, the recorded trajectory of that decision too: its kernel is another
-    compilation, which the first served frame would otherwise wait for."""
-    import numpy as np
-    from tvflow.engine import LatencyCompensation, MapBuilds
+    that compiles the kernels (`MapBuilds.warm_up`); neither depends on the bead count or
+    the targets. The served controller shares the model and its maps, so that its first
+    decision is as fast as the rest, and maps for a new v are then built in the
+    background."""
+    from tvflow.engine import MapBuilds
 
-    MapBuilds(controller).prebuild()
-    model = getattr(controller, "model", None)
-    if model is not None:
-        LatencyCompensation.warm(model)
-    goal = np.zeros((1, 2)) if targets is None else np.asarray(targets, dtype=float)
-    decision = controller.propose(goal + 1.0, goal)
-    if record_every is not None and hasattr(controller, "predicted_trajectory"):
-        controller.predicted_trajectory(goal + 1.0, decision, record_every=record_every)
+    MapBuilds(controller).warm_up(targets, record_every=record_every)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -170,7 +170,10 @@ class Controller(abc.ABC):
         observed `positions`; None when nothing acceptable remains (the step stalls).
 
         The default re-predicts the plan's program from `positions` and keeps it if
-        `accepts` its σ. `decision_ms` is set by the caller.
+        `accepts` its σ. `decision_ms` is set by the caller. A subclass whose
+        `refine_plan` takes a ``deadline=`` keyword (a `time.perf_counter()` instant, or
+        None) gets the check's deadline: the frame plus the pipeline's reserve where
+        decisions are charged their measured time.
 
         Args:
             positions: observed positions [µm], shape (N, 2).

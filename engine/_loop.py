@@ -36,6 +36,7 @@ import numpy as np
 from tvflow.core import Observation, Plant, PlantClosed, PlantGlitch, StopReason, points
 
 from ._assignment import TargetAssignment, assign
+from ._controllers import SampledController
 from ._deadline import DeadlineProposer, loop_deadline
 from ._latency import LatencyCompensation
 from ._loop_decide import decide, planner
@@ -49,6 +50,7 @@ from ._loop_state import (
     velocity_state,
 )
 from ._loop_summary import end_sinks, run_start, run_summary, stop_reason
+from ._map_builds import MapBuilds
 from ._objective import rms_distance
 from ._results import RunStart, RunSummary, StepRecord
 from ._run_params import MEASURED, RunParams
@@ -215,6 +217,12 @@ class Runner:
         reason: StopReason | None = None
         error: str | None = None
         try:
+            if self.params.decision_time == MEASURED:  # compiled before the clock runs
+                builds = MapBuilds(self.controller)
+                if isinstance(self.controller, SampledController):  # (no side effects)
+                    builds.warm_up(self.targets)
+                else:  # a controller of one's own: no throw-away decision
+                    builds.prebuild()
             start = getattr(plant, "start", None)
             if start is not None:
                 start()

@@ -18,8 +18,10 @@ and a seed then reproduces the run exactly) and one whose options turn the disk 
 off (built on the loop's thread, as before).
 
 `prebuild` builds the controller's own maps, every scan count of its schedule (dose
-ladder), on this thread: `tvflow serve` does, before it says "listening", so that its
-first decision is as fast as the rest.
+ladder), on this thread; `warm_up` also makes one throw-away decision that compiles the
+kernels. `tvflow serve` does, before it says "listening", and so does a `Runner` whose
+decisions are charged their measured time, before its first frame, so that the first
+decision is as fast as the rest.
 """
 
 from __future__ import annotations
@@ -98,6 +100,36 @@ class MapBuilds:
         model = getattr(self.controller, "model", None)
         if model is not None:  # (a controller of one's own may have none)
             self.builder.build_here(model, scan_counts(self.controller))
+
+    def warm_up(self, targets=None, *, record_every: int | None = None) -> None:
+        """`prebuild`, and one throw-away decision 1 µm beside `targets` ((N, 2) µm; one
+        bead near the origin without) that compiles the kernels the decisions use, so
+        that the first real decision is as fast as the rest. With `record_every`, the
+        recorded trajectory of that decision too (another kernel). The controller's random
+        stream is put back as it was, and its measured cost per unit of work forgotten
+        (it held the compilation).
+        """
+        import numpy as np
+
+        from ._latency import LatencyCompensation
+
+        self.prebuild()
+        c = self.controller
+        model = getattr(c, "model", None)
+        if model is not None:
+            LatencyCompensation.warm(model)
+        goal = np.zeros((1, 2)) if targets is None or not len(targets) else np.asarray(targets)
+        goal = np.asarray(goal, dtype=np.float64)
+        rng = getattr(c, "rng", None)
+        state = rng.bit_generator.state if isinstance(rng, np.random.Generator) else None
+        decision = c.propose(goal + 1.0, goal)
+        if record_every is not None and hasattr(c, "predicted_trajectory"):
+            c.predicted_trajectory(goal + 1.0, decision, record_every=record_every)
+        if isinstance(rng, np.random.Generator) and state is not None:
+            rng.bit_generator.state = state  # the decisions that count draw as before
+        work = getattr(c, "work", None)
+        if work is not None and hasattr(work, "cost"):
+            work.cost = None
 
     def request(self, model, *, background: bool = True) -> None:
         """Give the controller `model` once its maps are built: at once when it needs

@@ -42,11 +42,18 @@ from tvflow.core import ScanSegment
 
 from ._constraints import Constraints
 from ._controllers import SampledController
+from ._deadline import SAFETY
 from ._decision import METHOD_OPTIONS, MPC_PATHS, Decision
 from ._geometry import nearest_distance
 from ._mpc_checks import SegmentChecks
 from ._mpc_contacts import ContactChecks
-from ._mpc_refine import SegmentRefinement
+from ._mpc_effort import (
+    CHECK_SHARE,
+    REFINE_TOP,
+    SEGMENTS_DEFAULT,
+    DeadlineEffort,
+)
+from ._mpc_refine import REFINE_ITERATIONS, SegmentRefinement
 from ._mpc_search import (
     LADDER_MIN_FRACTION,
     TEMPERATURE_LADDER_MIN_FRACTION,
@@ -65,20 +72,15 @@ from ._planner import plan_horizon
 from ._stall import explain_stall
 from ._temperature import HotZone, safe_distance
 
-SEGMENTS_DEFAULT = 4
-"""Most segments per period when `segments` is left to the controller."""
-
 FIRST_GAIN = 1e-4
 """The first segment must lower σ by at least this fraction, or the step stalls."""
 
 SEGMENT_GAIN = 0.005
 """A further segment must lower σ by at least this fraction to be added."""
 
-REFINE_TOP = 4
-"""Batch candidates refined per segment."""
-
 DOSE_PATIENCE = 2
 """Longer doses evaluated after the best so far before the rest of the ladder is skipped."""
+
 
 LATER_SEGMENT_SHARE = 0.5
 """Later segments of a period draw this share of `max_candidates`."""
@@ -93,12 +95,17 @@ HORIZON_AUTO = 2
 """Steps of lookahead tried when the greedy step stalls and `horizon` is left out."""
 
 
-class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledController):
+class ModelPredictive(
+    DeadlineEffort, ContactChecks, SegmentRefinement, SegmentChecks, SampledController
+):
     """The default controller (method "mpc"); see the module docstring.
 
     `durations` replaces the dose ladder; `max_candidates` is the batch of paths per
     segment; `segments` caps the paths per period (default: see the module docstring);
     `horizon` sets the lookahead (default: greedy, `HORIZON_AUTO` steps when stalled);
+    under a deadline, with `segments` left out, up to one segment per bead (at least
+    `SEGMENTS_DEFAULT`, at most `SEGMENTS_MAX`) while time is left, each with a lighter
+    refinement (`DEADLINE_REFINE_TOP`, `DEADLINE_REFINE_ITERATIONS`);
     `required_improvement` is not used (any decrease of σ is taken).
     """
 
@@ -115,7 +122,13 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             self.schedule = dose_ladder(flow, self.period, shortest)
         self.schedule.sort(key=lambda s: -s[1])
         self.period_scans = flow.scan_count(self.period)
-        self.segments_max = params.segments or [SEGMENTS_DEFAULT, TEMPERATURE_SEGMENTS][cool]
+        self._segments_untimed = params.segments or [SEGMENTS_DEFAULT, TEMPERATURE_SEGMENTS][cool]
+        self.segments_max = self._segments_untimed
+        self.refine_top = REFINE_TOP
+        self.refine_iterations = REFINE_ITERATIONS
+        self._check_window: float | None = None  # [s] the last pipelined check's reserve
+        self._predict_cost: float | None = None  # [s] re-predicting one segment there
+        self._refine_cost: float | None = None  # [s] refining one segment there
         self._gain = TEMPERATURE_SEGMENT_GAIN if cool else SEGMENT_GAIN
         self.horizon = params.horizon
         limit = params.max_temperature_rise  # planned to TEMPERATURE_MARGIN below it
@@ -134,6 +147,7 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
         start = time.perf_counter()
         self.start_work(deadline, start, first=min(self.params.max_candidates or 1, 1024))
         p, goal, sigma_now, _ = self._prepare(positions, targets, assignment)
+        self._set_effort(len(p))
         self._candidate_sample = None
         self._best_seen = (math.inf, -1)
         self._blocked = self._jammed = False
@@ -190,8 +204,16 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             peak_temperature_rise=peak,
         )
 
-    def refine_plan(self, positions, goal, plan, *, sigma_now, pipeline, rng):
-        """`refine_program`; where the plan does not fit, re-predicted as it is."""
+    def refine_plan(self, positions, goal, plan, *, sigma_now, pipeline, rng, deadline=None):
+        """`refine_program` by `deadline` (the check's: the pipeline's reserve after the
+        frame; None = none); where the plan does not fit, re-predicted as it is."""
+        start = time.perf_counter()
+        self.start_work(deadline, start, first=1)
+        self._set_effort(len(positions))
+        if self.work.deadline is not None:
+            # The check's own bookkeeping (σ now, the decision) takes the rest.
+            self.work.deadline = start + CHECK_SHARE * (self.work.deadline - start)
+            self._check_window = self.work.deadline - start
         refined = self.refine_program(positions, goal, plan, sigma_now)
         if refined is not None:
             return refined
@@ -228,8 +250,21 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
         goal = np.asarray(goal, dtype=np.float64)
         q = p
         plans: list[SegmentPlan] = []
-        for s in segments:
+        until = self.work.deadline
+        for k, s in enumerate(segments):
+            t0 = time.perf_counter()
+            if until is not None:
+                # Refinement stops in time for the segments after this one to be predicted.
+                rest = len(segments) - 1 - k
+                self.work.deadline = until - rest * SAFETY * (self._predict_cost or 0.0)
+                if self.work.remaining() <= SAFETY * (self._refine_cost or 0.0):
+                    self.work.deadline = -math.inf  # too late to refine: predict only
             pl = self.refine(q, goal, s.path, rung[s.scan_count])
+            if until is not None:
+                cost = time.perf_counter() - t0
+                name = "_predict_cost" if self.work.deadline == -math.inf else "_refine_cost"
+                old = getattr(self, name)
+                setattr(self, name, cost if old is None else 0.8 * old + 0.2 * cost)
             if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
                 return None
             if self.t_max is not None and not self.segment_cool(q, pl):
@@ -238,6 +273,7 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
                 return None
             plans.append(pl)
             q = pl.final
+        self.work.deadline = until
         if not plans[-1].sigma < sigma_now:
             return None
         new = tuple(
@@ -294,7 +330,7 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
         if not pool:
             return None
         plans: list[SegmentPlan] = []
-        top = pool[:REFINE_TOP]
+        top = pool[: self.refine_top]
         for j in sorted({j for _, _, j in top}):
             group = np.array([path for _, path, jj in top if jj == j])
             plans.extend(self.refine_many(p, goal, group, j))
@@ -350,6 +386,8 @@ class ModelPredictive(ContactChecks, SegmentRefinement, SegmentChecks, SampledCo
             self._candidate_sample = paths[:256].copy()
         if not len(paths):
             return []
+        if self._fused_batch(len(p)):
+            return self._batch_fused(p, goal, paths, rungs)
         o = self.objective
         pool: list[tuple[float, int, int]] = []
         keep = 2 * REFINE_TOP if self.t_max is None else TEMPERATURE_POOL

@@ -22,6 +22,9 @@ from ._objective import ObjectiveParams, objective
 REFINE_ITERATIONS = 8
 """Levenberg–Marquardt iterations per refined candidate."""
 
+DEADLINE_REFINE_ITERATIONS = 3
+"""The same under a deadline (most of the gain comes in the first two or three)."""
+
 
 class SegmentRefinement:
     """Scoring and refinement of "mpc"'s segments (see the module docstring)."""
@@ -32,6 +35,7 @@ class SegmentRefinement:
     schedule: list[tuple[float, int]]
     constraints: Constraints
     work: Any  # the decision's `WorkBudget`
+    refine_iterations: int  # Levenberg–Marquardt iterations per candidate, this decision
     _evaluated: int
     _allowed: Any  # `SegmentChecks._allowed(p, paths)`: (M,) bool, the paths it lets through
 
@@ -59,9 +63,10 @@ class SegmentRefinement:
         final, jac = self.residual_jacobians(p, np.asarray(path, dtype=np.float64)[None], n)
         return final[0], jac[0]
 
-    def residual_jacobians(self, p, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """`residual_jacobian` for M paths at once: (M, N, 2) and (M, N, 2, 3)."""
-        return path_jacobians(self.model, p, paths, n)
+    def residual_jacobians(self, p, paths, n: int, final=None) -> tuple[np.ndarray, np.ndarray]:
+        """`residual_jacobian` for M paths at once: (M, N, 2) and (M, N, 2, 3); `final`
+        (M, N, 2) where already predicted."""
+        return path_jacobians(self.model, p, paths, n, final)
 
     def refine(self, p, goal, path, j: int, sigma: float | None = None) -> SegmentPlan:
         """Levenberg–Marquardt on (cx, cy, θ) at dose rung j; σ never rises."""
@@ -86,7 +91,7 @@ class SegmentRefinement:
         active = np.ones(M, dtype=bool)
         damp = np.asarray(LM_DAMPING)
         L = len(damp)
-        for _ in range(REFINE_ITERATIONS):
+        for _ in range(self.refine_iterations):
             if not active.any() or self.work.remaining() <= SAFETY * iteration:
                 break
             t0 = time.perf_counter()
@@ -107,8 +112,10 @@ class SegmentRefinement:
             ok = (flat[:, 0] >= x0) & (flat[:, 0] <= x1) & (flat[:, 1] >= y0) & (flat[:, 1] <= y1)
             ok[ok] = self._allowed(p, flat[ok])
             sig = np.full(len(flat), np.inf)
+            f_all = np.empty((len(flat), *final.shape[1:]))
             if ok.any():
                 f_new = self.model.trajectories(p, flat[ok], scan_count=n)
+                f_all[ok] = f_new
                 self._evaluated += int(ok.sum())
                 s_new = objective(f_new, self._aligned(f_new, goal), self.objective)
                 if self.constraints.on_frames:
@@ -125,9 +132,10 @@ class SegmentRefinement:
             lam[idx[~better]] *= damp[-1]
             active[idx[~better]] = lam[idx[~better]] < 1e6
             if len(moved):
-                final[moved], A[moved] = self.residual_jacobians(p, x[moved], n)
+                known = f_all.reshape(len(idx), L, *final.shape[1:])[better, pick[better]]
+                final[moved], A[moved] = self.residual_jacobians(p, x[moved], n, known)
             iteration = time.perf_counter() - t0
-        final = self.model.trajectories(p, x, scan_count=n)
+        # `final` holds each path's predicted outcome at its current x throughout.
         return [SegmentPlan(x[m], j, self._sigma(final[m], goal), final[m]) for m in range(M)]
 
     def _dose_search(self, p, goal, plan: SegmentPlan, rungs: list[int]) -> SegmentPlan:

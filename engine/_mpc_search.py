@@ -168,9 +168,10 @@ def aimed_candidates(
     return paths[ok]
 
 
-def path_jacobians(model, p, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
+def path_jacobians(model, p, paths, n: int, final=None) -> tuple[np.ndarray, np.ndarray]:
     """Final positions (M, N, 2) after n scans of each of M paths, and their Jacobians
-    ∂X_final/∂(cx, cy, θ), shape (M, N, 2, 3).
+    ∂X_final/∂(cx, cy, θ), shape (M, N, 2, 3); `final`, where the caller has it already
+    (M, N, 2), saves predicting it again (step-map models).
 
     X_f = c + R Φ(Rᵀ(p − c)); with J = ∂X_f/∂p (lab frame, from the map's spline),
     ∂X_f/∂c = I − J and ∂X_f/∂θ = S (X_f − c) − J S (p − c), S = [[0, −1], [1, 0]].
@@ -191,7 +192,8 @@ def path_jacobians(model, p, paths, n: int) -> tuple[np.ndarray, np.ndarray]:
             [(out[1 + 2 * k] - out[2 + 2 * k]) / (2.0 * h[k]) for k in range(3)], axis=-1
         )
         return out[0], jac
-    final = model.trajectories(p, paths, scan_count=n)
+    if final is None:
+        final = model.trajectories(p, paths, scan_count=n)
     jl = model.step_jacobian(p, paths, scan_count=n)
     c = paths[:, None, :2]
     out = np.empty((M, len(p), 2, 3))
@@ -246,17 +248,14 @@ def pipelined_mpc_budget(params, scan_time: float):
 
     Only the defaults are changed (a scenario that sets another `max_candidates` than
     mpc's default, or sets `segments`, keeps them): the batch is 2048 paths per second of
-    scan time, rounded down to a power of two within `PIPELINED_MPC_MAX_CANDIDATES`, and
-    below 0.5 s of scan time at most 3 segments. On a 2-core CPU this keeps 9 beads at
-    T = 0.2 s within the period (planning 4 segments of 2048 paths took 0.12–0.2 s there).
+    scan time, rounded down to a power of two within `PIPELINED_MPC_MAX_CANDIDATES`. The
+    number of segments is left to the decision's deadline (`ModelPredictive`).
     """
     changes: dict = {}
     if params.max_candidates in (None, MPC_PATHS):
         lo, hi = PIPELINED_MPC_MAX_CANDIDATES
         k = max(lo, min(hi, int(2048 * scan_time)))
         changes["max_candidates"] = 1 << (k.bit_length() - 1)
-    if params.segments is None and scan_time < 0.5:
-        changes["segments"] = 3
     return replace(params, **changes) if changes else params
 
 

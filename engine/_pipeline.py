@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tvflow.core import count, finite_real
 
-from ._deadline import DeadlineProposer
+from ._deadline import DeadlineProposer, accepts_deadline
 from ._decision import Decision
 from ._objective import objective
 
@@ -98,6 +98,7 @@ class DecisionPipeline:
         plan's, or the fresh decision's."""
         self.plan_work = 0
         self._proposer = DeadlineProposer()
+        self._refine_takes_deadline: bool | None = None
 
     def reset(self) -> None:
         """Forget the plan (the next `decide` is a full decision)."""
@@ -120,7 +121,9 @@ class DecisionPipeline:
             miss = float(np.max(np.hypot(*(obs - source).T))) if len(obs) else 0.0
             if miss <= self.params.tolerance:
                 self.checked += 1
-                decision = self._rescore(obs, targets, plan, assignment=assignment)
+                decision = self._rescore(
+                    obs, targets, plan, assignment=assignment, deadline=deadline
+                )
                 if decision is None:
                     decision = self._stalled(obs, targets, assignment, time.perf_counter() - w0)
             else:
@@ -157,16 +160,20 @@ class DecisionPipeline:
         sigma = float(objective(p, goal, c.objective))
         return Decision.idle(p, sigma, decision_ms=1e3 * seconds)
 
-    def _rescore(self, p, targets, plan: Decision, *, assignment) -> Decision | None:
-        """The controller's `refine_plan` of `plan` on the observed `p`, if acceptable."""
+    def _rescore(self, p, targets, plan: Decision, *, assignment, deadline) -> Decision | None:
+        """The controller's `refine_plan` of `plan` on the observed `p`, if acceptable;
+        by `deadline` where its `refine_plan` takes ``deadline=`` (`accepts_deadline`)."""
         if plan.path is None:
             return None
         w0 = time.perf_counter()
         c = self.controller
         goal = np.asarray(targets, dtype=np.float64)[np.asarray(assignment)]
         sigma_now = float(objective(p, goal, c.objective))
+        if self._refine_takes_deadline is None:
+            self._refine_takes_deadline = accepts_deadline(c.refine_plan)
+        extra = {"deadline": deadline} if self._refine_takes_deadline else {}
         refined = c.refine_plan(
-            p, goal, plan, sigma_now=sigma_now, pipeline=self.params, rng=self.rng
+            p, goal, plan, sigma_now=sigma_now, pipeline=self.params, rng=self.rng, **extra
         )
         if refined is None:
             return None

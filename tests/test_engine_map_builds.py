@@ -245,3 +245,26 @@ def test_prebuild_leaves_nothing_to_build():
     assert not maps_ready(model, (100, 200))
     MapBuilds(ctl).prebuild()
     assert maps_ready(model, (100, 200))
+
+
+def test_warm_up_leaves_the_controllers_random_stream_as_it_was():
+    """A warmed controller decides exactly as an unwarmed twin of the same seed."""
+    from tvflow.engine import ControllerParams, ObjectiveParams, flow_model, make_controller
+    from tvflow.kernels import FlowParams
+
+    model = flow_model(FlowParams(velocity_factor=9.0), mode="map")
+
+    def ctl():
+        params = ControllerParams(method="mpc", max_candidates=256)
+        return make_controller(params, model=model, objective=ObjectiveParams(), period=0.25, rng=7)
+
+    k = (np.arange(2) - 0.5) * 10.0
+    targets = np.stack(np.meshgrid(k, k), axis=-1).reshape(-1, 2)
+    start = targets + 2.0
+    warmed, twin = ctl(), ctl()
+    MapBuilds(warmed).warm_up(targets)
+    assert maps_ready(model, scan_counts(warmed))
+    assert warmed.work.cost is None  # the compilation's cost is forgotten
+    a, b = warmed.propose(start, targets), twin.propose(start, targets)
+    np.testing.assert_array_equal(a.path, b.path)
+    np.testing.assert_array_equal(a.predicted_positions, b.predicted_positions)

@@ -386,3 +386,69 @@ def test_a_recording_keeps_the_fixed_assignment_and_every_segment():
     assert rows[1]["centre"] == [-3.0, 4.0] and rows[1]["duration"] == 0.125
     assert _same_decision(d, {"decision": {"segments": rows}})
     assert not _same_decision(d, {"decision": {"segments": rows[:1]}})
+
+
+def _grid9():
+    k = (np.arange(3) - 1) * 10.0
+    return np.stack(np.meshgrid(k, k), axis=-1).reshape(-1, 2)
+
+
+def test_under_a_deadline_mpc_may_plan_a_segment_per_bead_with_a_lighter_refinement(model):
+    import time
+
+    from tvflow.engine._mpc_effort import (
+        DEADLINE_REFINE_ITERATIONS,
+        DEADLINE_REFINE_TOP,
+        REFINE_ITERATIONS,
+        REFINE_TOP,
+        SEGMENTS_DEFAULT,
+    )
+
+    targets = _grid9()
+    start = targets + np.random.default_rng(3).normal(0.0, 0.3, targets.shape)
+    ctl = _controller(model)
+    ctl.propose(start, targets)  # no deadline: the fixed effort
+    assert ctl.segments_max == SEGMENTS_DEFAULT
+    assert (ctl.refine_top, ctl.refine_iterations) == (REFINE_TOP, REFINE_ITERATIONS)
+    d = ctl.propose(start, targets, deadline=time.perf_counter() + 60.0)
+    assert ctl.segments_max == len(targets) > SEGMENTS_DEFAULT  # one per bead
+    light = (DEADLINE_REFINE_TOP, DEADLINE_REFINE_ITERATIONS)
+    assert (ctl.refine_top, ctl.refine_iterations) == light
+    assert 1 <= len(d.segments) <= len(targets)
+    assert d.predicted_objective < d.current_objective
+    # an explicit `segments` stays the cap under a deadline
+    two = _controller(model, segments=2)
+    two.propose(start, targets, deadline=time.perf_counter() + 60.0)
+    assert two.segments_max == 2
+
+
+def test_the_pipelined_check_takes_the_loops_deadline(model):
+    """A check whose deadline has passed only re-predicts the plan (no Levenberg–Marquardt
+    iteration): the refined program is the plan's paths, at the observed positions."""
+    import time
+
+    from tvflow.engine import PipelineParams
+
+    targets = _grid9()
+    start = targets + np.random.default_rng(4).normal(0.0, 0.3, targets.shape)
+    ctl = _controller(model)
+    plan = ctl.propose(start, targets)
+    assert plan.path is not None
+    observed = start + np.random.default_rng(5).normal(0.0, 0.02, start.shape)
+    sigma_now = float(objective(observed, targets, OBJ))
+    kw = {"sigma_now": sigma_now, "pipeline": PipelineParams(), "rng": np.random.default_rng(0)}
+    late = ctl.refine_plan(observed, targets, plan, deadline=time.perf_counter() - 1.0, **kw)
+    free = ctl.refine_plan(observed, targets, plan, deadline=None, **kw)
+    assert late is not None and free is not None
+    for a, b in zip(late.segments, plan.segments, strict=True):
+        np.testing.assert_array_equal(a.path, b.path)  # not refined: no time
+    x = observed
+    for s in plan.segments:  # the independent re-prediction of the program
+        x = model.trajectories(x, s.path[None], scan_count=s.scan_count)[0]
+    np.testing.assert_allclose(late.predicted_positions, x, atol=1e-12)
+    # with time, the paths are refined on the observation (greedily, segment by segment)
+    assert any(
+        not np.array_equal(a.path, b.path)
+        for a, b in zip(free.segments, plan.segments, strict=True)
+    )
+    assert free.predicted_objective < sigma_now

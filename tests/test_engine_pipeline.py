@@ -184,7 +184,8 @@ def test_pipelined_mpc_budget_shrinks_only_the_defaults():
     )
     base = replace(sc.controller, max_candidates=None, segments=None)
     short = pipelined_mpc_budget(base, 0.18)
-    assert (short.max_candidates, short.segments) == (256, 3)
+    # the segments are left to the decision's deadline (`ModelPredictive._set_effort`)
+    assert (short.max_candidates, short.segments) == (256, None)
     assert pipelined_mpc_budget(base, 0.45).max_candidates == 512
     assert pipelined_mpc_budget(base, 1.62).max_candidates == 2048
     assert pipelined_mpc_budget(base, 1.62).segments is None

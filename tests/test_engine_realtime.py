@@ -57,8 +57,10 @@ def test_a_deadline_in_the_past_still_gives_a_plan_from_the_first_chunk(method):
     late = ctl.propose(positions, targets, deadline=time.perf_counter() - 1.0)
     ahead = ctl.propose(positions, targets, deadline=time.perf_counter() + 3600.0)
     assert late.candidates_evaluated < full.candidates_evaluated
-    if method != "random-search":  # (random search stops at its first acceptable one)
+    if method not in ("random-search", "mpc"):  # (random search stops at its first
+        # acceptable one; under any deadline mpc spends its time on more segments)
         assert ahead.candidates_evaluated == full.candidates_evaluated
+    assert ahead.path is not None and ahead.predicted_objective < ahead.current_objective
     # the few candidates examined still give a plan that lowers σ here (beads 4 µm off)
     assert late.path is not None and late.predicted_objective < late.current_objective
     if method != "mpc":
