@@ -100,30 +100,26 @@ def check_rings(constants, row: np.ndarray) -> np.ndarray:
     return np.stack([np.outer(radii, np.cos(angles)), np.outer(radii, np.sin(angles))], -1)
 
 
-def with_radius(row: np.ndarray, rings: np.ndarray, errors_um: np.ndarray) -> np.ndarray:
-    """`row` with R² set to the smallest ring radius from which the tail stays within
-    `TAIL_TOLERANCE_NM` on every ring (+inf when the outermost ring misses), and R4² to
-    the one from which the third order alone does.
+def with_radius(row: np.ndarray, rings: np.ndarray, errors_of) -> np.ndarray:
+    """`row` with R² set to the first ring radius where the tail is within
+    `TAIL_TOLERANCE_NM` (+inf when no ring is), and R4² to the first one, from there
+    out, where the third order alone is. The error falls with the radius (each term is
+    about |D|/r times the one before), so the rings are measured from the inside out and
+    only until both are found.
 
     Args:
         row: the tail row.
         rings: `check_rings` (rings, points, 2) [µm].
-        errors_um: |tail − n steps of the discrete far-field flow| [µm] at those points,
-            shape (rings × points, 2): with the fourth order, and without.
+        errors_of: errors_of(k) = |tail − n steps of the discrete far-field flow| [µm]
+            at ring k's points, shape (points, 2): with the fourth order, and without.
     """
     out = row.copy()
-    radii2 = np.sum(rings[:, 0] ** 2, axis=1)
-    first = _first_ring_within(rings, errors_um[:, 0])
-    if first < len(rings):
-        out[0] = radii2[first]
-        third = max(first, _first_ring_within(rings, errors_um[:, 1]))
-        out[1] = radii2[third] if third < len(rings) else math.inf
+    for k in range(len(rings)):
+        worst_nm = np.asarray(errors_of(k)).max(axis=0) * 1e3
+        r2 = float(np.sum(rings[k, 0] ** 2))
+        if math.isinf(out[0]) and worst_nm[0] <= TAIL_TOLERANCE_NM:
+            out[0] = r2
+        if not math.isinf(out[0]) and worst_nm[1] <= TAIL_TOLERANCE_NM:
+            out[1] = r2
+            break
     return out
-
-
-def _first_ring_within(rings: np.ndarray, errors_um: np.ndarray) -> int:
-    """The first ring from which every ring's worst error is within the tolerance
-    (len(rings) when the outermost one misses)."""
-    worst_nm = errors_um.reshape(rings.shape[:2]).max(axis=1) * 1e3
-    bad = np.flatnonzero(worst_nm > TAIL_TOLERANCE_NM)
-    return 0 if len(bad) == 0 else int(bad[-1]) + 1

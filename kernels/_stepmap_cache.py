@@ -307,14 +307,18 @@ class StepMapCache:
             from ._far_tail import check_rings, tail_coefficients, with_radius
 
             c = self.constants
-            row = tail_coefficients(to_host(c.multipole), to_host(c.far), scan_count)
-            rings = check_rings(c, row)
-            err = np.empty((rings.shape[0] * rings.shape[1], 2))
-            points = np.ascontiguousarray(rings.reshape(-1, 2))
-            _ti_stepmap_eval.tail_errors(
-                points, row[None], int(scan_count), c.multipole, c.far, err
-            )
-            row = self._tails[scan_count] = with_radius(row, rings, err)
+            coef = tail_coefficients(to_host(c.multipole), to_host(c.far), scan_count)
+            rings = check_rings(c, coef)
+
+            def errors_of(k: int) -> np.ndarray:
+                err = np.empty((rings.shape[1], 2))
+                points = np.ascontiguousarray(rings[k])
+                _ti_stepmap_eval.tail_errors(
+                    points, coef[None], int(scan_count), c.multipole, c.far, err
+                )
+                return err
+
+            row = self._tails[scan_count] = with_radius(coef, rings, errors_of)
         return row
 
     def trajectories(self, particles, paths, n: int, repeats: int = 1) -> np.ndarray:
