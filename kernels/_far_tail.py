@@ -19,10 +19,10 @@ measured on rings of points (`check_rings`, `with_radius`; `StepMapCache.tail_ro
 runs the check).
 
 A map's row of the tail array (f64, `TAIL_COLUMNS`):
-    [R², R4², c2, c3a, c3b, c4, P0 (TAIL_TERMS), P1, P2, P3]
+    [R², R4², R3², c2, c3a, c3b, c4, P0 (TAIL_TERMS), P1, P2, P3]
 R² [µm²]: the tail serves |q|² >= R² (+inf: never); the fourth order is added where
-|q|² < R4² (beyond, the third order alone is within the tolerance); P_k are the
-coefficients of
+|q|² < R4², the third where |q|² < R3² (beyond each, the lower orders alone are within
+the tolerance); P_k are the coefficients of
 g0 = s P0(s), g1 = u s P1(s), g2 = s² P2(s), g3 = u s² P3(s), u = 1/w.
 """
 
@@ -35,10 +35,11 @@ import numpy as np
 TAIL_TERMS = 5
 """Terms of each series in s = 1/w² (|l² s| <= 0.04 where the tail serves: 5 terms reach
 1e-8 relative)."""
-TAIL_FIRST = 6
+TAIL_FIRST = 7
 """Column of the first series coefficient in a tail row."""
-FOURTH_NEVER, FOURTH_ALWAYS, FOURTH_BY_RADIUS = range(3)
-"""When `_ti_field.far_tail` adds the fourth order: never, always, or inside R4."""
+ORDER_BY_RADIUS = 0
+"""`_ti_field.far_tail`'s order argument: the third and fourth orders inside R3 and R4
+(else 2, 3 or 4: that order everywhere)."""
 TAIL_COLUMNS = TAIL_FIRST + 4 * TAIL_TERMS
 TAIL_TOLERANCE_NM = 0.002
 """Largest distance [nm] between the tail and n steps of the discrete far-field flow
@@ -68,6 +69,7 @@ def tail_coefficients(multipole: np.ndarray, far: np.ndarray, scans: int) -> np.
     k2 = 2 * j + 2
     row = np.empty(TAIL_COLUMNS)
     row[:TAIL_FIRST] = [
+        math.inf,
         math.inf,
         math.inf,
         0.5 * (1 - 1 / n),
@@ -102,24 +104,27 @@ def check_rings(constants, row: np.ndarray) -> np.ndarray:
 
 def with_radius(row: np.ndarray, rings: np.ndarray, errors_of) -> np.ndarray:
     """`row` with R² set to the first ring radius where the tail is within
-    `TAIL_TOLERANCE_NM` (+inf when no ring is), and R4² to the first one, from there
-    out, where the third order alone is. The error falls with the radius (each term is
-    about |D|/r times the one before), so the rings are measured from the inside out and
-    only until both are found.
+    `TAIL_TOLERANCE_NM` (+inf when no ring is), R4² to the first one, from there out,
+    where the orders up to the third alone are, and R3² where the second alone is (+inf
+    when no ring is: those orders everywhere). The error falls with the radius (each term
+    is about |D|/r times the one before), so the rings are measured from the inside out
+    and only until all three are found.
 
     Args:
         row: the tail row.
         rings: `check_rings` (rings, points, 2) [µm].
         errors_of: errors_of(k) = |tail − n steps of the discrete far-field flow| [µm]
-            at ring k's points, shape (points, 2): with the fourth order, and without.
+            at ring k's points, shape (points, 3): up to the fourth, third and second
+            order.
     """
     out = row.copy()
     for k in range(len(rings)):
         worst_nm = np.asarray(errors_of(k)).max(axis=0) * 1e3
         r2 = float(np.sum(rings[k, 0] ** 2))
-        if math.isinf(out[0]) and worst_nm[0] <= TAIL_TOLERANCE_NM:
-            out[0] = r2
-        if not math.isinf(out[0]) and worst_nm[1] <= TAIL_TOLERANCE_NM:
-            out[1] = r2
+        for col in range(3):  # R², then R4² (from R out), then R3² (from R4 out)
+            if math.isinf(out[col]) and (col == 0 or not math.isinf(out[col - 1])):
+                if worst_nm[col] <= TAIL_TOLERANCE_NM:
+                    out[col] = r2
+        if not math.isinf(out[2]):
             break
     return out

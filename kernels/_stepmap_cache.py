@@ -311,7 +311,7 @@ class StepMapCache:
             rings = check_rings(c, coef)
 
             def errors_of(k: int) -> np.ndarray:
-                err = np.empty((rings.shape[1], 2))
+                err = np.empty((rings.shape[1], 3))
                 points = np.ascontiguousarray(rings[k])
                 _ti_stepmap_eval.tail_errors(
                     points, coef[None], int(scan_count), c.multipole, c.far, err

@@ -11,7 +11,7 @@ Every function takes the floating-point type of its arithmetic as its last argum
 
 import taichi as ti
 
-from ._far_tail import FOURTH_ALWAYS, FOURTH_BY_RADIUS, TAIL_FIRST, TAIL_TERMS
+from ._far_tail import ORDER_BY_RADIUS, TAIL_FIRST, TAIL_TERMS
 from ._quadrature import S_MAX, TAYLOR_DEGREE
 from ._ti_spline import sample_table
 
@@ -154,50 +154,78 @@ def _cmul(ar, ai, br, bi):
 
 
 @ti.func
-def far_tail(qx, qy, tail: ti.template(), m, fourth: ti.template()):
+def far_tail(qx, qy, tail: ti.template(), m, order: ti.template()):
     """q [µm] after the scans of map m by the closed-form tail (row m of `tail`, layout
     in `_far_tail`): series in s = 1/w² give g_k = n S G^(k)(w), k = 0 … 3, and D their
-    Taylor series in the scan count. No table is read. fourth: the fourth order where
-    |q|² < tail[m, 1] (FOURTH_BY_RADIUS), always (FOURTH_ALWAYS) or never (FOURTH_NEVER)."""
+    Taylor series in the scan count. No table is read. order: the highest order, 2, 3
+    or 4, or ORDER_BY_RADIUS (the third where |q|² < tail[m, 2], the fourth where
+    |q|² < tail[m, 1])."""
     terms = ti.static(TAIL_TERMS)
     r2 = qx * qx + qy * qy
     inv_r2 = 1.0 / r2
     ur = qx * inv_r2  # u = 1/w = q/|q|²
     ui = qy * inv_r2
     sr, si = _cmul(ur, ui, ur, ui)
-    # Horner in s for the polynomials P_k (k = 0 … 2), coefficients from TAIL_FIRST;
-    # P_k's term in D is ~(|D|/r)^k smaller, so it keeps `terms` − k of its terms
-    pr = ti.Vector([tail[m, TAIL_FIRST + k * terms + terms - 1 - k] for k in range(3)], dt=f64)
-    pi = ti.Vector.zero(f64, 3)
+    # Horner in s for P0 and P1, coefficients from TAIL_FIRST; P_k's term in D is
+    # ~(|D|/r)^k smaller, so it keeps `terms` − k of its terms
+    pr = ti.Vector([tail[m, TAIL_FIRST + k * terms + terms - 1 - k] for k in range(2)], dt=f64)
+    pi = ti.Vector.zero(f64, 2)
     for jj in ti.static(range(terms - 1)):
         j = ti.static(terms - 2 - jj)
-        for k in ti.static(range(3)):
+        for k in ti.static(range(2)):
             if ti.static(j < terms - 1 - k):
                 pr[k], pi[k] = _cmul(pr[k], pi[k], sr, si)
                 pr[k] += tail[m, TAIL_FIRST + k * terms + j]
     usr, usi = _cmul(ur, ui, sr, si)
-    s2r, s2i = _cmul(sr, si, sr, si)
     g0r, g0i = _cmul(sr, si, pr[0], pi[0])  # g0 = s P0
     g1r, g1i = _cmul(usr, usi, pr[1], pi[1])  # g1 = u s P1
-    g2r, g2i = _cmul(s2r, s2i, pr[2], pi[2])  # g2 = s² P2
+    ar, ai = _cmul(g1r, g1i, g0r, -g0i)  # second order: g1 ḡ0
+    dx = g0r + tail[m, 3] * ar
+    dy = g0i + tail[m, 3] * ai
+    g = (sr, si, usr, usi, g0r, g0i, g1r, g1i)
+    if ti.static(order == 3 or order == 4):
+        ex, ey = _higher_orders(tail, m, order, r2, *g)
+        dx += ex
+        dy += ey
+    if ti.static(order == ORDER_BY_RADIUS):
+        if r2 < tail[m, 2]:
+            ex, ey = _higher_orders(tail, m, order, r2, *g)
+            dx += ex
+            dy += ey
+    return qx + dx, qy + dy
+
+
+@ti.func
+def _higher_orders(
+    tail: ti.template(), m, order: ti.template(), r2, sr, si, usr, usi, g0r, g0i, g1r, g1i
+):
+    """The third order c3a |g1|² g0 + c3b g2 ḡ0², g2 = s² P2, and the fourth (`order` 4,
+    or ORDER_BY_RADIUS inside tail[m, 1])."""
+    terms = ti.static(TAIL_TERMS)
+    base = ti.static(TAIL_FIRST + 2 * terms)
+    pr = tail[m, base + terms - 3]  # P2 keeps terms − 2 of its terms
+    pi = 0.0
+    for jj in ti.static(range(terms - 3)):
+        pr, pi = _cmul(pr, pi, sr, si)
+        pr += tail[m, base + terms - 4 - jj]
+    s2r, s2i = _cmul(sr, si, sr, si)
+    g2r, g2i = _cmul(s2r, s2i, pr, pi)  # g2 = s² P2
     m1 = g1r * g1r + g1i * g1i
-    # second and third order: g1 ḡ0, |g1|² g0, g2 ḡ0²
-    ar, ai = _cmul(g1r, g1i, g0r, -g0i)
     b0r, b0i = _cmul(g0r, -g0i, g0r, -g0i)
     br, bi = _cmul(g2r, g2i, b0r, b0i)
-    dx = g0r + tail[m, 2] * ar + tail[m, 3] * m1 * g0r + tail[m, 4] * br
-    dy = g0i + tail[m, 2] * ai + tail[m, 3] * m1 * g0i + tail[m, 4] * bi
+    dx = tail[m, 4] * m1 * g0r + tail[m, 5] * br
+    dy = tail[m, 4] * m1 * g0i + tail[m, 5] * bi
     g = (sr, si, usr, usi, g0r, g0i, g1r, g1i, g2r, g2i, b0r, b0i)
-    if ti.static(fourth == FOURTH_ALWAYS):
+    if ti.static(order == 4):
         ex, ey = _fourth_order(tail, m, *g)
         dx += ex
         dy += ey
-    if ti.static(fourth == FOURTH_BY_RADIUS):
+    if ti.static(order == ORDER_BY_RADIUS):
         if r2 < tail[m, 1]:
             ex, ey = _fourth_order(tail, m, *g)
             dx += ex
             dy += ey
-    return qx + dx, qy + dy
+    return dx, dy
 
 
 @ti.func
@@ -219,5 +247,5 @@ def _fourth_order(tail: ti.template(), m, sr, si, usr, usi, g0r, g0i, g1r, g1i, 
     e3r, e3i = _cmul(e3r, e3i, g2r, -g2i)
     e4r, e4i = _cmul(g1r, g1i, g1r, g1i)
     e4r, e4i = _cmul(e4r, e4i, f0r, f0i)
-    c4 = tail[m, 5]
+    c4 = tail[m, 6]
     return c4 * (e1r + 3.0 * e2r + e3r + e4r), c4 * (e1i + 3.0 * e2i + e3i + e4i)

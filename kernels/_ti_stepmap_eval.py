@@ -9,7 +9,7 @@ mp is the multipole series and far = [a², Y, scale] (see `_ti_stepmap`).
 
 import taichi as ti
 
-from ._far_tail import FOURTH_ALWAYS, FOURTH_BY_RADIUS, FOURTH_NEVER
+from ._far_tail import ORDER_BY_RADIUS
 from ._ti_field import far_scan, far_tail
 from ._ti_paths import path_rotation, to_lab_frame, to_path_frame
 from ._ti_stepmap import apply, jacobian
@@ -114,7 +114,7 @@ def score(
         for i in range(n_part):
             qx, qy = to_path_frame(co, sn, cx, cy, particles[i, 0], particles[i, 1])
             if qx * qx + qy * qy >= tail[m, 0]:
-                qx, qy = far_tail(qx, qy, tail, m, FOURTH_BY_RADIUS)
+                qx, qy = far_tail(qx, qy, tail, m, ORDER_BY_RADIUS)
             else:
                 qx, qy = apply((coef, grids, index, meta), m, scans[m], qx, qy, mp, far)
             lx, ly = to_lab_frame(co, sn, cx, cy, qx, qy)
@@ -133,7 +133,8 @@ def score(
 @ti.kernel
 def tail_errors(points: f64_2, tail: f64_2, scans: i32, mp: f64_1, far: f64_1, out: f64_2):
     """|far tail − `scans` steps of the discrete far-field flow| [µm] at path-frame points
-    (M, 2), for the tail row tail[0]: out (M, 2), with the fourth order and without."""
+    (M, 2), for the tail row tail[0]: out (M, 3), up to the fourth, third and second
+    order."""
     for p in range(points.shape[0]):
         x = points[p, 0]
         y = points[p, 1]
@@ -141,7 +142,6 @@ def tail_errors(points: f64_2, tail: f64_2, scans: i32, mp: f64_1, far: f64_1, o
             dx, dy = far_scan(x, y, mp, far)
             x += dx
             y += dy
-        ax, ay = far_tail(points[p, 0], points[p, 1], tail, 0, FOURTH_ALWAYS)
-        bx, by = far_tail(points[p, 0], points[p, 1], tail, 0, FOURTH_NEVER)
-        out[p, 0] = ti.sqrt((ax - x) ** 2 + (ay - y) ** 2)
-        out[p, 1] = ti.sqrt((bx - x) ** 2 + (by - y) ** 2)
+        for k in ti.static(range(3)):
+            tx, ty = far_tail(points[p, 0], points[p, 1], tail, 0, 4 - k)
+            out[p, k] = ti.sqrt((tx - x) ** 2 + (ty - y) ** 2)
