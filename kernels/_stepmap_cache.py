@@ -26,6 +26,12 @@ composition whose inputs' bounds, times this, stay under the tolerance is not ch
 (measured growth per squaring: 2–10 at v = 9)."""
 
 
+SERIAL_LOOKUPS = 1024
+"""Largest trajectory or Jacobian launch (paths × particles × repeats look-ups) run on one
+CPU thread: the LM refinement's launches are a few paths of a few beads each, where the
+thread pool's wake-up (≈ 75 µs a launch) cost more than the look-ups."""
+
+
 class MapStore:
     """An LRU of step maps and squaring levels, bounded by bytes (host + device)."""
 
@@ -329,10 +335,17 @@ class StepMapCache:
         out = np.empty((len(paths), len(particles), 2))
         if len(paths) and len(particles):
             c = self.constants
+            serial = self._serial(len(paths) * len(particles) * repeats)
             _ti_stepmap_eval.trajectories(
-                particles, paths, repeats, *self.device(m), float(n), c.multipole, c.far, out
-            )
+                particles, paths, repeats, *self.device(m), float(n), c.multipole, c.far, out,
+                serial,
+            )  # fmt: skip
         return out
+
+    def _serial(self, lookups: int) -> bool:
+        """Whether a launch of this many look-ups runs on one CPU thread: waking the
+        thread pool costs about as much as `SERIAL_LOOKUPS` look-ups (≈ 75 µs on 2 cores)."""
+        return self.constants.arch == "cpu" and lookups <= SERIAL_LOOKUPS
 
     def jacobian(self, particles, paths, n: int) -> np.ndarray:
         """∂Φ_n/∂p in the lab frame, shape (C, N, 2, 2)."""
@@ -342,8 +355,9 @@ class StepMapCache:
         out = np.zeros((len(paths), len(particles), 2, 2))
         if len(paths) and len(particles):
             c = self.constants
+            serial = self._serial(len(paths) * len(particles))
             _ti_stepmap_eval.jacobians(
-                particles, paths, *self.device(m), float(n), c.multipole, c.far, out
+                particles, paths, *self.device(m), float(n), c.multipole, c.far, out, serial
             )
         return out
 

@@ -30,9 +30,11 @@ def _start(paths: ti.template(), particles: ti.template(), c, i):
 @ti.kernel
 def trajectories(
     particles: f64_2, paths: f64_2, repeats: i32, coef: f64_1, grids: f64_2, index: i32_3,
-    meta: f64_2, scans: f64, mp: f64_1, far: f64_1, out: f64_3,
+    meta: f64_2, scans: f64, mp: f64_1, far: f64_1, out: f64_3, serial: ti.template(),
 ):  # fmt: skip
-    """Φ applied `repeats` times in each path's frame, out (C, N, 2): one look-up per step."""
+    """Φ applied `repeats` times in each path's frame, out (C, N, 2): one look-up per step;
+    `serial` (compile time) runs it on one thread, for work too small to share."""
+    ti.loop_config(serialize=serial)
     for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
         co, sn, qx, qy = _start(paths, particles, c, i)
         for _ in range(repeats):
@@ -43,9 +45,11 @@ def trajectories(
 @ti.kernel
 def jacobians(
     particles: f64_2, paths: f64_2, coef: f64_1, grids: f64_2, index: i32_3, meta: f64_2,
-    scans: f64, mp: f64_1, far: f64_1, out: f64_4,
+    scans: f64, mp: f64_1, far: f64_1, out: f64_4, serial: ti.template(),
 ):  # fmt: skip
-    """∂Φ/∂p in the lab frame, out (C, N, 2, 2): J_lab = R J Rᵀ."""
+    """∂Φ/∂p in the lab frame, out (C, N, 2, 2): J_lab = R J Rᵀ; `serial` as for
+    `trajectories`."""
+    ti.loop_config(serialize=serial)
     for c, i in ti.ndrange(paths.shape[0], particles.shape[0]):
         co, sn, qx, qy = _start(paths, particles, c, i)
         j = jacobian((coef, grids, index, meta), 0, scans, qx, qy, mp, far)

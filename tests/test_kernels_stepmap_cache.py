@@ -73,3 +73,24 @@ def test_two_writers_of_one_map_interleaved(tmp_path, monkeypatch):
     assert loaded is not None
     np.testing.assert_array_equal(loaded.coefficients, m.coefficients)
     np.testing.assert_array_equal(loaded.grids, m.grids)
+
+
+def test_small_launches_on_one_thread_give_the_parallel_launches_numbers(monkeypatch):
+    """Trajectories and Jacobians are the same bit for bit whether a launch runs on one
+    CPU thread (small) or on the pool (large): only the loop's scheduling differs."""
+    from tvflow.kernels import _stepmap_cache
+
+    model = FlowModel(P, mode="map", map_options=StepMapOptions(progress=False))
+    rng = np.random.default_rng(1)
+    beads = rng.uniform(-20.0, 20.0, (9, 2))
+    paths = np.column_stack([rng.uniform(-10.0, 10.0, (5, 2)), rng.uniform(0.0, 6.3, 5)])
+    out = {}
+    for lookups in (0, 10**9):  # every launch parallel, then every launch serial
+        monkeypatch.setattr(_stepmap_cache, "SERIAL_LOOKUPS", lookups)
+        out[lookups] = (
+            model.trajectories(beads, paths, scan_count=N),
+            model.step_jacobian(beads, paths, scan_count=N),
+        )
+    for a, b in zip(out[0], out[10**9], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.allclose(out[0][0], beads[None])  # the beads did move
