@@ -400,7 +400,9 @@ class BestOfBatch(SampledController):
         fused = self._fused(len(p))
         for cands, offset in self._batches(p, cap):
             paths = cands[:, :3]
-            if fused:
+            if fused and len(self.schedule) == 1:  # one duration: no tiled copy
+                outcomes = [(self._score(p, goal, paths, self.schedule[0][1]), None)]
+            elif fused:
                 # Every path at every duration in one kernel call, duration-major.
                 C, J = len(paths), len(self.schedule)
                 counts = np.repeat([n for _, n in self.schedule], C)
