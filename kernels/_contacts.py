@@ -43,7 +43,7 @@ class ContactRule:
     """
 
     radii: np.ndarray
-    tolerance: float = 1e-3
+    tolerance: float = 3e-3
     approach: float = 0.15
     max_sweeps: int = 400
     fixed: tuple[int, ...] = ()

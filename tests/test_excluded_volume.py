@@ -133,7 +133,7 @@ def test_a_bead_pushed_head_on_into_a_stuck_one_ends_exactly_touching(model):
     end, frames = advance_with_contacts(flow, start, path, n, rule, record_every=50)
     np.testing.assert_array_equal(end[0], start[0])
     np.testing.assert_allclose(end[1], [-3.6 + 3.0, 0.0], atol=3e-3)  # touching, on the line
-    assert np.linalg.norm(end[1] - end[0]) >= 3.0 * (1 - 1e-3)
+    assert np.linalg.norm(end[1] - end[0]) >= 3.0 * (1 - rule.tolerance)
     assert _frame_ratios(frames, rule.radii).min() >= 0.99
 
 
