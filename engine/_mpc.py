@@ -24,10 +24,12 @@ each on the predicted outcome of the ones before (the AOD switches paths between
 
 Constraints: path centres stay in the window; `min_path_distance`; and `max_temperature_rise`,
 checked at the particles' positions at the start, at frames during, and at the end of every
-segment (`_temperature`). The hard constraints of `set_constraints` (`Constraints`: apart pairs
-and protected zones) reject a candidate whose path touches or heats a zone, or whose predicted
-trajectory, sampled every n / `CONSTRAINT_FRAMES` scans, brings an apart pair too close or a
-bead into a keep-out zone.
+segment (`_temperature`); with contacts (`set_contacts`) on contact-resolved frames, and each
+segment starts where contacts left the one before (`_mpc_contacts`). The hard constraints
+of `set_constraints` (`Constraints`: apart pairs and protected zones) reject a candidate
+whose path touches or heats a zone, or whose predicted trajectory, sampled every
+n / `CONSTRAINT_FRAMES` scans, brings an apart pair too close or a bead into a keep-out
+zone.
 """
 
 from __future__ import annotations
@@ -259,7 +261,7 @@ class ModelPredictive(
                 self.work.deadline = until - rest * SAFETY * (self._predict_cost or 0.0)
                 if self.work.remaining() <= SAFETY * (self._refine_cost or 0.0):
                     self.work.deadline = -math.inf  # too late to refine: predict only
-            pl = self.refine(q, goal, s.path, rung[s.scan_count])
+            pl = self.contact_plan(q, goal, self.refine(q, goal, s.path, rung[s.scan_count]))
             if until is not None:
                 cost = time.perf_counter() - t0
                 name = "_predict_cost" if self.work.deadline == -math.inf else "_refine_cost"
@@ -339,8 +341,11 @@ class ModelPredictive(
         if best is not None:
             best = self._dose_search(p, goal, best, rungs)
         # [model] contacts: the best few re-predicted with hard spheres (a jam is noted).
+        checked = None
         if best is not None and self.contact_radius is not None:
-            best = self.contact_checked(p, goal, [best, *plans, *self.pool_plans(p, pool)])
+            best = checked = self.contact_checked(
+                p, goal, [best, *plans, *self.pool_plans(p, pool)]
+            )
         # With repulsion on, beads must not pass through each other during the segment:
         # the best plan that keeps every pair PAIR_CLEARANCE apart at its frames.
         if best is not None and self.objective.repulsion_weight > 0 and not self._clear(p, best):
@@ -357,7 +362,8 @@ class ModelPredictive(
             rest = [pl for pl in [*plans, *self.pool_plans(p, pool)] if pl is not best]
             ok = self.feasible(p, rest)
             best = rest[int(np.argmax(ok))] if ok.any() else None
-        return best
+        # A plan taken past the contact re-check: its final positions with contacts too.
+        return best if best is None or best is checked else self.contact_plan(p, goal, best)
 
     # ------------------------------------------------------------------ batch
     def candidates(self, p, goal, count: int) -> np.ndarray:

@@ -90,8 +90,16 @@ class SegmentChecks:
 
     # ------------------------------------------------------------------ temperature
     def segment_frames(self, p, path, n: int) -> list[np.ndarray]:
-        """Positions (N, 2) at the start, during and at the end of n scans of `path`."""
-        return segment_frames(self.model, self.schedule, p, path, n)
+        """Positions (N, 2) at the start, during and at the end of n scans of `path`
+        (contacts resolved where the controller models them, `resolved_frames`)."""
+        return self.resolved_frames(
+            p, path, n, segment_frames(self.model, self.schedule, p, path, n)
+        )
+
+    def resolved_frames(self, p, path, n: int, frames: list[np.ndarray]) -> list[np.ndarray]:
+        """The point-particle `frames` of n scans of `path` from p as the controller
+        predicts them: as they are here (`ContactChecks` resolves contacts)."""
+        return frames
 
     def _clear(self, p, plan: SegmentPlan) -> bool:
         """No pair closer than `PAIR_CLEARANCE` at the segment's frames (or than at the

@@ -27,10 +27,11 @@ TEMPERATURE_FRAMES = 8
 
 TEMPERATURE_MARGIN = 0.02
 """Relative margin "mpc" keeps below `max_temperature_rise`. It checks the limit at about
-`TEMPERATURE_FRAMES` frames of each segment's point-particle prediction; between them,
-and where contacts push a bead, the plant's frames came up to 0.2 % hotter (1.0019 K
-under a 1 K limit, 3 × 3 approach, seed 1). 2 % is about 40 nm of distance at the hot
-zone's edge."""
+`TEMPERATURE_FRAMES` frames of each segment's prediction (contact-resolved with `[model]
+contacts`, the default on hard spheres under a limit); between them the plant's frames
+came up to 0.2 % hotter (1.0019 K under a 1 K limit, 3 × 3 approach, seed 1, points).
+2 % is about 40 nm of distance at the hot zone's edge. It does not cover contacts the
+prediction leaves out: with point predictions on hard spheres that seed reached 1.024 K."""
 
 TEMPERATURE_POOL = 48
 """Under a temperature limit: batch candidates kept per dose for the along-segment check."""

@@ -76,7 +76,9 @@ class Scenario:
         detect_stuck: the loop looks for stuck beads (`[run] detect_stuck`, default
             true; `StuckDetector`).
         model_contacts: the controller re-predicts its best candidates with hard spheres
-            of `plant.radius` (`[model] contacts`, default false; method "mpc").
+            of `plant.radius` (`[model] contacts`; method "mpc"), and checks its
+            temperature limit on contact-resolved frames. Default false; true where
+            `controller.max_temperature_rise` is set and `plant.excluded_volume` is on.
     """
 
     name: str
@@ -136,8 +138,12 @@ def scenario_from_dict(
                 f"controller that keeps hard constraints), got {controller.method!r}"
             )
     mode, calibration = _model(r, data)
-    contacts = r.boolean(r.table(data, "model").get("contacts", False), "model.contacts")
-    if contacts and not hasattr(controller_class(controller.method), "set_contacts"):
+    # Under a temperature limit on hard spheres a program's later segments start where
+    # contacts put the beads, and the limit is checked where contacts push them.
+    knows = hasattr(controller_class(controller.method), "set_contacts")
+    cool = knows and controller.max_temperature_rise is not None and plant.excluded_volume
+    contacts = r.boolean(r.table(data, "model").get("contacts", cool), "model.contacts")
+    if contacts and not knows:
         raise r.fail(f"model.contacts needs controller.method = 'mpc', got {controller.method!r}")
     return Scenario(
         name=label,

@@ -277,6 +277,37 @@ def test_temperature_limit_in_a_run_is_reported_and_kept(model):
     assert seg["length"] == FLOW.scan_length
 
 
+def test_temperature_limit_holds_on_hard_spheres_with_contacts_in_the_prediction(model):
+    """Four touching beads spread to a 10 µm square under 1 K on the hard-sphere plant.
+    Contacts push the beads off their point-particle trajectories, so a program's later
+    segments start elsewhere than points predict (a controller that predicts points let
+    the plant reach 1.09 K here, issue 19). With the bead radius the controller checks
+    the limit on contact-resolved frames and chains its segments on them: every bead at
+    every frame the plant samples stays <= 1 K (scipy's peak under the segment's path)."""
+    start = np.array([[-1.208, -0.396], [1.815, -0.446], [-1.157, 2.591], [1.811, 2.54]])
+    goal = np.array([[-5.458, -4.78], [3.99, -5.209], [-5.159, 5.541], [5.215, 5.355]])
+    ctl = _controller(model, max_candidates=256, max_temperature_rise=1.0)
+    ctl.set_contacts(1.5)
+    plant = SimulatedSample(model, start, period=PERIOD, params=PlantParams(frames_per_step=16))
+    worst, moved, frames = 0.0, 0.0, 0
+    for _ in range(2):
+        d = ctl.propose(plant.true_positions(), goal, assignment=np.arange(4))
+        assert not d.stalled
+        for s in d.segments:
+            q = plant.true_positions()
+            out = plant.advance(s.path, scan_count=s.scan_count, duration=s.duration)
+            points = model.trajectories(q, s.path[None], scan_count=s.scan_count)[0]
+            moved = max(moved, float(np.abs(points - plant.true_positions()).max()))
+            c, sn = math.cos(s.path[2]), math.sin(s.path[2])
+            for x, y in out.trajectory.reshape(-1, 2) - s.path[:2]:
+                qx, qy = c * x + sn * y, -sn * x + c * y
+                if math.hypot(max(abs(qx) - FLOW.half_length, 0.0), qy) < 12.0:
+                    worst = max(worst, _scipy_peak(qx, qy, FLOW))
+                    frames += 1
+    assert moved > 0.05  # contacts acted: the plant is off the point-particle prediction
+    assert frames > 100 and 0.5 < worst <= 1.0
+
+
 def test_fixed_assignment_sends_particle_i_to_target_i(model):
     start = np.array([[-10.0, 0.0], [10.0, 0.0]])
     targets = np.array([[9.0, 0.0], [-9.0, 0.0]])  # swapped: Hungarian would keep them

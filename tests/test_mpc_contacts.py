@@ -111,3 +111,16 @@ def test_the_key_needs_mpc_and_a_boolean():
 
     setup = loop_setup(scenario_from_dict({**base, "model": {"contacts": True}}))
     assert setup.controller.contact_radius == 1.5
+
+
+def test_a_temperature_limit_on_hard_spheres_turns_contacts_on_by_default():
+    # The limit is checked where contacts push the beads (issue 19's temperature bar).
+    base = {
+        "particles": {"positions": [[0.0, 0.0], [10.0, 0.0]]},
+        "targets": {"positions": [[5.0, 0.0], [15.0, 0.0]]},
+        "controller": {"max_temperature_rise": 1.0},
+    }
+    assert scenario_from_dict(base).model_contacts
+    points = {**base, "run": {"excluded_volume": False}}
+    assert not scenario_from_dict(points).model_contacts
+    assert not scenario_from_dict({**base, "model": {"contacts": False}}).model_contacts
