@@ -238,8 +238,8 @@ def _runner(plant, parts, scenario, *, rerun, record):
         decision_time=MEASURED,
     )
     # Targets: the client's (or the scenario's), with every frame.
-    return parts.runner(
-        plant, scenario, None, params=params, sinks=sinks, info={"command": "serve"}
+    return parts.runner(  # (warmed in `_warm_parts`, before "listening")
+        plant, scenario, None, params=params, sinks=sinks, info={"command": "serve"}, warm_up=False
     )
 
 

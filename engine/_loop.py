@@ -97,6 +97,10 @@ class Runner:
             targets are reassigned among the free beads (`assign_free`; with a goal
             beyond fixed targets it is only marked), and the RMS of the stop test and of
             the records is over the free beads (`Runner.rms`).
+        warm_up: with decisions charged their measured time, compile the kernels before
+            the first frame (`MapBuilds.warm_up`: the maps built, one throw-away decision
+            of a built-in controller); False where the caller has already (`tvflow
+            serve`, before it says "listening").
 
     The stop test uses the observed RMS (all a real loop knows); the records and the
     summary report the true RMS where the plant knows it.
@@ -120,12 +124,14 @@ class Runner:
         assignment_mode: str = "hungarian",
         goal=None,
         stuck=None,
+        warm_up: bool = True,
     ) -> None:
         if not callable(getattr(controller, "propose", None)):
             raise ValueError(
                 f"controller must have propose(positions, targets), got {type(controller).__name__}"
             )
         self.goal = goal
+        self._warm_up = bool(warm_up)
         self._served_goal = None
         if goal is not None and targets is None:
             targets = np.zeros((goal.n, 2))
@@ -217,7 +223,7 @@ class Runner:
         reason: StopReason | None = None
         error: str | None = None
         try:
-            if self.params.decision_time == MEASURED:  # compiled before the clock runs
+            if self._warm_up and self.params.decision_time == MEASURED:  # before the clock
                 builds = MapBuilds(self.controller)
                 if isinstance(self.controller, SampledController):  # (no side effects)
                     builds.warm_up(self.targets)
