@@ -262,11 +262,32 @@ FUSED_CASES = [(9, 10**5, 0.05), (25, 10**5, 0.125), (100, 10**4, 0.125)]
 Euler-3 at 1024 candidates × 9 particles, in the same run (issue 18, item 4)."""
 
 
+def _fused_case(model, N: int, C: int, objective):
+    """(rng, positions (N, 2), targets (N, 2), a warmed best-of-batch controller of C
+    candidates) of one fused-decision case: N beads 6 µm off a 10 µm grid."""
+    from tvflow.engine import ControllerParams, make_controller
+
+    rng = np.random.default_rng(N)
+    side = math.ceil(math.sqrt(N))
+    g = (np.arange(side) - (side - 1) / 2) * 10.0
+    targets = np.array([[x, y] for x in g for y in g])[:N]
+    positions = targets + rng.normal(0, 6.0, (N, 2))
+    ctl = make_controller(
+        ControllerParams(method="best-of-batch", max_candidates=C, batch=C),
+        model=model,
+        objective=objective,
+        period=PERIOD_S,
+        rng=0,
+    )
+    ctl.propose(positions, targets)  # warm-up
+    return rng, positions, targets, ctl
+
+
 def run_fused(arch: str, quick: bool) -> dict:
     """Best-of-batch decisions on the fused kernel (the engine's decision_ms, and the
     kernel alone) as ratios to the paper's numpy method (1024 × 9, 3340 scans), measured
     interleaved so that load changes hit both."""
-    from tvflow.engine import ControllerParams, ObjectiveParams, make_controller
+    from tvflow.engine import ObjectiveParams
     from tvflow.kernels import FlowModel, FlowParams, StepMapOptions
 
     params = FlowParams(velocity_factor=9.0)
@@ -286,19 +307,7 @@ def run_fused(arch: str, quick: bool) -> dict:
         paper_euler_numpy(params, particles, paths, n)
         paper.append(time.perf_counter() - t)
         for N, C, _bar in cases:
-            rng = np.random.default_rng(N)
-            side = math.ceil(math.sqrt(N))
-            g = (np.arange(side) - (side - 1) / 2) * 10.0
-            targets = np.array([[x, y] for x in g for y in g])[:N]
-            positions = targets + rng.normal(0, 6.0, (N, 2))
-            ctl = make_controller(
-                ControllerParams(method="best-of-batch", max_candidates=C, batch=C),
-                model=model,
-                objective=o,
-                period=PERIOD_S,
-                rng=0,
-            )
-            ctl.propose(positions, targets)  # warm-up
+            rng, positions, targets, ctl = _fused_case(model, N, C, o)
             got = times.setdefault((N, C), {"decision": [], "kernel": []})
             got["decision"].append(
                 min(ctl.propose(positions, targets).decision_ms for _ in range(3))
@@ -347,8 +356,6 @@ def _profile_fused(model, cases, n: int, objective, rows: list[dict]) -> None:
     """Where each case's decision time goes (`fused_profile`), into rows[i]["profile"]."""
     from dataclasses import asdict
 
-    from tvflow.engine import ControllerParams, make_controller
-
     try:
         from benchmarks.fused_profile import HEADER, profile_case, row_line
     except ImportError:  # run as a script from the repository root
@@ -358,19 +365,7 @@ def _profile_fused(model, cases, n: int, objective, rows: list[dict]) -> None:
     print("# with and without the far-field tail (wall, process CPU), outside = decision - score")
     print(HEADER)
     for row, (N, C, _bar) in zip(rows, cases, strict=True):
-        rng = np.random.default_rng(N)
-        side = math.ceil(math.sqrt(N))
-        g = (np.arange(side) - (side - 1) / 2) * 10.0
-        targets = np.array([[x, y] for x in g for y in g])[:N]
-        positions = targets + rng.normal(0, 6.0, (N, 2))
-        ctl = make_controller(
-            ControllerParams(method="best-of-batch", max_candidates=C, batch=C),
-            model=model,
-            objective=objective,
-            period=PERIOD_S,
-            rng=0,
-        )
-        ctl.propose(positions, targets)  # warm-up
+        _, positions, targets, ctl = _fused_case(model, N, C, objective)
         row["profile"] = profile_case(model, ctl, positions, targets, n, asdict(objective))
         print(row_line(N, C, row["profile"]), flush=True)
 
