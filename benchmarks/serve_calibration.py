@@ -125,7 +125,9 @@ def main(argv=None) -> int:
                 print(f"frame {k:3d}: {reply['type']:5s} {1e3 * times[-1]:8.1f} ms", flush=True)
                 tick += args.period
                 time.sleep(max(0.0, tick - time.perf_counter()))
-        proc.send_signal(2)
+        # SIGTERM, not SIGINT: a shell starts background jobs with SIGINT ignored, and
+        # serve writes its summary on either.
+        proc.send_signal(15)
         proc.wait(60)
     with open(os.path.join(folder, "summary.json"), encoding="utf-8") as fh:
         summary = json.load(fh)
