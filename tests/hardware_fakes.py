@@ -108,3 +108,13 @@ def _run_quietly(runner) -> None:
         runner.run()
     except Exception:  # a test's controller that raises: the test sees the replies
         pass
+
+
+def ctrl_c_as_in_a_terminal() -> None:
+    """`subprocess.Popen(preexec_fn=...)` for a child that a test stops with SIGINT: the
+    default handler, as a terminal gives it. A shell starts background jobs (nohup, ``&``
+    without job control) with SIGINT ignored, and their children inherit that, so that
+    the test's Ctrl-C would otherwise never arrive."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from hardware_fakes import FakeLabVIEW
+from hardware_fakes import FakeLabVIEW, ctrl_c_as_in_a_terminal
 from tvflow._cli import main
 
 TOKEN = "lab-token-0123456789"
@@ -82,7 +82,12 @@ def test_serve_with_a_token_file_and_a_safe_field_end_to_end(tmp_path):
     cmd = [sys.executable, "-m", "tvflow", "serve", "--port", "0", "--scenario", str(cfg)]
     cmd += ["--token-file", str(tmp_path / "token.txt"), "--rrd", str(tmp_path / "s.rrd")]
     with subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=ctrl_c_as_in_a_terminal,
     ) as proc:
         try:
             line = ""

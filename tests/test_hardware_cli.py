@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from hardware_fakes import FakeLabVIEW
+from hardware_fakes import FakeLabVIEW, ctrl_c_as_in_a_terminal
 from tvflow import _cmd_run
 from tvflow.hardware import HardwareValueError
 from tvflow.hardware._config import hardware_config
@@ -213,6 +213,7 @@ def test_tvflow_serve_end_to_end(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        preexec_fn=ctrl_c_as_in_a_terminal,
     ) as proc:
         try:
             line = ""

@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
+from hardware_fakes import ctrl_c_as_in_a_terminal
 from test_viz_sink import read_recording, verify
 
 
@@ -95,7 +96,13 @@ def test_recording_survives_ctrl_c(tmp_path):
         "--rrd",
         str(f),
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=ctrl_c_as_in_a_terminal,
+    )
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and proc.poll() is None:
