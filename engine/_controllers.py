@@ -240,12 +240,13 @@ class SampledController(Controller):
                 return False
         return True
 
-    def _score(self, p, goal, paths, counts) -> np.ndarray:
-        """σ (C,) of each path after its own scan count, from the fused kernel."""
+    def _score(self, p, goal, paths, counts, map_counts=None) -> np.ndarray:
+        """σ (C,) of each path after its own scan count, from the fused kernel
+        (`map_counts`: the kernel's set of maps, see `FlowModel.score_candidates`)."""
         # ObjectiveParams' fields are the kernel's weights: γ, δ, 2d and ε.
         weights = asdict(self.objective)
         return self.model.score_candidates(
-            p, paths, scan_counts=counts, targets=goal, **weights
+            p, paths, scan_counts=counts, targets=goal, map_counts=map_counts, **weights
         ).sigma
 
     def _predict(self, p, path, n: int) -> np.ndarray:

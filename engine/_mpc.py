@@ -83,7 +83,6 @@ SEGMENT_GAIN = 0.005
 DOSE_PATIENCE = 2
 """Longer doses evaluated after the best so far before the rest of the ladder is skipped."""
 
-
 LATER_SEGMENT_SHARE = 0.5
 """Later segments of a period draw this share of `max_candidates`."""
 REFINE_SHARE = 0.5
@@ -255,18 +254,21 @@ class ModelPredictive(
         until = self.work.deadline
         for k, s in enumerate(segments):
             t0 = time.perf_counter()
+            refine = True
             if until is not None:
                 # Refinement stops in time for the segments after this one to be predicted.
                 rest = len(segments) - 1 - k
                 self.work.deadline = until - rest * SAFETY * (self._predict_cost or 0.0)
-                if self.work.remaining() <= SAFETY * (self._refine_cost or 0.0):
-                    self.work.deadline = -math.inf  # too late to refine: predict only
+                refine = self.work.remaining() > SAFETY * (self._refine_cost or 0.0)
+                if not refine:
+                    self.work.deadline = -math.inf  # `refine` then predicts only
             pl = self.contact_plan(q, goal, self.refine(q, goal, s.path, rung[s.scan_count]))
             if until is not None:
                 cost = time.perf_counter() - t0
-                name = "_predict_cost" if self.work.deadline == -math.inf else "_refine_cost"
-                old = getattr(self, name)
-                setattr(self, name, cost if old is None else 0.8 * old + 0.2 * cost)
+                if refine:
+                    self._refine_cost = _running_mean(self._refine_cost, cost)
+                else:
+                    self._predict_cost = _running_mean(self._predict_cost, cost)
             if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
                 return None
             if self.t_max is not None and not self.segment_cool(q, pl):
@@ -449,3 +451,8 @@ class ModelPredictive(
     def _inside(self, path) -> bool:
         x0, y0, x1, y1 = self.params.window
         return bool(x0 <= path[0] <= x1 and y0 <= path[1] <= y1)
+
+
+def _running_mean(old: float | None, new: float) -> float:
+    """A cost estimate [s] that follows the measured ones (weight 0.2 on the newest)."""
+    return new if old is None else 0.8 * old + 0.2 * new

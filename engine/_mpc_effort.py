@@ -90,14 +90,10 @@ class DeadlineEffort:
         (`score_candidates`, no (C, N, 2) array), then each rung's best into the pool."""
         counts = np.array([self.schedule[j][1] for j in rungs], dtype=np.int64)
         C = len(paths)
-        # One path more at each dose the scan time left rules out, its σ unused: the
-        # kernel then looks up the same set of maps (the whole ladder) at every segment,
-        # one upload to the device, made by the first decision.
-        others = [n for _, n in self.schedule if n not in set(counts.tolist())]
-        tiled = np.concatenate([np.tile(paths, (len(rungs), 1)), paths[:1].repeat(len(others), 0)])
-        every = np.concatenate([np.repeat(counts, C), np.array(others, dtype=np.int64)])
-        flat = self._score(p, goal, tiled, every)
-        flat = flat[: len(rungs) * C]
+        # The whole ladder's maps as the kernel's set, whatever the scan time left rules
+        # out: one set on the device for every segment, uploaded by the first decision.
+        ladder = [n for _, n in self.schedule]
+        flat = self._score(p, goal, np.tile(paths, (len(rungs), 1)), np.repeat(counts, C), ladder)
         sigma = np.where(np.isnan(flat), np.inf, flat).reshape(len(rungs), C)
         self._evaluated += sigma.size
         keep = min(2 * REFINE_TOP, C)

@@ -84,8 +84,11 @@ def _cells(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return ((values - lo) * scale).astype(np.uint16)
 
 
-def _distinct_counts(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(the distinct scan counts, ascending; each candidate's index into them, int32)."""
+def _distinct_counts(counts: np.ndarray, held=None) -> tuple[np.ndarray, np.ndarray]:
+    """(the distinct scan counts, ascending, or `held` (ascending, holding them); each
+    candidate's index into them, int32)."""
+    if held is not None:
+        return held, np.searchsorted(held, counts).astype(np.int32)
     first = counts[0]
     if (counts == first).all():  # one duration: no sort
         return counts[:1], np.zeros(len(counts), dtype=np.int32)
@@ -105,6 +108,7 @@ def score_candidates(
     critical_distance: float,
     well_depth: float,
     far_tail: bool = True,
+    map_counts: np.ndarray | None = None,
 ) -> CandidateScores:
     """σ of every candidate (validated inputs; see `FlowModel.score_candidates`).
 
@@ -114,6 +118,8 @@ def score_candidates(
         paths: candidate paths [cx, cy, θ], (C, 3).
         counts: scan count of each candidate, int (C,).
         targets: assigned targets [µm], (N, 2).
+        map_counts: the set's scan counts, distinct and ascending, a superset of
+            `counts` (None: `counts`' own).
     """
     from . import _ti_stepmap_eval
 
@@ -138,7 +144,7 @@ def score_candidates(
                 f"particles, got {N}"
             )
         capacity = next(c for c in _CAPACITIES if c >= N)
-    distinct, which = _distinct_counts(counts)
+    distinct, which = _distinct_counts(counts, map_counts)
     arrays, scans, tail = cache.map_set(tuple(int(n) for n in distinct))
     radius2 = max(cache.tail_row(int(n))[0] for n in distinct)
     if not far_tail:  # every pair from the tables

@@ -361,6 +361,7 @@ class FlowModel:
         critical_distance: float = 8.8,
         well_depth: float = 1.0,
         far_tail: bool = True,
+        map_counts=None,
     ):
         """σ = γ·L + δ·V_LJ of every candidate path, in one fused kernel (mode "map").
 
@@ -380,6 +381,10 @@ class FlowModel:
             well_depth: ε.
             far_tail: particles beyond `far_tail_radius` move by the closed-form far
                 field (within 0.002 nm); False looks every one up in the tables.
+            map_counts: the scan counts whose maps make up the kernel's set on the
+                device, a superset of `scan_counts` (default: those of `scan_counts`). A
+                caller that scores subsets of one dose ladder passes the whole ladder, so
+                that one set, uploaded once, serves every call. The scores are the same.
 
         Returns:
             `CandidateScores`: σ per candidate (C,) and the index of the smallest.
@@ -413,6 +418,7 @@ class FlowModel:
             critical_distance=critical_distance,
             well_depth=well_depth,
             far_tail=bool(far_tail),
+            map_counts=None if map_counts is None else _map_set_counts(map_counts, counts),
         )
 
     def far_tail_radius(self, scan_count: int) -> float:
@@ -478,3 +484,16 @@ def _build_table(model: FlowModel, precision: str) -> _FieldTable:
     )
     _TABLES[key] = table
     return table
+
+
+def _map_set_counts(map_counts, counts: np.ndarray) -> np.ndarray:
+    """`score_candidates`' `map_counts`, distinct and ascending, checked to hold `counts`."""
+    held = np.unique(np.asarray(map_counts))
+    if not np.issubdtype(held.dtype, np.integer) or (len(held) and held.min() < 1):
+        raise ValueError(f"map_counts must be integers >= 1, got {map_counts!r}")
+    missing = np.setdiff1d(counts, held)
+    if len(missing):
+        raise ValueError(
+            f"map_counts must hold every scan count of scan_counts; missing {missing.tolist()}"
+        )
+    return held

@@ -158,3 +158,26 @@ def test_large_batches_score_in_cache_order_without_changing_any_score():
     )
     np.testing.assert_array_equal(big.sigma, small)
     assert big.best == int(np.argmin(small))
+
+
+def test_a_wider_set_of_maps_gives_the_same_scores_and_a_missing_count_is_refused():
+    """`map_counts` only chooses the set of maps on the device (a dose ladder's, say): a
+    subset of its doses scores as with a set of its own."""
+    model = _model()
+    rng = np.random.default_rng(5)
+    particles = rng.uniform(-20, 20, (9, 2))
+    targets = rng.uniform(-20, 20, (9, 2))
+    paths = np.column_stack([rng.uniform(-30, 30, (300, 2)), rng.uniform(0, 6.3, 300)])
+    counts = rng.choice([104, 209], 300)
+    weights = {"rms_weight": 0.023, "repulsion_weight": 0.3, "critical_distance": 8.8}
+    own = model.score_candidates(particles, paths, scan_counts=counts, targets=targets, **weights)
+    ladder = model.score_candidates(
+        particles, paths, scan_counts=counts, targets=targets, map_counts=[52, 104, 209, 418],
+        **weights,
+    )  # fmt: skip
+    np.testing.assert_allclose(ladder.sigma, own.sigma, rtol=1e-9, atol=1e-12)
+    assert ladder.best == own.best
+    with pytest.raises(ValueError, match=r"missing \[209\]"):
+        model.score_candidates(
+            particles, paths, scan_counts=counts, targets=targets, map_counts=[104], **weights
+        )
