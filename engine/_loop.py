@@ -38,6 +38,7 @@ from tvflow.core import Observation, Plant, PlantClosed, PlantGlitch, StopReason
 from ._assignment import TargetAssignment, assign
 from ._controllers import SampledController
 from ._deadline import DeadlineProposer, loop_deadline
+from ._interrupts import held_interrupts
 from ._latency import LatencyCompensation
 from ._loop_decide import decide, planner
 from ._loop_record import step_record, wait_out
@@ -248,13 +249,7 @@ class Runner:
                 reason = self._stop_reason(obs, assignment, tally, wall0)
                 if reason is not None:
                     break
-                record = self._step(tally, obs, t_obs, assignment)
-                if record is not None:
-                    tally.last = record
-                    for sink in self.sinks:
-                        fn = getattr(sink, "on_step", None)
-                        if fn is not None:
-                            fn(record)
+                self._step(tally, obs, t_obs, assignment)
                 obs, t_obs, assignment = self._next(tally)
         except PlantClosed:  # a server stopped while the run waited for its next frame
             reason = StopReason.CANCELLED
@@ -408,7 +403,8 @@ class Runner:
 
     # -- one step: decide, act, record ------------------------------------------------------
     def _step(self, tally: RunTally, obs: Observation, t_obs: float, assignment):
-        """Decide and act on one observation; the record, or None after a glitch."""
+        """Decide and act on one observation; the record (counted in the tally and handed
+        to every sink, signals held meanwhile), or None after a glitch."""
         velocity = velocity_state(self.calibration, self.controller)
         s = self._setting(tally.steps, t_obs, assignment, obs.positions)
         decision, decision_ms, full = decide(
@@ -430,19 +426,26 @@ class Runner:
             return None
         start = out.scan_start if out.scan_start is not None else s.t_obs + wait
         self.latency.acted(decision, start=start, applied=bool(out.applied))
-        record = step_record(
-            self,
-            tally,
-            s,
-            obs,
-            decision,
-            out,
-            wait_out(self.plant, s, out, decision_ms, wait),
-            predicted_trajectory=predicted,
-            velocity=velocity,
-        )
-        tally.records.append(record if record.frame is None else replace(record, frame=None))
-        tally.steps += 1
+        timing = wait_out(self.plant, s, out, decision_ms, wait)
+        with held_interrupts():  # counted and recorded whole, or not at all
+            record = step_record(
+                self,
+                tally,
+                s,
+                obs,
+                decision,
+                out,
+                timing,
+                predicted_trajectory=predicted,
+                velocity=velocity,
+            )
+            tally.records.append(record if record.frame is None else replace(record, frame=None))
+            tally.steps += 1
+            tally.last = record
+            for sink in self.sinks:
+                fn = getattr(sink, "on_step", None)
+                if fn is not None:
+                    fn(record)
         return record
 
     def _setting(self, k: int, t_obs: float, assignment, observed) -> StepSetting:

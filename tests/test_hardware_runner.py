@@ -5,6 +5,8 @@ end leaves the laser off."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import time
 
 import numpy as np
@@ -164,6 +166,56 @@ def test_ctrl_c_and_errors_blank_the_laser_and_flush(tmp_path, exc):
     assert last["type"] == "end" and last["stop_reason"] == expected
     if expected == "error":
         assert last["error"] == "RuntimeError: controller crashed"
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_a_step_is_handed_to_the_sinks_waits_for_the_whole_step(tmp_path, signame):
+    """A signal that comes after a step was counted, while the first sink has it, is
+    taken once every sink has it: the recording and the summary count the same steps."""
+    signum = getattr(signal, signame)
+
+    def terminate(signum, frame):
+        raise KeyboardInterrupt(signame)
+
+    class _Signalling:
+        def on_step(self, record):
+            if record.step == 2:
+                os.kill(os.getpid(), signum)  # delivered here, between two sinks
+                time.sleep(0.05)  # Python runs handlers between bytecodes: now, or never
+
+    path = tmp_path / "run.jsonl"
+    scope, memory = _rig(), MemorySink()
+    sinks = [_Signalling(), RunRecorder(path), memory]
+    saved = signal.signal(signal.SIGTERM, terminate)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            _runner(scope, sinks=sinks, max_steps=10).run()
+    finally:
+        signal.signal(signal.SIGTERM, saved)
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    steps = [line["step"] for line in lines if line["type"] == "step"]
+    assert steps == [0, 1, 2] and [r.step for r in memory.records] == [0, 1, 2]
+    assert lines[-1]["type"] == "end" and lines[-1]["steps"] == 3
+    assert lines[-1]["stop_reason"] == "interrupted" and memory.summary.steps == 3
+    assert scope.scanner.idle and not scope.camera.running
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
+
+
+def test_a_second_ctrl_c_is_not_held():
+    """Ctrl-C twice ends a block that hangs; once, it waits for the block's end."""
+    from tvflow.engine._interrupts import held_interrupts
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with held_interrupts():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            done.append("once")
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            done.append("twice")
+    assert done == ["once"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_cancel_ends_the_run_cleanly():
