@@ -55,6 +55,7 @@ from ._mpc_effort import (
     SEGMENTS_DEFAULT,
     DeadlineEffort,
 )
+from ._mpc_program import JointRefinement
 from ._mpc_refine import REFINE_ITERATIONS, SegmentRefinement
 from ._mpc_search import (
     LADDER_MIN_FRACTION,
@@ -97,7 +98,12 @@ HORIZON_AUTO = 2
 
 
 class ModelPredictive(
-    DeadlineEffort, ContactChecks, SegmentRefinement, SegmentChecks, SampledController
+    DeadlineEffort,
+    JointRefinement,
+    ContactChecks,
+    SegmentRefinement,
+    SegmentChecks,
+    SampledController,
 ):
     """The default controller (method "mpc"); see the module docstring.
 
@@ -249,6 +255,9 @@ class ModelPredictive(
             return None
         p = np.asarray(positions, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
+        joint = self._joint_program(p, goal, segments, [rung[s.scan_count] for s in segments])
+        if joint is not None:
+            return self._refined(plan, p, joint, segments, sigma_now)
         q = p
         plans: list[SegmentPlan] = []
         until = self.work.deadline
@@ -278,6 +287,25 @@ class ModelPredictive(
             plans.append(pl)
             q = pl.final
         self.work.deadline = until
+        return self._refined(plan, p, plans, segments, sigma_now)
+
+    def _joint_program(self, p, goal, segments, rungs) -> list[SegmentPlan] | None:
+        """The program refined at once (`refine_jointly`, by the check's deadline) where
+        it applies and its result passes the checks of `refine_program`; else None."""
+        if not self.joint_ready(len(p)):
+            return None
+        plans = self.refine_jointly(p, goal, segments, rungs, until=self.work.deadline)
+        q = p
+        for pl in plans or ():
+            if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
+                return None
+            if not self.feasible(q, [pl])[0]:
+                return None
+            q = pl.final
+        return plans
+
+    def _refined(self, plan: Decision, p, plans, segments, sigma_now: float):
+        """`plan` with its segments' refined `plans`, or None where σ does not drop."""
         if not plans[-1].sigma < sigma_now:
             return None
         new = tuple(

@@ -59,6 +59,7 @@ class DeadlineEffort:
     _fused: Any  # `SampledController._fused(n)`: σ from the fused kernel?
     _score: Any  # `SampledController._score(p, goal, paths, counts)`: σ (C,)
     _track: Any  # `ModelPredictive._track(sigma, j)`: the best σ seen, for stall reasons
+    joint_ready: Any  # `JointRefinement.joint_ready(n)`: the check refines jointly?
 
     def _set_effort(self, n_particles: int) -> None:
         """Segments and refinement for this decision: the fixed ones without a deadline,
@@ -71,7 +72,8 @@ class DeadlineEffort:
         if self.params.segments is None and self.t_max is None:
             per_bead = DEADLINE_SEGMENTS_PER_BEAD * n_particles
             self.segments_max = min(SEGMENTS_MAX, max(SEGMENTS_DEFAULT, per_bead))
-            if self._check_window is not None and self._predict_cost:
+            joint = self.joint_ready(n_particles)  # the check's cost hardly grows with K
+            if self._check_window is not None and self._predict_cost and not joint:
                 # No more segments than the check can re-predict in its reserve.
                 fit = int(self._check_window / (SAFETY * self._predict_cost))
                 self.segments_max = max(1, min(self.segments_max, fit))

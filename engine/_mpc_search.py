@@ -195,13 +195,19 @@ def path_jacobians(model, p, paths, n: int, final=None) -> tuple[np.ndarray, np.
         return out[0], jac
     if final is None:
         final = model.trajectories(p, paths, scan_count=n)
-    jl = model.step_jacobian(p, paths, scan_count=n)
+    return final, path_blocks(p, paths, final, model.step_jacobian(p, paths, scan_count=n))
+
+
+def path_blocks(p, paths, final, jl) -> np.ndarray:
+    """∂X_final/∂(cx, cy, θ) (M, N, 2, 3) of M paths (M, 3) from p (N, 2), given their
+    final positions (M, N, 2) and ∂X_final/∂p `jl` (M, N, 2, 2) (`path_jacobians`)."""
+    M = len(paths)
     c = paths[:, None, :2]
     out = np.empty((M, len(p), 2, 3))
     out[..., :2] = np.eye(2) - jl
     rel = (p[None] - c) @ _S.T
     out[..., 2] = (final - c) @ _S.T - np.einsum("mnij,mnj->mni", jl, rel)
-    return final, out
+    return out
 
 
 def segment_frames(model, schedule, p, path, n: int) -> list[np.ndarray]:

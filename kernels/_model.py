@@ -13,7 +13,7 @@ from tvflow.core import finite_real, member
 from . import _quadrature as quad
 from ._params import FlowParams
 from ._runtime import init, to_device
-from ._validate import as_paths, as_points, as_positive_int
+from ._validate import as_map_counts, as_paths, as_points, as_positive_int, as_program
 
 if TYPE_CHECKING:
     from ._stepmap import StepMapOptions
@@ -418,8 +418,18 @@ class FlowModel:
             critical_distance=critical_distance,
             well_depth=well_depth,
             far_tail=bool(far_tail),
-            map_counts=None if map_counts is None else _map_set_counts(map_counts, counts),
+            map_counts=None if map_counts is None else as_map_counts(map_counts, counts),
         )
+
+    def program(self, particles, paths, *, scan_counts, map_counts=None):
+        """K segments in turn for each of T trials in one launch (mode "map"): trial t's
+        particles (T, N, 2) [µm] through its paths (T, K, 3) [µm, µm, rad], segment k by
+        Φ of scan_counts[k] (K,); `map_counts` as for `score_candidates`. Returns the
+        positions after each segment (T, K, N, 2) [µm] and ∂X_k/∂X_{k−1} in the lab
+        frame (T, K, N, 2, 2)."""
+        pts, pth, counts = as_program(particles, paths, scan_counts)
+        held = as_map_counts(counts if map_counts is None else map_counts, counts)
+        return self._require_map("program").program(pts, pth, counts, held)
 
     def far_tail_radius(self, scan_count: int) -> float:
         """The distance [µm] from a path's centre beyond which `score_candidates` moves a
@@ -484,16 +494,3 @@ def _build_table(model: FlowModel, precision: str) -> _FieldTable:
     )
     _TABLES[key] = table
     return table
-
-
-def _map_set_counts(map_counts, counts: np.ndarray) -> np.ndarray:
-    """`score_candidates`' `map_counts`, distinct and ascending, checked to hold `counts`."""
-    held = np.unique(np.asarray(map_counts))
-    if not np.issubdtype(held.dtype, np.integer) or (len(held) and held.min() < 1):
-        raise ValueError(f"map_counts must be integers >= 1, got {map_counts!r}")
-    missing = np.setdiff1d(counts, held)
-    if len(missing):
-        raise ValueError(
-            f"map_counts must hold every scan count of scan_counts; missing {missing.tolist()}"
-        )
-    return held

@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 from tvflow.core import count, finite_real, indices
 
-NOT_WRAPPED = frozenset({"score_candidates"})
-"""`FlowModel` methods a `PinnedFlow` does not offer: the fused decision kernel scores every
-bead as free, so a controller falls back to `trajectories` (it checks `hasattr`)."""
+NOT_WRAPPED = frozenset({"score_candidates", "program"})
+"""`FlowModel` methods a `PinnedFlow` does not offer: the fused decision kernel and the
+program kernel move every bead as free, so a controller falls back to `trajectories`
+and `step_jacobian` (it checks `hasattr`)."""
 
 
 class PinnedFlow:

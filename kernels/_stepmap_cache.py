@@ -361,6 +361,24 @@ class StepMapCache:
             )
         return out
 
+    def program(self, particles, paths, counts, held) -> tuple[np.ndarray, np.ndarray]:
+        """`FlowModel.program` (checked inputs): the set of the maps `held` on the device
+        (f32 coefficients, as for scoring), one launch."""
+        from . import _ti_stepmap_eval
+
+        T, K, N = paths.shape[0], paths.shape[1], particles.shape[1]
+        pos = np.empty((T, K, N, 2))
+        jac = np.empty((T, K, N, 4))
+        if T and K and N:
+            arrays, scans, _ = self.map_set(tuple(int(n) for n in held))
+            which = np.searchsorted(held, counts).astype(np.int32)
+            c = self.constants
+            serial = self._serial(2 * T * K * N)
+            _ti_stepmap_eval.program(
+                particles, paths, which, *arrays, scans, c.multipole, c.far, pos, jac, serial
+            )
+        return pos, jac.reshape(T, K, N, 2, 2)
+
     def describe(self) -> dict:
         """Build facts of every map of this velocity factor held in memory, by scan count."""
         out = {}

@@ -60,6 +60,36 @@ def jacobians(
                 out[c, i, a, b] = lab[a, b]
 
 
+@ti.kernel
+def program(
+    particles: f64_3, paths: f64_3, which: i32_1, coef: f32_1, grids: f64_2, index: i32_3,
+    meta: f64_2, scans: f64_1, mp: f64_1, far: f64_1, positions: f64_4, jac: f64_4,
+    serial: ti.template(),
+):  # fmt: skip
+    """K segments in turn: trial t's particles (T, N, 2) through its paths (T, K, 3),
+    segment k by map which[k] of the set; the positions after each, (T, K, N, 2), and
+    each segment's ∂Φ/∂p in the lab frame, jac (T, K, N, 4) row-major."""
+    ti.loop_config(serialize=serial)
+    for t, i in ti.ndrange(particles.shape[0], particles.shape[1]):
+        x = particles[t, i, 0]
+        y = particles[t, i, 1]
+        for k in range(paths.shape[1]):
+            m = which[k]
+            co = ti.cos(paths[t, k, 2])
+            sn = ti.sin(paths[t, k, 2])
+            qx, qy = to_path_frame(co, sn, paths[t, k, 0], paths[t, k, 1], x, y)
+            j = jacobian((coef, grids, index, meta), m, scans[m], qx, qy, mp, far)
+            qx, qy = apply((coef, grids, index, meta), m, scans[m], qx, qy, mp, far)
+            x, y = to_lab_frame(co, sn, paths[t, k, 0], paths[t, k, 1], qx, qy)
+            positions[t, k, i, 0] = x
+            positions[t, k, i, 1] = y
+            rot = ti.Matrix([[co, -sn], [sn, co]], dt=f64)
+            lab = rot @ j @ rot.transpose()
+            for a in ti.static(range(2)):
+                for b in ti.static(range(2)):
+                    jac[t, k, i, 2 * a + b] = lab[a, b]
+
+
 @ti.func
 def _repulsion(px: ti.template(), py: ti.template(), n_part, cd2, eps):
     """V_LJ of the positions (px, py)[:n_part]: Σ over pairs closer than 2d (cd2 = (2d)²)

@@ -335,7 +335,8 @@ def test_map_mode_contract():
 
 @pytest.mark.cuda
 def test_cuda_map_and_fused_scores_match_cpu():
-    """The squaring build and the fused kernel on CUDA, against the CPU's table kernel."""
+    """The squaring build, the fused kernel and the program kernel on CUDA, against the
+    CPU's table kernel and the CPU's map."""
     from conftest import cuda_or_skip
 
     cuda_or_skip()
@@ -358,10 +359,18 @@ def test_cuda_map_and_fused_scores_match_cpu():
         f"r = m.trajectories(q, np.zeros((1, 3)), scan_count={N})[0]\n"
         f"s = m.score_candidates(q[:9], paths, scan_counts={N}, targets=t, rms_weight=0.023,\n"
         "                       repulsion_weight=0.5)\n"
-        "print(json.dumps([r.tolist(), s.sigma.tolist()]))\n"
+        "x, j = m.program(np.stack([q[:9], q[9:18]]), np.stack([paths[:3], paths[3:6]]),\n"
+        f"              scan_counts=[{N}, {N}, {N}])\n"
+        "print(json.dumps([r.tolist(), s.sigma.tolist(), x.tolist(), j.tolist()]))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    got, sigma = json.loads(out.stdout.strip().splitlines()[-1])
+    got, sigma, x, j = json.loads(out.stdout.strip().splitlines()[-1])
+    # the program kernel (a pipelined check's joint refinement) runs the same on CUDA
+    x_cpu, j_cpu = _map(9.0).program(
+        np.stack([q[:9], q[9:18]]), np.stack([paths[:3], paths[3:6]]), scan_counts=[N, N, N]
+    )
+    np.testing.assert_allclose(x, x_cpu, atol=1e-6)
+    np.testing.assert_allclose(j, j_cpu, atol=1e-6)
     ref = _table(9.0).trajectories(q, ORIGIN, scan_count=N)[0]
     assert np.linalg.norm(np.array(got) - ref, axis=1).max() * 1e3 < 1.0
     cpu = _map(9.0).score_candidates(
