@@ -47,6 +47,7 @@ from ._controllers import SampledController
 from ._deadline import SAFETY
 from ._decision import METHOD_OPTIONS, MPC_PATHS, Decision
 from ._geometry import nearest_distance
+from ._mpc_aimed import AimedProgram
 from ._mpc_checks import SegmentChecks
 from ._mpc_contacts import ContactChecks
 from ._mpc_effort import (
@@ -99,6 +100,7 @@ HORIZON_AUTO = 2
 
 class ModelPredictive(
     DeadlineEffort,
+    AimedProgram,
     JointRefinement,
     ContactChecks,
     SegmentRefinement,
@@ -159,7 +161,13 @@ class ModelPredictive(
         self._best_seen = (math.inf, -1)
         self._blocked = self._jammed = False
         self._evaluated = 0
+        # Under a deadline, the aimed program (every bead's push at once) is a rival.
+        aimed = None
+        if self.work.limited and self.params.segments is None and self.joint_ready(len(p)):
+            aimed = self.aimed_program(p, goal)
         plans = self._plan_segments(p, goal, sigma_now)
+        if aimed and aimed[-1].sigma < min(sigma_now * (1.0 - FIRST_GAIN), _last_sigma(plans)):
+            plans = aimed
         if not plans and (self.horizon is None or self.horizon > 1) and len(p) and not self.jammed:
             first = plan_horizon(self, p, goal, sigma_now, horizon=self.horizon or HORIZON_AUTO)
             if first is not None:
@@ -255,7 +263,7 @@ class ModelPredictive(
             return None
         p = np.asarray(positions, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
-        joint = self._joint_program(p, goal, segments, [rung[s.scan_count] for s in segments])
+        joint = self.joint_program(p, goal, segments, [rung[s.scan_count] for s in segments])
         if joint is not None:
             return self._refined(plan, p, joint, segments, sigma_now)
         q = p
@@ -288,21 +296,6 @@ class ModelPredictive(
             q = pl.final
         self.work.deadline = until
         return self._refined(plan, p, plans, segments, sigma_now)
-
-    def _joint_program(self, p, goal, segments, rungs) -> list[SegmentPlan] | None:
-        """The program refined at once (`refine_jointly`, by the check's deadline) where
-        it applies and its result passes the checks of `refine_program`; else None."""
-        if not self.joint_ready(len(p)):
-            return None
-        plans = self.refine_jointly(p, goal, segments, rungs, until=self.work.deadline)
-        q = p
-        for pl in plans or ():
-            if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
-                return None
-            if not self.feasible(q, [pl])[0]:
-                return None
-            q = pl.final
-        return plans
 
     def _refined(self, plan: Decision, p, plans, segments, sigma_now: float):
         """`plan` with its segments' refined `plans`, or None where σ does not drop."""
@@ -484,3 +477,8 @@ class ModelPredictive(
 def _running_mean(old: float | None, new: float) -> float:
     """A cost estimate [s] that follows the measured ones (weight 0.2 on the newest)."""
     return new if old is None else 0.8 * old + 0.2 * new
+
+
+def _last_sigma(plans) -> float:
+    """σ after a program's last segment; +inf for none."""
+    return plans[-1].sigma if plans else math.inf

@@ -49,9 +49,19 @@ JOINT_ITERATIONS = 3
 
 
 def joint_refine(
-    model, p, goal, paths, counts, objective_of, *, window, map_counts=None, until=None
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Up to `JOINT_ITERATIONS` joint damped Gauss–Newton steps of a K-segment program.
+    model,
+    p,
+    goal,
+    paths,
+    counts,
+    objective_of,
+    *,
+    window,
+    map_counts=None,
+    until=None,
+    iterations: int = JOINT_ITERATIONS,
+) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """Up to `iterations` joint damped Gauss–Newton steps of a K-segment program.
 
     Args:
         model: a step-map `FlowModel` ("map" mode; with `program`, an iteration is one
@@ -66,8 +76,9 @@ def joint_refine(
         until: a `time.perf_counter()` deadline: no iteration starts that would end past it.
 
     Returns:
-        (paths (K, 3), positions after each segment (K, N, 2)) once σ dropped; None where
-        no step lowered it or the program cannot be predicted (NaN positions).
+        (paths (K, 3), positions after each segment (K, N, 2), whether σ dropped: the
+        paths as given where no step lowered it); None where the program cannot be
+        predicted (NaN positions).
     """
     paths = np.asarray(paths, dtype=np.float64).reshape(-1, 3)
     p = np.asarray(p, dtype=np.float64)
@@ -78,7 +89,7 @@ def joint_refine(
     sigma = float(objective_of(X[:, -1])[0])
     improved = False
     cost = time.perf_counter() - t0
-    for _ in range(JOINT_ITERATIONS):
+    for _ in range(iterations):
         if until is not None and time.perf_counter() + SAFETY * cost > until:
             break
         t0 = time.perf_counter()
@@ -93,7 +104,7 @@ def joint_refine(
         if not sig[b] < sigma:
             break
         paths, X, J, sigma, improved = trials[b], Xt[b : b + 1], Jt[b : b + 1], float(sig[b]), True
-    return (paths, X[0]) if improved else None
+    return paths, X[0], improved
 
 
 def _trials(p, goal, paths, X, J, window) -> np.ndarray:
@@ -162,8 +173,9 @@ def _forward(model, p, paths, counts, map_counts) -> tuple[np.ndarray, np.ndarra
 
 
 class JointRefinement:
-    """`refine_jointly`, a mixin of `ModelPredictive` (it reads the controller's model,
-    params, objective, constraints, temperature limit and contact rule)."""
+    """`refine_jointly` and `joint_program`, a mixin of `ModelPredictive` (it reads the
+    controller's model, params, objective, constraints, temperature limit, contact rule,
+    work budget and segment checks)."""
 
     model: Any
     params: Any
@@ -175,6 +187,9 @@ class JointRefinement:
     _allowed: Any  # `SegmentChecks._allowed(p, paths)`: (M,) bool
     _sigma: Any  # `SegmentRefinement._sigma(final, goal)`: σ
     contact_rule: Any  # `ContactChecks.contact_rule(n)`: None without contacts
+    work: Any  # the decision's `WorkBudget`
+    _clear: Any  # `SegmentChecks._clear(p, plan)`: beads kept apart along the segment
+    feasible: Any  # `SegmentChecks.feasible(p, plans)`: the frame constraints hold
 
     def joint_ready(self, n_particles: int) -> bool:
         """Whether `refine_jointly` applies: a step-map model, no placed patterns or
@@ -187,11 +202,13 @@ class JointRefinement:
             and self.contact_rule(n_particles) is None
         )
 
-    def refine_jointly(self, p, goal, segments, rungs, *, until=None) -> list[SegmentPlan] | None:
+    def refine_jointly(
+        self, p, goal, segments, rungs, *, until=None, iterations=JOINT_ITERATIONS, keep_raw=False
+    ) -> list[SegmentPlan] | None:
         """The program's K `segments` (`ScanSegment`s at schedule `rungs`) after
         `joint_refine` from p (N, 2) by `until` (a perf_counter deadline); None where σ
-        drops by nothing or a refined path breaks the path-distance rule at the start of
-        its segment."""
+        drops by nothing (unless `keep_raw`: the program as it is) or a path breaks the
+        path-distance rule at the start of its segment."""
         o = self.objective
         got = joint_refine(
             self.model,
@@ -203,14 +220,33 @@ class JointRefinement:
             window=self.params.window,
             map_counts=[n for _, n in self.schedule],
             until=until,
+            iterations=iterations,
         )
-        self._evaluated += (JOINT_ITERATIONS * len(JOINT_DAMPING) + 1) * len(segments)
-        if got is None:
+        self._evaluated += (iterations * len(JOINT_DAMPING) + 1) * len(segments)
+        if got is None or not (got[2] or keep_raw):
             return None
         plans, q = [], p
-        for path, final, j in zip(*got, rungs, strict=True):
+        for path, final, j in zip(got[0], got[1], rungs, strict=True):
             if not self._allowed(q, path[None])[0]:
                 return None
             plans.append(SegmentPlan(path.copy(), j, self._sigma(final, goal), final.copy()))
             q = final
+        return plans
+
+    def joint_program(self, p, goal, segments, rungs, *, until=math.nan, **how):
+        """The program refined at once (`refine_jointly` with `how`, by `until`: default
+        the decision's deadline) where it applies and its result passes the checks of
+        `refine_program`; else None."""
+        if not self.joint_ready(len(p)):
+            return None
+        if until is not None and math.isnan(until):
+            until = self.work.deadline
+        plans = self.refine_jointly(p, goal, segments, rungs, until=until, **how)
+        q = p
+        for pl in plans or ():
+            if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
+                return None
+            if not self.feasible(q, [pl])[0]:
+                return None
+            q = pl.final
         return plans

@@ -6,6 +6,7 @@ a pipelined check."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -126,8 +127,8 @@ def test_a_plan_for_predicted_positions_is_refitted_to_the_observed_ones(launch)
     got = joint_refine(
         use, observed, goal, paths, COUNTS, rms, window=(-30, -30, 30, 30), map_counts=LADDER
     )
-    assert got is not None
-    refined, finals = got
+    assert got is not None and got[2]
+    refined, finals, _ = got
     after = float(rms(finals[-1]))
     assert after < 0.2 * before
     np.testing.assert_allclose(finals, _composed(model, observed, refined, COUNTS), atol=1e-5)
@@ -135,7 +136,7 @@ def test_a_plan_for_predicted_positions_is_refitted_to_the_observed_ones(launch)
 
 
 def test_a_plan_that_cannot_improve_is_left_alone():
-    """At its goal already (σ = 0), no step lowers σ: None, the plan stands."""
+    """At its goal already (σ = 0), no step lowers σ: the plan stands as it is."""
     model = _model()
     starts, paths = _programs(np.random.default_rng(5), T=1, N=3)
     goal = model.program(starts, paths, scan_counts=COUNTS)[0][0, -1]  # reached exactly
@@ -144,4 +145,44 @@ def test_a_plan_that_cannot_improve_is_left_alone():
         return np.sqrt(((final - goal) ** 2).sum(-1).mean(-1))
 
     got = joint_refine(model, starts[0], goal, paths[0], COUNTS, rms, window=(-30, -30, 30, 30))
-    assert got is None
+    assert got is not None and not got[2]  # σ did not drop: the paths as given
+    np.testing.assert_array_equal(got[0], paths[0])
+
+
+PUSH_AT_CENTRE_UM = 1.7617778687114233e-3
+"""|ΔX| of one scan at a path's centre at v = 1 (physics.md's table, scipy-checked in the
+flow tests); on the path the bead moves against the scan."""
+
+
+def test_the_aimed_program_pushes_each_bead_on_its_own_path_worst_first():
+    """Three beads 28–40 µm apart, each off its target by e: one segment each, largest |e|
+    first, centred on the bead and scanned along e (so the bead moves by −e), at the dose
+    of the ladder nearest to |e| / (v · 1.76 nm); the program lands them near their
+    targets."""
+    import time
+
+    from tvflow.engine import ControllerParams, ObjectiveParams, flow_model, make_controller
+    from tvflow.kernels import FlowParams
+
+    v, period = 9.0, 0.25  # 500 scans: ladder 500, 256, …, 2
+    model = flow_model(FlowParams(velocity_factor=v), mode="map")
+    params = ControllerParams(method="mpc", window=(-40.0, -40.0, 40.0, 40.0))
+    ctl = make_controller(params, model=model, objective=ObjectiveParams(), period=period, rng=0)
+    ctl.start_work(None, time.perf_counter(), first=1)
+    p = np.array([[-20.0, 0.0], [20.0, 0.0], [0.0, 20.0]])
+    e = np.array([[0.3, 0.0], [0.0, -0.5], [-0.2, 0.2]])
+    plans = ctl.aimed_program(p, p - e)
+    assert plans is not None and len(plans) == 3
+    push = v * PUSH_AT_CENTRE_UM
+    want = [round(n) for n in np.linalg.norm(e, axis=1) / push]  # 19, 32, 18 scans
+    for plan, i in zip(plans, [1, 0, 2], strict=True):  # |e| = 0.5, 0.3, 0.28
+        n = ctl.schedule[plan.rung][1]
+        ladder = sorted(m for _, m in ctl.schedule)
+        assert n == min(ladder, key=lambda m: abs(m - want[i]))
+        assert np.hypot(*(plan.path[:2] - p[i])) < 1.0
+        scan = np.array([math.cos(plan.path[2]), math.sin(plan.path[2])])
+        assert scan @ e[i] / np.linalg.norm(e[i]) > math.cos(0.3)
+    final = plans[-1].final
+    before = np.sqrt((e**2).sum(1).mean())
+    after = np.sqrt(((final - (p - e)) ** 2).sum(1).mean())
+    assert after < 0.25 * before
