@@ -164,7 +164,7 @@ class ModelPredictive(
         # Under a deadline, the aimed program (every bead's push at once) is a rival.
         aimed = None
         if self.work.limited and self.params.segments is None and self.joint_ready(len(p)):
-            aimed = self.aimed_program(p, goal)
+            aimed = self.aimed_rival(p, goal)
         plans = self._plan_segments(p, goal, sigma_now)
         if aimed and aimed[-1].sigma < min(sigma_now * (1.0 - FIRST_GAIN), _last_sigma(plans)):
             plans = aimed

@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 from tvflow.core import ScanSegment
 
+from ._deadline import SAFETY
 from ._decision import SEGMENTS_MAX
 from ._mpc_search import SegmentPlan
 
-__all__ = ["AIMED_ITERATIONS", "AIMED_SHARE", "AimedProgram"]
+__all__ = ["AIMED_ITERATIONS", "AIMED_MIN_WINDOW", "AIMED_SHARE", "AimedProgram"]
 
 AIMED_ITERATIONS = 8
 """Joint Gauss–Newton iterations of the aimed program (while they fit its share)."""
@@ -35,6 +36,12 @@ AIMED_ITERATIONS = 8
 AIMED_SHARE = 0.3
 """Share of the decision's time left that the aimed program may take; the greedy
 segments get the rest."""
+
+AIMED_MIN_WINDOW = 0.03
+"""[s] Least time left for the aimed program to be tried: in shorter windows (a 20 ms
+period, 18 ms of scan) the greedy segments alone keep the period (with the rival, 9 beads
+at 0.02 s overran 62–66 of 200 steps, without it 26), and few beads gain nothing from it
+(9 beads at 0.05 s: the same steady RMS with it and without)."""
 
 
 class AimedProgram:
@@ -49,6 +56,23 @@ class AimedProgram:
     _allowed: Any  # `SegmentChecks._allowed(p, paths)`: (M,) bool
     joint_program: Any  # `JointRefinement.joint_program(p, goal, segments, rungs, ...)`
     _centre_push: tuple[int, float, float] | None = None
+    _aimed_cost: float | None = None  # [s] an aimed program, running mean
+
+    def aimed_rival(self, p, goal) -> list[SegmentPlan] | None:
+        """`aimed_program` where it fits: at least `AIMED_MIN_WINDOW` left, and its cost,
+        measured at the decisions before, no more than `AIMED_SHARE` of it; else None."""
+        if self.work.remaining() < AIMED_MIN_WINDOW:
+            return None
+        cost = self._aimed_cost
+        if cost is not None and SAFETY * cost > AIMED_SHARE * self.work.remaining():
+            self._aimed_cost = 0.8 * cost  # tried again later (a first call compiles)
+            return None
+        start = time.perf_counter()
+        try:
+            return self.aimed_program(p, goal)
+        finally:
+            took = time.perf_counter() - start
+            self._aimed_cost = took if cost is None else 0.8 * cost + 0.2 * took
 
     def aimed_program(self, p, goal) -> list[SegmentPlan] | None:
         """The aimed program from p (N, 2) to `goal` (N, 2), refined jointly (see the
