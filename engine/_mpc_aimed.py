@@ -40,8 +40,7 @@ segments get the rest."""
 AIMED_MIN_WINDOW = 0.03
 """[s] Least time left for the aimed program to be tried: in shorter windows (a 20 ms
 period, 18 ms of scan) the greedy segments alone keep the period (with the rival, 9 beads
-at 0.02 s overran 62–66 of 200 steps, without it 26), and few beads gain nothing from it
-(9 beads at 0.05 s: the same steady RMS with it and without)."""
+at 0.02 s overran 62–138 of 200 steps, without it 11–26)."""
 
 
 class AimedProgram:
@@ -55,7 +54,7 @@ class AimedProgram:
     work: Any
     _allowed: Any  # `SegmentChecks._allowed(p, paths)`: (M,) bool
     joint_program: Any  # `JointRefinement.joint_program(p, goal, segments, rungs, ...)`
-    _centre_push: tuple[int, float, float] | None = None
+    _centre_push: tuple[tuple, float, float] | None = None
     _aimed_cost: float | None = None  # [s] an aimed program, running mean
 
     def aimed_rival(self, p, goal) -> list[SegmentPlan] | None:
@@ -112,8 +111,8 @@ class AimedProgram:
 
     def _push(self) -> tuple[float, float]:
         """(|ΔX| [µm] of one scan at a path's centre, the angle [rad] it points at for a
-        path at angle 0), measured once per model."""
-        key = id(self.model)
+        path at angle 0), measured once per model and velocity factor."""
+        key = (id(self.model), float(self.model.params.velocity_factor))
         held = self._centre_push
         if held is None or held[0] != key:
             d = self.model.trajectories(np.zeros((1, 2)), np.zeros((1, 3)), scan_count=1)[0, 0]
