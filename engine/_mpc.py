@@ -22,6 +22,10 @@ each on the predicted outcome of the ones before (the AOD switches paths between
    must pass each other), a beam search over H steps (`_planner.plan_horizon`) looks for
    a first step whose H-step outcome is better, and applies it.
 
+Under a deadline the aimed program (`_mpc_aimed`: one push per bead, worst first, refined
+jointly) rivals the greedy segments, and the pipelined check refits the whole program at
+once (`_mpc_program`); both where the objective is plain and the model has a step map.
+
 Constraints: path centres stay in the window; `min_path_distance`; and `max_temperature_rise`,
 checked at the particles' positions at the start, at frames during, and at the end of every
 segment (`_temperature`); with contacts (`set_contacts`) on contact-resolved frames, and each

@@ -4,6 +4,7 @@ end leaves the laser off."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -186,19 +187,17 @@ def test_a_signal_while_a_step_is_handed_to_the_sinks_waits_for_the_whole_step(t
     path = tmp_path / "run.jsonl"
     scope, memory = _rig(), MemorySink()
     sinks = [_Signalling(), RunRecorder(path), memory]
-    saved = signal.signal(signal.SIGTERM, terminate)
-    try:
+    with _terminal_handlers(terminate):
         with pytest.raises(KeyboardInterrupt):
             _runner(scope, sinks=sinks, max_steps=10).run()
-    finally:
-        signal.signal(signal.SIGTERM, saved)
+        given_back = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     lines = [json.loads(line) for line in path.read_text().splitlines()]
     steps = [line["step"] for line in lines if line["type"] == "step"]
     assert steps == [0, 1, 2] and [r.step for r in memory.records] == [0, 1, 2]
     assert lines[-1]["type"] == "end" and lines[-1]["steps"] == 3
     assert lines[-1]["stop_reason"] == "interrupted" and memory.summary.steps == 3
     assert scope.scanner.idle and not scope.camera.running
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
+    assert given_back == (signal.default_int_handler, terminate)  # the handlers put back
 
 
 def test_a_second_ctrl_c_is_not_held():
@@ -206,16 +205,32 @@ def test_a_second_ctrl_c_is_not_held():
     from tvflow.engine._interrupts import held_interrupts
 
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with held_interrupts():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-            done.append("once")
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-            done.append("twice")
+    with _terminal_handlers(None):
+        with pytest.raises(KeyboardInterrupt):
+            with held_interrupts():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                done.append("once")
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                done.append("twice")
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert done == ["once"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+@contextlib.contextmanager
+def _terminal_handlers(on_term):
+    """Ctrl-C raising KeyboardInterrupt as in a terminal (a background job, CI under
+    nohup, starts with SIGINT ignored) and `on_term` for SIGTERM (None: as it is), put back
+    afterwards."""
+    saved = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
+    if on_term is not None:
+        saved[signal.SIGTERM] = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        for signum, handler in saved.items():
+            signal.signal(signum, handler)
 
 
 def test_cancel_ends_the_run_cleanly():
