@@ -29,3 +29,12 @@ def nearest_distance(paths: np.ndarray, points: np.ndarray, half_length: float) 
     if d.shape[1] == 0:
         return np.full(d.shape[0], np.inf)
     return d.min(axis=1)
+
+
+def inside_window(points, window) -> np.ndarray:
+    """Whether each point [µm] (..., 2), a path's centre say, lies in the window
+    (xmin, ymin, xmax, ymax) [µm], edges included; shape (...)."""
+    x0, y0, x1, y1 = window
+    pts = np.asarray(points)
+    x, y = pts[..., 0], pts[..., 1]
+    return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)

@@ -267,7 +267,8 @@ class ModelPredictive(
             return None
         p = np.asarray(positions, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
-        joint = self.joint_program(p, goal, segments, [rung[s.scan_count] for s in segments])
+        rungs = [rung[s.scan_count] for s in segments]
+        joint = self.joint_program(p, goal, segments, rungs, until=self.work.deadline)
         if joint is not None:
             return self._refined(plan, p, joint, segments, sigma_now)
         q = p
@@ -472,10 +473,6 @@ class ModelPredictive(
     def _track(self, sigma, j: int) -> None:
         if len(sigma) and float(np.min(sigma)) < self._best_seen[0]:
             self._best_seen = (float(np.min(sigma)), j)
-
-    def _inside(self, path) -> bool:
-        x0, y0, x1, y1 = self.params.window
-        return bool(x0 <= path[0] <= x1 and y0 <= path[1] <= y1)
 
 
 def _running_mean(old: float | None, new: float) -> float:

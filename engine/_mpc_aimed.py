@@ -26,6 +26,7 @@ from tvflow.core import ScanSegment
 
 from ._deadline import SAFETY
 from ._decision import SEGMENTS_MAX
+from ._geometry import inside_window
 from ._mpc_search import SegmentPlan
 
 __all__ = ["AIMED_ITERATIONS", "AIMED_MIN_WINDOW", "AIMED_SHARE", "AimedProgram"]
@@ -80,7 +81,6 @@ class AimedProgram:
         e = np.asarray(p) - np.asarray(goal)
         mag = np.hypot(e[:, 0], e[:, 1])
         push, base = self._push()
-        x0, y0, x1, y1 = self.params.window
         ladder = [(j, n) for j, (_, n) in enumerate(self.schedule)]
         segments: list[ScanSegment] = []
         rungs: list[int] = []
@@ -89,7 +89,7 @@ class AimedProgram:
             fit = [(j, n) for j, n in ladder if n <= left]
             if not fit or len(segments) >= SEGMENTS_MAX or mag[i] == 0.0:
                 break
-            if not (x0 <= p[i, 0] <= x1 and y0 <= p[i, 1] <= y1):
+            if not inside_window(p[i], self.params.window):
                 continue
             need = mag[i] / push
             j, n = min(fit, key=lambda jn: abs(jn[1] - need))

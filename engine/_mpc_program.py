@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ._deadline import SAFETY
+from ._geometry import inside_window
 from ._mpc_search import MAX_SHIFT, MAX_TURN, SegmentPlan, path_blocks
 from ._objective import objective
 
@@ -128,10 +129,7 @@ def _trials(p, goal, paths, X, J, window) -> np.ndarray:
         return np.empty((0, K, 3))
     trials = paths[None] + np.asarray(steps)
     trials[..., 2] = np.mod(trials[..., 2], 2.0 * math.pi)
-    x0, y0, x1, y1 = window
-    c = trials[..., :2]
-    inside = ((c[..., 0] >= x0) & (c[..., 0] <= x1) & (c[..., 1] >= y0) & (c[..., 1] <= y1)).all(1)
-    return trials[inside]
+    return trials[inside_window(trials[..., :2], window).all(axis=1)]
 
 
 def program_jacobian(p, paths, X, J) -> np.ndarray:
@@ -173,7 +171,7 @@ def _forward(model, p, paths, counts, map_counts) -> tuple[np.ndarray, np.ndarra
 
 
 class JointRefinement:
-    """`refine_jointly` and `joint_program`, a mixin of `ModelPredictive` (it reads the
+    """`joint_program`, a mixin of `ModelPredictive` (it reads the
     controller's model, params, objective, constraints, temperature limit, contact rule,
     work budget and segment checks)."""
 
@@ -202,51 +200,46 @@ class JointRefinement:
             and self.contact_rule(n_particles) is None
         )
 
-    def refine_jointly(
-        self, p, goal, segments, rungs, *, until=None, iterations=JOINT_ITERATIONS, keep_raw=False
+    def joint_program(
+        self, p, goal, segments, rungs, *, until, iterations=JOINT_ITERATIONS, keep_raw=False
     ) -> list[SegmentPlan] | None:
         """The program's K `segments` (`ScanSegment`s at schedule `rungs`) after
-        `joint_refine` from p (N, 2) by `until` (a perf_counter deadline); None where σ
-        drops by nothing (unless `keep_raw`: the program as it is) or a path breaks the
-        path-distance rule at the start of its segment."""
+        `joint_refine` from p (N, 2) by `until` (a perf_counter deadline, or None), where
+        it applies (`joint_ready`); None where it does not, where σ drops by nothing
+        (unless `keep_raw`: the program as it is), or where a refined segment breaks
+        `refine_program`'s checks (path distance, pair clearance, frame constraints)."""
+        if not self.joint_ready(len(p)):
+            return None
         o = self.objective
+        scored = 0
+
+        def sigma_of(final):
+            nonlocal scored
+            scored += len(final)
+            return objective(final, goal, o)
+
         got = joint_refine(
             self.model,
             p,
             goal,
             np.array([s.path for s in segments]),
             np.array([s.scan_count for s in segments], dtype=np.int64),
-            lambda f: objective(f, goal, o),
+            sigma_of,
             window=self.params.window,
             map_counts=[n for _, n in self.schedule],
             until=until,
             iterations=iterations,
         )
-        self._evaluated += (iterations * len(JOINT_DAMPING) + 1) * len(segments)
+        self._evaluated += scored * len(segments)
         if got is None or not (got[2] or keep_raw):
             return None
         plans, q = [], p
         for path, final, j in zip(got[0], got[1], rungs, strict=True):
-            if not self._allowed(q, path[None])[0]:
+            plan = SegmentPlan(path.copy(), j, self._sigma(final, goal), final.copy())
+            if not self._allowed(q, path[None])[0] or not self.feasible(q, [plan])[0]:
                 return None
-            plans.append(SegmentPlan(path.copy(), j, self._sigma(final, goal), final.copy()))
+            if self.objective.repulsion_weight > 0 and not self._clear(q, plan):
+                return None
+            plans.append(plan)
             q = final
-        return plans
-
-    def joint_program(self, p, goal, segments, rungs, *, until=math.nan, **how):
-        """The program refined at once (`refine_jointly` with `how`, by `until`: default
-        the decision's deadline) where it applies and its result passes the checks of
-        `refine_program`; else None."""
-        if not self.joint_ready(len(p)):
-            return None
-        if until is not None and math.isnan(until):
-            until = self.work.deadline
-        plans = self.refine_jointly(p, goal, segments, rungs, until=until, **how)
-        q = p
-        for pl in plans or ():
-            if self.objective.repulsion_weight > 0 and not self._clear(q, pl):
-                return None
-            if not self.feasible(q, [pl])[0]:
-                return None
-            q = pl.final
         return plans

@@ -16,6 +16,7 @@ from ._alignment import align_goal, project_jacobian
 from ._constraints import Constraints
 from ._deadline import SAFETY
 from ._decision import ControllerParams
+from ._geometry import inside_window
 from ._mpc_search import LM_DAMPING, SegmentPlan, lm_trial_steps, path_jacobians
 from ._objective import ObjectiveParams, objective
 
@@ -108,8 +109,7 @@ class SegmentRefinement:
             trial = x[idx, None, :] + step
             trial[..., 2] = np.mod(trial[..., 2], 2.0 * math.pi)
             flat = trial.reshape(-1, 3)
-            x0, y0, x1, y1 = self.params.window
-            ok = (flat[:, 0] >= x0) & (flat[:, 0] <= x1) & (flat[:, 1] >= y0) & (flat[:, 1] <= y1)
+            ok = inside_window(flat[:, :2], self.params.window)
             ok[ok] = self._allowed(p, flat[ok])
             sig = np.full(len(flat), np.inf)
             f_all = np.empty((len(flat), *final.shape[1:]))
